@@ -1,0 +1,328 @@
+"""Read and write BVH files: tokens, hierarchy, channels. No maths beyond parsing.
+
+The parser is written against the format, not against one exporter: any whitespace
+(tabs, CRLF, CR, mixed line endings, trailing spaces), a UTF-8 BOM, exponents such as
+``-6.47351e-005`` or ``.0083333``, any channel count and order on any joint. Every
+problem is a :class:`BvhError` naming the file, the line and what was expected.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
+ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
+ALL_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
+
+
+class BvhError(ValueError):
+    """A malformed BVH file: the message names the file, the line and what was expected."""
+
+    def __init__(self, path, line, message):
+        self.path, self.line = str(path), line
+        where = f"{self.path}, line {line}" if line else self.path
+        super().__init__(f"{where}: {message}")
+
+
+@dataclass
+class Joint:
+    """One node of the hierarchy. End Sites have ``end_site=True`` and no channels."""
+
+    name: str
+    parent: int  # index into Skeleton.joints, -1 for the root
+    offset: np.ndarray  # (3,) float64
+    channels: list[str] = field(default_factory=list)
+    end_site: bool = False
+
+
+@dataclass
+class Skeleton:
+    """Joints in file (depth-first) order, so a parent always precedes its children."""
+
+    joints: list[Joint]
+
+    @property
+    def names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    @property
+    def parents(self) -> np.ndarray:
+        return np.array([j.parent for j in self.joints], dtype=np.int64)
+
+    @property
+    def offsets(self) -> np.ndarray:
+        return np.array([j.offset for j in self.joints], dtype=np.float64)
+
+    @property
+    def channel_count(self) -> int:
+        return sum(len(j.channels) for j in self.joints)
+
+    def channel_slices(self) -> list[slice]:
+        """Where each joint's channels sit in a frame line."""
+        out, start = [], 0
+        for j in self.joints:
+            out.append(slice(start, start + len(j.channels)))
+            start += len(j.channels)
+        return out
+
+    def topology(self) -> list[tuple[str, str | None, bool]]:
+        """(name, parent name, is End Site) per joint: what 'same skeleton' compares."""
+        names = self.names
+        return [(j.name, names[j.parent] if j.parent >= 0 else None, j.end_site) for j in self.joints]
+
+
+@dataclass
+class Motion:
+    """A parsed BVH file: skeleton, frame time (s) and channel values [frames, channels]."""
+
+    skeleton: Skeleton
+    frame_time: float
+    values: np.ndarray  # (F, C) float64
+    path: str = ""
+
+    @property
+    def frames(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def fps(self) -> float:
+        return 1.0 / self.frame_time
+
+
+def _read_text(path) -> str:
+    try:
+        with open(path, "rb") as fh:
+            data = fh.read()
+    except OSError as exc:
+        raise BvhError(path, 0, f"cannot read file ({exc.strerror or exc})") from None
+    if not data.strip():
+        raise BvhError(path, 0, "file is empty; expected a BVH file starting with HIERARCHY")
+    if b"\x00" in data:
+        raise BvhError(path, 0, "file is binary (contains NUL bytes); expected a BVH text file")
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise BvhError(path, line, "file is not UTF-8 text; expected a BVH text file") from None
+
+
+class _Tokens:
+    """Whitespace tokens of the HIERARCHY part, each with its line number."""
+
+    def __init__(self, path, lines):
+        self.path = path
+        self.items = [(tok, n + 1) for n, line in enumerate(lines) for tok in line.split()]
+        self.pos = 0
+
+    def peek(self):
+        return self.items[self.pos][0] if self.pos < len(self.items) else None
+
+    @property
+    def line(self):
+        if self.pos < len(self.items):
+            return self.items[self.pos][1]
+        return self.items[-1][1] if self.items else 0
+
+    def next(self, expected):
+        if self.pos >= len(self.items):
+            raise BvhError(self.path, self.line, f"unexpected end of file; expected {expected}")
+        tok = self.items[self.pos]
+        self.pos += 1
+        return tok
+
+    def expect(self, word):
+        tok, line = self.next(repr(word))
+        if tok != word:
+            raise BvhError(self.path, line, f"expected {word!r}, found {tok!r}")
+
+    def number(self, what):
+        tok, line = self.next(what)
+        try:
+            value = float(tok)
+        except ValueError:
+            raise BvhError(self.path, line, f"expected {what} (a number), found {tok!r}") from None
+        if not math.isfinite(value):
+            raise BvhError(self.path, line, f"{what} is not finite ({tok!r})")
+        return value
+
+    def integer(self, what):
+        tok, line = self.next(what)
+        try:
+            return int(tok)
+        except ValueError:
+            raise BvhError(self.path, line, f"expected {what} (an integer), found {tok!r}") from None
+
+
+def _parse_joint(tokens: _Tokens, joints: list[Joint], parent: int, keyword: str):
+    line = tokens.line
+    if keyword == "End":
+        tokens.expect("Site")
+        name = f"{joints[parent].name}_End"
+        end_site = True
+    else:
+        name, line = tokens.next("a joint name")
+        if name == "{":
+            raise BvhError(tokens.path, line, f"{keyword} without a name")
+        end_site = False
+    tokens.expect("{")
+    tokens.expect("OFFSET")
+    offset = np.array([tokens.number("OFFSET x"), tokens.number("OFFSET y"), tokens.number("OFFSET z")])
+    channels: list[str] = []
+    if tokens.peek() == "CHANNELS":
+        if end_site:
+            raise BvhError(tokens.path, tokens.line, "an End Site cannot have CHANNELS")
+        tokens.next("CHANNELS")
+        count = tokens.integer("the CHANNELS count")
+        if not 0 <= count <= 6:
+            raise BvhError(tokens.path, tokens.line, f"CHANNELS count {count} is not between 0 and 6")
+        for _ in range(count):
+            ch, cline = tokens.next(f"{count} channel names")
+            if ch not in ALL_CHANNELS:
+                raise BvhError(tokens.path, cline,
+                               f"unknown channel {ch!r} (CHANNELS {count} declares {count} names from "
+                               f"{', '.join(ALL_CHANNELS)})")
+            if ch in channels:
+                raise BvhError(tokens.path, cline, f"channel {ch!r} repeated on joint {name!r}")
+            channels.append(ch)
+    index = len(joints)
+    joints.append(Joint(name, parent, offset, channels, end_site))
+    while True:
+        tok, tline = tokens.next("'}', JOINT or End Site")
+        if tok == "}":
+            return
+        if tok in ("JOINT", "End"):
+            if end_site:
+                raise BvhError(tokens.path, tline, "an End Site cannot have children")
+            _parse_joint(tokens, joints, index, tok)
+        else:
+            raise BvhError(tokens.path, tline, f"unknown keyword {tok!r}; expected '}}', JOINT or End Site")
+
+
+def _header_value(path, lines, n, label):
+    """The value after 'Frames:' or 'Frame Time:' on line n (0-based)."""
+    if n >= len(lines):
+        raise BvhError(path, n, f"unexpected end of file; expected '{label}'")
+    text = lines[n].strip()
+    compact = " ".join(text.split())
+    if not compact.startswith(label):
+        raise BvhError(path, n + 1, f"expected '{label}', found {text[:40]!r}")
+    return compact[len(label):].strip()
+
+
+def read_bvh(path) -> Motion:
+    """Parse one BVH file; raise BvhError on anything malformed."""
+    path = os.fspath(path)
+    lines = _read_text(path).splitlines()
+    motion_at = next((n for n, line in enumerate(lines) if line.strip() == "MOTION"), None)
+    if motion_at is None:
+        raise BvhError(path, len(lines), "no MOTION section")
+    tokens = _Tokens(path, lines[:motion_at])
+    tokens.expect("HIERARCHY")
+    joints: list[Joint] = []
+    tok, line = tokens.next("ROOT")
+    if tok != "ROOT":
+        raise BvhError(path, line, f"expected 'ROOT', found {tok!r}")
+    _parse_joint(tokens, joints, -1, "ROOT")
+    if tokens.peek() is not None:
+        tok, line = tokens.next("MOTION")
+        if tok == "}":
+            raise BvhError(path, line, "unbalanced braces: '}' without a matching '{'")
+        raise BvhError(path, line, f"unknown keyword {tok!r} after the hierarchy; expected MOTION "
+                                   "(one ROOT per file)")
+    skeleton = Skeleton(joints)
+
+    frames_text = _header_value(path, lines, motion_at + 1, "Frames:")
+    try:
+        frames = int(frames_text)
+    except ValueError:
+        raise BvhError(path, motion_at + 2, f"expected an integer after 'Frames:', found {frames_text!r}") from None
+    if frames <= 0:
+        raise BvhError(path, motion_at + 2, f"Frames: {frames}; a clip needs at least one frame")
+    time_text = _header_value(path, lines, motion_at + 2, "Frame Time:")
+    try:
+        frame_time = float(time_text)
+    except ValueError:
+        raise BvhError(path, motion_at + 3, f"expected a number after 'Frame Time:', found {time_text!r}") from None
+    if not (math.isfinite(frame_time) and frame_time > 0):
+        raise BvhError(path, motion_at + 3, f"Frame Time {time_text} must be a positive number")
+
+    width = skeleton.channel_count
+    first = motion_at + 3
+    rows = []
+    for n in range(first, len(lines)):
+        text = lines[n]
+        if not text.strip():
+            continue
+        if len(rows) == frames:
+            raise BvhError(path, n + 1, f"more frame lines than 'Frames: {frames}' declares")
+        fields = text.split()
+        if len(fields) != width:
+            raise BvhError(path, n + 1, f"frame {len(rows)} has {len(fields)} values; the CHANNELS declare {width}")
+        try:
+            row = np.array(fields, dtype=np.float64)
+        except ValueError:
+            bad = next(f for f in fields if not _is_number(f))
+            raise BvhError(path, n + 1, f"frame {len(rows)}: {bad!r} is not a number") from None
+        if not np.all(np.isfinite(row)):
+            bad = fields[int(np.argmin(np.isfinite(row)))]
+            raise BvhError(path, n + 1, f"frame {len(rows)}: value {bad!r} is not finite")
+        rows.append(row)
+    if len(rows) != frames:
+        raise BvhError(path, len(lines), f"'Frames: {frames}' but {len(rows)} frame lines present")
+    values = np.vstack(rows) if width else np.zeros((frames, 0))
+    return Motion(skeleton, frame_time, values, path)
+
+
+def _is_number(text):
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _fmt(x: float, precision: int) -> str:
+    text = f"{x:.{precision}g}"
+    return "0" if text == "-0" else text
+
+
+def format_bvh(motion: Motion, precision: int = 9) -> str:
+    """BVH text for a motion; ``precision`` significant digits per value."""
+    sk = motion.skeleton
+    children: dict[int, list[int]] = {i: [] for i in range(len(sk.joints))}
+    for i, j in enumerate(sk.joints):
+        if j.parent >= 0:
+            children[j.parent].append(i)
+    out = ["HIERARCHY"]
+
+    def emit(i, depth):
+        j = sk.joints[i]
+        pad = "  " * depth
+        head = "ROOT" if j.parent < 0 else ("End Site" if j.end_site else "JOINT")
+        out.append(f"{pad}{head}" if j.end_site else f"{pad}{head} {j.name}")
+        out.append(pad + "{")
+        out.append(f"{pad}  OFFSET " + " ".join(_fmt(v, precision) for v in j.offset))
+        if not j.end_site:
+            out.append(f"{pad}  CHANNELS {len(j.channels)}" + "".join(" " + c for c in j.channels))
+        for c in children[i]:
+            emit(c, depth + 1)
+        out.append(pad + "}")
+
+    emit(0, 0)
+    out.append("MOTION")
+    out.append(f"Frames: {motion.frames}")
+    out.append(f"Frame Time: {_fmt(motion.frame_time, precision)}")
+    for row in motion.values:
+        out.append(" ".join(_fmt(v, precision) for v in row))
+    return "\n".join(out) + "\n"
+
+
+def write_bvh(path, motion: Motion, precision: int = 9) -> None:
+    """Write atomically: a temporary name in the same folder, renamed when complete."""
+    from .run import atomic_write_text
+
+    atomic_write_text(path, format_bvh(motion, precision))

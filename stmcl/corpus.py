@@ -1,0 +1,249 @@
+"""A corpus: BVH clips of one skeleton, resampled to one frame rate, with global joint positions.
+
+Frames of all clips are numbered together in clip order ("corpus frame index");
+``Corpus.clip_starts`` maps between corpus frames and (clip, frame).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bvh import BvhError, Motion, Skeleton, read_bvh
+from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, matrix_from_quat,
+                       quat_from_matrix, quat_slerp, rotation_order)
+
+log = logging.getLogger(__name__)
+DEFAULT_FPS = 30.0
+
+
+class CorpusError(ValueError):
+    """Bad corpus input (no files, mismatched skeletons, bad options): a user error."""
+
+
+@dataclass
+class Clip:
+    name: str
+    path: str
+    sha256: str
+    native_fps: float
+    motion: Motion  # channel values resampled to the corpus rate
+    positions: np.ndarray  # [F, J, 3] float64, every joint of the skeleton (End Sites included)
+
+    @property
+    def frames(self) -> int:
+        return self.motion.frames
+
+
+@dataclass
+class Corpus:
+    skeleton: Skeleton
+    clips: list[Clip]
+    fps: float
+    position_channels: str
+    motion_root: int  # topmost joint whose position changes over the corpus
+    cloud_joints: list[int]  # joints kept in the point cloud, by index into skeleton.joints
+
+    @property
+    def frame_counts(self) -> np.ndarray:
+        return np.array([c.frames for c in self.clips], dtype=np.int64)
+
+    @property
+    def clip_starts(self) -> np.ndarray:
+        """Corpus frame index of each clip's first frame, plus the total at the end."""
+        return np.concatenate([[0], np.cumsum(self.frame_counts)])
+
+    @property
+    def frames(self) -> int:
+        return int(self.frame_counts.sum())
+
+    @property
+    def positions(self) -> np.ndarray:
+        """All clips' global positions concatenated [N, J, 3]."""
+        return np.concatenate([c.positions for c in self.clips], axis=0)
+
+    def cloud_positions(self) -> np.ndarray:
+        """Positions of the cloud joints [N, Jc, 3] float64."""
+        return self.positions[:, self.cloud_joints, :]
+
+    @property
+    def cloud_joint_names(self) -> list[str]:
+        names = self.skeleton.names
+        return [names[j] for j in self.cloud_joints]
+
+    def locate(self, frame: int) -> tuple[int, int]:
+        """(clip index, frame in clip) of a corpus frame index."""
+        starts = self.clip_starts
+        clip = int(np.searchsorted(starts, frame, side="right") - 1)
+        return clip, int(frame - starts[clip])
+
+
+def list_bvh_files(source) -> list[str]:
+    """A directory (searched recursively, sorted) or a list of files → BVH paths."""
+    if isinstance(source, (str, os.PathLike)):
+        source = [source]
+    paths: list[str] = []
+    for item in source:
+        item = os.fspath(item)
+        if os.path.isdir(item):
+            found = []
+            for root, dirs, files in os.walk(item):
+                dirs.sort()
+                found += [os.path.join(root, f) for f in files if f.lower().endswith(".bvh")]
+            if not found:
+                raise CorpusError(f"{item}: no .bvh files in this folder")
+            paths += sorted(found)
+        elif os.path.isfile(item):
+            paths.append(item)
+        else:
+            raise CorpusError(f"{item}: no such file or folder")
+    if not paths:
+        raise CorpusError("no BVH files given")
+    return paths
+
+
+def parse_fps(value) -> float | None:
+    """'native' → None (keep the files' rate); else a positive number."""
+    if value is None or (isinstance(value, str) and value.strip().lower() == "native"):
+        return None
+    try:
+        fps = float(value)
+    except (TypeError, ValueError):
+        raise CorpusError(f"--fps must be a positive number or 'native', not {value!r}") from None
+    if not (np.isfinite(fps) and fps > 0):
+        raise CorpusError(f"--fps must be a positive number or 'native', not {value!r}")
+    return fps
+
+
+def resample(motion: Motion, fps: float) -> Motion:
+    """Resample channel values to ``fps``.
+
+    An integer ratio keeps frames 0, r, 2r, … exactly. Any other ratio interpolates:
+    position channels linearly, each joint's rotation by quaternion slerp, written back as
+    Euler angles in the joint's own channel order (so ±180° wraps never blend through 0).
+    """
+    native = motion.fps
+    ratio = native / fps
+    nearest = round(ratio)
+    if nearest >= 1 and abs(ratio - nearest) < 1e-4 * nearest:
+        values = motion.values[::nearest].copy()
+        return Motion(motion.skeleton, motion.frame_time * nearest, values, motion.path)
+    count = int(np.floor((motion.frames - 1) / ratio + 1e-9)) + 1
+    src = np.minimum(np.arange(count) * ratio, motion.frames - 1)
+    i0 = np.floor(src).astype(np.int64)
+    i1 = np.minimum(i0 + 1, motion.frames - 1)
+    u = src - i0
+    old = motion.values
+    new = old[i0] * (1 - u[:, None]) + old[i1] * u[:, None]  # right for positions; rotations below
+    for joint, sl in zip(motion.skeleton.joints, motion.skeleton.channel_slices()):
+        cols = [c for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("rotation")]
+        if not cols:
+            continue
+        order = rotation_order(joint.channels)
+        if len(order) == 3 and len(set(order)) == 3:
+            mats = [axis_matrices(order[n], old[:, cols[n]]) for n in range(3)]
+            q = quat_from_matrix(mats[0] @ mats[1] @ mats[2])
+            qn = quat_slerp(q[i0], q[i1], u)
+            new[:, cols] = euler_from_matrix(matrix_from_quat(qn), order)
+        else:  # one or two rotation channels: interpolate unwrapped angles
+            ang = np.degrees(np.unwrap(np.radians(old[:, cols]), axis=0))
+            new[:, cols] = ang[i0] * (1 - u[:, None]) + ang[i1] * u[:, None]
+    return Motion(motion.skeleton, 1.0 / fps, new, motion.path)
+
+
+def _file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
+    a, b = ref.topology(), other.topology()
+    for n, (ja, jb) in enumerate(zip(a, b)):
+        if ja != jb:
+            return (f"joint {n} is {jb[0]!r} (parent {jb[1]!r}) where the first file has "
+                    f"{ja[0]!r} (parent {ja[1]!r})")
+    if len(a) != len(b):
+        extra = (b if len(b) > len(a) else a)[min(len(a), len(b))][0]
+        return f"{len(b)} joints where the first file has {len(a)} (first unmatched: {extra!r})"
+    return None
+
+
+def find_motion_root(skeleton: Skeleton, positions: list[np.ndarray]) -> int:
+    """The topmost joint whose global position changes anywhere in the corpus."""
+    lo = np.min([p.min(axis=0) for p in positions], axis=0)  # [J, 3]
+    hi = np.max([p.max(axis=0) for p in positions], axis=0)
+    spread = (hi - lo).max(axis=1)
+    scale = max(float(spread.max()), 1.0)
+    depth = np.zeros(len(skeleton.joints), dtype=np.int64)
+    for n, j in enumerate(skeleton.joints):
+        depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
+    moving = [n for n in range(len(skeleton.joints)) if spread[n] > 1e-9 * scale]
+    if not moving:
+        return 0
+    return min(moving, key=lambda n: (depth[n], n))
+
+
+def default_cloud_joints(skeleton: Skeleton, motion_root: int) -> list[int]:
+    """Every ROOT/JOINT except End Sites and the static helpers above the motion root."""
+    ancestors = set()
+    p = skeleton.joints[motion_root].parent
+    while p >= 0:
+        ancestors.add(p)
+        p = skeleton.joints[p].parent
+    return [n for n, j in enumerate(skeleton.joints) if not j.end_site and n not in ancestors]
+
+
+def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", skip_mismatched: bool = False,
+                joints: list[str] | None = None, progress=None) -> Corpus:
+    """Load clips of one skeleton; raise CorpusError/BvhError on bad input."""
+    target = parse_fps(fps)
+    paths = list_bvh_files(source)
+    clips: list[Clip] = []
+    skeleton = None
+    rates = set()
+    for path in (progress(paths) if progress else paths):
+        motion = read_bvh(path)
+        if skeleton is None:
+            skeleton = motion.skeleton
+        else:
+            diff = _first_difference(skeleton, motion.skeleton)
+            if diff:
+                msg = f"{path}: skeleton differs from {clips[0].path if clips else paths[0]}: {diff}"
+                if skip_mismatched:
+                    log.warning("skipping %s", msg)
+                    continue
+                raise CorpusError(msg + " (use --skip-mismatched to skip such files)")
+        native = motion.fps
+        rates.add(round(native, 4))
+        resampled = resample(motion, target) if target else motion
+        positions, _ = forward_kinematics(motion.skeleton, resampled.values, position_channels)
+        name = os.path.splitext(os.path.basename(path))[0]
+        clips.append(Clip(name, os.path.abspath(path), _file_sha256(path), native, resampled, positions))
+    if target is None and len(rates) > 1:
+        raise CorpusError(f"--fps native needs one frame rate, but the files have {sorted(rates)}; "
+                          "choose one with --fps N")
+    corpus_fps = target if target else clips[0].native_fps
+    names = [c.name for c in clips]
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise CorpusError(f"two clips are named {dup!r}; clip names (file names without .bvh) must be unique")
+    root = find_motion_root(skeleton, [c.positions for c in clips])
+    if joints:
+        index = {n: i for i, n in enumerate(skeleton.names)}
+        unknown = [n for n in joints if n not in index]
+        if unknown:
+            raise CorpusError(f"--joints: unknown joint {unknown[0]!r}; the skeleton has {', '.join(skeleton.names)}")
+        cloud = [index[n] for n in joints]
+    else:
+        cloud = default_cloud_joints(skeleton, root)
+    return Corpus(skeleton, clips, corpus_fps, position_channels, root, cloud)
+
+
+__all__ = ["BvhError", "Clip", "Corpus", "CorpusError", "load_corpus", "list_bvh_files", "resample"]

@@ -1,0 +1,113 @@
+"""The engine interface: all-pairs D produced tile by tile, and alignments for pair lists.
+
+Engines never hold an N×N matrix: ``tiles`` yields one :class:`Tile` at a time and the
+consumer decides what to keep. Against itself (``b is None``) only tiles on and above the
+diagonal are computed; a consumer that needs the lower part mirrors them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..clouds import Features
+
+DEFAULT_HOST_BUDGET = 512 << 20  # bytes the engine may hold for one tile's buffers
+
+
+class EngineError(ValueError):
+    """Bad engine input or configuration (device, budget): a user error."""
+
+
+@dataclass
+class Tile:
+    r0: int
+    r1: int
+    c0: int
+    c1: int
+    d: np.ndarray  # [r1 - r0, c1 - c0], float32 (float64 from the float64 numpy oracle)
+
+    @property
+    def diagonal(self) -> bool:
+        return self.r0 == self.c0
+
+
+def tile_grid(na: int, nb: int, tile: int, symmetric: bool):
+    """(r0, r1, c0, c1) row-major; symmetric keeps only c0 ≥ r0."""
+    out = []
+    for r0 in range(0, na, tile):
+        for c0 in range(r0 if symmetric else 0, nb, tile):
+            out.append((r0, min(r0 + tile, na), c0, min(c0 + tile, nb)))
+    return out
+
+
+def tile_side(bytes_per_pair: float, budget: int, bytes_fixed_per_row: float = 0.0, cap: int = 4096) -> int:
+    """Largest multiple of 64 (≤ cap) whose square tile fits the budget."""
+    if budget <= 0:
+        raise EngineError(f"tile memory budget must be positive, not {budget}")
+    side = cap
+    while side >= 64 and side * side * bytes_per_pair + side * bytes_fixed_per_row > budget:
+        side -= 64
+    if side < 64:
+        raise EngineError(f"tile memory budget of {budget} bytes is too small for one 64×64 tile "
+                          f"(needs {int(64 * 64 * bytes_per_pair + 64 * bytes_fixed_per_row)} bytes)")
+    return side
+
+
+def check_features(a: Features, b: Features | None):
+    if b is not None and b.spec is not a.spec and (
+            b.spec.window_half != a.spec.window_half
+            or not np.allclose(b.spec.weights, a.spec.weights)):
+        raise EngineError("both corpora must use one cloud spec (window and weights)")
+    if a.count == 0 or (b is not None and b.count == 0):
+        raise EngineError("a corpus has no frames")
+
+
+class Engine:
+    """Common driver: subclasses implement _tile(a, b, r0, r1, c0, c1) and pairs()."""
+
+    name = "engine"
+    device = "cpu"
+
+    def __init__(self, host_budget: int = DEFAULT_HOST_BUDGET, tile: int | None = None):
+        self.host_budget = host_budget
+        self.fixed_tile = tile
+
+    def tile_size(self, a: Features) -> int:
+        raise NotImplementedError
+
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None):
+        """Yield Tiles covering D(a, b) (upper triangle incl. diagonal when b is None)."""
+        check_features(a, b)
+        symmetric = b is None
+        other = a if symmetric else b
+        side = tile or self.fixed_tile or self.tile_size(a)
+        self._prepare(a, other)
+        for r0, r1, c0, c1 in tile_grid(a.count, other.count, side, symmetric):
+            yield Tile(r0, r1, c0, c1, self._tile(a, other, r0, r1, c0, c1))
+
+    def tile_count(self, a: Features, b: Features | None = None, tile: int | None = None) -> int:
+        side = tile or self.fixed_tile or self.tile_size(a)
+        return len(tile_grid(a.count, (b or a).count, side, b is None))
+
+    def matrix(self, a: Features, b: Features | None = None) -> np.ndarray:
+        """Whole D for small corpora and tests (mirrors the symmetric case)."""
+        nb = a.count if b is None else b.count
+        out = None
+        for t in self.tiles(a, b):
+            if out is None:
+                out = np.full((a.count, nb), np.nan, dtype=t.d.dtype)
+            out[t.r0:t.r1, t.c0:t.c1] = t.d
+            if b is None:
+                out[t.c0:t.c1, t.r0:t.r1] = t.d.T
+        return out
+
+    def _prepare(self, a: Features, b: Features):
+        pass
+
+    def _tile(self, a, b, r0, r1, c0, c1):
+        raise NotImplementedError
+
+    def pairs(self, a: Features, b: Features | None, rows, cols):
+        raise NotImplementedError

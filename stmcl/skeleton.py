@@ -1,0 +1,161 @@
+"""Forward kinematics and rotations, vectorized over frames.
+
+Glossary (used everywhere in stmcl):
+  F frames, J joints (End Sites included unless said otherwise), C channels.
+  Rotation matrices act on column vectors: v_parent = R @ v_local.
+  A joint's local transform is translation (OFFSET, or its position channels) then rotation;
+  rotation channels compose in the order listed: ``Zrotation Xrotation Yrotation`` gives
+  R = Rz · Rx · Ry. Angles in the file are degrees.
+  Quaternions are stored **(w, x, y, z)**, unit length, as float64 arrays [..., 4].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .bvh import Motion, Skeleton
+
+AXES = {"X": 0, "Y": 1, "Z": 2}
+POSITION_MODES = ("replace", "add")
+
+
+def axis_matrices(axis: str, degrees: np.ndarray) -> np.ndarray:
+    """Rotation matrices [..., 3, 3] about one principal axis."""
+    a = np.radians(np.asarray(degrees, dtype=np.float64))
+    c, s = np.cos(a), np.sin(a)
+    m = np.zeros(a.shape + (3, 3))
+    i = AXES[axis]
+    j, k = (i + 1) % 3, (i + 2) % 3
+    m[..., i, i] = 1.0
+    m[..., j, j] = c
+    m[..., k, k] = c
+    m[..., j, k] = -s
+    m[..., k, j] = s
+    return m
+
+
+def rotation_order(channels: list[str]) -> str:
+    """The axes of a joint's rotation channels in file order, e.g. 'ZXY'."""
+    return "".join(ch[0] for ch in channels if ch.endswith("rotation"))
+
+
+def local_rotations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """Local rotation matrices [F, J, 3, 3] from the channel values [F, C]."""
+    frames = values.shape[0]
+    out = np.broadcast_to(np.eye(3), (frames, len(skeleton.joints), 3, 3)).copy()
+    for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())):
+        r = None
+        for ch, col in zip(joint.channels, range(sl.start, sl.stop)):
+            if ch.endswith("rotation"):
+                m = axis_matrices(ch[0], values[:, col])
+                r = m if r is None else r @ m
+        if r is not None:
+            out[:, jid] = r
+    return out
+
+
+def local_translations(skeleton: Skeleton, values: np.ndarray, position_channels: str = "replace") -> np.ndarray:
+    """Local translations [F, J, 3]: OFFSET with position channels replacing (or adding to) each axis."""
+    if position_channels not in POSITION_MODES:
+        raise ValueError(f"position_channels must be one of {POSITION_MODES}, not {position_channels!r}")
+    frames = values.shape[0]
+    out = np.broadcast_to(skeleton.offsets, (frames, len(skeleton.joints), 3)).copy()
+    for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())):
+        for ch, col in zip(joint.channels, range(sl.start, sl.stop)):
+            if ch.endswith("position"):
+                axis = AXES[ch[0]]
+                if position_channels == "replace":
+                    out[:, jid, axis] = values[:, col]
+                else:
+                    out[:, jid, axis] += values[:, col]
+    return out
+
+
+def forward_kinematics(skeleton: Skeleton, values: np.ndarray, position_channels: str = "replace"):
+    """Global joint positions [F, J, 3] and global rotation matrices [F, J, 3, 3], float64.
+
+    Loops over joints (tens), never over frames.
+    """
+    rot = local_rotations(skeleton, values)
+    trans = local_translations(skeleton, values, position_channels)
+    g_rot = np.empty_like(rot)
+    g_pos = np.empty_like(trans)
+    for jid, joint in enumerate(skeleton.joints):
+        p = joint.parent
+        if p < 0:
+            g_rot[:, jid] = rot[:, jid]
+            g_pos[:, jid] = trans[:, jid]
+        else:
+            g_rot[:, jid] = g_rot[:, p] @ rot[:, jid]
+            g_pos[:, jid] = g_pos[:, p] + np.einsum("fab,fb->fa", g_rot[:, p], trans[:, jid])
+    return g_pos, g_rot
+
+
+def motion_positions(motion: Motion, position_channels: str = "replace") -> np.ndarray:
+    return forward_kinematics(motion.skeleton, motion.values, position_channels)[0]
+
+
+# --- quaternions (w, x, y, z) -------------------------------------------------------------
+
+def quat_from_matrix(m: np.ndarray) -> np.ndarray:
+    """Unit quaternions [..., 4] (w, x, y, z) from rotation matrices [..., 3, 3]; w ≥ 0."""
+    m = np.asarray(m, dtype=np.float64)
+    t = np.trace(m, axis1=-2, axis2=-1)
+    cand = np.stack([
+        np.stack([1 + t, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
+        np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - t, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
+        np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - t, m[..., 1, 2] + m[..., 2, 1]], -1),
+        np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - t], -1),
+    ], -2)  # [..., 4 candidates, 4]; candidate c has 4·q_c² on its diagonal: pick the largest
+    diag = np.stack([1 + t, 1 + 2 * m[..., 0, 0] - t, 1 + 2 * m[..., 1, 1] - t, 1 + 2 * m[..., 2, 2] - t], -1)
+    best = np.argmax(diag, axis=-1)
+    q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., :1] < 0, -q, q)
+
+
+def matrix_from_quat(q: np.ndarray) -> np.ndarray:
+    q = np.asarray(q, dtype=np.float64)
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def quat_slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Spherical interpolation along the shorter arc; u broadcasts against q[..., 0]."""
+    q0 = np.asarray(q0, dtype=np.float64)
+    q1 = np.asarray(q1, dtype=np.float64)
+    u = np.asarray(u, dtype=np.float64)[..., None]
+    dot = np.sum(q0 * q1, axis=-1, keepdims=True)
+    q1 = np.where(dot < 0, -q1, q1)
+    dot = np.abs(dot)
+    angle = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin = np.sin(angle)
+    small = sin < 1e-9
+    safe = np.where(small, 1.0, sin)
+    w0 = np.where(small, 1 - u, np.sin((1 - u) * angle) / safe)
+    w1 = np.where(small, u, np.sin(u * angle) / safe)
+    q = w0 * q0 + w1 * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def euler_from_matrix(m: np.ndarray, order: str) -> np.ndarray:
+    """Angles in degrees [..., 3] for R = R_order[0] · R_order[1] · R_order[2] (three distinct axes)."""
+    if len(order) != 3 or len(set(order)) != 3:
+        raise ValueError(f"euler_from_matrix needs three distinct axes, not {order!r}")
+    i, j, k = (AXES[a] for a in order)
+    sign = 1.0 if (j - i) % 3 == 1 else -1.0  # +1 for cyclic orders XYZ, YZX, ZXY
+    b = np.arcsin(np.clip(sign * m[..., i, k], -1.0, 1.0))
+    a = np.arctan2(-sign * m[..., j, k], m[..., k, k])
+    c = np.arctan2(-sign * m[..., i, j], m[..., i, i])
+    # gimbal lock (|cos b| ~ 0): put everything in the first angle
+    lock = np.abs(np.cos(b)) < 1e-9
+    if np.any(lock):
+        a_lock = np.arctan2(sign * m[..., k, j], m[..., j, j])
+        a = np.where(lock, a_lock, a)
+        c = np.where(lock, 0.0, c)
+    return np.degrees(np.stack([a, b, c], -1))
