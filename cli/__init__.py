@@ -1,0 +1,57 @@
+"""The ``stmcl`` command line: one module per subcommand, thin over the library."""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+import click
+
+from stmcl.errors import USER_ERRORS
+
+log = logging.getLogger("stmcl")
+
+
+class StmclGroup(click.Group):
+    """Maps library errors to exit codes: bad input 2 (a message, no traceback), bugs 1."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except USER_ERRORS as exc:
+            click.echo(f"stmcl: error: {exc}", err=True)
+            ctx.exit(2)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except KeyboardInterrupt:
+            click.echo("stmcl: interrupted", err=True)
+            ctx.exit(130)
+        except Exception as exc:  # a bug: say so, keep the traceback for -v
+            if log.isEnabledFor(logging.DEBUG):
+                log.exception("internal error")
+            click.echo(f"stmcl: internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback)",
+                       err=True)
+            ctx.exit(1)
+
+
+@click.group(cls=StmclGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("-v", "--verbose", count=True, help="More log output on stderr (repeatable).")
+@click.option("-q", "--quiet", count=True, help="Less output on stderr: no progress bars, warnings only.")
+@click.version_option(package_name="stmcl")
+@click.pass_context
+def main(ctx, verbose, quiet):
+    """Snap-together motion graphs from motion capture."""
+    level = logging.INFO - 10 * verbose + 10 * quiet
+    logging.basicConfig(level=max(level, logging.DEBUG), stream=sys.stderr,
+                        format="stmcl: %(levelname)s: %(message)s")
+    ctx.obj = {"quiet": quiet > 0, "verbose": verbose}
+
+
+def _register():
+    from . import bench, devices, example_corpus, match  # noqa: F401
+
+    for module in (example_corpus, devices, match, bench):
+        main.add_command(module.command)
+
+
+_register()

@@ -1,0 +1,259 @@
+"""The OpenCL engine: per-frame products, then windowed sums, tile by tile, on any OpenCL device.
+
+Kernels live in ``kernels/*.cl`` (package ``stmcl.kernels``), are built once per context and
+kept as ``cl.Kernel`` objects (one small class each, named like its file). Every kernel is
+float32 only (f-suffixed literals), so devices without fp64 work.
+
+Device choice follows pyopencl: ``PYOPENCL_CTX`` (e.g. ``0:1``) when set, else ``--device``
+(``P:D`` indices or a case-insensitive substring of the device or platform name), else the
+first GPU of any platform, else the first CPU device (PoCL's ``pthread`` in tests and CI).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from importlib import resources
+
+import numpy as np
+
+from ..clouds import Features
+from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, tile_side
+
+log = logging.getLogger(__name__)
+
+try:  # the engine is optional: no OpenCL at all means the numpy engine
+    import pyopencl as cl
+except Exception as exc:  # pragma: no cover - depends on the machine
+    cl = None
+    _IMPORT_ERROR = exc
+else:
+    _IMPORT_ERROR = None
+
+
+def available() -> bool:
+    if cl is None:
+        return False
+    try:
+        return any(p.get_devices() for p in cl.get_platforms())
+    except Exception:
+        return False
+
+
+def list_devices() -> list[dict]:
+    """Every platform's devices with memory and compute units (``stmcl devices``)."""
+    if cl is None:
+        return []
+    out = []
+    for pi, platform in enumerate(cl.get_platforms()):
+        for di, dev in enumerate(platform.get_devices()):
+            out.append({"id": f"{pi}:{di}", "platform": platform.name.strip(), "device": dev.name.strip(),
+                        "type": cl.device_type.to_string(dev.type), "compute_units": dev.max_compute_units,
+                        "global_memory_mib": dev.global_mem_size >> 20,
+                        "max_alloc_mib": dev.max_mem_alloc_size >> 20,
+                        "fp64": bool(dev.double_fp_config) if hasattr(dev, "double_fp_config") else False,
+                        "version": dev.version.strip()})
+    return out
+
+
+def select_device(choice: str | None = None):
+    """An OpenCL device by pyopencl's rules; raise EngineError for an unknown name."""
+    if cl is None:
+        raise EngineError(f"pyopencl is not usable here ({_IMPORT_ERROR})")
+    platforms = cl.get_platforms()
+    devices = [(pi, di, d) for pi, p in enumerate(platforms) for di, d in enumerate(p.get_devices())]
+    if not devices:
+        raise EngineError("no OpenCL device found")
+    if choice is None and os.environ.get("PYOPENCL_CTX"):
+        ctx = cl.create_some_context(interactive=False)
+        return ctx.devices[0]
+    if choice:
+        text = choice.strip()
+        if ":" in text or text.isdigit():
+            parts = text.split(":")
+            try:
+                pi = int(parts[0])
+                di = int(parts[1]) if len(parts) > 1 and parts[1] else 0
+                return platforms[pi].get_devices()[di]
+            except (ValueError, IndexError):
+                pass
+        low = text.lower()
+        for _, _, d in devices:
+            if low in d.name.lower() or low in d.platform.name.lower():
+                return d
+        known = ", ".join(f"{pi}:{di} {d.name.strip()}" for pi, di, d in devices)
+        raise EngineError(f"unknown OpenCL device {choice!r}; devices here: {known}")
+    for _, _, d in devices:
+        if d.type & cl.device_type.GPU:
+            return d
+    return devices[0][2]
+
+
+def kernel_source(name: str) -> str:
+    return resources.files("stmcl.kernels").joinpath(name).read_text(encoding="utf-8")
+
+
+def _kernel_dir() -> str:
+    return str(resources.files("stmcl.kernels"))
+
+
+class _Kernel:
+    """Build one kernel file once, keep the cl.Kernel, know its work-group size."""
+
+    file = ""
+    entry = ""
+
+    def __init__(self, ctx, device, defines: dict | None = None):
+        opts = ["-I", _kernel_dir(), "-cl-mad-enable"] + [f"-D{k}={v}" for k, v in (defines or {}).items()]
+        program = cl.Program(ctx, kernel_source(self.file)).build(options=opts)
+        self.kernel = getattr(program, self.entry)
+        self.max_group = self.kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, device)
+
+    def local_2d(self, preferred0: int) -> tuple[int, int]:
+        return (max(1, min(preferred0, self.max_group)), 1)
+
+
+def _round_up(n: int, m: int) -> int:
+    return (n + m - 1) // m * m
+
+
+class FrameProductsKernel(_Kernel):
+    file, entry = "frame_products.cl", "frame_products"
+    ROWS = 8
+
+    def __init__(self, ctx, device):
+        super().__init__(ctx, device, {"ROWS": self.ROWS})
+
+    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, ncols_total, pitch, out, local0=16):
+        local = self.local_2d(local0)
+        gsize = (_round_up(ng, local[0]), _round_up((nf + self.ROWS - 1) // self.ROWS, local[1]))
+        return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], cols[0], cols[1], cols[2],
+                           np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
+                           np.int32(ncols_total), np.int32(pitch), out)
+
+
+class WindowDistanceKernel(_Kernel):
+    file, entry = "window_distance.cl", "window_distance"
+
+    def __call__(self, queue, P, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out, dpitch,
+                 local0=16):
+        local = self.local_2d(local0)
+        gsize = (_round_up(nc, local[0]), _round_up(nr, local[1]))
+        return self.kernel(queue, gsize, local, P, np.int32(nf), np.int32(pitch), *rwin, *cwin, wt, np.int32(T),
+                           np.int32(r0), np.int32(nr), np.int32(F0), np.int32(c0), np.int32(nc), np.int32(G0),
+                           np.int32(ncols_total), out, np.int32(dpitch))
+
+
+class PairAlignmentKernel(_Kernel):
+    file, entry = "pair_alignment.cl", "pair_alignment"
+
+    def __call__(self, queue, fa, fb, wt, T, wj, J, rows, cols, npairs, out):
+        local = (max(1, min(64, self.max_group)),)
+        return self.kernel(queue, (_round_up(max(npairs, 1), local[0]),), local, *fa, *fb, wt, np.int32(T), wj,
+                           np.int32(J), rows, cols, np.int32(npairs), out)
+
+
+class _DeviceFeatures:
+    """One corpus's features on the device, in the layouts the kernels read."""
+
+    def __init__(self, ctx, f: Features):
+        mf = cl.mem_flags
+        wj = f.spec.joint_weights
+
+        def buf(a, dtype=np.float32):
+            return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=dtype))
+
+        self.count = f.count
+        # frame-major, weighted (rows of frame_products); frame-major unweighted (pair_alignment)
+        self.row_frames = tuple(buf(x * wj) for x in (f.ux, f.uz, f.v))
+        self.pair_frames = tuple(buf(x) for x in (f.ux, f.uz, f.v))
+        # joint-major (columns of frame_products)
+        self.col_frames = tuple(buf(x.T) for x in (f.ux, f.uz, f.v))
+        # window-major (rows, pairs) and time-major (columns)
+        self.row_windows = (buf(f.frames, np.int32), buf(f.dx), buf(f.dz), buf(f.my), buf(f.self_term))
+        self.col_windows = (buf(f.frames.T, np.int32), buf(f.dx.T), buf(f.dz.T), buf(f.my.T), buf(f.self_term))
+        self.pair_windows = self.row_windows + (buf(f.xbar), buf(f.zbar))
+        self.frame_index = f.frames
+
+
+class OpenCLEngine(Engine):
+    name = "opencl"
+
+    def __init__(self, device: str | None = None, host_budget: int = DEFAULT_HOST_BUDGET, tile: int | None = None):
+        super().__init__(host_budget=host_budget, tile=tile)
+        dev = select_device(device)
+        self.cl_device = dev
+        self.ctx = cl.Context([dev])
+        self.queue = cl.CommandQueue(self.ctx)
+        self.device = f"{dev.platform.name.strip()} / {dev.name.strip()}"
+        self.products = FrameProductsKernel(self.ctx, dev)
+        self.window = WindowDistanceKernel(self.ctx, dev)
+        self.pair = PairAlignmentKernel(self.ctx, dev)
+        self._features = {}
+
+    def tile_size(self, a: Features) -> int:
+        h = a.spec.window_half
+        # device: P (3 planes of (side+2h)²) + D; host: D copy and the consumer's work on it
+        budget = min(self.host_budget, self.cl_device.max_mem_alloc_size, self.cl_device.global_mem_size // 4)
+        return tile_side(3 * 4 + 4 + 8, budget, 3 * 4 * 4 * h, cap=2048)
+
+    def _on_device(self, f: Features) -> _DeviceFeatures:
+        key = id(f)
+        if key not in self._features or self._features[key][0] is not f:
+            if len(self._features) > 4:
+                self._features.clear()
+            self._features[key] = (f, _DeviceFeatures(self.ctx, f))
+        return self._features[key][1]
+
+    def _prepare(self, a: Features, b: Features):
+        self._da, self._db = self._on_device(a), self._on_device(b)
+        self._wt = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                             hostbuf=a.spec.time_weights.astype(np.float32))
+        self._P = self._D = None
+        self._cap = (0, 0, 0)
+
+    def _buffers(self, nf, pitch, nr, nc):
+        need = (3 * nf * pitch, nr * nc)
+        if self._P is None or need[0] > self._cap[0] or need[1] > self._cap[1]:
+            self._P = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * need[0])
+            self._D = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, 4 * need[1])
+            self._cap = need + (0,)
+        return self._P, self._D
+
+    def _tile(self, a, b, r0, r1, c0, c1):
+        da, db = self._da, self._db
+        rf, cf = da.frame_index[r0:r1], db.frame_index[c0:c1]
+        F0, F1 = int(rf.min()), int(rf.max()) + 1
+        G0, G1 = int(cf.min()), int(cf.max()) + 1
+        nf, ng = F1 - F0, G1 - G0
+        pitch = _round_up(ng, 16)
+        nr, nc = r1 - r0, c1 - c0
+        P, D = self._buffers(nf, pitch, nr, nc)
+        J, T = len(a.spec.joint_weights), a.spec.window
+        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.count, pitch, P)
+        self.window(self.queue, P, nf, pitch, da.row_windows, db.col_windows, self._wt, T,
+                    r0, nr, F0, c0, nc, G0, db.count, D, nc)
+        out = np.empty((nr, nc), dtype=np.float32)
+        cl.enqueue_copy(self.queue, out, D)
+        return out
+
+    def pairs(self, a: Features, b: Features | None, rows, cols):
+        """D, θ, x0, z0 for listed pairs, computed on the device (float32)."""
+        b = a if b is None else b
+        rows = np.ascontiguousarray(rows, dtype=np.int32)
+        cols = np.ascontiguousarray(cols, dtype=np.int32)
+        n = len(rows)
+        if n == 0:
+            return tuple(np.zeros(0, np.float32) for _ in range(4))
+        da, db = self._on_device(a), self._on_device(b)
+        mf = cl.mem_flags
+        wt = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a.spec.time_weights.astype(np.float32))
+        wj = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a.spec.joint_weights.astype(np.float32))
+        rb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rows)
+        cb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=cols)
+        out = cl.Buffer(self.ctx, mf.WRITE_ONLY, 16 * n)
+        self.pair(self.queue, da.pair_frames + da.pair_windows, db.pair_frames + db.pair_windows, wt,
+                  a.spec.window, wj, len(a.spec.joint_weights), rb, cb, n, out)
+        host = np.empty((n, 4), dtype=np.float32)
+        cl.enqueue_copy(self.queue, host, out)
+        return host[:, 0], host[:, 1], host[:, 2], host[:, 3]

@@ -1,0 +1,57 @@
+"""Shared test helpers: where the real motion-capture corpus lives, and how to skip without it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+# tests/conftest.py -> parents[0] = tests, [1] = the checkout, [2] = the folder holding shared/
+CORPUS_DIR = Path(__file__).resolve().parents[2] / "shared" / "corpus"
+MINI_DIR = CORPUS_DIR / "mini"
+BANDAI_DIR = CORPUS_DIR / "bandai-namco"
+
+_MISSING = (f"real BVH corpus not found at {CORPUS_DIR} "
+            "(expected ../shared/corpus/{mini,bandai-namco} next to the checkout)")
+
+requires_corpus = pytest.mark.skipif(not (MINI_DIR.is_dir() and BANDAI_DIR.is_dir()), reason=_MISSING)
+
+
+def corpus_files(*folders: str) -> list[Path]:
+    """Sorted BVH files of the named corpus folders (all folders if none named); [] when absent."""
+    folders = folders or ("mini", "bandai-namco")
+    out: list[Path] = []
+    for name in folders:
+        folder = CORPUS_DIR / name
+        if folder.is_dir():
+            out += sorted(folder.glob("*.bvh"))
+    return out
+
+
+def corpus_params(*folders: str) -> list:
+    """pytest.param per corpus file (id = folder/name), or one skipped param when the corpus is absent."""
+    files = corpus_files(*folders)
+    if not files:
+        return [pytest.param(None, marks=pytest.mark.skip(reason=_MISSING), id="no-corpus")]
+    return [pytest.param(f, id=f"{f.parent.name}/{f.stem}") for f in files]
+
+
+def _need(path: Path) -> Path:
+    if not path.is_dir():
+        pytest.skip(_MISSING)
+    return path
+
+
+@pytest.fixture(scope="session")
+def corpus_dir() -> Path:
+    return _need(CORPUS_DIR)
+
+
+@pytest.fixture(scope="session")
+def mini_dir() -> Path:
+    return _need(MINI_DIR)
+
+
+@pytest.fixture(scope="session")
+def bandai_dir() -> Path:
+    return _need(BANDAI_DIR)
