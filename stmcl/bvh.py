@@ -176,9 +176,10 @@ def _parse_joint(tokens: _Tokens, joints: list[Joint], parent: int, keyword: str
         if end_site:
             raise BvhError(tokens.path, tokens.line, "an End Site cannot have CHANNELS")
         tokens.next("CHANNELS")
+        count_line = tokens.line
         count = tokens.integer("the CHANNELS count")
         if not 0 <= count <= 6:
-            raise BvhError(tokens.path, tokens.line, f"CHANNELS count {count} is not between 0 and 6")
+            raise BvhError(tokens.path, count_line, f"CHANNELS count {count} is not between 0 and 6")
         for _ in range(count):
             ch, cline = tokens.next(f"{count} channel names")
             if ch not in ALL_CHANNELS:
@@ -203,14 +204,18 @@ def _parse_joint(tokens: _Tokens, joints: list[Joint], parent: int, keyword: str
 
 
 def _header_value(path, lines, n, label):
-    """The value after 'Frames:' or 'Frame Time:' on line n (0-based)."""
+    """The value after 'Frames:' or 'Frame Time:' on the first non-blank line from n (0-based).
+
+    Returns (value text, index of that line)."""
+    while n < len(lines) and not lines[n].strip():
+        n += 1
     if n >= len(lines):
         raise BvhError(path, n, f"unexpected end of file; expected '{label}'")
     text = lines[n].strip()
     compact = " ".join(text.split())
     if not compact.startswith(label):
         raise BvhError(path, n + 1, f"expected '{label}', found {text[:40]!r}")
-    return compact[len(label):].strip()
+    return compact[len(label):].strip(), n
 
 
 def read_bvh(path) -> Motion:
@@ -235,23 +240,25 @@ def read_bvh(path) -> Motion:
                                    "(one ROOT per file)")
     skeleton = Skeleton(joints)
 
-    frames_text = _header_value(path, lines, motion_at + 1, "Frames:")
+    frames_text, at = _header_value(path, lines, motion_at + 1, "Frames:")
     try:
         frames = int(frames_text)
     except ValueError:
-        raise BvhError(path, motion_at + 2, f"expected an integer after 'Frames:', found {frames_text!r}") from None
+        raise BvhError(path, at + 1, f"expected an integer after 'Frames:', found {frames_text!r}") from None
     if frames <= 0:
-        raise BvhError(path, motion_at + 2, f"Frames: {frames}; a clip needs at least one frame")
-    time_text = _header_value(path, lines, motion_at + 2, "Frame Time:")
+        raise BvhError(path, at + 1, f"Frames: {frames}; a clip needs at least one frame")
+    time_text, at = _header_value(path, lines, at + 1, "Frame Time:")
     try:
         frame_time = float(time_text)
     except ValueError:
-        raise BvhError(path, motion_at + 3, f"expected a number after 'Frame Time:', found {time_text!r}") from None
+        raise BvhError(path, at + 1, f"expected a number after 'Frame Time:', found {time_text!r}") from None
     if not (math.isfinite(frame_time) and frame_time > 0):
-        raise BvhError(path, motion_at + 3, f"Frame Time {time_text} must be a positive number")
+        raise BvhError(path, at + 1, f"Frame Time {time_text} must be a positive number")
 
     width = skeleton.channel_count
-    first = motion_at + 3
+    if width == 0:  # nothing to read: a skeleton without channels has empty frame lines
+        return Motion(skeleton, frame_time, np.zeros((frames, 0)), path)
+    first = at + 1
     rows = []
     for n in range(first, len(lines)):
         text = lines[n]

@@ -175,19 +175,42 @@ def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     return None
 
 
-def find_motion_root(skeleton: Skeleton, positions: list[np.ndarray]) -> int:
-    """The topmost joint whose global position changes anywhere in the corpus."""
-    lo = np.min([p.min(axis=0) for p in positions], axis=0)  # [J, 3]
-    hi = np.max([p.max(axis=0) for p in positions], axis=0)
-    spread = (hi - lo).max(axis=1)
-    scale = max(float(spread.max()), 1.0)
+def _depths(skeleton: Skeleton) -> np.ndarray:
     depth = np.zeros(len(skeleton.joints), dtype=np.int64)
     for n, j in enumerate(skeleton.joints):
         depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
-    moving = [n for n in range(len(skeleton.joints)) if spread[n] > 1e-9 * scale]
-    if not moving:
+    return depth
+
+
+def _is_ancestor_or_self(skeleton: Skeleton, a: int, b: int) -> bool:
+    while b >= 0:
+        if b == a:
+            return True
+        b = skeleton.joints[b].parent
+    return False
+
+
+def find_motion_root(skeleton: Skeleton, positions: list[np.ndarray]) -> int:
+    """The topmost joint whose global position changes in every clip (where anything moves).
+
+    Per clip, the topmost moving joint; the corpus's motion root is the deepest of these when
+    they lie on one chain. A helper above it that carries the trajectory in a few files only
+    (the shared mini corpus has one) is then still a helper, not a body point.
+    """
+    depth = _depths(skeleton)
+    tops = []
+    for p in positions:
+        spread = (p.max(axis=0) - p.min(axis=0)).max(axis=1)
+        scale = max(float(np.abs(p).max()), 1.0)
+        moving = [n for n in range(len(skeleton.joints)) if spread[n] > 1e-9 * scale]
+        if moving:
+            tops.append(min(moving, key=lambda n: (depth[n], n)))
+    if not tops:
         return 0
-    return min(moving, key=lambda n: (depth[n], n))
+    deepest = max(tops, key=lambda n: (depth[n], n))
+    if all(_is_ancestor_or_self(skeleton, t, deepest) for t in tops):
+        return deepest
+    return min(tops, key=lambda n: (depth[n], n))
 
 
 def default_cloud_joints(skeleton: Skeleton, motion_root: int) -> list[int]:

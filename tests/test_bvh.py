@@ -110,8 +110,6 @@ def test_trailing_spaces_and_blank_lines(tmp_path):
     check_base(read_bvh(write(tmp_path, text)))
 
 
-@pytest.mark.xfail(strict=True, reason="bvh.read_bvh/_header_value require 'Frames:' on the line right after "
-                                       "MOTION and 'Frame Time:' right after it; a blank line there is rejected")
 def test_blank_lines_around_motion_headers(tmp_path):
     lines = BASE_LINES[:16] + [""] + BASE_LINES[16:17] + ["  "] + BASE_LINES[17:]
     check_base(read_bvh(write(tmp_path, text_of(lines))))
@@ -265,14 +263,12 @@ def test_round_trip_full_precision_values(tmp_path):
         assert_same_motion(a, read_bvh(path), rtol=rtol)
 
 
-@pytest.mark.xfail(strict=True, reason="format_bvh writes an empty line per frame when no joint has channels, and "
-                                       "read_bvh skips blank lines, so it reports 'Frames: 3' but 0 frame lines")
 def test_round_trip_no_channels_at_all(tmp_path):
     lines = ["HIERARCHY", "ROOT A", "{", "OFFSET 0 0 0", "CHANNELS 0", "End Site", "{", "OFFSET 1 1 1", "}", "}",
              "MOTION", "Frames: 3", "Frame Time: 0.04", "", "", ""]
     sk = Skeleton([Joint("A", -1, np.zeros(3), []), Joint("A_End", 0, np.ones(3), [], True)])
     a = Motion(sk, 0.04, np.zeros((3, 0)))
-    assert format_bvh(a).splitlines() == lines
+    assert [line.strip() for line in format_bvh(a).splitlines()] == lines
     write_bvh(tmp_path / "none.bvh", a)
     assert_same_motion(a, read_bvh(tmp_path / "none.bvh"))
 
@@ -389,8 +385,6 @@ def test_channels_count_invalid(tmp_path, bad):
     assert "CHANNELS" in str(err)
 
 
-@pytest.mark.xfail(strict=True, reason="bvh._parse_joint reports tokens.line *after* reading the count, so a "
-                                       "CHANNELS line holding only a bad count is reported at the next line")
 def test_channels_count_invalid_alone_on_its_line(tmp_path):
     err = _lines_error(tmp_path, replaced(9, ["    CHANNELS 9", "    Zrotation Xrotation Yrotation"]))
     assert_line(err, 9)

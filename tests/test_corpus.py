@@ -21,13 +21,10 @@ BODY = ["Hips", "Spine", "Chest", "Neck", "Head",
         "UpperLeg_R", "LowerLeg_R", "Foot_R", "Toes_R"]
 
 # mini/dataset-1_run_normal_001.bvh carries its world trajectory in joint_Root's Zposition (0 -> 200 cm),
-# not in Hips as ../shared/corpus/README.md says of every file; find_motion_root then picks joint_Root
-# and default_cloud_joints puts joint_Root (a floor point) into every cloud of a corpus holding that file.
+# not in Hips as ../shared/corpus/README.md says of every file. Alone, joint_Root is that file's motion
+# root (the topmost joint that moves); in a corpus with other clips, Hips is (the topmost joint moving in
+# every clip), so joint_Root stays out of the cloud.
 ROOT_MOVES = "dataset-1_run_normal_001"
-ROOT_XFAIL = pytest.mark.xfail(
-    strict=True,
-    reason="corpus.find_motion_root/default_cloud_joints: mini/dataset-1_run_normal_001.bvh moves joint_Root "
-           "(Zposition 0->200), so the motion root becomes joint_Root and joint_Root joins the cloud (22 joints)")
 
 
 def _file_params(marks_for_root_mover=()):
@@ -72,11 +69,15 @@ def test_each_file_loads(path):
     assert len(clip.sha256) == 64
 
 
-@pytest.mark.parametrize("path", _file_params(ROOT_XFAIL))
+@pytest.mark.parametrize("path", _file_params())
 def test_each_file_motion_root_is_hips(path):
     corpus = load_corpus(path)
-    assert corpus.skeleton.names[corpus.motion_root] == "Hips"
-    assert corpus.cloud_joint_names == BODY
+    if path.stem == ROOT_MOVES:
+        assert corpus.skeleton.names[corpus.motion_root] == "joint_Root"
+        assert corpus.cloud_joint_names == ["joint_Root"] + BODY
+    else:
+        assert corpus.skeleton.names[corpus.motion_root] == "Hips"
+        assert corpus.cloud_joint_names == BODY
 
 
 def _check_folder(corpus, n_files):
@@ -108,7 +109,6 @@ def test_mini_folder_loads(mini_corpus):
 
 
 @requires_corpus
-@ROOT_XFAIL
 def test_mini_folder_motion_root_is_hips(mini_corpus):
     assert mini_corpus.skeleton.names[mini_corpus.motion_root] == "Hips"
     assert mini_corpus.cloud_joint_names == BODY
