@@ -5,47 +5,44 @@
  *   P[1][r][c] = Σ_k w_k (ux_f uz_g − uz_f ux_g)     (feeds θ's numerator)
  *   P[2][r][c] = Σ_k w_k  v_f  v_g                   (vertical)
  * Row features are frame-major and already multiplied by w_k: rux[f*J + k].
- * Column features are joint-major: cux[k*ncols_total + g], so neighbouring work-items
- * (neighbouring g) read neighbouring addresses. Each work-item owns one column and ROWS
- * consecutive rows, keeping 3·ROWS accumulators in registers.
+ * Column features are joint-major: cux[k*cstride + g], with cstride ≥ (last g) + 8 so that
+ * 8 consecutive columns always load as one float8 (the host pads the arrays).
+ * Each work-item owns 8 consecutive columns (c0 = 8·gid0, a multiple of 8 ≤ pitch − 8) and
+ * ROWS consecutive rows: 3·ROWS float8 accumulators in registers (AVX2: 16 ymm registers,
+ * so ROWS = 4 leaves room for the three column vectors).
  */
 #ifndef ROWS
-#define ROWS 8
+#define ROWS 4
 #endif
+
+#define ACC_DECL(m) float8 pu##m = (float8)(0.0f), pv##m = (float8)(0.0f), py##m = (float8)(0.0f);
+#define ACC_STEP(m) { \
+        const float fx = rux[fo##m + k], fz = ruz[fo##m + k], fy = rv[fo##m + k]; \
+        pu##m = fx * gx + pu##m; pu##m = fz * gz + pu##m; \
+        pv##m = fx * gz + pv##m; pv##m = pv##m - fz * gx; \
+        py##m = fy * gy + py##m; }
+#define ACC_STORE(m) if (r0 + m < nf) { \
+        const int at = (r0 + m) * pitch + c0; \
+        vstore8(pu##m, 0, P + at); vstore8(pv##m, 0, P + plane + at); vstore8(py##m, 0, P + 2 * plane + at); }
+#define ROW_OFF(m) const int fo##m = min(F0 + r0 + m, F0 + nf - 1) * joints;
 
 __kernel void frame_products(__global const float *rux, __global const float *ruz, __global const float *rv,
                              __global const float *cux, __global const float *cuz, __global const float *cv,
                              const int joints, const int F0, const int nf, const int G0, const int ng,
-                             const int ncols_total, const int pitch, __global float *P)
+                             const int cstride, const int pitch, __global float *P)
 {
-    const int c = get_global_id(0);
+    const int c0 = get_global_id(0) * 8;
     const int r0 = get_global_id(1) * ROWS;
-    if (c >= ng || r0 >= nf) return;
-    float pu[ROWS], pv[ROWS], py[ROWS];
-    #pragma unroll
-    for (int m = 0; m < ROWS; ++m) { pu[m] = 0.0f; pv[m] = 0.0f; py[m] = 0.0f; }
-    const int g = G0 + c;
+    if (c0 >= ng || r0 >= nf) return;
+    ROW_OFF(0) ROW_OFF(1) ROW_OFF(2) ROW_OFF(3)
+    ACC_DECL(0) ACC_DECL(1) ACC_DECL(2) ACC_DECL(3)
+    const int g = G0 + c0;
     for (int k = 0; k < joints; ++k) {
-        const float gx = cux[k * ncols_total + g];
-        const float gz = cuz[k * ncols_total + g];
-        const float gy = cv[k * ncols_total + g];
-        #pragma unroll
-        for (int m = 0; m < ROWS; ++m) {
-            const int f = min(F0 + r0 + m, F0 + nf - 1);
-            const float fx = rux[f * joints + k], fz = ruz[f * joints + k], fy = rv[f * joints + k];
-            pu[m] = fma(fx, gx, fma(fz, gz, pu[m]));
-            pv[m] = fma(fx, gz, fma(-fz, gx, pv[m]));
-            py[m] = fma(fy, gy, py[m]);
-        }
+        const float8 gx = vload8(0, cux + k * cstride + g);
+        const float8 gz = vload8(0, cuz + k * cstride + g);
+        const float8 gy = vload8(0, cv + k * cstride + g);
+        ACC_STEP(0) ACC_STEP(1) ACC_STEP(2) ACC_STEP(3)
     }
     const int plane = nf * pitch;
-    #pragma unroll
-    for (int m = 0; m < ROWS; ++m) {
-        const int r = r0 + m;
-        if (r < nf) {
-            P[r * pitch + c] = pu[m];
-            P[plane + r * pitch + c] = pv[m];
-            P[2 * plane + r * pitch + c] = py[m];
-        }
-    }
+    ACC_STORE(0) ACC_STORE(1) ACC_STORE(2) ACC_STORE(3)
 }

@@ -30,3 +30,75 @@ def atomic_write_text(path, text: str) -> None:
 
 def atomic_write_json(path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
+
+
+class RunFolder:
+    """A run folder: outputs are built in ``RUN/.partial-<pid>/`` and moved in when complete.
+
+    ``manifest.json`` is moved in last: a run is finished exactly when it exists, so a killed
+    job never leaves a result that looks finished.
+    """
+
+    MANIFEST = "manifest.json"
+
+    def __init__(self, path, force: bool = False):
+        from .errors import RunError
+
+        self.path = os.fspath(path)
+        if os.path.exists(self.path) and not os.path.isdir(self.path):
+            raise RunError(f"{self.path}: exists and is not a folder; give a run folder with -o")
+        if os.path.exists(os.path.join(self.path, self.MANIFEST)) and not force:
+            raise RunError(f"{self.path}: holds a finished run (manifest.json); use --force to replace it "
+                           "or choose another -o")
+        self.force = force
+
+    def begin(self) -> str:
+        import shutil
+
+        self.created = not os.path.exists(self.path)
+        os.makedirs(self.path, exist_ok=True)
+        for name in os.listdir(self.path):  # partial folders of dead runs
+            if name.startswith(".partial-"):
+                pid = name.split("-")[1]
+                if not (pid.isdigit() and _alive(int(pid))):
+                    shutil.rmtree(os.path.join(self.path, name), ignore_errors=True)
+        self.partial = tempfile.mkdtemp(prefix=f".partial-{os.getpid()}-", dir=self.path)
+        return self.partial
+
+    def commit(self, names: list[str]) -> None:
+        """Move the named outputs from the partial folder into RUN; manifest.json last."""
+        import shutil
+
+        manifest = os.path.join(self.path, self.MANIFEST)
+        if os.path.exists(manifest):
+            os.unlink(manifest)  # from here on the old run no longer looks finished
+        for name in [n for n in names if n != self.MANIFEST] + [self.MANIFEST]:
+            src, dst = os.path.join(self.partial, name), os.path.join(self.path, name)
+            if os.path.isdir(dst) and not os.path.islink(dst):
+                shutil.rmtree(dst)
+            elif os.path.lexists(dst):
+                os.unlink(dst)  # an old run's output this run does not replace must not linger
+            if os.path.exists(src):
+                os.replace(src, dst)
+        shutil.rmtree(self.partial, ignore_errors=True)
+
+    def abort(self) -> None:
+        import shutil
+
+        if getattr(self, "partial", None):
+            shutil.rmtree(self.partial, ignore_errors=True)
+        if getattr(self, "created", False):
+            try:
+                os.rmdir(self.path)  # we made it and nothing else is in it
+            except OSError:
+                pass
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True

@@ -55,3 +55,24 @@ def mini_dir() -> Path:
 @pytest.fixture(scope="session")
 def bandai_dir() -> Path:
     return _need(BANDAI_DIR)
+
+
+@pytest.fixture(scope="session")
+def opencl_engine():
+    """One OpenCL engine (context, queue, built kernels) per test session, poisoning its outputs with NaN.
+
+    Honours PYOPENCL_CTX when set; otherwise PoCL (the CPU platform of tests and CI). Skips when no
+    OpenCL platform (or, without PYOPENCL_CTX, no PoCL device) is usable here.
+    """
+    import os
+
+    from stmcl.engine.base import EngineError
+    from stmcl.engine import opencl
+
+    if not opencl.available():
+        pytest.skip("no OpenCL platform available (pyopencl or an ICD is missing)")
+    device = None if os.environ.get("PYOPENCL_CTX") else "portable computing language"
+    try:
+        return opencl.OpenCLEngine(device=device, poison=True)
+    except EngineError as exc:
+        pytest.skip(f"no PoCL OpenCL device: {exc}")

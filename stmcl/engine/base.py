@@ -22,15 +22,26 @@ class EngineError(ValueError):
 
 @dataclass
 class Tile:
+    """D over rows r0..r1 × columns c0..c1; ``core`` is the part this tile is responsible for.
+
+    With a halo the tile extends past its core by up to ``halo`` rows and columns on each
+    side (clipped to the corpus), so neighbour tests near the core's edges need no other tile.
+    """
+
     r0: int
     r1: int
     c0: int
     c1: int
     d: np.ndarray  # [r1 - r0, c1 - c0], float32 (float64 from the float64 numpy oracle)
+    core: tuple[int, int, int, int] | None = None  # (r0, r1, c0, c1) of the core; None: the whole tile
+
+    def __post_init__(self):
+        if self.core is None:
+            self.core = (self.r0, self.r1, self.c0, self.c1)
 
     @property
     def diagonal(self) -> bool:
-        return self.r0 == self.c0
+        return self.core[0] == self.core[2]
 
 
 def tile_grid(na: int, nb: int, tile: int, symmetric: bool):
@@ -77,15 +88,17 @@ class Engine:
     def tile_size(self, a: Features) -> int:
         raise NotImplementedError
 
-    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None):
-        """Yield Tiles covering D(a, b) (upper triangle incl. diagonal when b is None)."""
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0):
+        """Yield Tiles whose cores cover D(a, b) (upper triangle incl. diagonal when b is None)."""
         check_features(a, b)
         symmetric = b is None
         other = a if symmetric else b
         side = tile or self.fixed_tile or self.tile_size(a)
         self._prepare(a, other)
-        for r0, r1, c0, c1 in tile_grid(a.count, other.count, side, symmetric):
-            yield Tile(r0, r1, c0, c1, self._tile(a, other, r0, r1, c0, c1))
+        for core in tile_grid(a.count, other.count, side, symmetric):
+            r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
+            c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
+            yield Tile(r0, r1, c0, c1, self._tile(a, other, r0, r1, c0, c1), core)
 
     def tile_count(self, a: Features, b: Features | None = None, tile: int | None = None) -> int:
         side = tile or self.fixed_tile or self.tile_size(a)

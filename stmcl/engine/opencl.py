@@ -118,18 +118,23 @@ def _round_up(n: int, m: int) -> int:
 
 
 class FrameProductsKernel(_Kernel):
+    """Each work-item: 8 consecutive columns (one float8) × ROWS rows."""
+
     file, entry = "frame_products.cl", "frame_products"
-    ROWS = 8
+    ROWS = 4
+    COLS = 8
 
     def __init__(self, ctx, device):
         super().__init__(ctx, device, {"ROWS": self.ROWS})
 
-    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, ncols_total, pitch, out, local0=16):
+    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, local0=16):
+        """cstride: the column arrays' joint stride (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8)."""
         local = self.local_2d(local0)
-        gsize = (_round_up(ng, local[0]), _round_up((nf + self.ROWS - 1) // self.ROWS, local[1]))
+        gsize = (_round_up((ng + self.COLS - 1) // self.COLS, local[0]),
+                 _round_up((nf + self.ROWS - 1) // self.ROWS, local[1]))
         return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], cols[0], cols[1], cols[2],
                            np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
-                           np.int32(ncols_total), np.int32(pitch), out)
+                           np.int32(cstride), np.int32(pitch), out)
 
 
 class WindowDistanceKernel(_Kernel):
@@ -153,6 +158,14 @@ class PairAlignmentKernel(_Kernel):
                            np.int32(J), rows, cols, np.int32(npairs), out)
 
 
+def _pad_cols(a: np.ndarray, width: int) -> np.ndarray:
+    """[rows, n] → [rows, width], the extra columns repeating the last one."""
+    out = np.empty((a.shape[0], width), dtype=np.float32)
+    out[:, :a.shape[1]] = a
+    out[:, a.shape[1]:] = a[:, -1:]
+    return out
+
+
 class _DeviceFeatures:
     """One corpus's features on the device, in the layouts the kernels read."""
 
@@ -167,8 +180,9 @@ class _DeviceFeatures:
         # frame-major, weighted (rows of frame_products); frame-major unweighted (pair_alignment)
         self.row_frames = tuple(buf(x * wj) for x in (f.ux, f.uz, f.v))
         self.pair_frames = tuple(buf(x) for x in (f.ux, f.uz, f.v))
-        # joint-major (columns of frame_products)
-        self.col_frames = tuple(buf(x.T) for x in (f.ux, f.uz, f.v))
+        # joint-major (columns of frame_products), each joint's row padded so float8 loads stay inside
+        self.col_stride = _round_up(f.count, 8) + 8
+        self.col_frames = tuple(buf(_pad_cols(x.T, self.col_stride)) for x in (f.ux, f.uz, f.v))
         # window-major (rows, pairs) and time-major (columns)
         self.row_windows = (buf(f.frames, np.int32), buf(f.dx), buf(f.dz), buf(f.my), buf(f.self_term))
         self.col_windows = (buf(f.frames.T, np.int32), buf(f.dx.T), buf(f.dz.T), buf(f.my.T), buf(f.self_term))
@@ -179,8 +193,11 @@ class _DeviceFeatures:
 class OpenCLEngine(Engine):
     name = "opencl"
 
-    def __init__(self, device: str | None = None, host_budget: int = DEFAULT_HOST_BUDGET, tile: int | None = None):
+    def __init__(self, device: str | None = None, host_budget: int = DEFAULT_HOST_BUDGET, tile: int | None = None,
+                 poison: bool = False):
+        """poison=True fills every output buffer with NaN before each kernel (tests: unwritten elements show)."""
         super().__init__(host_budget=host_budget, tile=tile)
+        self.poison = poison
         dev = select_device(device)
         self.cl_device = dev
         self.ctx = cl.Context([dev])
@@ -229,13 +246,19 @@ class OpenCLEngine(Engine):
         pitch = _round_up(ng, 16)
         nr, nc = r1 - r0, c1 - c0
         P, D = self._buffers(nf, pitch, nr, nc)
+        if self.poison:
+            self._fill_nan(P, 3 * nf * pitch)
+            self._fill_nan(D, nr * nc)
         J, T = len(a.spec.joint_weights), a.spec.window
-        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.count, pitch, P)
+        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P)
         self.window(self.queue, P, nf, pitch, da.row_windows, db.col_windows, self._wt, T,
                     r0, nr, F0, c0, nc, G0, db.count, D, nc)
         out = np.empty((nr, nc), dtype=np.float32)
         cl.enqueue_copy(self.queue, out, D)
         return out
+
+    def _fill_nan(self, buffer, count):
+        cl.enqueue_fill_buffer(self.queue, buffer, np.float32(np.nan), 0, 4 * count)
 
     def pairs(self, a: Features, b: Features | None, rows, cols):
         """D, θ, x0, z0 for listed pairs, computed on the device (float32)."""
@@ -252,6 +275,8 @@ class OpenCLEngine(Engine):
         rb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rows)
         cb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=cols)
         out = cl.Buffer(self.ctx, mf.WRITE_ONLY, 16 * n)
+        if self.poison:
+            self._fill_nan(out, 4 * n)
         self.pair(self.queue, da.pair_frames + da.pair_windows, db.pair_frames + db.pair_windows, wt,
                   a.spec.window, wj, len(a.spec.joint_weights), rb, cb, n, out)
         host = np.empty((n, 4), dtype=np.float32)

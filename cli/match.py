@@ -1,0 +1,62 @@
+"""``stmcl match CORPUS --threshold T -o RUN``: match frames, match sets, distance images."""
+
+import json
+import sys
+
+import click
+
+from stmcl.match import MINIMA, run_match
+
+from .options import corpus_options, engine_options, load_from_options, make_engine, progress_bar
+
+
+@click.command("match")
+@click.argument("corpus", nargs=-1, required=True, type=click.Path())
+@click.option("--threshold", "-t", required=True,
+              help="Match threshold: an absolute D (squared length units) or a quantile such as q0.01.")
+@click.option("-o", "--output", "run", required=True, type=click.Path(), help="Run folder to write.")
+@corpus_options
+@engine_options
+@click.option("--min-gap", type=int, default=None, help="Inside a frame's own clip, matches lie at least this "
+                                                        "many frames away (default: the window length 2h+1).")
+@click.option("--minima", type=click.Choice(MINIMA), default="row", show_default=True,
+              help="row: the seed's per-row local minima; 2d: Kovar's 2-D minima of each clip-pair block.")
+@click.option("--same-contacts/--no-same-contacts", default=True, show_default=True,
+              help="Keep only matches whose foot-contact states agree.")
+@click.option("--feet", default=None, help="Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' "
+                                           "(default: found by name).")
+@click.option("--images", type=click.Choice(["auto", "all", "overview", "none"]), default="auto",
+              show_default=True, help="Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the pair sample for quantiles.")
+@click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
+@click.pass_context
+def command(ctx, corpus, threshold, run, fps, position_channels, skip_mismatched, joints, window_half, taper,
+            joint_weights, engine_name, device, tile, memory_budget, min_gap, minima, same_contacts, feet, images,
+            seed, force, as_json):
+    """Find match frames of every frame in CORPUS (BVH folders or files) and write the run folder RUN."""
+    import time
+
+    quiet = ctx.obj.get("quiet", False) if ctx.obj else False
+    t = time.perf_counter()
+    data, spec = load_from_options(corpus, fps, position_channels, skip_mismatched, joints, window_half, taper,
+                                   joint_weights, quiet)
+    timings = {"load": time.perf_counter() - t}
+    engine = make_engine(engine_name, device, tile, memory_budget)
+    with progress_bar(None, "distance tiles", quiet) as wrap:
+        manifest = run_match(data, spec, engine, run, threshold, min_gap=min_gap, minima=minima,
+                             same_contacts=same_contacts, feet=feet, images=images, force=force, seed=seed,
+                             command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, timings=timings)
+    th = manifest["threshold"]
+    summary = {"run": run, "threshold": th["value"], "threshold_given": th["given"], "quantiles": th["quantiles"],
+               "counts": manifest["counts"], "timings": manifest["timings"], "device": manifest["device"],
+               "paths": {"manifest": f"{run}/manifest.json", "matches": f"{run}/matches.csv",
+                         "preview": f"{run}/overview.png" if manifest["outputs"]["preview"] else None}}
+    if as_json:
+        click.echo(json.dumps(summary, indent=2))
+    elif not quiet:
+        qs = ", ".join(f"{k} {v:.4g}" for k, v in th["quantiles"].items())
+        click.echo(f"threshold {th['given']} = {th['value']:.6g} (distance quantiles: {qs})", err=True)
+        c = manifest["counts"]
+        click.echo(f"{c['frames']} frames in {c['clips']} clips: {c['matches']} matches, {c['match_sets']} frames "
+                   f"with matches; {c['images']} images; wrote {run}", err=True)

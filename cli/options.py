@@ -1,0 +1,91 @@
+"""Options shared by the commands that load a corpus and compute distances."""
+
+import sys
+
+import click
+
+from stmcl.clouds import TAPERS
+from stmcl.engine import ENGINES
+
+
+def corpus_options(f):
+    """--fps, --position-channels, --skip-mismatched, --joints, window and weights."""
+    decorators = [
+        click.option("--fps", default="30", show_default=True, help="Resample every clip to N fps, or 'native'."),
+        click.option("--position-channels", type=click.Choice(["replace", "add"]), default="replace",
+                     show_default=True, help="Whether position channels replace OFFSET (most exporters) or add to it."),
+        click.option("--skip-mismatched", is_flag=True, help="Skip files whose skeleton differs, with a warning."),
+        click.option("--joints", default=None, help="Comma-separated cloud joints (default: all but End Sites "
+                                                    "and static helpers above the motion root)."),
+        click.option("--window-half", type=int, default=None, help="Window half-width h in frames "
+                                                                    "(default round(fps/6): 11 frames at 30 fps)."),
+        click.option("--taper", type=click.Choice(TAPERS), default="none", show_default=True,
+                     help="Time weights over the window."),
+        click.option("--joint-weights", type=click.Path(dir_okay=False), default=None,
+                     help="JSON file {joint name: weight}; unlisted joints weigh 1."),
+    ]
+    for d in reversed(decorators):
+        f = d(f)
+    return f
+
+
+def engine_options(f):
+    decorators = [
+        click.option("--engine", "engine_name", type=click.Choice(ENGINES), default="auto", show_default=True,
+                     help="Distance engine: OpenCL when a platform exists, else numpy."),
+        click.option("--device", default=None, help="OpenCL device: P:D indices (see `stmcl devices`) or a name "
+                                                    "substring; PYOPENCL_CTX is honoured."),
+        click.option("--tile", type=int, default=None, help="Tile side in frames (default: from memory budget)."),
+        click.option("--memory-budget", type=int, default=512, show_default=True,
+                     help="MiB the engine may use for one tile's buffers."),
+    ]
+    for d in reversed(decorators):
+        f = d(f)
+    return f
+
+
+def load_from_options(corpus_paths, fps, position_channels, skip_mismatched, joints, window_half, taper,
+                      joint_weights, quiet=False):
+    """(corpus, spec) from the shared options; errors propagate as library user errors."""
+    from stmcl.clouds import make_spec
+    from stmcl.corpus import load_corpus
+
+    with progress_bar(None, "loading clips", quiet) as wrap:
+        corpus = load_corpus(list(corpus_paths), fps=fps, position_channels=position_channels,
+                             skip_mismatched=skip_mismatched,
+                             joints=[j.strip() for j in joints.split(",") if j.strip()] if joints else None,
+                             progress=wrap)
+    spec = make_spec(corpus.cloud_joint_names, corpus.fps, window_half=window_half, taper=taper,
+                     joint_weights=joint_weights)
+    return corpus, spec
+
+
+def make_engine(engine_name, device, tile, memory_budget):
+    from stmcl.engine import get_engine
+
+    if tile is not None and tile < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--tile")
+    return get_engine(engine_name, device=device, host_budget=int(memory_budget) << 20, tile=tile)
+
+
+class progress_bar:
+    """A click progress bar on stderr (never stdout: it would corrupt --json); silent with -q."""
+
+    def __init__(self, length, label, quiet):
+        self.length, self.label, self.quiet = length, label, quiet
+
+    def __enter__(self):
+        def wrap(items, length=None):
+            if self.quiet or not sys.stderr.isatty() and length is None and self.length is None:
+                return items
+            self._bar = click.progressbar(items, length=length or self.length, label=self.label, file=sys.stderr)
+            return self._iterate(items)
+        self._bar = None
+        return wrap
+
+    def _iterate(self, items):
+        with self._bar as bar:
+            yield from bar
+
+    def __exit__(self, *exc):
+        return False
