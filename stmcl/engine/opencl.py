@@ -138,12 +138,16 @@ class FrameProductsKernel(_Kernel):
 
 
 class WindowDistanceKernel(_Kernel):
+    """Each work-item: one row window × 8 consecutive column windows (one float8)."""
+
     file, entry = "window_distance.cl", "window_distance"
+    COLS = 8
 
     def __call__(self, queue, P, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out, dpitch,
                  local0=16):
+        """rwin/cwin: (extended start, dx, dz, my, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7)."""
         local = self.local_2d(local0)
-        gsize = (_round_up(nc, local[0]), _round_up(nr, local[1]))
+        gsize = (_round_up((nc + self.COLS - 1) // self.COLS, local[0]), _round_up(nr, local[1]))
         return self.kernel(queue, gsize, local, P, np.int32(nf), np.int32(pitch), *rwin, *cwin, wt, np.int32(T),
                            np.int32(r0), np.int32(nr), np.int32(F0), np.int32(c0), np.int32(nc), np.int32(G0),
                            np.int32(ncols_total), out, np.int32(dpitch))
@@ -158,12 +162,30 @@ class PairAlignmentKernel(_Kernel):
                            np.int32(J), rows, cols, np.int32(npairs), out)
 
 
-def _pad_cols(a: np.ndarray, width: int) -> np.ndarray:
+def _pad_cols(a: np.ndarray, width: int, dtype=np.float32) -> np.ndarray:
     """[rows, n] → [rows, width], the extra columns repeating the last one."""
-    out = np.empty((a.shape[0], width), dtype=np.float32)
+    out = np.empty((a.shape[0], width), dtype=dtype)
     out[:, :a.shape[1]] = a
     out[:, a.shape[1]:] = a[:, -1:]
     return out
+
+
+def extended_frames(frames: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Starts e [N] and frame list ext with ext[e_i + t] == frames[i, t] for every window i and t.
+
+    A window whose frames are its predecessor's shifted by one (inside a clip) starts one
+    after it; any other window (a clip's first) starts a fresh run of T. So ext is each clip
+    padded with h copies of its end frames, and one clip's windows have consecutive starts.
+    """
+    n, T = frames.shape
+    step = np.full(n, T, dtype=np.int64)
+    if n > 1:
+        step[1:] = np.where(np.all(frames[1:, :-1] == frames[:-1, 1:], axis=1), 1, T)
+    step[0] = 0
+    e = np.cumsum(step)
+    ext = np.empty(int(e[-1]) + T, dtype=np.int64)
+    ext[e[:, None] + np.arange(T)] = frames
+    return e, ext
 
 
 class _DeviceFeatures:
@@ -177,15 +199,22 @@ class _DeviceFeatures:
             return cl.Buffer(ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a, dtype=dtype))
 
         self.count = f.count
-        # frame-major, weighted (rows of frame_products); frame-major unweighted (pair_alignment)
-        self.row_frames = tuple(buf(x * wj) for x in (f.ux, f.uz, f.v))
+        # extended frames: window i's clamped frames are ext[e_i … e_i + T − 1] (see extended_frames)
+        T = f.frames.shape[1]
+        self.ext_start, ext = extended_frames(f.frames)
+        # frame-major, weighted, extended (rows of frame_products); frame-major unweighted (pair_alignment)
+        self.row_frames = tuple(buf((x * wj)[ext]) for x in (f.ux, f.uz, f.v))
         self.pair_frames = tuple(buf(x) for x in (f.ux, f.uz, f.v))
-        # joint-major (columns of frame_products), each joint's row padded so float8 loads stay inside
-        self.col_stride = _round_up(f.count, 8) + 8
-        self.col_frames = tuple(buf(_pad_cols(x.T, self.col_stride)) for x in (f.ux, f.uz, f.v))
-        # window-major (rows, pairs) and time-major (columns)
+        # joint-major, extended (columns of frame_products), each joint padded so float8 loads stay inside
+        self.col_stride = _round_up(len(ext), 8) + 8
+        self.col_frames = tuple(buf(_pad_cols(x[ext].T, self.col_stride)) for x in (f.ux, f.uz, f.v))
+        # window-major (rows, pairs) and time-major, padded (columns of window_distance)
         self.row_windows = (buf(f.frames, np.int32), buf(f.dx), buf(f.dz), buf(f.my), buf(f.self_term))
-        self.col_windows = (buf(f.frames.T, np.int32), buf(f.dx.T), buf(f.dz.T), buf(f.my.T), buf(f.self_term))
+        self.win_rows = (buf(self.ext_start, np.int32),) + self.row_windows[1:]
+        self.win_stride = _round_up(f.count, 8) + 8
+        pad = lambda a: _pad_cols(np.asarray(a, dtype=np.float32).reshape(-1, f.count), self.win_stride)
+        self.win_cols = (buf(_pad_cols(self.ext_start[None, :], self.win_stride, np.int32), np.int32),
+                         buf(pad(f.dx.T)), buf(pad(f.dz.T)), buf(pad(f.my.T)), buf(pad(f.self_term)))
         self.pair_windows = self.row_windows + (buf(f.xbar), buf(f.zbar))
         self.frame_index = f.frames
 
@@ -239,9 +268,10 @@ class OpenCLEngine(Engine):
 
     def _tile(self, a, b, r0, r1, c0, c1):
         da, db = self._da, self._db
-        rf, cf = da.frame_index[r0:r1], db.frame_index[c0:c1]
-        F0, F1 = int(rf.min()), int(rf.max()) + 1
-        G0, G1 = int(cf.min()), int(cf.max()) + 1
+        J, T = len(a.spec.joint_weights), a.spec.window
+        # extended-frame ranges of the tile's windows (starts increase with the window index)
+        F0, F1 = int(da.ext_start[r0]), int(da.ext_start[r1 - 1]) + T
+        G0, G1 = int(db.ext_start[c0]), int(db.ext_start[c1 - 1]) + T
         nf, ng = F1 - F0, G1 - G0
         pitch = _round_up(ng, 16)
         nr, nc = r1 - r0, c1 - c0
@@ -249,10 +279,9 @@ class OpenCLEngine(Engine):
         if self.poison:
             self._fill_nan(P, 3 * nf * pitch)
             self._fill_nan(D, nr * nc)
-        J, T = len(a.spec.joint_weights), a.spec.window
         self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P)
-        self.window(self.queue, P, nf, pitch, da.row_windows, db.col_windows, self._wt, T,
-                    r0, nr, F0, c0, nc, G0, db.count, D, nc)
+        self.window(self.queue, P, nf, pitch, da.win_rows, db.win_cols, self._wt, T,
+                    r0, nr, F0, c0, nc, G0, db.win_stride, D, nc)
         out = np.empty((nr, nc), dtype=np.float32)
         cl.enqueue_copy(self.queue, out, D)
         return out

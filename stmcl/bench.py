@@ -1,0 +1,182 @@
+"""Distance benchmark: OpenCL engine vs numpy engine vs the direct reference, in one run.
+
+Each measurement runs in its own child process (so peak RSS is that measurement's alone),
+after a warm-up, as the median of ``--repeat`` full sweeps. A sweep streams every tile of the
+upper triangle through a consumer that keeps per-row minima only (as the match stage would).
+The direct reference is timed on a sample of rows and extrapolated.
+
+Pairs are the N(N+1)/2 distinct pairs a sweep computes. "Useful GFLOP/s" counts the brute-force
+formulation's work for every engine, so the numbers compare: per pair and cloud point,
+4 products and 4 sums for θ's terms, 4 for the centroids, 3 for the vertical term and ~5 for
+the final sum: 20·K flops, K = (2h+1)·J points.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+FLOPS_PER_POINT = 20
+
+
+def _corpus(kind: str, frames: int | None):
+    from .clouds import make_spec, make_features
+    from .corpus import load_corpus
+
+    if kind == "shared":
+        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        path = os.path.join(here, "..", "shared", "corpus", "bandai-namco")
+        corpus = load_corpus(path, fps=30)
+    else:
+        import tempfile
+
+        from .bvh import write_bvh
+        from .synthetic import synthetic_motions
+
+        folder = tempfile.mkdtemp(prefix="stmcl-bench-")
+        for name, motion in synthetic_motions(frames, seed=0):
+            write_bvh(os.path.join(folder, name + ".bvh"), motion)
+        corpus = load_corpus(folder, fps=30)
+    spec = make_spec(corpus.cloud_joint_names, corpus.fps, window_half=5)
+    return corpus, spec, make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+
+
+def _peak_rss_mib() -> float:
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sample_rows: int) -> dict:
+    """One (corpus, engine) measurement; run in a child process."""
+    from .engine import get_engine
+    from .reference import Reference
+
+    corpus, spec, f = _corpus(kind, frames)
+    n = f.count
+    k = spec.window * len(spec.joint_weights)
+    pairs = n * (n + 1) // 2
+    rng = np.random.default_rng(42)
+    rows = np.sort(rng.choice(n, size=min(sample_rows, n), replace=False))
+    ref = Reference(corpus.cloud_positions(), corpus.frame_counts, spec)
+    if engine_name == "reference":
+        t = time.perf_counter()
+        ref_rows = [ref.row(int(i)) for i in rows]
+        dt = (time.perf_counter() - t) * pairs / (len(rows) * n)
+        return {"engine": "reference (float64, direct)", "device": "numpy", "frames": n, "pairs": pairs, "k": k,
+                "seconds": dt, "extrapolated": True, "error_q01": 0.0, "peak_rss_mib": _peak_rss_mib()}
+    engine = get_engine(engine_name)
+    row_min = np.full(n, np.inf, dtype=np.float32)
+    sampled = {int(i): np.full(n, np.nan) for i in rows}
+
+    def sweep(keep_sample=False):
+        for tile in engine.tiles(f):
+            np.minimum.at(row_min, np.arange(tile.r0, tile.r1), tile.d.min(axis=1))
+            if keep_sample:
+                for i in rows:
+                    if tile.r0 <= i < tile.r1:
+                        sampled[int(i)][tile.c0:tile.c1] = tile.d[i - tile.r0]
+                    if tile.c0 <= i < tile.c1 and not tile.diagonal:
+                        sampled[int(i)][tile.r0:tile.r1] = tile.d[:, i - tile.c0]
+
+    sweep(keep_sample=True)  # warm-up (kernel build, caches) and the accuracy sample
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        sweep()
+        times.append(time.perf_counter() - t)
+    exact = np.stack([ref.row(int(i)) for i in rows])
+    got = np.stack([sampled[int(i)] for i in rows])
+    off = exact[exact > 0]
+    q01 = float(np.quantile(off, 0.01)) if len(off) else 1.0
+    return {"engine": engine.name, "device": engine.device, "frames": n, "pairs": pairs, "k": k,
+            "seconds": float(np.median(times)), "extrapolated": False,
+            "error_q01": float(np.nanmax(np.abs(got - exact)) / q01), "peak_rss_mib": _peak_rss_mib()}
+
+
+def _child(args) -> dict:
+    cmd = [sys.executable, "-m", "stmcl.bench", "--one", json.dumps(args)]
+    out = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        return {"engine": args["engine"], "frames": args.get("frames"), "error": out.stderr.strip()[-500:]}
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
+
+
+def table(results: list[dict]) -> str:
+    head = ("| corpus | frames | pairs | engine | seconds | pairs/s | useful GFLOP/s | × numpy | × reference "
+            "| max err / q01 | peak RSS MiB | device |")
+    lines = [head, "|" + "---|" * 12]
+    for r in results:
+        if "error" in r:
+            lines.append(f"| {r.get('corpus')} | {r.get('frames')} | | {r['engine']} | failed: {r['error'][:80]} "
+                         "| | | | | | | |")
+            continue
+        rate = r["pairs"] / r["seconds"]
+        base = {x["engine"]: x for x in results if x.get("corpus") == r["corpus"] and "error" not in x}
+        npy = base.get("numpy")
+        ref = next((x for x in base.values() if x["engine"].startswith("reference")), None)
+        vs_np = f"{npy['seconds'] / r['seconds']:.1f}" if npy else ""
+        vs_ref = f"{ref['seconds'] / r['seconds']:.0f}" if ref else ""
+        secs = f"{r['seconds']:.2f}" + (" (extrap.)" if r["extrapolated"] else "")
+        lines.append(f"| {r['corpus']} | {r['frames']} | {r['pairs']:.3g} | {r['engine']} | {secs} | {rate:.3g} | "
+                     f"{rate * r['k'] * FLOPS_PER_POINT / 1e9:.1f} | {vs_np} | {vs_ref} | {r['error_q01']:.2g} | "
+                     f"{r['peak_rss_mib']:.0f} | {r.get('device', '')} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="stmcl bench", description=__doc__.splitlines()[0])
+    p.add_argument("--sizes", default="4000,8000,16000", help="synthetic corpus sizes (frames), comma-separated")
+    p.add_argument("--engines", default="opencl,numpy,reference")
+    p.add_argument("--no-shared", action="store_true", help="skip the shared corpus")
+    p.add_argument("--repeat", type=int, default=3)
+    p.add_argument("--sample-rows", type=int, default=8, help="rows for the reference timing and error")
+    p.add_argument("--json", dest="json_path", default=None, help="also write the results as JSON here")
+    p.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    a = p.parse_args(argv)
+    if a.one:
+        args = json.loads(a.one)
+        r = measure_one(args["kind"], args.get("frames"), args["engine"], args["repeat"], args["sample_rows"])
+        print(json.dumps(r))
+        return 0
+    configs = []
+    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    if not a.no_shared and os.path.isdir(os.path.join(here, "..", "shared", "corpus", "bandai-namco")):
+        configs.append(("shared", None, "bandai-namco"))
+    configs += [("synthetic", int(s), f"synthetic {int(s)}") for s in a.sizes.split(",") if s.strip()]
+    results = []
+    for kind, frames, label in configs:
+        for engine in [e.strip() for e in a.engines.split(",") if e.strip()]:
+            print(f"bench: {label} / {engine} …", file=sys.stderr, flush=True)
+            r = _child({"kind": kind, "frames": frames, "engine": engine, "repeat": a.repeat,
+                        "sample_rows": a.sample_rows})
+            r["corpus"] = label
+            results.append(r)
+    report = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "results": results}
+    print(f"machine: {report['machine']} ({report['date']})")
+    print(table(results))
+    if a.json_path:
+        with open(a.json_path, "w") as fh:
+            json.dump(report, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
