@@ -2,9 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+
+# PoCL caches compiled kernels; keep that cache inside the workspace (CI's home may be read-only or shared)
+os.environ.setdefault("POCL_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pocl-cache"))
+os.environ.setdefault("PYOPENCL_COMPILER_OUTPUT", "0")
 
 # tests/conftest.py -> parents[0] = tests, [1] = the checkout, [2] = the folder holding shared/
 CORPUS_DIR = Path(__file__).resolve().parents[2] / "shared" / "corpus"
