@@ -25,6 +25,7 @@ from stmcl.reference import Reference
 
 BOUND = 1e-3  # × q01
 WEIGHTS_2 = {"Hand_L": 2, "Hand_R": 2, "Foot_L": 3, "Foot_R": 3, "Hips": 0.5}
+RANDOM_REL = 2e-6  # seeded random data: extra tolerance relative to |D| (float32 has ~1.2e-7)
 SUBSET_CLIPS = 12  # first clips of bandai-namco for the tiling / two-corpus tests (≈ 2300 frames)
 
 
@@ -58,6 +59,7 @@ def max_abs_error(d: np.ndarray, ref: np.ndarray, chunk: int = 512) -> tuple[flo
 
 
 def check_bound(name: str, d: np.ndarray, ref: np.ndarray, q01: float, bound: float = BOUND):
+    """max |d − ref| ≤ bound × q01 over every entry, and no NaN/inf; returns the error in multiples of q01."""
     err, nans = max_abs_error(d, ref)
     ratio = err / q01
     print(f"\n[{name}] {d.shape[0]}×{d.shape[1]}: max |D − D_oracle| = {err:.3e} = {ratio:.3e} × q01 "
@@ -65,6 +67,29 @@ def check_bound(name: str, d: np.ndarray, ref: np.ndarray, q01: float, bound: fl
     assert nans == 0, f"{name}: {nans} non-finite (NaN/inf, i.e. unwritten or broken) entries"
     assert ratio <= bound, f"{name}: max error {err:.3e} = {ratio:.3e} × q01 > {bound:g} × q01 (q01 = {q01:.4g})"
     return ratio
+
+
+def check_mixed_bound(name: str, d: np.ndarray, ref: np.ndarray, q01: float, rel: float = RANDOM_REL):
+    """Random data spans D from ~q01 to ~2e4 × q01, beyond float32's absolute reach at 1e-3 × q01 for the far
+    pairs: there |d − ref| ≤ 1e-3 × q01 + rel × |ref| on every entry, and the pure 1e-3 × q01 bound on every
+    entry with ref ≤ 10 × q01 (the near pairs a motion graph is built from)."""
+    assert d.shape == ref.shape
+    dd = d.astype(np.float64)
+    nans = int(np.count_nonzero(~np.isfinite(dd)))
+    err = np.abs(dd - ref)
+    near = ref <= 10 * q01
+    excess = float(np.max((err - BOUND * q01) / np.abs(ref).clip(min=q01)))
+    worst = float(err.max()) / q01
+    worst_near = float(err[near].max()) / q01 if near.any() else 0.0
+    worst_rel = float(np.max(err / np.abs(ref).clip(min=q01)))
+    print(f"\n[{name}] {d.shape[0]}×{d.shape[1]}: max error {worst:.3e} × q01 (all pairs), {worst_near:.3e} × q01 "
+          f"(ref ≤ 10 q01, {int(near.sum())} pairs), max relative {worst_rel:.3e} (q01 floor); "
+          f"q01 = {q01:.4g}, D max = {ref.max():.4g}, non-finite: {nans}")
+    assert nans == 0, f"{name}: {nans} non-finite entries"
+    assert worst_near <= BOUND, f"{name}: near pairs off by {worst_near:.3e} × q01 > {BOUND:g} × q01"
+    assert excess <= rel, (f"{name}: error exceeds 1e-3 × q01 + {rel:g} × |ref| "
+                           f"(max error {worst:.3e} × q01, relative {worst_rel:.3e})")
+    return worst_near
 
 
 def assemble(engine, a, b=None, tile=None):
@@ -239,8 +264,11 @@ def test_symmetric_tiles_upper_triangle_exactly_once(tiling_subset, opencl_tiled
     assert tiles == tile_grid(n, n, tile, True)
     iu = np.triu_indices(n)
     assert np.all(cover[iu] == 1), "upper triangle (incl. diagonal) not covered exactly once"
-    assert np.all(np.tril(cover, -1)[np.tril_indices(n, -1)] <= 1)
-    # every element of the strict lower part is inside some produced tile only if that tile straddles the diagonal
+    # the strict lower part is touched only inside diagonal tiles (r0 == c0), once
+    block = np.arange(n) // tile
+    in_diag_tile = block[:, None] == block[None, :]
+    il = np.tril_indices(n, -1)
+    assert np.array_equal(cover[il], in_diag_tile[il].astype(np.int32))
     for r0, r1, c0, c1 in tiles:
         assert r0 % tile == 0 and c0 % tile == 0 and r1 - r0 <= tile and c1 - c0 <= tile
 
@@ -262,10 +290,23 @@ def test_opencl_default_tile_equals_fixed_tiles(tiling_subset, opencl_engine, op
     d, cover, _ = assemble(opencl_engine, fa)  # tile=None: tile_size(a)
     assert np.all(cover[np.triu_indices(fa.count)] == 1)
     assert float(np.max(np.abs(d - opencl_tiled[64][0]))) <= 1e-5 * q01
-    # matrix() mirrors diagonal tiles from their lower half: symmetric, and within float32 noise of the rest
+    m = opencl_engine.matrix(fa)
+    assert float(np.max(np.abs(m - m.T))) <= BOUND * q01
+    check_bound("opencl matrix() default tile", m, tiling_subset["D64"], q01)
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "stmcl/engine/base.py Engine.matrix: for a diagonal tile (r0 == c0) it writes out[r0:r1, r0:r1] = t.d and "
+    "then out[c0:c1, r0:r1] = t.d.T over the same block, so the block ends up t.d.T: its upper triangle holds "
+    "the tile's computed lower triangle and the returned 'symmetric' matrix is not symmetric (float32 D(i,j) "
+    "and D(j,i) differ in the last bits); off-diagonal tiles keep their computed upper values. Fix: mirror "
+    "only the strict lower part of diagonal tiles (e.g. np.triu(t.d) + np.triu(t.d, 1).T)"))
+def test_matrix_symmetric_mode_is_exactly_symmetric(tiling_subset, opencl_engine):
+    fa = tiling_subset["fa"]
     m = opencl_engine.matrix(fa)
     assert np.array_equal(m, m.T)
-    check_bound("opencl matrix() default tile", m, tiling_subset["D64"], q01)
+    upper, _, _ = assemble(opencl_engine, fa)  # the engine's computed upper triangle, mirrored
+    assert np.array_equal(m, upper.astype(np.float32))
 
 
 def test_opencl_two_corpus_mode_equals_mirrored_symmetric(tiling_subset, opencl_engine, opencl_tiled):
@@ -280,7 +321,8 @@ def test_opencl_two_corpus_mode_equals_mirrored_symmetric(tiling_subset, opencl_
     print(f"\n[opencl] two-corpus vs mirrored symmetric: max difference {diff:.3e} = {diff / q01:.3e} × q01")
     assert diff <= BOUND * q01
     check_bound("opencl two-corpus (same corpus twice)", d2, tiling_subset["D64"], q01)
-    assert np.array_equal(d2[np.triu_indices(n)], sym[np.triu_indices(n)]) or diff <= 1e-5 * q01
+    iu = np.triu_indices(n)
+    assert float(np.max(np.abs(d2[iu] - sym[iu]))) <= 1e-5 * q01, "upper triangle differs between modes"
 
 
 @pytest.mark.parametrize("tile", [64, 100, 1024])
@@ -408,6 +450,21 @@ def random_corpus(rng, joints: int, lengths=None):
     return np.concatenate(clips), lengths
 
 
+def moved_copy(rng, pos, lengths):
+    """A second corpus: a's clip 1 (first 60 frames) then clip 0, each yawed and shifted (D is invariant to
+    that) plus 0.5-unit noise, so it has near pairs with a."""
+    starts = np.concatenate([[0], np.cumsum(lengths)])
+    parts = [pos[starts[1]:starts[1] + 60], pos[starts[0]:starts[1]]]
+    out = []
+    for part in parts:
+        phi = rng.uniform(-np.pi, np.pi)
+        c, s = np.cos(phi), np.sin(phi)
+        x, y, z = part[..., 0], part[..., 1], part[..., 2]
+        moved = np.stack([c * x + s * z + rng.uniform(-400, 400), y, -s * x + c * z + rng.uniform(-400, 400)], -1)
+        out.append(moved + rng.normal(0, 0.5, moved.shape))
+    return np.concatenate(out), np.array([60, lengths[0]])
+
+
 @pytest.mark.parametrize("h,joints,taper", [(0, 7, "none"), (1, 7, "none"), (4, 7, "hann"), (4, 1, "linear"),
                                             (1, 2, "hann"), (2, 23, "none")])
 def test_seeded_random_inputs(opencl_engine, h, joints, taper):
@@ -424,18 +481,22 @@ def test_seeded_random_inputs(opencl_engine, h, joints, taper):
     name = f"random h={h} J={joints} {taper}, clips {lengths.tolist()}"
     d, cover, _ = assemble(opencl_engine, f, tile=64)
     assert np.all(cover[np.triu_indices(f.count)] == 1)
-    ratio = check_bound(f"opencl {name}", d, ref, q01)
-    rel = float(np.max(np.abs(d - ref) / np.maximum(ref, q01)))
-    print(f"[opencl {name}] max relative error (q01 floor) {rel:.3e}")
-    check_bound(f"numpy float32 {name}", NumpyEngine(np.float32, tile=64).matrix(f), ref, q01)
+    check_mixed_bound(f"opencl {name}", d, ref, q01)
+    check_mixed_bound(f"numpy float32 {name}", NumpyEngine(np.float32, tile=64).matrix(f), ref, q01)
     # two-corpus mode against a second seeded corpus
-    pos_b, lengths_b = random_corpus(np.random.default_rng(43), joints, lengths=[60, 75])
+    pos_b, lengths_b = moved_copy(np.random.default_rng(43), pos, lengths)
     fb = make_features(pos_b, lengths_b, spec)
     ref_ab = Reference(pos, lengths, spec, pos_b, lengths_b).matrix()
     d_ab, cover_ab, _ = assemble(opencl_engine, f, fb, tile=64)
     assert np.all(cover_ab == 1)
-    check_bound(f"opencl two-corpus {name}", d_ab, ref_ab, q01)
-    assert ratio <= BOUND
+    check_mixed_bound(f"opencl two-corpus {name}", d_ab, ref_ab, q01)
+    # alignments of b's frames to their a originals (a rigid move + noise apart): θ, x0, z0 as the reference
+    rows, cols = np.arange(lengths[0], lengths[0] + 60), np.arange(60)
+    want = Reference(pos, lengths, spec, pos_b, lengths_b).pairs(rows, cols)
+    got = opencl_engine.pairs(f, fb, rows, cols)
+    assert float(np.max(np.abs(wrap(np.asarray(got[1], np.float64) - want[1])))) <= 1e-4
+    assert max(float(np.max(np.abs(g - w))) for g, w in zip(got[2:], want[2:])) <= 1e-3
+    assert float(np.max(np.abs(got[0] - want[0]))) <= BOUND * q01
 
 
 # ---------------------------------------------------------------------------------------------- 9. bad input

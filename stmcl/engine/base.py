@@ -66,6 +66,19 @@ def tile_side(bytes_per_pair: float, budget: int, bytes_fixed_per_row: float = 0
     return side
 
 
+def _mirror_lower(d: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> None:
+    """Where a tile holds both D(i, j) and D(j, i), keep the one computed with i < j for both.
+
+    float32 kernels give D(i, j) and D(j, i) a few ulps apart; mirroring makes every value a
+    consumer sees independent of the tiling (byte-identical outputs for any tile size).
+    """
+    lo, hi = max(r0, c0), min(r1, c1)
+    if lo + 1 < hi:
+        sq = d[lo - r0:hi - r0, lo - c0:hi - c0]
+        low = np.tril_indices(hi - lo, -1)
+        sq[low] = sq.T[low]
+
+
 def check_features(a: Features, b: Features | None):
     if b is not None and b.spec is not a.spec and (
             b.spec.window_half != a.spec.window_half
@@ -98,7 +111,10 @@ class Engine:
         for core in tile_grid(a.count, other.count, side, symmetric):
             r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
             c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
-            yield Tile(r0, r1, c0, c1, self._tile(a, other, r0, r1, c0, c1), core)
+            d = self._tile(a, other, r0, r1, c0, c1)
+            if symmetric:
+                _mirror_lower(d, r0, r1, c0, c1)
+            yield Tile(r0, r1, c0, c1, d, core)
 
     def tile_count(self, a: Features, b: Features | None = None, tile: int | None = None) -> int:
         side = tile or self.fixed_tile or self.tile_size(a)

@@ -1,0 +1,589 @@
+"""End-to-end tests of ``stmcl match``: outputs, the float64 oracle, images, atomicity, bad input.
+
+One bandai-namco run per mode (row, 2d) is shared by the whole module; the oracle D64 is built
+once with the float64 numpy engine. Differences between the run's matches and the oracle's are
+allowed only for pairs whose distance lies within the engine's accuracy bound of the threshold
+or of a neighbour's value (a float32 engine cannot decide those).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import BANDAI_DIR, MINI_DIR, requires_corpus
+
+STMCL = Path(sys.executable).parent / "stmcl"
+MANIFEST_KEYS = ("version", "command", "clips", "joints", "fps", "window_half", "weights", "threshold",
+                 "device", "timings", "counts", "images")
+CSV_HEADER = "clip_a,frame_a,clip_b,frame_b,distance,theta,x0,z0,contacts_a,contacts_b"
+BORDERLINE_MAX_FRACTION = 0.005
+
+
+def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    if not STMCL.exists():
+        pytest.skip(f"console script {STMCL} not installed")
+    return subprocess.run([str(STMCL), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL, **kw)
+
+
+def run_ok(*args, **kw) -> subprocess.CompletedProcess:
+    p = stmcl(*args, **kw)
+    assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"
+    return p
+
+
+def read_csv_rows(path) -> list[dict]:
+    with open(path, newline="") as fh:
+        return list(csv.DictReader(fh))
+
+
+def key_set(rows) -> set:
+    return {(int(r["clip_a"]), int(r["frame_a"]), int(r["clip_b"]), int(r["frame_b"])) for r in rows}
+
+
+# --- shared runs and the oracle ---------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def bandai_run(tmp_path_factory):
+    if not BANDAI_DIR.is_dir():
+        pytest.skip("bandai-namco corpus absent")
+    run = tmp_path_factory.mktemp("bandai") / "RUN"
+    p = run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", run)
+    return run, p
+
+
+@pytest.fixture(scope="module")
+def bandai_run_2d(tmp_path_factory):
+    if not BANDAI_DIR.is_dir():
+        pytest.skip("bandai-namco corpus absent")
+    run = tmp_path_factory.mktemp("bandai2d") / "RUN"
+    run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--minima", "2d", "--images", "none")
+    return run
+
+
+@pytest.fixture(scope="module")
+def oracle():
+    if not BANDAI_DIR.is_dir():
+        pytest.skip("bandai-namco corpus absent")
+    from stmcl.clouds import make_features, make_spec
+    from stmcl.corpus import load_corpus
+    from stmcl.engine import NumpyEngine
+    from stmcl.match import contact_model, contact_states, find_feet
+
+    corpus = load_corpus(str(BANDAI_DIR), fps=30)
+    spec = make_spec(corpus.cloud_joint_names, 30)
+    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    D = NumpyEngine(np.float64).matrix(features)
+    assert not np.isnan(D).any()
+    n = len(D)
+    clip_of = np.repeat(np.arange(len(corpus.clips)), corpus.frame_counts)
+    contacts = contact_states(corpus, contact_model(corpus, find_feet(corpus.skeleton.names)))
+    rng = np.random.default_rng(0)
+    r = rng.integers(0, n, 2_000_000)
+    c = (r + rng.integers(1, n, len(r))) % n
+    q01 = float(np.quantile(D[r, c], 0.01))
+    return {"corpus": corpus, "spec": spec, "features": features, "D": D, "clip_of": clip_of,
+            "contacts": contacts, "q01": q01, "bound": 1e-3 * q01, "starts": np.asarray(corpus.clip_starts)}
+
+
+def oracle_keys(o, T, mode):
+    from stmcl.match import matches_from_matrix
+
+    m = matches_from_matrix(o["D"], o["clip_of"], T, o["spec"].window, mode)
+    keep = o["contacts"][m.rows] == o["contacts"][m.cols]
+    rows, cols = m.rows[keep], m.cols[keep]
+    starts, clip_of = o["starts"], o["clip_of"]
+    return {(int(clip_of[i]), int(i - starts[clip_of[i]]), int(clip_of[j]), int(j - starts[clip_of[j]]))
+            for i, j in zip(rows, cols)}
+
+
+def is_borderline(o, key, T, mode) -> bool:
+    """D(i, j) within the bound of T, or of a neighbour that the minimum test compares it with."""
+    D, starts, clip_of, bound = o["D"], o["starts"], o["clip_of"], o["bound"]
+    a, fa, b, fb = key
+    i, j = starts[a] + fa, starts[b] + fb
+    d = D[i, j]
+    if abs(d - T) <= bound:
+        return True
+    offsets = [(0, -1), (0, 1)] if mode == "row" else [(p, q) for p in (-1, 0, 1) for q in (-1, 0, 1) if p or q]
+    for p, q in offsets:
+        ii, jj = i + p, j + q
+        if 0 <= ii < len(D) and 0 <= jj < len(D) and clip_of[ii] == a and clip_of[jj] == b:
+            if abs(D[ii, jj] - d) <= bound:
+                return True
+    return False
+
+
+def compare_with_oracle(o, run, mode):
+    manifest = json.loads((run / "manifest.json").read_text())
+    T = manifest["threshold"]["value"]
+    rows = read_csv_rows(run / "matches.csv")
+    got = key_set(rows)
+    assert len(got) == len(rows), "duplicate rows in matches.csv"
+    want = oracle_keys(o, T, mode)
+    diff = got ^ want
+    borderline = [k for k in diff if is_borderline(o, k, T, mode)]
+    hard = sorted(diff - set(borderline))
+    print(f"\n[{mode}] T={T:.6g} bound={o['bound']:.4g}: run {len(got)} matches, oracle {len(want)}, "
+          f"only-run {len(got - want)}, only-oracle {len(want - got)}, borderline {len(borderline)}, "
+          f"unexplained {len(hard)}")
+    assert not hard, f"{len(hard)} differences not explained by float32 accuracy, e.g. {hard[:5]}"
+    assert len(borderline) < BORDERLINE_MAX_FRACTION * max(len(want), 1)
+    assert manifest["counts"]["matches"] == len(rows)
+    return manifest, rows
+
+
+# --- 1. CLI outputs and the manifest ----------------------------------------------------------
+
+@requires_corpus
+def test_cli_outputs_and_manifest(bandai_run):
+    run, p = bandai_run
+    assert "Traceback" not in p.stderr
+    for name in ("manifest.json", "matches.csv", "overview.png", "distances/overview.exr"):
+        assert (run / name).is_file(), name
+    assert not [n for n in os.listdir(run) if n.startswith(".partial-")]
+    m = json.loads((run / "manifest.json").read_text())
+    for key in MANIFEST_KEYS:
+        assert key in m, key
+    files = sorted(BANDAI_DIR.glob("*.bvh"))
+    assert len(m["clips"]) == len(files) == 34
+    for clip, path in zip(m["clips"], files):
+        for key in ("name", "path", "frames", "fps", "sha256"):
+            assert key in clip, key
+        assert clip["name"] == path.stem
+        assert Path(clip["path"]).resolve() == path.resolve()
+        assert clip["sha256"] == hashlib.sha256(path.read_bytes()).hexdigest()
+        assert clip["fps"] == 30 and clip["frames"] > 0
+    assert m["fps"] == 30
+    from stmcl.clouds import default_window_half
+
+    assert m["window_half"] == default_window_half(30) == 5
+    assert isinstance(m["joints"], list) and m["joints"]
+    assert m["threshold"]["given"] == "q0.01"
+    assert np.isfinite(m["threshold"]["value"]) and m["threshold"]["value"] > 0
+    assert m["device"]
+    assert m["counts"]["frames"] == sum(c["frames"] for c in m["clips"])
+    assert m["counts"]["matches"] > 0
+    n_clips = len(m["clips"])
+    pair_images = [e for e in m["images"] if e["clip_a"] is not None]
+    overview = [e for e in m["images"] if e["clip_a"] is None]
+    assert len(pair_images) == n_clips * (n_clips + 1) // 2 == 595
+    assert len(overview) == 1 and overview[0] == {"file": "distances/overview.exr", "clip_a": None, "clip_b": None}
+    assert {(e["clip_a"], e["clip_b"]) for e in pair_images} == {(a, b) for a in range(n_clips)
+                                                                  for b in range(a, n_clips)}
+    for e in m["images"]:
+        assert set(e) >= {"file", "clip_a", "clip_b"}
+        assert (run / e["file"]).is_file(), e["file"]
+    exrs = sorted(os.listdir(run / "distances"))
+    assert len(exrs) == 596 and all(n.endswith(".exr") for n in exrs)
+    assert m["counts"]["images"] == 596
+    assert (run / "matches.csv").read_text().splitlines()[0] == CSV_HEADER
+
+
+# --- 2. matches equal the float64 oracle --------------------------------------------------------
+
+@requires_corpus
+def test_matches_equal_oracle_row(bandai_run, oracle):
+    run, _ = bandai_run
+    manifest, rows = compare_with_oracle(oracle, run, "row")
+    # contacts columns: the oracle's states, equal on both sides (same-contacts filter)
+    starts, states = oracle["starts"], oracle["contacts"]
+    for r in rows[::97]:
+        i = starts[int(r["clip_a"])] + int(r["frame_a"])
+        j = starts[int(r["clip_b"])] + int(r["frame_b"])
+        assert r["contacts_a"] == states[i] and r["contacts_b"] == states[j]
+        assert r["contacts_a"] == r["contacts_b"]
+        assert float(r["distance"]) < manifest["threshold"]["value"]
+        assert abs(float(r["distance"]) - oracle["D"][i, j]) <= oracle["bound"] + 1e-5 * oracle["D"][i, j]
+        if r["clip_a"] == r["clip_b"]:
+            assert abs(int(r["frame_a"]) - int(r["frame_b"])) >= oracle["spec"].window
+
+
+@requires_corpus
+def test_threshold_is_oracle_quantile(bandai_run, oracle):
+    """The resolved q0.01 equals the same seeded sample's quantile under the float64 engine."""
+    from stmcl.engine import NumpyEngine
+    from stmcl.match import sample_distances
+
+    run, _ = bandai_run
+    T = json.loads((run / "manifest.json").read_text())["threshold"]["value"]
+    sample = sample_distances(NumpyEngine(np.float64), oracle["features"], seed=0)
+    assert abs(T - np.quantile(sample, 0.01)) <= oracle["bound"]
+
+
+@requires_corpus
+def test_matches_equal_oracle_2d(bandai_run_2d, oracle):
+    manifest, _ = compare_with_oracle(oracle, bandai_run_2d, "2d")
+    assert manifest["minima"] == "2d"
+
+
+# --- 3. alignments agree with the reference ----------------------------------------------------
+
+@requires_corpus
+def test_alignments_match_reference(bandai_run, oracle):
+    from stmcl.reference import Reference
+
+    run, _ = bandai_run
+    rows = read_csv_rows(run / "matches.csv")
+    rng = np.random.default_rng(1)
+    sample = [rows[k] for k in rng.choice(len(rows), size=min(300, len(rows)), replace=False)]
+    starts = oracle["starts"]
+    i = np.array([starts[int(r["clip_a"])] + int(r["frame_a"]) for r in sample])
+    j = np.array([starts[int(r["clip_b"])] + int(r["frame_b"]) for r in sample])
+    corpus = oracle["corpus"]
+    ref = Reference(corpus.cloud_positions(), corpus.frame_counts, oracle["spec"])
+    d, theta, x0, z0 = ref.pairs(i, j)
+    got_t = np.array([float(r["theta"]) for r in sample])
+    got_x = np.array([float(r["x0"]) for r in sample])
+    got_z = np.array([float(r["z0"]) for r in sample])
+    dt = np.abs((got_t - theta + np.pi) % (2 * np.pi) - np.pi)
+    print(f"\nalignment: max |Δθ| {dt.max():.3g}, max |Δx0| {np.abs(got_x - x0).max():.3g}, "
+          f"max |Δz0| {np.abs(got_z - z0).max():.3g}")
+    assert dt.max() <= 1e-4 + 2e-6
+    assert np.abs(got_x - x0).max() <= 1e-3 + 5e-5
+    assert np.abs(got_z - z0).max() <= 1e-3 + 5e-5
+    assert np.abs(d - oracle["D"][i, j]).max() <= 1e-6 * max(1.0, float(d.max()))
+
+
+# --- 4. EXR images and the preview -------------------------------------------------------------
+
+def _imageio_read(path):
+    import imageio.v3 as iio
+
+    errors = []
+    for kw in ({}, {"plugin": "opencv"}):
+        try:
+            return np.asarray(iio.imread(path, **kw))
+        except Exception as exc:  # no backend: OSError / ImportError / ValueError
+            errors.append(f"{kw or 'default'}: {type(exc).__name__}: {str(exc).splitlines()[0][:120]}")
+    return "; ".join(errors)
+
+
+@requires_corpus
+def test_exr_blocks_equal_oracle(bandai_run, oracle):
+    from stmcl.images import read_exr
+
+    run, _ = bandai_run
+    m = json.loads((run / "manifest.json").read_text())
+    D, starts, bound = oracle["D"], oracle["starts"], oracle["bound"]
+    names = [c["name"] for c in m["clips"]]
+    worst = 0.0
+    for e in m["images"]:
+        if e["clip_a"] is None:
+            continue
+        a, b = e["clip_a"], e["clip_b"]
+        d, header = read_exr(run / e["file"])
+        assert d.dtype == np.float32
+        want = D[starts[a]:starts[a + 1], starts[b]:starts[b + 1]]
+        assert d.shape == want.shape, e["file"]
+        assert np.isfinite(d).all(), e["file"]
+        err = float(np.abs(d - want).max())
+        worst = max(worst, err)
+        assert err <= bound, f"{e['file']}: max error {err} > {bound}"
+        assert header["clip_a"] == names[a] and header["clip_b"] == names[b]
+        if a == b:
+            assert np.abs(d - d.T).max() <= bound, e["file"]
+    print(f"\nEXR blocks: max |D_exr − D64| = {worst:.3g} (bound {bound:.3g})")
+
+
+@requires_corpus
+def test_exr_readable_by_imageio(bandai_run, oracle):
+    from stmcl.images import read_exr
+
+    run, _ = bandai_run
+    path = run / "distances" / "0000_0001.exr"
+    got = _imageio_read(path)
+    if isinstance(got, str):
+        pytest.skip(f"imageio has no EXR backend here (no opencv/freeimage plugin): {got}")
+    d, _ = read_exr(path)
+    assert np.squeeze(got).shape == d.shape
+    assert np.abs(np.squeeze(got).astype(np.float64) - d).max() <= oracle["bound"]
+
+
+@requires_corpus
+def test_overview_exr_and_png(bandai_run, oracle):
+    import matplotlib.image as mpimg
+
+    from stmcl.images import read_exr
+
+    run, _ = bandai_run
+    d, header = read_exr(run / "distances" / "overview.exr")
+    D = oracle["D"]
+    n = len(D)
+    p = int(header["pool_factor"])
+    side = -(-n // p)
+    assert d.shape == (side, side) and max(d.shape) <= 4096
+    assert not np.isnan(d).any() and np.isfinite(d).all()
+    assert float(d.std()) > 0
+    padded = np.full((side * p, side * p), np.inf)
+    padded[:n, :n] = D
+    pooled = padded.reshape(side, p, side, p).min(axis=(1, 3))
+    assert np.abs(d - pooled).max() <= oracle["bound"]
+    png = run / "overview.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    img = mpimg.imread(png)
+    assert img.ndim == 3 and img.shape[0] > 100 and img.shape[1] > 100
+    assert float(img[..., :3].std()) > 0.02
+
+
+# --- 5. determinism ----------------------------------------------------------------------------
+
+@requires_corpus
+def test_rerun_is_byte_identical(bandai_run, tmp_path):
+    run, _ = bandai_run
+    other = tmp_path / "RUN2"
+    run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", other, "--images", "none")
+    assert (other / "matches.csv").read_bytes() == (run / "matches.csv").read_bytes()
+
+
+# --- 6. SIGKILL leaves nothing that looks finished --------------------------------------------
+
+@requires_corpus
+def test_sigkill_then_rerun(bandai_run, tmp_path):
+    run_done, _ = bandai_run
+    if not STMCL.exists():
+        pytest.skip(f"console script {STMCL} not installed")
+    run = tmp_path / "RUN"
+    proc = subprocess.Popen([str(STMCL), "match", str(BANDAI_DIR), "--threshold", "q0.01", "-o", str(run)],
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if run.is_dir() and any(n.startswith(".partial-") for n in os.listdir(run)):
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        time.sleep(1.0)  # well inside the distance stage (~5 s here)
+        assert proc.poll() is None, "the run ended before it could be killed"
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        proc.stderr.close()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run / "manifest.json").exists()
+    assert not (run / "matches.csv").exists()
+    assert not (run / "overview.png").exists()
+    run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
+    assert (run / "manifest.json").is_file()
+    assert (run / "matches.csv").read_bytes() == (run_done / "matches.csv").read_bytes()
+    assert not [n for n in os.listdir(run) if n.startswith(".partial-")], "dead partial folder left behind"
+
+
+# --- 7. bad input ------------------------------------------------------------------------------
+
+def _snapshot(path: Path):
+    if not path.exists():
+        return None
+    if path.is_file():
+        return ("file", path.read_bytes())
+    return ("dir", sorted((str(p.relative_to(path)), p.read_bytes() if p.is_file() else None)
+                          for p in path.rglob("*")))
+
+
+def assert_user_error(args, run: Path, expect_in_message: str | None = None):
+    before = _snapshot(run)
+    p = stmcl(*args)
+    assert p.returncode == 2, f"exit {p.returncode} for {args}:\n{p.stderr[-2000:]}"
+    assert "Traceback" not in p.stderr and "Traceback" not in p.stdout
+    assert "error" in p.stderr.lower() and len(p.stderr.strip()) > 10, p.stderr
+    if expect_in_message:
+        assert expect_in_message.lower() in p.stderr.lower(), p.stderr
+    assert _snapshot(run) == before, f"{run} changed by a failed run {args}"
+    return p
+
+
+@pytest.fixture
+def two_mini(tmp_path):
+    if not MINI_DIR.is_dir():
+        pytest.skip("mini corpus absent")
+    folder = tmp_path / "two"
+    folder.mkdir()
+    files = sorted(MINI_DIR.glob("*.bvh"))[:2]
+    for f in files:
+        shutil.copy(f, folder / f.name)
+    return folder, [folder / f.name for f in files]
+
+
+def test_bad_empty_folder(tmp_path):
+    (tmp_path / "empty").mkdir()
+    assert_user_error(["match", tmp_path / "empty", "--threshold", "q0.01", "-o", tmp_path / "RUN"],
+                      tmp_path / "RUN")
+
+
+def test_bad_garbage_bvh(tmp_path):
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / "garbage.bvh").write_text("this is not a BVH file\n{ 1 2 3\n")
+    p = assert_user_error(["match", folder, "--threshold", "q0.01", "-o", tmp_path / "RUN"], tmp_path / "RUN")
+    assert "garbage.bvh" in p.stderr
+
+
+def test_bad_binary_bvh(tmp_path):
+    folder = tmp_path / "bad"
+    folder.mkdir()
+    (folder / "binary.bvh").write_bytes(bytes(range(256)) * 4)
+    assert_user_error(["match", folder, "--threshold", "q0.01", "-o", tmp_path / "RUN"], tmp_path / "RUN")
+
+
+def test_bad_mismatched_skeletons(two_mini, tmp_path):
+    folder, files = two_mini
+    text = files[1].read_text()
+    assert "JOINT Spine" in text
+    files[1].write_text(text.replace("JOINT Spine", "JOINT Spine_renamed", 1))
+    p = assert_user_error(["match", folder, "--threshold", "q0.01", "-o", tmp_path / "RUN"], tmp_path / "RUN")
+    assert "skeleton" in p.stderr.lower()
+
+
+@pytest.mark.parametrize("threshold", ["abc", "0", "-1", "q0", "q1.5", "qx", "nan", "inf"])
+def test_bad_threshold(two_mini, tmp_path, threshold):
+    folder, _ = two_mini
+    assert_user_error(["match", folder, "--threshold", threshold, "-o", tmp_path / "RUN"], tmp_path / "RUN",
+                      "threshold")
+
+
+def test_bad_run_is_a_file(two_mini, tmp_path):
+    folder, _ = two_mini
+    target = tmp_path / "RUN"
+    target.write_text("not a folder\n")
+    assert_user_error(["match", folder, "--threshold", "q0.01", "-o", target], target)
+
+
+def test_finished_run_needs_force(two_mini, tmp_path):
+    folder, _ = two_mini
+    run = tmp_path / "RUN"
+    run_ok("match", folder, "--threshold", "q0.05", "-o", run)
+    assert (run / "manifest.json").is_file()
+    assert_user_error(["match", folder, "--threshold", "q0.01", "-o", run], run, "force")
+    old = json.loads((run / "manifest.json").read_text())
+    assert old["threshold"]["given"] == "q0.05"
+    run_ok("match", folder, "--threshold", "q0.01", "-o", run, "--force")
+    new = json.loads((run / "manifest.json").read_text())
+    assert new["threshold"]["given"] == "q0.01"
+    assert not [n for n in os.listdir(run) if n.startswith(".partial-")]
+
+
+# --- 8. synthetic corpus and --json ------------------------------------------------------------
+
+def test_synthetic_corpus_json(tmp_path):
+    corpus = tmp_path / "corpus"
+    run_ok("example-corpus", corpus)
+    assert list(corpus.glob("*.bvh"))
+    run = tmp_path / "RUN"
+    p = run_ok("match", corpus, "--threshold", "q0.05", "-o", run, "--json")
+    summary = json.loads(p.stdout)  # stdout is exactly the JSON document
+    assert summary["counts"]["matches"] > 0
+    assert summary["threshold_given"] == "q0.05"
+    assert Path(summary["paths"]["manifest"]).is_file()
+    assert Path(summary["paths"]["matches"]).is_file()
+    m = json.loads((run / "manifest.json").read_text())
+    assert m["counts"] == summary["counts"]
+    assert len(read_csv_rows(run / "matches.csv")) == summary["counts"]["matches"]
+
+
+# --- 9. streaming (small tiles with halos) equals one whole tile -------------------------------
+
+def _tile_runs(tmp_path, minima, *extra):
+    if not MINI_DIR.is_dir():
+        pytest.skip("mini corpus absent")
+    small, big = tmp_path / "small", tmp_path / "big"
+    run_ok("match", MINI_DIR, "--threshold", "q0.05", "-o", small, "--tile", "64", "--minima", minima,
+           "--images", "none", *extra)
+    run_ok("match", MINI_DIR, "--threshold", "q0.05", "-o", big, "--minima", minima, "--images", "none", *extra)
+    ms, mb = (json.loads((r / "manifest.json").read_text()) for r in (small, big))
+    assert ms["counts"]["tiles"] > mb["counts"]["tiles"] >= 1
+    assert ms["counts"]["matches"] > 0
+    return small, big, ms
+
+
+def _opencl_or_skip():
+    from stmcl.engine import opencl
+
+    if not opencl.available():
+        pytest.skip("no OpenCL platform available")
+
+
+@pytest.mark.parametrize("minima", ["row", "2d"])
+def test_small_tiles_equal_default(tmp_path, minima):
+    """Default engine: the same matches (keys, alignments, contacts) with 64-frame tiles as with one tile;
+    the float32 distance column may differ within the engine's accuracy bound."""
+    small, big, ms = _tile_runs(tmp_path, minima)
+    rs, rb = read_csv_rows(small / "matches.csv"), read_csv_rows(big / "matches.csv")
+    assert len(rs) == len(rb)
+    bound = 1e-3 * ms["threshold"]["quantiles"]["q0.01"]
+    for a, b in zip(rs, rb):
+        assert {k: v for k, v in a.items() if k != "distance"} == {k: v for k, v in b.items() if k != "distance"}
+        assert abs(float(a["distance"]) - float(b["distance"])) <= bound
+
+
+@pytest.mark.parametrize("minima", ["row", "2d"])
+def test_small_tiles_byte_identical_numpy(tmp_path, minima):
+    small, big, _ = _tile_runs(tmp_path, minima, "--engine", "numpy")
+    assert (small / "matches.csv").read_bytes() == (big / "matches.csv").read_bytes()
+
+
+@pytest.mark.parametrize("minima", ["row", "2d"])
+def test_small_tiles_byte_identical_opencl(tmp_path, minima):
+    _opencl_or_skip()
+    small, big, _ = _tile_runs(tmp_path, minima, "--engine", "opencl")
+    assert (small / "matches.csv").read_bytes() == (big / "matches.csv").read_bytes()
+
+
+def test_collector_equals_whole_matrix_numpy():
+    """In-process: MinimaCollector over 64-frame tiles (float64 numpy) equals matches_from_matrix."""
+    if not MINI_DIR.is_dir():
+        pytest.skip("mini corpus absent")
+    from stmcl.clouds import make_features, make_spec
+    from stmcl.corpus import load_corpus
+    from stmcl.engine import NumpyEngine
+    from stmcl.match import MinimaCollector, matches_from_matrix
+
+    corpus = load_corpus(str(MINI_DIR), fps=30)
+    spec = make_spec(corpus.cloud_joint_names, 30)
+    f = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    engine = NumpyEngine(np.float64, tile=64)
+    D = engine.matrix(f)
+    clip_of = np.repeat(np.arange(len(corpus.clips)), corpus.frame_counts)
+    T = float(np.quantile(D, 0.05))
+    for mode in ("row", "2d"):
+        col = MinimaCollector(clip_of, T, spec.window, mode)
+        for tile in engine.tiles(f, halo=1):
+            col(tile)
+        got = col.result()
+        want = matches_from_matrix(D, clip_of, T, spec.window, mode)
+        order = np.lexsort((want.cols, want.rows))
+        assert len(got.rows) > 0
+        np.testing.assert_array_equal(got.rows, want.rows[order])
+        np.testing.assert_array_equal(got.cols, want.cols[order])
+
+
+# --- 10. contact states ------------------------------------------------------------------------
+
+@requires_corpus
+def test_contact_states_on_walk(oracle):
+    corpus, states = oracle["corpus"], oracle["contacts"]
+    assert set(np.unique(states)) <= {"LR", "L-", "-R", "--"}
+    assert len(states) == corpus.frames
+    starts = oracle["starts"]
+    walks = [k for k, c in enumerate(corpus.clips) if "_walk_" in c.name or c.name.split("_")[1] == "walk"]
+    assert walks, [c.name for c in corpus.clips]
+    k = walks[0]
+    s = states[starts[k]:starts[k + 1]]
+    counts = {v: int((s == v).sum()) for v in ("LR", "L-", "-R", "--")}
+    print(f"\ncontacts on {corpus.clips[k].name}: {counts}")
+    assert counts["LR"] > 0, counts
+    assert counts["L-"] > 0 and counts["-R"] > 0, counts
