@@ -295,12 +295,6 @@ def test_opencl_default_tile_equals_fixed_tiles(tiling_subset, opencl_engine, op
     check_bound("opencl matrix() default tile", m, tiling_subset["D64"], q01)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "stmcl/engine/base.py Engine.matrix: for a diagonal tile (r0 == c0) it writes out[r0:r1, r0:r1] = t.d and "
-    "then out[c0:c1, r0:r1] = t.d.T over the same block, so the block ends up t.d.T: its upper triangle holds "
-    "the tile's computed lower triangle and the returned 'symmetric' matrix is not symmetric (float32 D(i,j) "
-    "and D(j,i) differ in the last bits); off-diagonal tiles keep their computed upper values. Fix: mirror "
-    "only the strict lower part of diagonal tiles (e.g. np.triu(t.d) + np.triu(t.d, 1).T)"))
 def test_matrix_symmetric_mode_is_exactly_symmetric(tiling_subset, opencl_engine):
     fa = tiling_subset["fa"]
     m = opencl_engine.matrix(fa)
