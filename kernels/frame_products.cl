@@ -11,6 +11,13 @@
  * ROWS consecutive rows: 3·ROWS float8 accumulators in registers (AVX2: 16 ymm registers,
  * so ROWS = 4 leaves room for the three column vectors).
  */
+/* PoCL 3.0 (CPU) leaves vload8/vstore8/min as out-of-line calls, which spills every
+ * accumulator around them: load/store 8 consecutive floats element-wise instead (LLVM merges
+ * them into one unaligned vector move), and use a ternary for min. */
+#define LD8(p) ((float8)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
+#define ST8(v, p) { (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3; \
+                    (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7; }
+#define IMIN(a, b) ((a) < (b) ? (a) : (b))
 #ifndef ROWS
 #define ROWS 4
 #endif
@@ -23,8 +30,8 @@
         py##m = fy * gy + py##m; }
 #define ACC_STORE(m) if (r0 + m < nf) { \
         const int at = (r0 + m) * pitch + c0; \
-        vstore8(pu##m, 0, P + at); vstore8(pv##m, 0, P + plane + at); vstore8(py##m, 0, P + 2 * plane + at); }
-#define ROW_OFF(m) const int fo##m = min(F0 + r0 + m, F0 + nf - 1) * joints;
+        ST8(pu##m, P + at); ST8(pv##m, P + plane + at); ST8(py##m, P + 2 * plane + at); }
+#define ROW_OFF(m) const int fo##m = IMIN(F0 + r0 + m, F0 + nf - 1) * joints;
 
 __kernel void frame_products(__global const float *rux, __global const float *ruz, __global const float *rv,
                              __global const float *cux, __global const float *cuz, __global const float *cv,
@@ -38,9 +45,9 @@ __kernel void frame_products(__global const float *rux, __global const float *ru
     ACC_DECL(0) ACC_DECL(1) ACC_DECL(2) ACC_DECL(3)
     const int g = G0 + c0;
     for (int k = 0; k < joints; ++k) {
-        const float8 gx = vload8(0, cux + k * cstride + g);
-        const float8 gz = vload8(0, cuz + k * cstride + g);
-        const float8 gy = vload8(0, cv + k * cstride + g);
+        const float8 gx = LD8(cux + k * cstride + g);
+        const float8 gz = LD8(cuz + k * cstride + g);
+        const float8 gy = LD8(cv + k * cstride + g);
         ACC_STEP(0) ACC_STEP(1) ACC_STEP(2) ACC_STEP(3)
     }
     const int plane = nf * pitch;

@@ -15,15 +15,32 @@
  * Row window data is window-major [i*T + t]; column data time-major [t*cstride + j] with
  * cstride ≥ (last j) + 8 (host-padded), so float8 loads of column data stay inside.
  */
-#define STEP(p0, p1, p2) { \
-        const float w = wt[t]; \
-        const float wdx = w * rdx[i * T + t], wdz = w * rdz[i * T + t], myi = rmy[i * T + t]; \
-        const float8 dxj = vload8(0, cdx + t * cstride + j), dzj = vload8(0, cdz + t * cstride + j); \
-        const float8 dmy = myi - vload8(0, cmy + t * cstride + j); \
-        a = w * (p0) + a; a = wdx * dxj + a; a = wdz * dzj + a; \
-        b = w * (p1) + b; b = wdx * dzj + b; b = b - wdz * dxj; \
-        c = w * (p2) + c; c = c - (0.5f * w) * (dmy * dmy); }
+/* PoCL 3.0 (CPU) leaves vload8/vstore8/min as out-of-line calls, which spills every
+ * accumulator around them: load/store 8 consecutive floats element-wise instead (LLVM merges
+ * them into one unaligned vector move), and use a ternary for min. */
+#define LD8(p) ((float8)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
+#define ST8(v, p) { (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3; \
+                    (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7; }
+#define IMIN(a, b) ((a) < (b) ? (a) : (b))
+/* One t for row X ∈ {A, B} (dxj, dzj, cmj: the shared column vectors of this t). */
+#define STEP(X, iX, p0, p1, p2) { \
+        const float wdx = w * rdx[iX * T + t], wdz = w * rdz[iX * T + t]; \
+        const float8 dmy = rmy[iX * T + t] - cmj; \
+        a##X = w * (p0) + a##X; a##X = wdx * dxj + a##X; a##X = wdz * dzj + a##X; \
+        b##X = w * (p1) + b##X; b##X = wdx * dzj + b##X; b##X = b##X - wdz * dxj; \
+        c##X = w * (p2) + c##X; c##X = c##X - hw * (dmy * dmy); }
+#define COLS_T \
+        const float w = wt[t], hw = 0.5f * w; \
+        const float8 dxj = LD8(cdx + t * cstride + j), dzj = LD8(cdz + t * cstride + j); \
+        const float8 cmj = LD8(cmy + t * cstride + j);
+#define FINISH(X, iX, out) { \
+        const float8 d0 = rself[iX] + cs - 2.0f * c##X - 2.0f * sqrt(a##X * a##X + b##X * b##X); \
+        const float8 d = d0 > 0.0f ? d0 : (float8)(0.0f);  /* fmax(d0, 0) without PoCL's call */ \
+        if (full) { ST8(d, out); } else { \
+            out[0] = d.s0; if (n > 1) out[1] = d.s1; if (n > 2) out[2] = d.s2; if (n > 3) out[3] = d.s3; \
+            if (n > 4) out[4] = d.s4; if (n > 5) out[5] = d.s5; if (n > 6) out[6] = d.s6; } }
 
+/* Each work-item: rows i … i + 3 (sharing the column loads) × 8 consecutive columns. */
 __kernel void window_distance(__global const float *P, const int nf, const int pitch,
                               __global const int *re, __global const float *rdx, __global const float *rdz,
                               __global const float *rmy, __global const float *rself,
@@ -35,47 +52,77 @@ __kernel void window_distance(__global const float *P, const int nf, const int p
                               __global float *D, const int dpitch)
 {
     const int jj = get_global_id(0) * 8;
-    const int ii = get_global_id(1);
+    const int ii = get_global_id(1) * 4;
     if (jj >= nc || ii >= nr) return;
-    const int i = r0 + ii, j = c0 + jj;
+    const int iA = r0 + ii, iB = r0 + IMIN(ii + 1, nr - 1), iC = r0 + IMIN(ii + 2, nr - 1), iE = r0 + IMIN(ii + 3, nr - 1), j = c0 + jj;
     const int plane = nf * pitch;
-    const int f0 = re[i] - F0;
-    float8 a = (float8)(0.0f), b = (float8)(0.0f), c = (float8)(0.0f);
+    const int fA = re[iA] - F0, fB = re[iB] - F0, fC = re[iC] - F0, fE = re[iE] - F0;
+    float8 aA = (float8)(0.0f), bA = (float8)(0.0f), cA = (float8)(0.0f);
+    float8 aB = (float8)(0.0f), bB = (float8)(0.0f), cB = (float8)(0.0f);
+    float8 aC = (float8)(0.0f), bC = (float8)(0.0f), cC = (float8)(0.0f);
+    float8 aE = (float8)(0.0f), bE = (float8)(0.0f), cE = (float8)(0.0f);
     const int g0 = ce[j] - G0;
     const int full = jj + 8 <= nc;
     if (full && ce[j + 7] - ce[j] == 7) {
         for (int t = 0; t < T; ++t) {
-            __global const float *row = P + (f0 + t) * pitch + g0 + t;
-            STEP(vload8(0, row), vload8(0, row + plane), vload8(0, row + 2 * plane))
+            COLS_T
+            __global const float *rowA = P + (fA + t) * pitch + g0 + t;
+            __global const float *rowB = P + (fB + t) * pitch + g0 + t;
+            STEP(A, iA, LD8(rowA), LD8(rowA + plane), LD8(rowA + 2 * plane))
+            STEP(B, iB, LD8(rowB), LD8(rowB + plane), LD8(rowB + 2 * plane))
+            __global const float *rowC = P + (fC + t) * pitch + g0 + t;
+            __global const float *rowE = P + (fE + t) * pitch + g0 + t;
+            STEP(C, iC, LD8(rowC), LD8(rowC + plane), LD8(rowC + 2 * plane))
+            STEP(E, iE, LD8(rowE), LD8(rowE + plane), LD8(rowE + 2 * plane))
         }
     } else {
         int8 g;
         const int last = c0 + nc - 1;
-        g.s0 = ce[min(j + 0, last)] - G0; g.s1 = ce[min(j + 1, last)] - G0;
-        g.s2 = ce[min(j + 2, last)] - G0; g.s3 = ce[min(j + 3, last)] - G0;
-        g.s4 = ce[min(j + 4, last)] - G0; g.s5 = ce[min(j + 5, last)] - G0;
-        g.s6 = ce[min(j + 6, last)] - G0; g.s7 = ce[min(j + 7, last)] - G0;
+        g.s0 = ce[IMIN(j + 0, last)] - G0; g.s1 = ce[IMIN(j + 1, last)] - G0;
+        g.s2 = ce[IMIN(j + 2, last)] - G0; g.s3 = ce[IMIN(j + 3, last)] - G0;
+        g.s4 = ce[IMIN(j + 4, last)] - G0; g.s5 = ce[IMIN(j + 5, last)] - G0;
+        g.s6 = ce[IMIN(j + 6, last)] - G0; g.s7 = ce[IMIN(j + 7, last)] - G0;
         for (int t = 0; t < T; ++t) {
-            const int8 at = (int8)((f0 + t) * pitch + t) + g;
+            COLS_T
             float8 p0, p1, p2;
 #define GATHER(s) p0.s = P[at.s]; p1.s = P[plane + at.s]; p2.s = P[2 * plane + at.s];
-            GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
+            {
+                const int8 at = (int8)((fA + t) * pitch + t) + g;
+                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
+                STEP(A, iA, p0, p1, p2)
+            }
+            {
+                const int8 at = (int8)((fB + t) * pitch + t) + g;
+                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
+                STEP(B, iB, p0, p1, p2)
+            }
+            {
+                const int8 at = (int8)((fC + t) * pitch + t) + g;
+                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
+                STEP(C, iC, p0, p1, p2)
+            }
+            {
+                const int8 at = (int8)((fE + t) * pitch + t) + g;
+                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
+                STEP(E, iE, p0, p1, p2)
+            }
 #undef GATHER
-            STEP(p0, p1, p2)
         }
     }
-    const float8 d = fmax(rself[i] + vload8(0, cself + j) - 2.0f * c - 2.0f * sqrt(a * a + b * b), 0.0f);
-    __global float *out = D + ii * dpitch + jj;
-    if (full) {
-        vstore8(d, 0, out);
-    } else {
-        const int n = nc - jj;
-        out[0] = d.s0;
-        if (n > 1) out[1] = d.s1;
-        if (n > 2) out[2] = d.s2;
-        if (n > 3) out[3] = d.s3;
-        if (n > 4) out[4] = d.s4;
-        if (n > 5) out[5] = d.s5;
-        if (n > 6) out[6] = d.s6;
+    const float8 cs = LD8(cself + j);
+    const int n = nc - jj;
+    __global float *outA = D + ii * dpitch + jj;
+    FINISH(A, iA, outA)
+    if (ii + 1 < nr) {
+        __global float *outB = outA + dpitch;
+        FINISH(B, iB, outB)
+    }
+    if (ii + 2 < nr) {
+        __global float *outC = outA + 2 * dpitch;
+        FINISH(C, iC, outC)
+    }
+    if (ii + 3 < nr) {
+        __global float *outE = outA + 3 * dpitch;
+        FINISH(E, iE, outE)
     }
 }

@@ -91,6 +91,11 @@ def forward_kinematics(skeleton: Skeleton, values: np.ndarray, position_channels
     return g_pos, g_rot
 
 
+def global_quaternions(skeleton: Skeleton, values: np.ndarray, position_channels: str = "replace") -> np.ndarray:
+    """Global joint rotations as unit quaternions [F, J, 4], (w, x, y, z)."""
+    return quat_from_matrix(forward_kinematics(skeleton, values, position_channels)[1])
+
+
 def motion_positions(motion: Motion, position_channels: str = "replace") -> np.ndarray:
     return forward_kinematics(motion.skeleton, motion.values, position_channels)[0]
 

@@ -138,16 +138,17 @@ class FrameProductsKernel(_Kernel):
 
 
 class WindowDistanceKernel(_Kernel):
-    """Each work-item: one row window × 8 consecutive column windows (one float8)."""
+    """Each work-item: 4 row windows × 8 consecutive column windows (one float8 each)."""
 
     file, entry = "window_distance.cl", "window_distance"
-    COLS = 8
+    ROWS, COLS = 4, 8
 
     def __call__(self, queue, P, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out, dpitch,
                  local0=16):
         """rwin/cwin: (extended start, dx, dz, my, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7)."""
         local = self.local_2d(local0)
-        gsize = (_round_up((nc + self.COLS - 1) // self.COLS, local[0]), _round_up(nr, local[1]))
+        gsize = (_round_up((nc + self.COLS - 1) // self.COLS, local[0]),
+                 _round_up((nr + self.ROWS - 1) // self.ROWS, local[1]))
         return self.kernel(queue, gsize, local, P, np.int32(nf), np.int32(pitch), *rwin, *cwin, wt, np.int32(T),
                            np.int32(r0), np.int32(nr), np.int32(F0), np.int32(c0), np.int32(nc), np.int32(G0),
                            np.int32(ncols_total), out, np.int32(dpitch))
@@ -241,7 +242,9 @@ class OpenCLEngine(Engine):
         h = a.spec.window_half
         # device: P (3 planes of (side+2h)²) + D; host: D copy and the consumer's work on it
         budget = min(self.host_budget, self.cl_device.max_mem_alloc_size, self.cl_device.global_mem_size // 4)
-        return tile_side(3 * 4 + 4 + 8, budget, 3 * 4 * 4 * h, cap=2048)
+        # cap 512: P of a 512 tile (3 planes, ~3 MB) stays in cache between the two kernels;
+        # on the 2-core EPYC (PoCL) 512–640 ran fastest, 2048 2× slower (bench/NOTES.md)
+        return tile_side(3 * 4 + 4 + 8, budget, 3 * 4 * 4 * h, cap=512)
 
     def _on_device(self, f: Features) -> _DeviceFeatures:
         key = id(f)
