@@ -465,3 +465,16 @@ def test_duplicate_clip_names(tmp_path):
     with pytest.raises(CorpusError) as info:
         load_corpus(tmp_path)
     assert src.stem in str(info.value)
+
+
+@requires_corpus
+def test_global_quaternions_match_rotation_matrices():
+    from stmcl.bvh import read_bvh
+    from stmcl.skeleton import forward_kinematics, global_quaternions, matrix_from_quat
+
+    motion = read_bvh(corpus_files("mini")[0])
+    q = global_quaternions(motion.skeleton, motion.values)
+    assert q.shape == (motion.frames, len(motion.skeleton.joints), 4)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
+    assert np.all(q[..., 0] >= 0)  # w ≥ 0: one hemisphere
+    np.testing.assert_allclose(matrix_from_quat(q), forward_kinematics(motion.skeleton, motion.values)[1], atol=1e-12)
