@@ -21,6 +21,9 @@
 #ifndef ROWS
 #define ROWS 4
 #endif
+#if ROWS != 4
+#error "frame_products: the macros below are written out for ROWS = 4 (host: FrameProductsKernel.ROWS)"
+#endif
 
 #define ACC_DECL(m) float8 pu##m = (float8)(0.0f), pv##m = (float8)(0.0f), py##m = (float8)(0.0f);
 #define ACC_STEP(m) { \

@@ -11,7 +11,9 @@
  * f = re[i] − F0 + t and g = ce[j] − G0 + t. Consecutive windows of one clip have
  * consecutive e, so 8 neighbouring columns read one float8 of P per row; a block of 8 that
  * spans a clip boundary (or the tile's end) gathers instead.
- * Each work-item: one row i, 8 consecutive columns j = c0 + 8·gid0 … +7.
+ * Each work-item: 4 rows i = r0 + 4·gid1 … +3 (clamped to the tile; extra rows not stored)
+ * × 8 consecutive columns j = c0 + 8·gid0 … +7; the rows share the column loads
+ * (12 float8 accumulators + 3 column vectors: the 16 AVX2 ymm registers).
  * Row window data is window-major [i*T + t]; column data time-major [t*cstride + j] with
  * cstride ≥ (last j) + 8 (host-padded), so float8 loads of column data stay inside.
  */
