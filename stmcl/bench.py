@@ -65,7 +65,7 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
     pairs = n * (n + 1) // 2
     rng = np.random.default_rng(42)
     rows = np.sort(rng.choice(n, size=min(sample_rows, n), replace=False))
-    ref = Reference(corpus.cloud_positions(), corpus.frame_counts, spec)
+    ref = Reference(corpus.cloud_positions(), corpus.frame_counts, spec) if len(rows) else None
     if engine_name == "reference":
         t = time.perf_counter()
         ref_rows = [ref.row(int(i)) for i in rows]
@@ -92,13 +92,16 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
         t = time.perf_counter()
         sweep()
         times.append(time.perf_counter() - t)
-    exact = np.stack([ref.row(int(i)) for i in rows])
-    got = np.stack([sampled[int(i)] for i in rows])
-    off = exact[exact > 0]
-    q01 = float(np.quantile(off, 0.01)) if len(off) else 1.0
+    error = float("nan")
+    if len(rows):
+        exact = np.stack([ref.row(int(i)) for i in rows])
+        got = np.stack([sampled[int(i)] for i in rows])
+        off = exact[exact > 0]
+        q01 = float(np.quantile(off, 0.01)) if len(off) else 1.0
+        error = float(np.nanmax(np.abs(got - exact)) / q01)
     return {"engine": engine.name, "device": engine.device, "frames": n, "pairs": pairs, "k": k,
             "seconds": float(np.median(times)), "extrapolated": False,
-            "error_q01": float(np.nanmax(np.abs(got - exact)) / q01), "peak_rss_mib": _peak_rss_mib()}
+            "error_q01": error, "peak_rss_mib": _peak_rss_mib()}
 
 
 def _child(args) -> dict:
@@ -147,7 +150,8 @@ def main(argv=None) -> int:
     p.add_argument("--engines", default="opencl,numpy,reference")
     p.add_argument("--no-shared", action="store_true", help="skip the shared corpus")
     p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--sample-rows", type=int, default=8, help="rows for the reference timing and error")
+    p.add_argument("--sample-rows", type=int, default=8,
+                   help="rows for the reference timing and error (0: no reference, e.g. for a peak-RSS run)")
     p.add_argument("--json", dest="json_path", default=None, help="also write the results as JSON here")
     p.add_argument("--one", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
