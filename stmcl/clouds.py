@@ -60,6 +60,13 @@ class CloudSpec:
                 "joint_weight_values": [float(x) for x in self.joint_weights]}
 
 
+def spec_from_description(d: dict) -> CloudSpec:
+    """The CloudSpec a run recorded with CloudSpec.describe()."""
+    return CloudSpec(int(d["window_half"]), np.asarray(d["time_weights"], dtype=np.float64),
+                     np.asarray(d["joint_weight_values"], dtype=np.float64), d.get("taper", "none"),
+                     str(d.get("joint_weights", "uniform")))
+
+
 def default_window_half(fps: float) -> int:
     """h = round(fps / 6): an 11-frame window (1/3 s) at 30 fps."""
     return max(0, int(round(fps / 6.0)))

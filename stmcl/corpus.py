@@ -269,4 +269,20 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     return Corpus(skeleton, clips, corpus_fps, position_channels, root, cloud)
 
 
+def load_corpus_from_manifest(manifest: dict) -> Corpus:
+    """The corpus a match run was made from, checked against the recorded sha256 of every file."""
+    paths = [c["path"] for c in manifest["clips"]]
+    for clip in manifest["clips"]:
+        if not os.path.isfile(clip["path"]):
+            raise CorpusError(f"{clip['path']}: clip {clip['name']!r} of this run is gone; rerun stmcl match")
+        if _file_sha256(clip["path"]) != clip["sha256"]:
+            raise CorpusError(f"{clip['path']}: clip {clip['name']!r} changed since the match run "
+                              "(sha256 differs); rerun stmcl match")
+    corpus = load_corpus(paths, fps=manifest["fps"], position_channels=manifest.get("position_channels", "replace"),
+                         joints=manifest["joints"])
+    if [c.frames for c in corpus.clips] != [c["frames"] for c in manifest["clips"]]:
+        raise CorpusError("the clips' frame counts differ from the run's manifest; rerun stmcl match")
+    return corpus
+
+
 __all__ = ["BvhError", "Clip", "Corpus", "CorpusError", "load_corpus", "list_bvh_files", "resample"]

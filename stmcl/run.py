@@ -102,3 +102,50 @@ def _alive(pid: int) -> bool:
     except PermissionError:
         return True
     return True
+
+
+def read_manifest(path) -> dict:
+    """The manifest of a finished match run; RunError when RUN has none (or it does not parse)."""
+    from .errors import RunError
+
+    path = os.fspath(path)
+    if not os.path.isdir(path):
+        raise RunError(f"{path}: no such run folder (make one with `stmcl match CORPUS --threshold T -o {path}`)")
+    file = os.path.join(path, RunFolder.MANIFEST)
+    if not os.path.exists(file):
+        raise RunError(f"{path}: no finished match stage here (no manifest.json); run `stmcl match … -o {path}` first")
+    try:
+        with open(file, encoding="utf-8") as fh:
+            manifest = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunError(f"{file}: cannot read the manifest ({exc})") from None
+    for key in ("clips", "joints", "fps", "window_half", "weights", "threshold"):
+        if key not in manifest:
+            raise RunError(f"{file}: manifest has no {key!r}; was it written by stmcl match?")
+    return manifest
+
+
+def read_matches(path) -> dict:
+    """matches.csv as columns: clip_a, frame_a, clip_b, frame_b (int), distance, theta, x0, z0 (float), contacts."""
+    import csv
+
+    from .errors import RunError
+
+    file = os.path.join(os.fspath(path), "matches.csv")
+    try:
+        with open(file, encoding="utf-8", newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except OSError as exc:
+        raise RunError(f"{file}: cannot read ({exc.strerror})") from None
+    import numpy as np
+
+    ints = ("clip_a", "frame_a", "clip_b", "frame_b")
+    floats = ("distance", "theta", "x0", "z0")
+    try:
+        out = {k: np.array([int(r[k]) for r in rows], dtype=np.int64) for k in ints}
+        out.update({k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in floats})
+        out["contacts_a"] = [r["contacts_a"] for r in rows]
+        out["contacts_b"] = [r["contacts_b"] for r in rows]
+    except (KeyError, ValueError, TypeError) as exc:
+        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+    return out

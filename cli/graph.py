@@ -1,0 +1,56 @@
+"""``stmcl graph RUN``: hubs (automatic or by hand), edges, pruned to a strongly connected core."""
+
+import json
+import sys
+
+import click
+
+from stmcl.graph import run_graph
+
+
+@click.command("graph")
+@click.argument("run", type=click.Path())
+@click.option("--min-members", type=int, default=3, show_default=True,
+              help="A hub needs at least this many members.")
+@click.option("--max-hubs", type=int, default=None, help="Stop after this many hubs.")
+@click.option("--hubs", "hubs_file", type=click.Path(dir_okay=False), default=None,
+              help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": s}.')
+@click.option("--hubs-only", is_flag=True, help="Use only the hand-picked hubs.")
+@click.option("--keep-outliers", is_flag=True, help="Keep members farther than T from their hub's medoid.")
+@click.option("--suggest", "suggest_count", type=int, default=None,
+              help="Print the N best candidate hubs and exit without building.")
+@click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
+def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, suggest_count, as_json):
+    """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
+    if min_members < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--min-members")
+    if max_hubs is not None and max_hubs < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--max-hubs")
+    if hubs_only and not hubs_file:
+        raise click.UsageError("--hubs-only needs --hubs FILE.json")
+    if suggest_count is not None and suggest_count < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--suggest")
+    result = run_graph(run, min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
+                       keep_outliers=keep_outliers, suggest_count=suggest_count,
+                       command=" ".join(["stmcl"] + sys.argv[1:]))
+    if "suggestions" in result:
+        if as_json:
+            click.echo(json.dumps(result, indent=2))
+        else:
+            click.echo(f"{'clip':<44} {'frame':>6} {'time s':>7} {'members':>8} {'clips':>6}")
+            for s in result["suggestions"]:
+                click.echo(f"{s['clip']:<44} {s['frame']:>6} {s['time']:>7.2f} {s['members']:>8} "
+                           f"{s['clips_covered']:>6}")
+        return
+    s = result["summary"]
+    if as_json:
+        click.echo(json.dumps(dict(s, graph=f"{run}/graph.json", picture=f"{run}/graph.png",
+                                   pruned={"hubs": len(result["pruned"]["hubs"]),
+                                           "edges": len(result["pruned"]["edges"]),
+                                           "frames_lost": result["pruned"]["frames_lost"]}), indent=2))
+    else:
+        e = s["edge_seconds"]
+        click.echo(f"{s['hubs']} hubs, {s['edges']} edges ({s['self_loops']} self-loops), coverage "
+                   f"{s['coverage']:.1%}; edges {e['min']:.2f}/{e['median']:.2f}/{e['max']:.2f} s (min/median/max); "
+                   f"pruned {len(result['pruned']['hubs'])} hubs, {len(result['pruned']['edges'])} edges, "
+                   f"{result['pruned']['frames_lost']} frames; wrote {run}/graph.json", err=True)

@@ -1,0 +1,419 @@
+"""Hubs, edges and pruning: the snap-together graph of a match run.
+
+A hub is a chosen match set (later replaced by one common pose). Along each clip, the hub
+frames in time order cut the clip into edges: frame f of hub A to the next hub frame g > f
+(of hub B) is the directed edge A→B carrying frames f…g. Pieces before a clip's first hub frame
+and after its last are not edges. The graph is pruned to its largest strongly connected
+component so that every walk can go on forever.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import RunError
+
+
+class GraphError(RunError):
+    """Bad graph input or a graph that cannot be built (no hubs, nothing left after pruning)."""
+
+
+@dataclass
+class MatchSets:
+    """Match sets of every frame of a run, in corpus frame indices."""
+
+    members: list[np.ndarray]  # members[i]: sorted corpus frames of i's match set (i included)
+    clip_of: np.ndarray  # [N]
+    clip_starts: np.ndarray  # [C + 1]
+
+    @classmethod
+    def from_matches(cls, matches: dict, clip_starts) -> "MatchSets":
+        starts = np.asarray(clip_starts, dtype=np.int64)
+        n = int(starts[-1])
+        rows = starts[matches["clip_a"]] + matches["frame_a"]
+        cols = starts[matches["clip_b"]] + matches["frame_b"]
+        order = np.lexsort((cols, rows))
+        rows, cols = rows[order], cols[order]
+        bounds = np.searchsorted(rows, np.arange(n + 1))
+        members = [np.unique(np.concatenate([[i], cols[bounds[i]:bounds[i + 1]]])) for i in range(n)]
+        clip_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
+        return cls(members, clip_of, starts)
+
+    def score(self, frame: int, available: np.ndarray | None = None) -> tuple[int, int]:
+        """(distinct clips, members) of a frame's set, counting only available members."""
+        m = self.members[frame]
+        if available is not None:
+            m = m[available[m]]
+        return len(np.unique(self.clip_of[m])), len(m)
+
+
+@dataclass
+class Hub:
+    id: int
+    seed: int  # the frame whose match set it is
+    members: np.ndarray  # corpus frames
+    medoid: int
+    distance_to_medoid: np.ndarray
+    outliers: list = field(default_factory=list)  # [(frame, distance)] dropped
+    by_hand: bool = False
+
+
+def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
+    """Index (into frames) of the member with the least total distance to the others, and its row."""
+    n = len(frames)
+    if n == 1:
+        return 0, np.zeros(1)
+    ii, jj = np.triu_indices(n, 1)
+    d = np.zeros((n, n))
+    d[ii, jj] = distance(frames[ii], frames[jj])
+    d[jj, ii] = d[ii, jj]
+    best = int(np.argmin(d.sum(axis=1)))
+    return best, d[best]
+
+
+def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
+    """Every frame within the min gap of one of ``frames`` in the same clip."""
+    out = []
+    for f in frames:
+        c = clip_of[f]
+        lo, hi = max(clip_starts[c], f - gap + 1), min(clip_starts[c + 1], f + gap)
+        out.append(np.arange(lo, hi))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
+                max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
+                keep_outliers: bool = False) -> list[Hub]:
+    """Greedy hubs: hand-picked first, then the best remaining match set (distinct clips, then members).
+
+    A member already taken (or within the min gap of a taken member in its clip) is not
+    available; members farther than T from the set's medoid are dropped unless keep_outliers.
+    """
+    n = len(sets.members)
+    available = np.ones(n, dtype=bool)
+    hubs: list[Hub] = []
+
+    def make(seed, hand):
+        m = sets.members[seed]
+        m = m[available[m]]
+        if not available[seed]:
+            return None
+        # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
+        kept = []
+        closeness = distance(np.full(len(m), seed), m)
+        for f, _ in sorted(zip(m, closeness), key=lambda fd: (fd[0] != seed, fd[1], fd[0])):
+            if all(sets.clip_of[f] != sets.clip_of[k] or abs(int(f) - int(k)) >= gap for k in kept):
+                kept.append(int(f))
+        m = np.array(sorted(kept), dtype=np.int64)
+        mi, row = medoid_of(m, distance)
+        outliers = [(int(f), float(d)) for f, d in zip(m, row) if d > threshold]
+        if outliers and not keep_outliers:
+            keep = row <= threshold
+            m, row = m[keep], row[keep]
+            mi, row = medoid_of(m, distance)
+        if len(m) < (1 if hand else min_members):
+            return None
+        return Hub(len(hubs), int(seed), m, int(m[mi]), row, outliers, hand)
+
+    def take(hub):
+        hubs.append(hub)
+        available[hub.members] = False
+        available[block_frames(hub.members, sets.clip_of, sets.clip_starts, gap)] = False
+
+    for seed in by_hand or []:
+        if not available[seed]:
+            raise GraphError(f"hand-picked hub at corpus frame {seed} lies within the min gap of an earlier hub's "
+                             "member; pick poses farther apart")
+        hub = make(seed, True)
+        take(hub)
+    if hubs_only:
+        return hubs
+    heap = []
+    for f in range(n):
+        clips, count = sets.score(f)
+        if count >= min_members:
+            heap.append((-clips, -count, f))
+    heapq.heapify(heap)
+    while heap and (max_hubs is None or len(hubs) < max_hubs):
+        neg_clips, neg_count, f = heapq.heappop(heap)
+        if not available[f]:
+            continue
+        clips, count = sets.score(f, available)
+        if (clips, count) != (-neg_clips, -neg_count):  # stale score: requeue with the current one
+            if count >= min_members:
+                heapq.heappush(heap, (-clips, -count, f))
+            continue
+        hub = make(f, False)
+        if hub is None:
+            available[f] = False
+            continue
+        take(hub)
+    return hubs
+
+
+def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list[int]:
+    """The best candidate frames (distinct clips, then members), none within the min gap of an earlier one's members."""
+    scored = sorted(range(len(sets.members)), key=lambda f: (*(-x for x in sets.score(f)), f))
+    out, seen = [], np.zeros(len(sets.members), dtype=bool)
+    for f in scored:
+        if len(out) >= count or sets.score(f)[1] < min_members:
+            break
+        if seen[f]:
+            continue
+        out.append(f)
+        seen[block_frames(sets.members[f], sets.clip_of, sets.clip_starts, gap)] = True
+    return out
+
+
+@dataclass
+class Edge:
+    id: int
+    source: int  # hub id
+    target: int
+    clip: int
+    start: int  # frame in clip
+    end: int
+
+
+def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -> list[Edge]:
+    """Consecutive hub frames along each clip → directed edges (self-loops included)."""
+    hub_of = {}
+    for h in hubs:
+        for f in h.members:
+            hub_of[int(f)] = h.id
+    frames = np.array(sorted(hub_of), dtype=np.int64)
+    edges = []
+    for a, b in zip(frames[:-1], frames[1:]):
+        if clip_of[a] != clip_of[b]:
+            continue
+        c = int(clip_of[a])
+        edges.append(Edge(len(edges), hub_of[int(a)], hub_of[int(b)], c, int(a - clip_starts[c]),
+                          int(b - clip_starts[c])))
+    return edges
+
+
+def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
+    """Hub ids of the largest strongly connected component that has an edge (most hubs, then most edges)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if not edges:
+        return set()
+    src = np.array([e.source for e in edges])
+    dst = np.array([e.target for e in edges])
+    g = coo_matrix((np.ones(len(edges)), (src, dst)), shape=(hub_count, hub_count)).tocsr()
+    _, labels = connected_components(g, directed=True, connection="strong")
+    best, best_key = None, None
+    for lab in np.unique(labels):
+        hubs = set(np.nonzero(labels == lab)[0].tolist())
+        inner = sum(1 for e in edges if e.source in hubs and e.target in hubs)
+        if inner == 0:
+            continue
+        key = (len(hubs), inner, -min(hubs))
+        if best_key is None or key > best_key:
+            best, best_key = hubs, key
+    return best or set()
+
+
+def draw_graph(path, hubs, edges, labels, title=""):
+    """Hubs on a circle, edges as arrows whose width grows with their count; self-loops as rings."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import FancyArrowPatch
+
+    n = len(hubs)
+    angle = 2 * np.pi * np.arange(n) / max(n, 1)
+    pos = {h.id: (np.cos(a), np.sin(a)) for h, a in zip(hubs, angle)}
+    count = {}
+    for e in edges:
+        count[(e.source, e.target)] = count.get((e.source, e.target), 0) + 1
+    top = max(count.values()) if count else 1
+    fig, ax = plt.subplots(figsize=(9, 9), dpi=100)
+    for (s, t), k in sorted(count.items()):
+        width = 0.6 + 3.5 * k / top
+        if s == t:
+            x, y = pos[s]
+            ax.add_patch(plt.Circle((x * 1.12, y * 1.12), 0.07, fill=False, lw=width, color="tab:blue", alpha=0.6))
+            continue
+        ax.add_patch(FancyArrowPatch(pos[s], pos[t], arrowstyle="-|>", mutation_scale=10 + 4 * width,
+                                     connectionstyle="arc3,rad=0.15", lw=width, color="tab:blue", alpha=0.55,
+                                     shrinkA=14, shrinkB=14))
+    for h in hubs:
+        x, y = pos[h.id]
+        ax.scatter([x], [y], s=260, c="tab:orange", zorder=3, edgecolors="k")
+        ax.text(x, y, str(h.id), ha="center", va="center", fontsize=8, zorder=4)
+        ax.text(x * 1.28, y * 1.28, labels[h.id], ha="center", va="center", fontsize=6.5)
+    ax.set_xlim(-1.6, 1.6)
+    ax.set_ylim(-1.6, 1.6)
+    ax.set_aspect("equal")
+    ax.axis("off")
+    ax.set_title(title, fontsize=9)
+    tmp = os.fspath(path) + ".tmp.png"
+    fig.savefig(tmp, format="png", bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:
+    """Hand-picked poses → corpus frames. Entries: {"clip": name, "frame": n} or {"clip": name, "time": s}."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise GraphError(f"--hubs {path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise GraphError(f"--hubs {path}: not valid JSON ({exc})") from None
+    if isinstance(data, dict) and "hubs" in data:
+        data = data["hubs"]
+    if not isinstance(data, list):
+        raise GraphError(f"--hubs {path}: expected a list of {{\"clip\": name, \"frame\": n | \"time\": s}}")
+    index = {n: i for i, n in enumerate(clip_names)}
+    out = []
+    for n, entry in enumerate(data):
+        if not isinstance(entry, dict) or "clip" not in entry or ("frame" in entry) == ("time" in entry):
+            raise GraphError(f"--hubs {path}: entry {n} must be {{\"clip\": name, \"frame\": n}} or "
+                             f"{{\"clip\": name, \"time\": seconds}}, not {entry!r}")
+        clip = entry["clip"]
+        if clip not in index:
+            raise GraphError(f"--hubs {path}: entry {n}: no clip named {clip!r} in this run")
+        c = index[clip]
+        try:
+            frame = int(entry["frame"]) if "frame" in entry else int(round(float(entry["time"]) * fps))
+        except (TypeError, ValueError):
+            raise GraphError(f"--hubs {path}: entry {n}: frame/time must be a number, not {entry!r}") from None
+        if not 0 <= frame < clip_frames[c]:
+            what = f"frame {entry['frame']}" if "frame" in entry else f"time {entry['time']} s"
+            raise GraphError(f"--hubs {path}: entry {n}: {what} is not in clip {clip!r} "
+                             f"({clip_frames[c]} frames, {clip_frames[c] / fps:.2f} s)")
+        out.append(int(clip_starts[c] + frame))
+    return out
+
+
+# --- the stage ------------------------------------------------------------------------------
+
+def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_only=False, keep_outliers=False,
+              suggest_count=None, command="") -> dict:
+    """Read a match run, choose hubs, build and prune the graph; write graph.json and graph.png atomically."""
+    import os
+    import time
+
+    from . import __version__
+    from .clouds import make_features, spec_from_description
+    from .corpus import load_corpus_from_manifest
+    from .engine.alignment import pairs_from_features
+    from .match import ContactModel, contact_states
+    from .run import atomic_write_json, read_manifest, read_matches
+
+    t0 = time.perf_counter()
+    manifest = read_manifest(run_path)
+    matches = read_matches(run_path)
+    corpus = load_corpus_from_manifest(manifest)
+    spec = spec_from_description(manifest["weights"])
+    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    starts = corpus.clip_starts
+    sets = MatchSets.from_matches(matches, starts)
+    threshold = float(manifest["threshold"]["value"])
+    gap = int(manifest.get("min_gap", spec.window))
+    fps = float(manifest["fps"])
+    names = [c["name"] for c in manifest["clips"]]
+
+    def where(frame):
+        c = int(sets.clip_of[frame])
+        return c, int(frame - starts[c])
+
+    if suggest_count is not None:
+        out = []
+        for f in suggest(sets, suggest_count, gap):
+            c, fr = where(f)
+            clips, count = sets.score(f)
+            out.append({"clip": names[c], "clip_index": c, "frame": fr, "time": round(fr / fps, 4),
+                        "members": count, "clips_covered": clips})
+        return {"suggestions": out}
+
+    def distance(rows, cols):
+        return pairs_from_features(features, features, rows, cols)[0]
+
+    by_hand = parse_hubs_file(hubs_file, names, [c.frames for c in corpus.clips], fps, starts) if hubs_file else []
+    hubs = choose_hubs(sets, distance, threshold, gap, min_members, max_hubs, by_hand, hubs_only, keep_outliers)
+    if not hubs:
+        best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)
+        raise GraphError(f"no hub found at threshold {threshold:.4g} with --min-members {min_members} (the largest "
+                         f"match set has {best} members): rerun `stmcl match` with a higher threshold, or lower "
+                         "--min-members")
+    edges = build_edges(hubs, sets.clip_of, starts)
+    keep = largest_strong_component(len(hubs), edges)
+    if not keep:
+        raise GraphError(f"the graph of {len(hubs)} hubs and {len(edges)} edges has no cycle, so it prunes to nothing:"
+                         " use a higher match threshold or fewer --min-members so that hubs recur within clips")
+    kept_hubs = [h for h in hubs if h.id in keep]
+    new_id = {h.id: n for n, h in enumerate(kept_hubs)}
+    kept_edges = [e for e in edges if e.source in keep and e.target in keep]
+    lost_edges = [e for e in edges if not (e.source in keep and e.target in keep)]
+    covered = sum(e.end - e.start for e in kept_edges)
+    lost = sum(e.end - e.start for e in lost_edges)
+
+    cm = manifest.get("contacts")
+    contacts = None
+    if cm:
+        index = {n: i for i, n in enumerate(corpus.skeleton.names)}
+        model = ContactModel({s: [index[j] for j in v] for s, v in cm["feet"].items()}, cm["floor"],
+                             cm["height_limit"], cm["speed_limit"], cm["body_height"])
+        contacts = contact_states(corpus, model)
+
+    def hub_json(h, hid):
+        c, fr = where(h.medoid)
+        members = []
+        for f, d in zip(h.members, h.distance_to_medoid):
+            mc, mf = where(int(f))
+            members.append({"clip": mc, "frame": mf, "distance_to_medoid": round(float(d), 6),
+                            "contacts": str(contacts[f]) if contacts is not None else None})
+        sc, sf = where(h.seed)
+        return {"id": hid, "medoid": {"clip": c, "frame": fr}, "seed": {"clip": sc, "frame": sf},
+                "by_hand": h.by_hand, "members": members,
+                "outliers": [{"clip": where(f)[0], "frame": where(f)[1], "distance_to_medoid": round(d, 6),
+                              "kept": keep_outliers} for f, d in h.outliers]}
+
+    def edge_json(e, eid):
+        return {"id": eid, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip, "start": e.start,
+                "end": e.end, "seconds": round((e.end - e.start) / fps, 6)}
+
+    seconds = np.array([(e.end - e.start) / fps for e in kept_edges])
+    summary = {"hubs": len(kept_hubs), "edges": len(kept_edges),
+               "coverage": round(covered / corpus.frames, 6),
+               "edge_seconds": {"min": round(float(seconds.min()), 4), "median": round(float(np.median(seconds)), 4),
+                                "max": round(float(seconds.max()), 4)},
+               "self_loops": sum(1 for e in kept_edges if e.source == e.target),
+               "outliers_dropped": 0 if keep_outliers else sum(len(h.outliers) for h in hubs)}
+    graph = {
+        "version": __version__,
+        "command": command,
+        "parameters": {"min_members": min_members, "max_hubs": max_hubs, "hubs_file": hubs_file,
+                       "hubs_only": hubs_only, "keep_outliers": keep_outliers, "threshold": threshold,
+                       "min_gap": gap, "fps": fps},
+        "summary": summary,
+        "hubs": [hub_json(h, new_id[h.id]) for h in kept_hubs],
+        "edges": [edge_json(e, n) for n, e in enumerate(kept_edges)],
+        "pruned": {"hubs": [dict(hub_json(h, None), id=None, original_id=h.id) for h in hubs if h.id not in keep],
+                   "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip, "start": e.start,
+                              "end": e.end} for e in lost_edges],
+                   "frames_lost": int(lost)},
+    }
+    labels = {}
+    for h in kept_hubs:
+        c, fr = where(h.medoid)
+        labels[new_id[h.id]] = f"{names[c][:28]}\n@{fr / fps:.2f}s ({len(h.members)})"
+    draw = [Hub(new_id[h.id], h.seed, h.members, h.medoid, h.distance_to_medoid) for h in kept_hubs]
+    redges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end) for n, e in enumerate(kept_edges)]
+    draw_graph(os.path.join(run_path, "graph.png"), draw, redges, labels,
+               title=f"{len(kept_hubs)} hubs, {len(kept_edges)} edges, coverage {summary['coverage']:.0%}")
+    summary["seconds"] = round(time.perf_counter() - t0, 3)
+    atomic_write_json(os.path.join(run_path, "graph.json"), graph)
+    return graph
