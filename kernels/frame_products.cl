@@ -10,6 +10,7 @@
  * Each work-item owns 8 consecutive columns (c0 = 8·gid0, a multiple of 8 ≤ pitch − 8) and
  * ROWS consecutive rows: 3·ROWS float8 accumulators in registers (AVX2: 16 ymm registers,
  * so ROWS = 4 leaves room for the three column vectors).
+ * upper ≠ 0: blocks whose every frame pair has f > g are left unwritten (see below).
  */
 /* PoCL 3.0 (CPU) leaves vload8/vstore8/min as out-of-line calls, which spills every
  * accumulator around them: load/store 8 consecutive floats element-wise instead (LLVM merges
@@ -39,11 +40,14 @@
 __kernel void frame_products(__global const float *rux, __global const float *ruz, __global const float *rv,
                              __global const float *cux, __global const float *cuz, __global const float *cv,
                              const int joints, const int F0, const int nf, const int G0, const int ng,
-                             const int cstride, const int pitch, __global float *P)
+                             const int cstride, const int pitch, const int upper, __global float *P)
 {
     const int c0 = get_global_id(0) * 8;
     const int r0 = get_global_id(1) * ROWS;
     if (c0 >= ng || r0 >= nf) return;
+    /* upper: a symmetric tile whose strictly-lower pairs the host mirrors; frames f > g are
+     * read only by window pairs i > j (starts increase with i), so skip blocks below the diagonal */
+    if (upper && F0 + r0 > G0 + c0 + 7) return;
     ROW_OFF(0) ROW_OFF(1) ROW_OFF(2) ROW_OFF(3)
     ACC_DECL(0) ACC_DECL(1) ACC_DECL(2) ACC_DECL(3)
     const int g = G0 + c0;

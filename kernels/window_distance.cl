@@ -16,6 +16,8 @@
  * (12 float8 accumulators + 3 column vectors: the 16 AVX2 ymm registers).
  * Row window data is window-major [i*T + t]; column data time-major [t*cstride + j] with
  * cstride ≥ (last j) + 8 (host-padded), so float8 loads of column data stay inside.
+ * upper ≠ 0 (symmetric tiles, lower part mirrored on the host): blocks with every i > j are
+ * skipped, and so are their frame products (frame_products.cl).
  */
 /* PoCL 3.0 (CPU) leaves vload8/vstore8/min as out-of-line calls, which spills every
  * accumulator around them: load/store 8 consecutive floats element-wise instead (LLVM merges
@@ -51,11 +53,14 @@ __kernel void window_distance(__global const float *P, const int nf, const int p
                               __constant float *wt, const int T,
                               const int r0, const int nr, const int F0,
                               const int c0, const int nc, const int G0, const int cstride,
-                              __global float *D, const int dpitch)
+                              __global float *D, const int dpitch, const int upper)
 {
     const int jj = get_global_id(0) * 8;
     const int ii = get_global_id(1) * 4;
     if (jj >= nc || ii >= nr) return;
+    /* upper: the host mirrors every strictly-lower pair (i > j) of this tile, so a block
+     * entirely below the diagonal is left unwritten */
+    if (upper && r0 + ii > c0 + IMIN(jj + 7, nc - 1)) return;
     const int iA = r0 + ii, iB = r0 + IMIN(ii + 1, nr - 1), iC = r0 + IMIN(ii + 2, nr - 1), iE = r0 + IMIN(ii + 3, nr - 1), j = c0 + jj;
     const int plane = nf * pitch;
     const int fA = re[iA] - F0, fB = re[iB] - F0, fC = re[iC] - F0, fE = re[iE] - F0;

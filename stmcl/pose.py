@@ -1,0 +1,200 @@
+"""Poses as editable parts, and the rigid floor transforms that place them.
+
+A clip's channel values are split into parts that can be averaged, displaced and moved:
+  root_pos  [F, 3]     global position of the motion root (the topmost joint that moves)
+  root_rot  [F, 4]     its global rotation, quaternion (w, x, y, z)
+  local_rot [F, J, 4]  local rotation of every joint (the motion root's entry is unused)
+  local_pos [F, J, 3]  local translation of every joint (OFFSET or position channels)
+Joints above the motion root (static helpers such as the shared corpus's ``joint_Root``) keep
+their own channels; the motion root's local transform is recomputed under them.
+
+A floor transform T(θ, x0, z0) rotates about the vertical y axis by θ and translates in the
+floor plane: T p = (cosθ·x + sinθ·z + x0, y, −sinθ·x + cosθ·z + z0) — the reference's T.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .bvh import Skeleton
+from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, local_rotations,
+                       local_translations, matrix_from_quat, quat_from_matrix, rotation_order)
+
+
+class PoseError(ValueError):
+    """A skeleton whose channels cannot carry an edit (e.g. a modified joint with < 3 rotation channels)."""
+
+
+def floor_matrix(theta) -> np.ndarray:
+    """The 3×3 part of T: rotation about y such that x′ = cosθ x + sinθ z, z′ = −sinθ x + cosθ z."""
+    theta = np.asarray(theta, dtype=np.float64)
+    return axis_matrices("Y", np.degrees(theta))
+
+
+def floor_quat(theta) -> np.ndarray:
+    half = 0.5 * np.asarray(theta, dtype=np.float64)
+    return np.stack([np.cos(half), np.zeros_like(half), np.sin(half), np.zeros_like(half)], -1)
+
+
+def quat_mul(a, b):
+    aw, ax, ay, az = np.moveaxis(np.asarray(a), -1, 0)
+    bw, bx, by, bz = np.moveaxis(np.asarray(b), -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
+                     aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx,
+                     aw * bz + ax * by - ay * bx + az * bw], -1)
+
+
+def quat_conj(q):
+    q = np.asarray(q)
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def quat_log(q) -> np.ndarray:
+    """Rotation vector (axis × angle, radians) of unit quaternions, shortest arc."""
+    q = np.asarray(q, dtype=np.float64)
+    q = np.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2 * np.arctan2(s, q[..., :1])
+    scale = np.where(s > 1e-12, angle / np.maximum(s, 1e-300), 2.0)
+    return v * scale
+
+
+def quat_exp(r) -> np.ndarray:
+    r = np.asarray(r, dtype=np.float64)
+    angle = np.linalg.norm(r, axis=-1, keepdims=True)
+    half = 0.5 * angle
+    k = np.where(angle > 1e-12, np.sin(half) / np.maximum(angle, 1e-300), 0.5)
+    return np.concatenate([np.cos(half), r * k], -1)
+
+
+def quat_average(q: np.ndarray, axis: int = 0) -> np.ndarray:
+    """Mean rotation: quaternions sign-aligned to the first one's hemisphere, summed, normalized."""
+    q = np.moveaxis(np.asarray(q, dtype=np.float64), axis, 0)
+    ref = q[0]
+    sign = np.where(np.sum(q * ref, axis=-1, keepdims=True) < 0, -1.0, 1.0)
+    m = np.sum(q * sign, axis=0)
+    return m / np.linalg.norm(m, axis=-1, keepdims=True)
+
+
+@dataclass
+class PoseParts:
+    root_pos: np.ndarray
+    root_rot: np.ndarray
+    local_rot: np.ndarray
+    local_pos: np.ndarray
+    helper_values: np.ndarray  # the original channel values (helpers above the motion root keep theirs)
+
+    def copy(self) -> "PoseParts":
+        return PoseParts(self.root_pos.copy(), self.root_rot.copy(), self.local_rot.copy(), self.local_pos.copy(),
+                         self.helper_values.copy())
+
+    def frames(self, sl) -> "PoseParts":
+        return PoseParts(self.root_pos[sl], self.root_rot[sl], self.local_rot[sl], self.local_pos[sl],
+                         self.helper_values[sl])
+
+
+class PoseCodec:
+    """Channel values ⇄ PoseParts for one skeleton."""
+
+    def __init__(self, skeleton: Skeleton, motion_root: int, position_channels: str = "replace"):
+        self.skeleton, self.root, self.mode = skeleton, motion_root, position_channels
+        self.parent = skeleton.joints[motion_root].parent
+
+    def parent_globals(self, values):
+        """Global rotation matrices [F,3,3] and positions [F,3] of the motion root's parent."""
+        frames = values.shape[0]
+        if self.parent < 0:
+            return np.broadcast_to(np.eye(3), (frames, 3, 3)), np.zeros((frames, 3))
+        pos, rot = forward_kinematics(self.skeleton, values, self.mode)
+        return rot[:, self.parent], pos[:, self.parent]
+
+    def decode(self, values: np.ndarray) -> PoseParts:
+        values = np.asarray(values, dtype=np.float64)
+        lrot = local_rotations(self.skeleton, values)
+        lpos = local_translations(self.skeleton, values, self.mode)
+        prot, ppos = self.parent_globals(values)
+        groot = prot @ lrot[:, self.root]
+        proot = ppos + np.einsum("fab,fb->fa", prot, lpos[:, self.root])
+        return PoseParts(proot, quat_from_matrix(groot), quat_from_matrix(lrot), lpos, values.copy())
+
+    def encode(self, parts: PoseParts) -> np.ndarray:
+        """Channel values for parts; Euler angles unwrapped along time so curves stay continuous."""
+        values = parts.helper_values.copy()
+        prot, ppos = self.parent_globals(values)
+        lrot = matrix_from_quat(parts.local_rot)
+        root_local = np.einsum("fba,fbc->fac", prot, matrix_from_quat(parts.root_rot))  # Pᵀ · G
+        lrot[:, self.root] = root_local
+        lpos = parts.local_pos.copy()
+        lpos[:, self.root] = np.einsum("fba,fb->fa", prot, parts.root_pos - ppos)
+        below = self._below_root()
+        for jid, (joint, sl) in enumerate(zip(self.skeleton.joints, self.skeleton.channel_slices())):
+            if jid not in below or not joint.channels:
+                continue
+            order = rotation_order(joint.channels)
+            rot_cols = [c for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("rotation")]
+            if rot_cols:
+                if len(order) != 3 or len(set(order)) != 3:
+                    raise PoseError(f"joint {joint.name!r} has rotation channels {order!r}; editing needs three "
+                                    "distinct rotation axes")
+                ang = euler_from_matrix(lrot[:, jid], order)
+                values[:, rot_cols] = _unwrap_degrees(ang)
+            for ch, c in zip(joint.channels, range(sl.start, sl.stop)):
+                if ch.endswith("position"):
+                    axis = "XYZ".index(ch[0])
+                    base = 0.0 if self.mode == "replace" else joint.offset[axis]
+                    values[:, c] = lpos[:, jid, axis] - base
+            if jid == self.root:
+                missing = {"Xposition", "Yposition", "Zposition"} - set(joint.channels)
+                if missing:
+                    raise PoseError(f"motion root {joint.name!r} lacks {sorted(missing)}; cannot move it")
+        return values
+
+    def _below_root(self) -> set[int]:
+        out = {self.root}
+        for jid, joint in enumerate(self.skeleton.joints):
+            if joint.parent in out:
+                out.add(jid)
+        return out
+
+
+def _unwrap_degrees(ang: np.ndarray) -> np.ndarray:
+    return np.degrees(np.unwrap(np.radians(ang), axis=0))
+
+
+def apply_floor_transform(parts: PoseParts, theta, x0, z0) -> PoseParts:
+    """T × pose: the motion root's global position and rotation moved by T (per frame or one T)."""
+    out = parts.copy()
+    m = floor_matrix(theta)
+    shift = np.stack([np.asarray(x0, dtype=np.float64), np.zeros_like(np.asarray(x0, dtype=np.float64)),
+                      np.asarray(z0, dtype=np.float64)], -1)
+    out.root_pos = np.einsum("...ab,...b->...a", m, parts.root_pos) + shift
+    out.root_rot = quat_mul(floor_quat(theta), parts.root_rot)
+    return out
+
+
+def compose_floor(t1, t2):
+    """T1 · T2 as (θ, x0, z0)."""
+    th1, a1, b1 = t1
+    th2, a2, b2 = t2
+    c, s = np.cos(th1), np.sin(th1)
+    return th1 + th2, c * a2 + s * b2 + a1, -s * a2 + c * b2 + b1
+
+
+def invert_floor(t):
+    th, x0, z0 = t
+    c, s = np.cos(th), np.sin(th)
+    return -th, -(c * x0 - s * z0), -(s * x0 + c * z0)
+
+
+def align_frames(target: np.ndarray, moving: np.ndarray, weights=None):
+    """(θ, x0, z0) carrying the points ``moving`` [K, 3] onto ``target`` [K, 3] (closed form)."""
+    from .reference import align
+
+    k = target.shape[0]
+    w = np.full(k, 1.0 / k) if weights is None else np.asarray(weights) / np.sum(weights)
+    _, theta, x0, z0 = align(target, moving, w)
+    return float(theta), float(x0), float(z0)
