@@ -414,6 +414,6 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     redges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end) for n, e in enumerate(kept_edges)]
     draw_graph(os.path.join(run_path, "graph.png"), draw, redges, labels,
                title=f"{len(kept_hubs)} hubs, {len(kept_edges)} edges, coverage {summary['coverage']:.0%}")
-    summary["seconds"] = round(time.perf_counter() - t0, 3)
     atomic_write_json(os.path.join(run_path, "graph.json"), graph)
+    summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph

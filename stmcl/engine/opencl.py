@@ -18,7 +18,7 @@ from importlib import resources
 import numpy as np
 
 from ..clouds import Features
-from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, tile_side
+from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, Tile, _mirror_lower, check_features, tile_grid, tile_side
 
 log = logging.getLogger(__name__)
 
@@ -127,14 +127,16 @@ class FrameProductsKernel(_Kernel):
     def __init__(self, ctx, device):
         super().__init__(ctx, device, {"ROWS": self.ROWS})
 
-    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, local0=16):
-        """cstride: the column arrays' joint stride (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8)."""
+    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, local0=16, upper=False):
+        """cstride: the column arrays' joint stride (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8).
+
+        upper: leave blocks with every frame f > g unwritten (symmetric tile, lower part mirrored)."""
         local = self.local_2d(local0)
         gsize = (_round_up((ng + self.COLS - 1) // self.COLS, local[0]),
                  _round_up((nf + self.ROWS - 1) // self.ROWS, local[1]))
         return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], cols[0], cols[1], cols[2],
                            np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
-                           np.int32(cstride), np.int32(pitch), out)
+                           np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out)
 
 
 class WindowDistanceKernel(_Kernel):
@@ -144,14 +146,16 @@ class WindowDistanceKernel(_Kernel):
     ROWS, COLS = 4, 8
 
     def __call__(self, queue, P, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out, dpitch,
-                 local0=16):
-        """rwin/cwin: (extended start, dx, dz, my, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7)."""
+                 local0=16, upper=False):
+        """rwin/cwin: (extended start, dx, dz, my, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7).
+
+        upper: leave 4×8 blocks with every pair i > j unwritten (the host mirrors them)."""
         local = self.local_2d(local0)
         gsize = (_round_up((nc + self.COLS - 1) // self.COLS, local[0]),
                  _round_up((nr + self.ROWS - 1) // self.ROWS, local[1]))
         return self.kernel(queue, gsize, local, P, np.int32(nf), np.int32(pitch), *rwin, *cwin, wt, np.int32(T),
                            np.int32(r0), np.int32(nr), np.int32(F0), np.int32(c0), np.int32(nc), np.int32(G0),
-                           np.int32(ncols_total), out, np.int32(dpitch))
+                           np.int32(ncols_total), out, np.int32(dpitch), np.int32(bool(upper)))
 
 
 class PairAlignmentKernel(_Kernel):
@@ -258,18 +262,27 @@ class OpenCLEngine(Engine):
         self._da, self._db = self._on_device(a), self._on_device(b)
         self._wt = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                              hostbuf=a.spec.time_weights.astype(np.float32))
-        self._P = self._D = None
-        self._cap = (0, 0, 0)
+        self._P = None
+        self._D = [None, None]
+        self._cap = [0, 0, 0]
 
-    def _buffers(self, nf, pitch, nr, nc):
-        need = (3 * nf * pitch, nr * nc)
-        if self._P is None or need[0] > self._cap[0] or need[1] > self._cap[1]:
-            self._P = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * need[0])
-            self._D = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, 4 * need[1])
-            self._cap = need + (0,)
-        return self._P, self._D
+    def _buffers(self, nf, pitch, nr, nc, slot=0):
+        """P (shared: the in-order queue serializes tiles) and one of two D buffers (slot 0/1)."""
+        need_p, need_d = 3 * nf * pitch, nr * nc
+        if self._P is None or need_p > self._cap[0]:
+            self._P = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * need_p)
+            self._cap[0] = need_p
+        if self._D[slot] is None or need_d > self._cap[1 + slot]:
+            self._D[slot] = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, 4 * need_d)
+            self._cap[1 + slot] = need_d
+        return self._P, self._D[slot]
 
-    def _tile(self, a, b, r0, r1, c0, c1):
+    def _enqueue(self, a, b, r0, r1, c0, c1, slot=0, upper=False):
+        """Enqueue one tile's kernels and a non-blocking copy of D; return (event, host array).
+
+        upper: the tile is symmetric and the host mirrors its strictly-lower pairs (see tiles()),
+        so blocks entirely below the diagonal are not computed.
+        """
         da, db = self._da, self._db
         J, T = len(a.spec.joint_weights), a.spec.window
         # extended-frame ranges of the tile's windows (starts increase with the window index)
@@ -278,16 +291,56 @@ class OpenCLEngine(Engine):
         nf, ng = F1 - F0, G1 - G0
         pitch = _round_up(ng, 16)
         nr, nc = r1 - r0, c1 - c0
-        P, D = self._buffers(nf, pitch, nr, nc)
+        P, D = self._buffers(nf, pitch, nr, nc, slot)
         if self.poison:
             self._fill_nan(P, 3 * nf * pitch)
             self._fill_nan(D, nr * nc)
-        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P)
+        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P,
+                      upper=upper)
         self.window(self.queue, P, nf, pitch, da.win_rows, db.win_cols, self._wt, T,
-                    r0, nr, F0, c0, nc, G0, db.win_stride, D, nc)
+                    r0, nr, F0, c0, nc, G0, db.win_stride, D, nc, upper=upper)
         out = np.empty((nr, nc), dtype=np.float32)
-        cl.enqueue_copy(self.queue, out, D)
+        event = cl.enqueue_copy(self.queue, out, D, is_blocking=False)
+        self.queue.flush()
+        return event, out
+
+    def _tile(self, a, b, r0, r1, c0, c1):
+        event, out = self._enqueue(a, b, r0, r1, c0, c1)
+        event.wait()
         return out
+
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0):
+        """Engine.tiles, pipelined: tile k + 1's kernels and copy are enqueued before tile k is
+        yielded (two D buffers), so the device works while the consumer handles tile k.
+
+        Symmetric tiles whose square [max(r0, c0), min(r1, c1)) holds every strictly-lower pair
+        (all of them on tile_grid's symmetric grid, halo or not) skip computing those pairs:
+        _mirror_lower overwrites them with the upper values before the tile is yielded.
+        """
+        check_features(a, b)
+        symmetric = b is None
+        other = a if symmetric else b
+        side = tile or self.fixed_tile or self.tile_size(a)
+        self._prepare(a, other)
+        pending = None
+        for n, core in enumerate(tile_grid(a.count, other.count, side, symmetric)):
+            r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
+            c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
+            upper = symmetric and c0 >= r0 and c1 >= r1 and c0 < r1
+            job = self._enqueue(a, other, r0, r1, c0, c1, slot=n % 2, upper=upper) + ((r0, r1, c0, c1), core)
+            if pending is not None:
+                yield self._finish(pending, symmetric)
+            pending = job
+        if pending is not None:
+            yield self._finish(pending, symmetric)
+
+    @staticmethod
+    def _finish(job, symmetric):
+        event, d, (r0, r1, c0, c1), core = job
+        event.wait()
+        if symmetric:
+            _mirror_lower(d, r0, r1, c0, c1)
+        return Tile(r0, r1, c0, c1, d, core)
 
     def _fill_nan(self, buffer, count):
         cl.enqueue_fill_buffer(self.queue, buffer, np.float32(np.nan), 0, 4 * count)

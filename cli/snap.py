@@ -1,0 +1,34 @@
+"""``stmcl snap RUN``: common poses, C0/C1 displacement maps, foot-plant cleanup; RUN/clips/<id>.bvh."""
+
+import json
+import sys
+
+import click
+
+from stmcl.snap import run_snap
+
+from .options import progress_bar
+
+
+@click.command("snap")
+@click.argument("run", type=click.Path())
+@click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@click.pass_context
+def command(ctx, run, as_json):
+    """Snap every edge of RUN's graph so any in-edge can be followed by any out-edge with a plain cut."""
+    quiet = ctx.obj.get("quiet", False) if ctx.obj else False
+    with progress_bar(None, "snapping edges", quiet) as wrap:
+        report = run_snap(run, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap)
+    c = report["checks"]
+    if as_json:
+        click.echo(json.dumps(report, indent=2))
+    elif not quiet:
+        moved = max((h["max_joint_move_fraction_of_height"] for h in report["hubs"]), default=0)
+        click.echo(f"snapped {report['clips']} edge clips into {run}/clips; members moved at most "
+                   f"{moved:.1%} of body height", err=True)
+        click.echo(f"C0: max {c['c0_max']:.2e} (limit {c['c0_limit']:.2e}) {'ok' if c['c0_ok'] else 'FAILED'}; "
+                   f"C1: max velocity jump {c['c1_max_jump']:.3g} (limit {c['c1_limit']:.3g}) "
+                   f"{'ok' if c['c1_ok'] else 'FAILED'}; over {c['pairs']} in/out pairs", err=True)
+        click.echo(f"foot skate: {c['foot_skate_max_before']:.3g} before cleanup, {c['foot_skate_max_after']:.3g} "
+                   f"after (limit {c['foot_skate_limit']:.3g} per frame) "
+                   f"{'ok' if c['foot_skate_ok'] else 'FAILED'}", err=True)

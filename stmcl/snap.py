@@ -1,0 +1,647 @@
+"""Snapping: common poses, C0/C1 displacement maps, foot-plant cleanup (the seed's transitions).
+
+Per hub: the base frame is the medoid; T_k carries member k onto the base (the reference's
+closed-form θ, x0, z0); the common pose F_S averages the members brought into the base frame
+(motion-root position, joint offsets, orientations as sign-aligned quaternions), and the common
+velocity averages their per-frame velocities the same way. Each member is replaced by
+T_k⁻¹ × F_S, and its neighbour frame by T_k⁻¹ × (F_S advanced by the common velocity), so any
+in-edge continues into any out-edge with matching value and first difference.
+
+Each edge clip gets a displacement map per part (motion-root position, every joint's rotation as
+a rotation vector, local translations): a cubic Hermite fade from each end with value and slope
+fixed by those two frames, spread over min(1 s, half the edge); edges shorter than two windows
+get one cubic through all four end conditions. Foot plants, broken by the maps, are then
+enforced by analytic two-bone leg IK (hub frames stay exactly the common pose).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import RunError
+from .pose import (PoseCodec, PoseParts, apply_floor_transform, align_frames, invert_floor, quat_average, quat_conj,
+                   quat_exp, quat_log, quat_mul)
+from .skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
+
+log = logging.getLogger(__name__)
+FADE_SECONDS = 1.0
+BLEND_FRAMES = 3
+
+
+class SnapError(RunError):
+    """A run that cannot be snapped (no graph, a graph.json inconsistent with its run)."""
+
+
+# --- per-frame parts and their velocities -------------------------------------------------
+
+def _central_velocity(parts: PoseParts, t: int) -> dict:
+    """Per-frame velocity at frame t (central difference; one-sided at clip ends)."""
+    n = parts.root_pos.shape[0]
+    a, b = max(t - 1, 0), min(t + 1, n - 1)
+    span = max(b - a, 1)
+    return {
+        "root_pos": (parts.root_pos[b] - parts.root_pos[a]) / span,
+        "root_rot": quat_log(quat_mul(parts.root_rot[b], quat_conj(parts.root_rot[a]))) / span,
+        "local_rot": quat_log(quat_mul(parts.local_rot[b], quat_conj(parts.local_rot[a]))) / span,
+        "local_pos": (parts.local_pos[b] - parts.local_pos[a]) / span,
+    }
+
+
+def _rotate_y(v, theta):
+    c, s = np.cos(theta), np.sin(theta)
+    x, y, z = v[..., 0], v[..., 1], v[..., 2]
+    return np.stack([c * x + s * z, y, -s * x + c * z], -1)
+
+
+def _neighbour(parts: PoseParts, t: int, step: int) -> PoseParts:
+    """Frame t + step of a clip; past a clip end, extrapolated with the one-sided velocity at t."""
+    n = parts.root_pos.shape[0]
+    if 0 <= t + step < n:
+        return parts.frames(slice(t + step, t + step + 1))
+    one = parts.frames(slice(t, t + 1))
+    if n < 2:
+        return one
+    return advance(one, _central_velocity(parts, t), step)
+
+
+def _average(frames: list[PoseParts]) -> PoseParts:
+    return PoseParts(np.mean([p.root_pos for p in frames], axis=0),
+                     quat_average(np.stack([p.root_rot for p in frames])),
+                     quat_average(np.stack([p.local_rot for p in frames])),
+                     np.mean([p.local_pos for p in frames], axis=0),
+                     frames[0].helper_values)
+
+
+@dataclass
+class CommonPose:
+    """A hub's common pose with its common previous and next frames, in the base frame's coordinates.
+
+    prev/next average the members' own neighbour frames (brought into the base frame), so the
+    junction of any in-edge and out-edge has the members' mean velocity (next − prev)/2 and their
+    mean acceleration — not an extrapolation's, which bends more than real motion does.
+    """
+
+    parts: PoseParts  # one frame each
+    prev: PoseParts
+    next: PoseParts
+
+    @property
+    def velocity(self) -> dict:
+        return {"root_pos": (self.next.root_pos[0] - self.prev.root_pos[0]) / 2,
+                "root_rot": quat_log(quat_mul(self.next.root_rot[0], quat_conj(self.prev.root_rot[0]))) / 2,
+                "local_rot": quat_log(quat_mul(self.next.local_rot[0], quat_conj(self.prev.local_rot[0]))) / 2}
+
+    def placed(self, transform) -> tuple[PoseParts, PoseParts, PoseParts]:
+        """T × (prev, F_S, next) for transform = (θ, x0, z0)."""
+        return tuple(apply_floor_transform(p, *transform) for p in (self.prev, self.parts, self.next))
+
+    def to_json(self, names) -> dict:
+        p = self.parts
+        return {"root_position": p.root_pos[0].round(6).tolist(), "root_rotation_wxyz": p.root_rot[0].round(9).tolist(),
+                "local_rotations_wxyz": {n: q.round(9).tolist() for n, q in zip(names, p.local_rot[0])},
+                "local_translations": {n: t.round(6).tolist() for n, t in zip(names, p.local_pos[0])}}
+
+    def velocity_json(self, names) -> dict:
+        v = self.velocity
+        return {"root_position_per_frame": v["root_pos"].round(6).tolist(),
+                "root_angular_per_frame": v["root_rot"].round(9).tolist(),
+                "local_angular_per_frame": {n: w.round(9).tolist() for n, w in zip(names, v["local_rot"])}}
+
+
+def plant_common_pose(cp: CommonPose, codec: PoseCodec, legs: dict, planted_share: dict) -> CommonPose:
+    """Feet planted at the hub (by most members) stay put over its prev/next frames too.
+
+    Averaging members whose planted foot drifts a little gives the common neighbours a foot
+    velocity; pinning it to the common pose keeps a planted foot still across every cut.
+    ``planted_share`` is {side: {joint: fraction of members with that joint planted}}.
+    """
+    planted, anchors = {}, {}
+    for side, shares in planted_share.items():
+        joints = {j: np.full(3, share >= 0.5) for j, share in shares.items()}
+        if any(m[0] for m in joints.values()):
+            planted[side] = joints
+            anchors[side] = (np.ones(3, int), np.ones(3, int), np.zeros(3), np.ones(3))
+    if not anchors:
+        return cp
+    three = PoseParts(*(np.concatenate([getattr(p, k) for p in (cp.prev, cp.parts, cp.next)])
+                        for k in ("root_pos", "root_rot", "local_rot", "local_pos", "helper_values")))
+    fixed = clean_feet(codec, three, {s: legs[s] for s in anchors}, planted, protect=(1,), anchors=anchors)
+    return CommonPose(fixed.frames(slice(1, 2)), fixed.frames(slice(0, 1)), fixed.frames(slice(2, 3)))
+
+
+def common_pose(member_parts: list[PoseParts], member_frames: list[int], transforms) -> CommonPose:
+    """Average of the members (each a frame of its clip's parts) and of their neighbours, in the base frame."""
+    out = []
+    for step in (-1, 0, 1):
+        out.append(_average([apply_floor_transform(_neighbour(p, t, step), *tr)
+                             for p, t, tr in zip(member_parts, member_frames, transforms)]))
+    return CommonPose(out[1], out[0], out[2])
+
+
+# --- displacement maps ---------------------------------------------------------------------
+
+def _difference(target: PoseParts, orig: PoseParts) -> dict:
+    return {"root_pos": target.root_pos - orig.root_pos,
+            "root_rot": quat_log(quat_mul(target.root_rot, quat_conj(orig.root_rot))),
+            "local_rot": quat_log(quat_mul(target.local_rot, quat_conj(orig.local_rot))),
+            "local_pos": target.local_pos - orig.local_pos}
+
+
+def displacement_weights(n: int, fps: float, window: int):
+    """Weights [n+1, 4] of the four end conditions (d(0), d(1), d(n−1), d(n)) for every frame 0..n."""
+    t = np.arange(n + 1, dtype=np.float64)
+    w = np.zeros((n + 1, 4))
+    if n < 3:  # one or two steps: both ends fixed, straight line between
+        u = t / max(n, 1)
+        w[:, 0], w[:, 3] = 1 - u, u
+        return w
+    if n < 2 * window:  # short edge: one cubic through the four conditions (Lagrange on nodes 0, 1, n−1, n)
+        nodes = np.array([0.0, 1.0, n - 1.0, float(n)])
+        for k in range(4):
+            others = np.delete(nodes, k)
+            w[:, k] = np.prod([(t - o) / (nodes[k] - o) for o in others], axis=0)
+        return w
+    length = min(n / 2.0, max(FADE_SECONDS * fps, 2.0))
+
+    def hermite(u):  # value 1 at 0 (H0) and unit slope (H1, per unit of u), both fading to 0 at u = 1
+        u = np.clip(u, 0.0, 1.0)
+        return 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
+
+    for side, u in ((0, t / length), (1, (n - t) / length)):
+        h0, h1 = hermite(u)
+        h0_1, h1_1 = hermite(np.array(1.0 / length))
+        # d = δ0·H0 + m·H1 with m chosen so that d(1) = δ1: m = (δ1 − δ0·H0(1/L)) / H1(1/L)
+        w_value = h0 - h1 * h0_1 / h1_1
+        w_next = h1 / h1_1
+        if side == 0:
+            w[:, 0], w[:, 1] = w_value, w_next
+        else:
+            w[:, 3], w[:, 2] = w_value, w_next
+    return w
+
+
+def snap_edge(parts: PoseParts, start_targets, end_targets, fps: float, window: int) -> PoseParts:
+    """parts over an edge's frames 0..n, displaced so frames 0, 1, n−1, n hit the targets exactly."""
+    n = parts.root_pos.shape[0] - 1
+    conditions = [_difference(start_targets[0], parts.frames(slice(0, 1))),
+                  _difference(start_targets[1], parts.frames(slice(1, 2))),
+                  _difference(end_targets[1], parts.frames(slice(n - 1, n))),
+                  _difference(end_targets[0], parts.frames(slice(n, n + 1)))]
+    w = displacement_weights(n, fps, window)
+
+    def blend(key):
+        stack = np.stack([c[key][0] for c in conditions])  # [4, ...]
+        return np.tensordot(w, stack, axes=(1, 0))
+
+    out = parts.copy()
+    out.root_pos = parts.root_pos + blend("root_pos")
+    out.root_rot = quat_mul(quat_exp(blend("root_rot")), parts.root_rot)
+    out.local_rot = quat_mul(quat_exp(blend("local_rot")), parts.local_rot)
+    out.local_pos = parts.local_pos + blend("local_pos")
+    # the end frames exactly (no round-off from the weights)
+    for idx, target in ((0, start_targets[0]), (n, end_targets[0])):
+        out.root_pos[idx], out.root_rot[idx] = target.root_pos[0], target.root_rot[0]
+        out.local_rot[idx], out.local_pos[idx] = target.local_rot[0], target.local_pos[0]
+    return out
+
+
+# --- foot plants ---------------------------------------------------------------------------
+
+def _min_rotation(u, v):
+    """Rotation matrices [..., 3, 3] turning directions u into v by the smallest angle."""
+    u = u / np.linalg.norm(u, axis=-1, keepdims=True)
+    v = v / np.linalg.norm(v, axis=-1, keepdims=True)
+    axis = np.cross(u, v)
+    s = np.linalg.norm(axis, axis=-1, keepdims=True)
+    angle = np.arctan2(s, np.sum(u * v, axis=-1, keepdims=True))
+    rv = np.where(s > 1e-12, axis / np.maximum(s, 1e-300) * angle, 0.0)
+    return matrix_from_quat(quat_exp(rv))
+
+
+@dataclass
+class Leg:
+    hip: int
+    knee: int
+    ankle: int
+    toe: int | None
+
+
+def find_legs(skeleton, feet: dict) -> dict[str, Leg]:
+    """Per side, the ankle (the foot joint highest in the hierarchy), its knee and hip, and a toe below it."""
+    depth = {}
+    for n, j in enumerate(skeleton.joints):
+        depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
+    legs = {}
+    for side, joints in feet.items():
+        joints = [j for j in joints if not skeleton.joints[j].end_site]
+        if not joints:
+            continue
+        ankle = min(joints, key=lambda j: (depth[j], j))
+        knee = skeleton.joints[ankle].parent
+        hip = skeleton.joints[knee].parent if knee >= 0 else -1
+        if knee < 0 or hip < 0:
+            log.warning("no two-bone chain above %s: foot plants of side %s are not cleaned",
+                        skeleton.joints[ankle].name, side)
+            continue
+        toes = [j for j in joints if j != ankle and skeleton.joints[j].parent == ankle]
+        legs[side] = Leg(hip, knee, ankle, toes[0] if toes else None)
+    return legs
+
+
+def plant_intervals(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[(a, b)] inclusive runs of True."""
+    out, start = [], None
+    for t, m in enumerate(mask):
+        if m and start is None:
+            start = t
+        if not m and start is not None:
+            out.append((start, t - 1))
+            start = None
+    if start is not None:
+        out.append((start, len(mask) - 1))
+    return out
+
+
+def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
+    """Per frame: where its foot contact is pinned, as (frame a, frame b, u) — the pin is the
+    blend (1 − u)·pos[a] + u·pos[b] — and the pin weight.
+
+    A contact is a run of frames where any joint of the foot is planted. A run reaching a hub end
+    (frames 0–1 or n−1–n, fixed by the hub's common pose and its neighbour) is pinned where that
+    neighbour frame has the foot, so the foot does not jump at the fixed frames; a run reaching
+    both ends glides smoothly from one to the other (two common poses need not put the foot in
+    one place); otherwise it is pinned at its middle frame. The weight is 1 over the run and eases
+    to 0 over ``blend`` frames on either side.
+    """
+    n = len(side_planted) - 1
+    first, last = min(1, n), max(n - 1, 0)
+    fa = np.full(n + 1, -1)
+    fb = np.full(n + 1, -1)
+    u = np.zeros(n + 1)
+    weight = np.zeros(n + 1)
+    for a, b in plant_intervals(side_planted):
+        t = np.arange(a, b + 1)
+        at_start, at_end = a <= first, b >= last
+        if at_start and at_end and last > first:
+            fa[t], fb[t] = first, last
+            x = np.clip((t - first) / (last - first), 0.0, 1.0)
+            u[t] = x * x * (3 - 2 * x)
+        else:
+            at = first if at_start else (last if at_end else (a + b) // 2)
+            fa[t], fb[t] = at, at
+        weight[t] = 1.0
+        for k in range(1, blend + 1):
+            w = 0.5 * (1 + np.cos(np.pi * k / (blend + 1)))
+            for tt, src in ((a - k, a), (b + k, b)):
+                if 0 <= tt <= n and weight[tt] < w:
+                    weight[tt], fa[tt], fb[tt], u[tt] = w, fa[src], fb[src], u[src]
+    return fa, fb, u, weight
+
+
+def _solve_leg(leg: Leg, pos, rot, frames, ankle_goal, toe_goal, toe_pinned):
+    """Two-bone IK (hip and knee about the current bend plane), then the ankle turned to the toe goal.
+
+    Returns new global rotations of hip, knee, ankle for the frames; the goal is clamped to reach.
+    """
+    H, K, A = pos[frames, leg.hip], pos[frames, leg.knee], pos[frames, leg.ankle]
+    l1 = np.linalg.norm(K - H, axis=1)
+    l2 = np.linalg.norm(A - K, axis=1)
+    d_vec = ankle_goal - H
+    d = np.clip(np.linalg.norm(d_vec, axis=1), np.abs(l1 - l2) * 1.001 + 1e-9, 0.9999 * (l1 + l2))
+    a_dir = d_vec / np.maximum(np.linalg.norm(d_vec, axis=1, keepdims=True), 1e-12)
+    x = (l1 ** 2 - l2 ** 2 + d ** 2) / (2 * d)
+    h = np.sqrt(np.maximum(l1 ** 2 - x ** 2, 0.0))
+    bend = (K - H) - np.sum((K - H) * a_dir, axis=1, keepdims=True) * a_dir
+    bend /= np.maximum(np.linalg.norm(bend, axis=1, keepdims=True), 1e-12)
+    K_new = H + x[:, None] * a_dir + h[:, None] * bend
+    A_new = H + d[:, None] * a_dir
+    D1 = _min_rotation(K - H, K_new - H)
+    A1 = H + np.einsum("fab,fb->fa", D1, A - H)
+    D2 = _min_rotation(A1 - K_new, A_new - K_new)
+    R_hip = D1 @ rot[frames, leg.hip]
+    R_knee = D2 @ D1 @ rot[frames, leg.knee]
+    R_ankle = rot[frames, leg.ankle]  # the foot keeps its global orientation ...
+    if leg.toe is not None:  # ... unless its toe is pinned too: then turn it onto the toe goal
+        T = pos[frames, leg.toe]
+        D3 = _min_rotation(T - A, toe_goal - A_new)
+        R_ankle = np.where(toe_pinned[:, None, None], D3 @ R_ankle, R_ankle)
+    return R_hip, R_knee, R_ankle
+
+
+def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, protect=(0,),
+               anchors: dict | None = None) -> PoseParts:
+    """Planted ankles and toes stay where they were planted (two-bone IK; hips moved if out of reach).
+
+    ``planted`` is {side: {joint: bool[F]}} from the unsnapped clip; protected frames (the hub
+    frames) are left exactly as they are. ``anchors`` ({side: (fa, fb, u, weight)}) overrides
+    where each side is pinned (default: contact_anchors of its contacts).
+    """
+    out = parts.copy()
+    sk = codec.skeleton
+    n = parts.root_pos.shape[0]
+    pos, rot = forward_kinematics(sk, codec.encode(out), codec.mode)
+    free = np.ones(n, dtype=bool)
+    free[list(protect)] = False
+    plans = {}
+    for side, leg in legs.items():
+        joints = planted[side]
+        if anchors is not None:
+            if side not in anchors:
+                continue
+            fa, fb, u, weight = anchors[side]
+        else:
+            fa, fb, u, weight = contact_anchors(np.any(np.stack(list(joints.values())), axis=0))
+        frames = np.nonzero((weight > 0) & free)[0]
+        if not len(frames):
+            continue
+        w = weight[frames, None]
+        uu = u[frames, None]
+
+        def pin(j):
+            return (1 - uu) * pos[fa[frames], j] + uu * pos[fb[frames], j]
+
+        A, T = pos[frames, leg.ankle], pos[frames, leg.toe] if leg.toe is not None else pos[frames, leg.ankle]
+        ankle_pin = joints[leg.ankle][np.clip(frames, 0, n - 1)] | (weight[frames] < 1)
+        toe_pin = joints[leg.toe][frames] if leg.toe is not None else np.zeros(len(frames), bool)
+        toe_goal = T + w * (pin(leg.toe) - T) if leg.toe is not None else T
+        # ankle goal: its own pin; when only the toe is down (heel off), where the toe's pin puts it
+        ankle_goal = np.where(ankle_pin[:, None], A + w * (pin(leg.ankle) - A), toe_goal - (T - A))
+        plans[side] = (frames, ankle_goal, toe_goal, toe_pin)
+    if not plans:
+        return out
+    # hips first: one shift serving every leg that cannot reach its goal, then each leg's IK
+    shift = np.zeros((n, 3))
+    for side, (frames, ankle_goal, _, _) in plans.items():
+        leg = legs[side]
+        H = pos[frames, leg.hip]
+        reach = 0.999 * (np.linalg.norm(pos[frames, leg.knee] - H, axis=1)
+                         + np.linalg.norm(pos[frames, leg.ankle] - pos[frames, leg.knee], axis=1))
+        d_vec = ankle_goal - H
+        d = np.linalg.norm(d_vec, axis=1)
+        shift[frames] += d_vec * (np.maximum(d - reach, 0.0) / np.maximum(d, 1e-12))[:, None]
+    if np.any(shift):
+        out.root_pos += shift
+        pos, rot = forward_kinematics(sk, codec.encode(out), codec.mode)
+    for side, (frames, ankle_goal, toe_goal, toe_pin) in plans.items():
+        leg = legs[side]
+        R_hip, R_knee, R_ankle = _solve_leg(leg, pos, rot, frames, ankle_goal, toe_goal, toe_pin)
+        R_parent = rot[frames, sk.joints[leg.hip].parent]
+        out.local_rot[frames, leg.hip] = quat_from_matrix(np.einsum("fba,fbc->fac", R_parent, R_hip))
+        out.local_rot[frames, leg.knee] = quat_from_matrix(np.einsum("fba,fbc->fac", R_hip, R_knee))
+        out.local_rot[frames, leg.ankle] = quat_from_matrix(np.einsum("fba,fbc->fac", R_knee, R_ankle))
+    return out
+
+
+def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict:
+    """{side: {joint: bool[F]}} by the match stage's rule (height and horizontal speed thresholds)."""
+    out = {}
+    n = positions.shape[0]
+    for side, leg in legs.items():
+        out[side] = {}
+        for j in [leg.ankle] + ([leg.toe] if leg.toe is not None else []):
+            p = positions[:, j]
+            speed = np.zeros(n)
+            if n > 1:
+                step = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1) * fps
+                speed[0], speed[-1] = step[0], step[-1]
+                speed[1:-1] = np.minimum(step[:-1], step[1:])
+            out[side][j] = (p[:, 1] - model.floor < model.height_limit) & (speed < model.speed_limit)
+    return out
+
+
+def foot_skate(positions: np.ndarray, planted: dict) -> float:
+    """Largest horizontal step (length units per frame) of a joint across two planted frames."""
+    worst = 0.0
+    for joints in planted.values():
+        for j, mask in joints.items():
+            both = mask[1:] & mask[:-1]
+            if np.any(both):
+                step = np.linalg.norm(np.diff(positions[:, j][:, [0, 2]], axis=0), axis=1)
+                worst = max(worst, float(step[both].max()))
+    return worst
+
+
+# --- the stage -----------------------------------------------------------------------------
+
+def read_graph(run_path) -> dict:
+    file = os.path.join(os.fspath(run_path), "graph.json")
+    if not os.path.exists(file):
+        raise SnapError(f"{run_path}: no graph here (no graph.json); run `stmcl graph {run_path}` first")
+    try:
+        with open(file, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SnapError(f"{file}: cannot read ({exc})") from None
+
+
+def check_graph(graph: dict, clip_frames: list[int]):
+    """A graph.json edited by hand into inconsistency gets a clear error, not a crash later."""
+    try:
+        hubs = {h["id"]: h for h in graph["hubs"]}
+        edges = graph["edges"]
+    except (KeyError, TypeError) as exc:
+        raise SnapError(f"graph.json lacks hubs/edges ({exc}); rerun stmcl graph") from None
+    if not hubs or not edges:
+        raise SnapError("graph.json has no hubs or no edges; rerun stmcl graph")
+    for h in hubs.values():
+        try:
+            frames = {(m["clip"], m["frame"]) for m in h["members"]}
+            medoid = (h["medoid"]["clip"], h["medoid"]["frame"])
+        except (KeyError, TypeError) as exc:
+            raise SnapError(f"graph.json hub {h.get('id')}: malformed ({exc})") from None
+        if medoid not in frames:
+            raise SnapError(f"graph.json hub {h['id']}: its medoid {medoid} is not one of its members")
+        for c, f in frames:
+            if not (0 <= c < len(clip_frames) and 0 <= f < clip_frames[c]):
+                raise SnapError(f"graph.json hub {h['id']}: member (clip {c}, frame {f}) is not in the corpus")
+    ids = set()
+    for e in edges:
+        try:
+            eid, a, b, c, s, t = e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"]
+        except (KeyError, TypeError) as exc:
+            raise SnapError(f"graph.json edge: malformed ({exc})") from None
+        if eid in ids:
+            raise SnapError(f"graph.json: edge id {eid} repeated")
+        ids.add(eid)
+        if a not in hubs or b not in hubs:
+            raise SnapError(f"graph.json edge {eid}: hub {a if a not in hubs else b} does not exist")
+        if not (0 <= c < len(clip_frames) and 0 <= s < t < clip_frames[c]):
+            raise SnapError(f"graph.json edge {eid}: frames {s}..{t} are not a piece of clip {c}")
+        if (c, s) not in {(m["clip"], m["frame"]) for m in hubs[a]["members"]}:
+            raise SnapError(f"graph.json edge {eid}: it starts at (clip {c}, frame {s}), not a member of hub {a}")
+        if (c, t) not in {(m["clip"], m["frame"]) for m in hubs[b]["members"]}:
+            raise SnapError(f"graph.json edge {eid}: it ends at (clip {c}, frame {t}), not a member of hub {b}")
+
+
+def junction_checks(clips: dict, edges: list, height: float, corpus_jerk: float) -> dict:
+    """For every hub and every (in-edge, out-edge): C0 and the C1 velocity jump at the cut."""
+    from .reference import apply_transform
+
+    by_to, by_from = {}, {}
+    for e in edges:
+        by_to.setdefault(e["to"], []).append(e["id"])
+        by_from.setdefault(e["from"], []).append(e["id"])
+    worst_c0, worst_c1, pairs = 0.0, 0.0, 0
+    for hub, ins in by_to.items():
+        for i in ins:
+            p_in = clips[i]
+            for o in by_from.get(hub, []):
+                p_out = clips[o]
+                th, x0, z0 = align_frames(p_in[-1], p_out[0])
+                moved = apply_transform(p_out[:2], np.full(2, th), np.full(2, x0), np.full(2, z0))
+                worst_c0 = max(worst_c0, float(np.linalg.norm(moved[0] - p_in[-1], axis=1).max()))
+                jump = np.linalg.norm((moved[1] - moved[0]) - (p_in[-1] - p_in[-2]), axis=1).max()
+                worst_c1 = max(worst_c1, float(jump))
+                pairs += 1
+    return {"pairs": pairs, "c0_max": worst_c0, "c0_limit": 1e-4 * height, "c0_ok": worst_c0 <= 1e-4 * height,
+            "c1_max_jump": worst_c1, "c1_limit": corpus_jerk, "c1_ok": worst_c1 <= corpus_jerk}
+
+
+def corpus_velocity_change(corpus) -> float:
+    """Median over corpus frames of the largest joint velocity change between consecutive frames."""
+    changes = []
+    for clip in corpus.clips:
+        p = clip.positions
+        if p.shape[0] >= 3:
+            changes.append(np.linalg.norm(np.diff(p, n=2, axis=0), axis=2).max(axis=1))
+    return float(np.median(np.concatenate(changes))) if changes else float("inf")
+
+
+def run_snap(run_path, command="", progress=None) -> dict:
+    """Snap every kept edge of RUN's graph; write RUN/clips/<id>.bvh and extend graph.json atomically."""
+    import shutil
+    import tempfile
+    import time
+
+    from .bvh import Motion, read_bvh, write_bvh
+    from .clouds import make_features, spec_from_description
+    from .corpus import load_corpus_from_manifest
+    from .engine.alignment import pairs_from_features
+    from .match import ContactModel
+    from .run import atomic_write_json, read_manifest
+
+    t0 = time.perf_counter()
+    manifest = read_manifest(run_path)
+    graph = read_graph(run_path)
+    corpus = load_corpus_from_manifest(manifest)
+    check_graph(graph, [c.frames for c in corpus.clips])
+    spec = spec_from_description(manifest["weights"])
+    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    starts = corpus.clip_starts
+    fps = float(manifest["fps"])
+    sk = corpus.skeleton
+    codec = PoseCodec(sk, corpus.motion_root, corpus.position_channels)
+    parts = {}
+
+    def clip_parts(c):
+        if c not in parts:
+            parts[c] = codec.decode(corpus.clips[c].motion.values)
+        return parts[c]
+
+    cm = manifest["contacts"]
+    index = {n: i for i, n in enumerate(sk.names)}
+    model = ContactModel({s: [index[j] for j in v] for s, v in cm["feet"].items()}, cm["floor"],
+                         cm["height_limit"], cm["speed_limit"], cm["body_height"])
+    legs = find_legs(sk, model.feet)
+    height = model.body_height
+    planted_cache = {}
+
+    def clip_planted(c):
+        if c not in planted_cache:
+            planted_cache[c] = planted_joints(corpus.clips[c].positions, legs, model, fps)
+        return planted_cache[c]
+
+    # common poses, and where each member sits relative to its hub's base frame
+    common, transform_of = {}, {}
+    hub_report = []
+    for hub in graph["hubs"]:
+        members = [(m["clip"], m["frame"]) for m in hub["members"]]
+        base = starts[hub["medoid"]["clip"]] + hub["medoid"]["frame"]
+        frames = np.array([starts[c] + f for c, f in members])
+        _, th, x0, z0 = pairs_from_features(features, features, np.full(len(frames), base), frames)
+        trs = [(0.0, 0.0, 0.0) if fr == base else (th[k], x0[k], z0[k]) for k, fr in enumerate(frames)]
+        cp = common_pose([clip_parts(c) for c, _ in members], [f for _, f in members], trs)
+        share = {side: {j: float(np.mean([clip_planted(c)[side][j][f] for c, f in members]))
+                        for j in clip_planted(members[0][0])[side]} for side in legs}
+        cp = plant_common_pose(cp, codec, legs, share)
+        common[hub["id"]] = cp
+        for (c, f), tr in zip(members, trs):
+            transform_of[(hub["id"], c, f)] = invert_floor(tr)  # T_k⁻¹: base frame → member's place
+        moved = 0.0
+        for (c, f), tr in zip(members, trs):
+            placed = cp.placed(invert_floor(tr))[1]
+            target = forward_kinematics(sk, codec.encode(_with_helpers(placed, clip_parts(c), f)), codec.mode)[0][0]
+            moved = max(moved, float(np.linalg.norm(target - corpus.clips[c].positions[f], axis=1).max()))
+        hub_report.append({"hub": hub["id"], "members": len(members), "max_joint_move": round(moved, 4),
+                           "max_joint_move_fraction_of_height": round(moved / height, 5)})
+
+    window = spec.window
+    tmp_dir = tempfile.mkdtemp(prefix=".clips-partial-", dir=run_path)
+    try:
+        edge_report, written, junction_positions = [], [], {}
+        edges = graph["edges"]
+        for e in (progress(edges, len(edges)) if progress else edges):
+            c, s, t = e["clip"], e["start"], e["end"]
+            original = clip_parts(c).frames(slice(s, t + 1))
+            ends = []
+            for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
+                prev, here, nxt = common[hub_id].placed(transform_of[(hub_id, c, frame)])
+                neighbour = nxt if direction > 0 else prev
+                ends.append((_with_helpers(here, clip_parts(c), frame),
+                             _with_helpers(neighbour, clip_parts(c), frame + direction)))
+            snapped = snap_edge(original, ends[0], ends[1], fps, window)
+            raw_pos = forward_kinematics(sk, codec.encode(original), codec.mode)[0]
+            planted = planted_joints(raw_pos, legs, model, fps)
+            before = forward_kinematics(sk, codec.encode(snapped), codec.mode)[0]
+            # hub frames and their neighbours carry C0 and C1: the cleanup leaves them alone
+            cleaned = clean_feet(codec, snapped, legs, planted, protect=(0, 1, t - s - 1, t - s))
+            values = codec.encode(cleaned)
+            after = forward_kinematics(sk, values, codec.mode)[0]
+            name = f"{e['id']}.bvh"
+            write_bvh(os.path.join(tmp_dir, name), Motion(sk, 1.0 / fps, values))
+            written.append({"id": e["id"], "file": f"clips/{name}", "frames": int(t - s + 1)})
+            edge_report.append({"edge": e["id"], "frames": int(t - s + 1),
+                                "foot_skate_original": round(foot_skate(raw_pos, planted), 4),
+                                "foot_skate_before_cleanup": round(foot_skate(before, planted), 4),
+                                "foot_skate_after_cleanup": round(foot_skate(after, planted), 4)})
+        # checks on what was written: read the files back
+        for e in edges:
+            m = read_bvh(os.path.join(tmp_dir, f"{e['id']}.bvh"))
+            # body joints only: static helpers above the motion root do not move with the body
+            junction_positions[e["id"]] = forward_kinematics(sk, m.values, codec.mode)[0][[0, 1, -2, -1]][
+                :, corpus.cloud_joints]
+        checks = junction_checks(junction_positions, edges, height, corpus_velocity_change(corpus))
+        skate_limit = 0.5 * (height / 170.0) * (30.0 / fps)  # 0.5 cm/frame at 30 fps for a 1.7 m body
+        after = max((r["foot_skate_after_cleanup"] for r in edge_report), default=0.0)
+        before = max((r["foot_skate_before_cleanup"] for r in edge_report), default=0.0)
+        checks.update({"foot_skate_max_after": after, "foot_skate_max_before": before,
+                       "foot_skate_limit": round(skate_limit, 4), "foot_skate_ok": after <= skate_limit,
+                       "foot_skate_improved": after <= before})
+        final = os.path.join(run_path, "clips")
+        if os.path.isdir(final):
+            shutil.rmtree(final)
+        os.replace(tmp_dir, final)
+    except BaseException:
+        shutil.rmtree(tmp_dir, ignore_errors=True)
+        raise
+    names = sk.names
+    for hub in graph["hubs"]:
+        hub["common_pose"] = common[hub["id"]].to_json(names)
+        hub["common_velocity"] = common[hub["id"]].velocity_json(names)
+    graph["snap"] = {"clips": "clips", "edges": written, "command": command, "checks": checks,
+                     "fade_seconds": FADE_SECONDS, "blend_frames": BLEND_FRAMES}
+    atomic_write_json(os.path.join(run_path, "graph.json"), graph)
+    return {"hubs": hub_report, "edges": edge_report, "checks": checks, "clips": len(written),
+            "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:
+    """A one-frame pose that keeps the helper channels of the given frame of its clip."""
+    out = one.copy()
+    out.helper_values = clip.helper_values[frame:frame + 1].copy()
+    return out

@@ -1,0 +1,1071 @@
+"""Motions planned on the snapped graph: random walks, path following, target reaching, steering.
+
+A motion is a walk e1, e2, … in the snapped graph (``stmcl snap``): the snapped clip of e1, then
+the clip of e2 rigidly aligned (rotation about y, floor translation) so that its first frame lands
+on the previous clip's last frame, that shared frame written once, and so on.
+
+Floor frames. A pose's *floor frame* is the floor transform T(ψ, x, z) (stmcl.pose's convention)
+whose origin is the motion root's floor position and whose heading ψ is the root's facing
+direction, ψ = atan2(f_x, f_z) (0 = facing +Z, 90° = facing +X). The facing axis f is the root-local
+axis (±x, ±y, ±z) whose floor projection best follows the root's velocity over the snapped clips.
+Floor frames are equivariant (frame(T·pose) = T·frame(pose)), so one number triple per clip end
+describes where an edge takes the character: planning works on
+
+    D_e      = F(e, first)⁻¹ · F(e, last)               edge displacement in its start frame
+    M(e, e') = F(e, first)⁻¹ · A(e, e') · F(e', first)  start frame of e' in e's start frame
+
+(A: the junction's alignment, the same one synthesis applies; M = D_e exactly when the two clips
+share the hub pose, as snapped clips do) and on each edge's root trajectory in its start frame.
+Planning never touches poses; only :func:`synthesize` does.
+
+Headings are degrees in that convention everywhere in the CLI; lengths are corpus units.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .bvh import Motion, Skeleton, read_bvh, write_bvh
+from .errors import RunError
+from .pose import PoseCodec, apply_floor_transform, compose_floor, invert_floor
+from .skeleton import forward_kinematics
+
+MODES = ("walk", "path", "target", "commands")
+
+
+class SynthError(RunError):
+    """Bad synth input: a run that is not snapped, a malformed CSV, an impossible option."""
+
+
+# --- floor transforms on arrays --------------------------------------------------------------
+
+def _apply(T, xz):
+    """T (θ, x0, z0), each [...] , applied to floor points xz [..., S, 2] (T broadcast over S)."""
+    th, x0, z0 = (np.asarray(v, dtype=np.float64) for v in T)
+    c, s = np.cos(th)[..., None], np.sin(th)[..., None]
+    x, z = xz[..., 0], xz[..., 1]
+    return np.stack([c * x + s * z + x0[..., None], -s * x + c * z + z0[..., None]], -1)
+
+
+def _wrap(a):
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def _ident(n=None):
+    if n is None:
+        return 0.0, 0.0, 0.0
+    z = np.zeros(n)
+    return z, z.copy(), z.copy()
+
+
+# --- the snapped graph ---------------------------------------------------------------------
+
+@dataclass
+class SnappedGraph:
+    """A snapped run ready for planning: clips, floor frames, displacements, junctions."""
+
+    run: str
+    fps: float
+    skeleton: Skeleton
+    position_channels: str
+    motion_root: int
+    body: np.ndarray  # joints at or below the motion root (those a floor transform moves)
+    forward_axis: np.ndarray  # root-local facing axis
+    height: float  # skeleton height (corpus units): vertical extent of the body over the clips
+    hubs: list[int]
+    edge_ids: list[int]  # graph.json edge id of edge index i
+    src: np.ndarray  # [E] hub ids
+    dst: np.ndarray
+    frames: np.ndarray  # [E] frames per clip (both hub frames included)
+    values: list[np.ndarray]  # per edge, channel values [F, C] as in the clip file
+    first_frame: np.ndarray  # [E, 3] F(e, first) as (θ, x, z)
+    local_xz: list[np.ndarray]  # per edge, root floor positions [F, 2] in the edge's start frame
+    local_heading: list[np.ndarray]  # per edge, heading [F] relative to the start frame (unwrapped)
+    disp: np.ndarray  # [E, 3] D_e as (θ, x, z)
+    out_edges: dict[int, np.ndarray]  # hub → edge indices leaving it
+    succ: list[np.ndarray]  # edge index → edge indices leaving its target hub
+    succ_M: list[np.ndarray]  # edge index → [k, 3] M(e, e') for succ[e]
+    succ_A: list[np.ndarray]  # edge index → [k, 3] A(e, e') (native alignment)
+    positions: list[np.ndarray] = field(repr=False, default_factory=list)  # native FK positions per edge
+
+    @property
+    def seconds(self) -> np.ndarray:
+        return (self.frames - 1) / self.fps
+
+    @property
+    def speed(self) -> np.ndarray:
+        return np.hypot(self.disp[:, 1], self.disp[:, 2]) / np.maximum(self.seconds, 1e-9)
+
+    def index_of(self, edge_id: int) -> int:
+        return self._index[edge_id]
+
+    def __post_init__(self):
+        self._index = {e: n for n, e in enumerate(self.edge_ids)}
+        travel = [float(np.max(np.hypot(*xz.T))) for xz in self.local_xz]
+        self.max_travel = max(travel) if travel else 0.0
+        moving = self.speed[self.speed > 0.05 * self.height]
+        self.typical_speed = float(np.median(moving)) if len(moving) else float(np.median(self.speed) + 1e-9)
+        self.max_speed = float(self.speed.max()) if len(self.speed) else 0.0
+
+
+def _not_snapped(run, why):
+    return SynthError(f"{run}: not snapped ({why}); run `stmcl snap {run}` first")
+
+
+def load_graph(run) -> SnappedGraph:
+    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh."""
+    from .corpus import find_motion_root
+    from .reference import align
+    from .run import read_manifest
+
+    run = os.fspath(run)
+    manifest = read_manifest(run)
+    gfile = os.path.join(run, "graph.json")
+    if not os.path.exists(gfile):
+        raise SynthError(f"{run}: no graph (no graph.json); run `stmcl graph {run}` and `stmcl snap {run}` first")
+    try:
+        with open(gfile, encoding="utf-8") as fh:
+            graph = json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise SynthError(f"{gfile}: cannot read the graph ({exc})") from None
+    snap = graph.get("snap")
+    if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
+        raise _not_snapped(run, "graph.json has no 'snap' section")
+    fps = float(manifest["fps"])
+    mode = manifest.get("position_channels", "replace")
+    edges = {e["id"]: e for e in graph.get("edges", [])}
+    files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
+    if not edges:
+        raise SynthError(f"{gfile}: the graph has no edges")
+    skeleton, values, positions, rots = None, [], [], []
+    ids = sorted(edges)
+    for eid in ids:
+        e = edges[eid]
+        if eid not in files:
+            raise _not_snapped(run, f"edge {eid} has no clip in graph.json's 'snap'")
+        path = os.path.join(run, files[eid].get("file", f"clips/{eid}.bvh"))
+        if not os.path.isfile(path):
+            raise _not_snapped(run, f"clip file {path} of edge {eid} is missing")
+        m = read_bvh(path)
+        want = e["end"] - e["start"] + 1
+        if m.frames != want:
+            raise SynthError(f"{path}: {m.frames} frames, but edge {eid} spans frames {e['start']}..{e['end']} "
+                             f"({want}); rerun `stmcl snap {run}`")
+        if abs(m.frame_time * fps - 1) > 1e-3:
+            raise SynthError(f"{path}: frame time {m.frame_time:g} s, but the run is at {fps:g} fps")
+        if skeleton is None:
+            skeleton = m.skeleton
+        elif m.skeleton.topology() != skeleton.topology():
+            raise SynthError(f"{path}: skeleton differs from the other snapped clips")
+        values.append(m.values)
+        p, r = forward_kinematics(m.skeleton, m.values, mode)
+        positions.append(p)
+        rots.append(r)
+    root = snap.get("motion_root")
+    if not isinstance(root, int):
+        root = find_motion_root(skeleton, positions)
+    codec = PoseCodec(skeleton, root, mode)
+    body = np.array(sorted(codec._below_root()), dtype=np.int64)
+    allpos = np.concatenate(positions)
+    height = float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions]))
+    height = max(height, 1e-9)
+
+    # facing axis: the root-local axis whose floor projection best follows the root velocity
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    score = np.zeros(6)
+    for p, r in zip(positions, rots):
+        v = np.diff(p[:, root, :], axis=0)[:, [0, 2]]
+        f = np.einsum("fab,kb->fka", r[:-1, root], axes)[..., [0, 2]]  # [F-1, 6, 2]
+        n = np.linalg.norm(f, axis=-1)
+        score += np.sum(np.einsum("fka,fa->fk", f, v) / np.maximum(n, 1e-9), axis=0)
+    forward = axes[int(np.argmax(score))]
+
+    E = len(ids)
+    first = np.zeros((E, 3))
+    last = np.zeros((E, 3))
+    local_xz, local_heading = [], []
+    for n, (p, r) in enumerate(zip(positions, rots)):
+        f = r[:, root] @ forward
+        psi = np.unwrap(np.arctan2(f[:, 0], f[:, 2]))
+        xz = p[:, root][:, [0, 2]]
+        first[n] = psi[0], xz[0, 0], xz[0, 1]
+        last[n] = psi[-1], xz[-1, 0], xz[-1, 1]
+        inv = invert_floor(tuple(first[n]))
+        local_xz.append(_apply(tuple(np.array([v]) for v in inv), xz[None])[0])
+        local_heading.append(psi - psi[0])
+    inv_first = np.stack(invert_floor(tuple(first.T)), -1)
+    disp = np.stack(compose_floor(tuple(inv_first.T), tuple(last.T)), -1)
+    src = np.array([edges[i]["from"] for i in ids], dtype=np.int64)
+    dst = np.array([edges[i]["to"] for i in ids], dtype=np.int64)
+    hubs = sorted({int(h) for h in np.concatenate([src, dst])})
+    out_edges = {h: np.nonzero(src == h)[0] for h in hubs}
+    for h in hubs:
+        if not len(out_edges[h]):
+            raise SynthError(f"{gfile}: hub {h} has no edge leaving it; the graph is not strongly connected")
+    succ, succ_M, succ_A = [], [], []
+    for n in range(E):
+        nxt = out_edges[int(dst[n])]
+        tgt = np.broadcast_to(positions[n][-1, body], (len(nxt), len(body), 3))
+        mov = np.stack([positions[k][0, body] for k in nxt])
+        w = np.full(len(body), 1.0 / len(body))
+        _, th, x0, z0 = align(tgt, mov, w)
+        A = (th, x0, z0)
+        M = compose_floor(tuple(np.broadcast_to(v, len(nxt)) for v in inv_first[n]),
+                          compose_floor(A, tuple(first[nxt].T)))
+        succ.append(nxt)
+        succ_A.append(np.stack(A, -1))
+        succ_M.append(np.stack(M, -1))
+    return SnappedGraph(run, fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
+                        np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
+                        succ, succ_M, succ_A, positions)
+
+
+# --- walks and their synthesis -------------------------------------------------------------
+
+@dataclass
+class Walk:
+    """Edge indices, the world floor frame of the first edge's start, and frames to keep (None: all)."""
+
+    edges: list[int]
+    start: tuple  # W for the first edge: where its first frame's floor frame is placed
+    frames: int | None = None
+
+
+def walk_frames(g: SnappedGraph, edges) -> int:
+    return int(1 + sum(g.frames[e] - 1 for e in edges)) if len(edges) else 0
+
+
+def placements(g: SnappedGraph, walk: Walk) -> list[tuple]:
+    """Floor transform applied to each edge's native clip: P1 = W·F(e1)⁻¹, P_{k+1} = P_k·A(e_k, e_{k+1})."""
+    P = compose_floor(walk.start, invert_floor(tuple(g.first_frame[walk.edges[0]])))
+    out = [P]
+    for a, b in zip(walk.edges[:-1], walk.edges[1:]):
+        k = int(np.nonzero(g.succ[a] == b)[0][0]) if np.any(g.succ[a] == b) else None
+        if k is None:
+            raise SynthError(f"edge {g.edge_ids[b]} does not start where edge {g.edge_ids[a]} ends")
+        P = compose_floor(P, tuple(g.succ_A[a][k]))
+        out.append(P)
+    return out
+
+
+def synthesize(g: SnappedGraph, walk: Walk) -> Motion:
+    """One Motion: the walk's clips aligned end to start, the shared hub frame written once."""
+    if not walk.edges:
+        raise SynthError("empty walk")
+    P = placements(g, walk)
+    vals, th, x0, z0 = [], [], [], []
+    for k, (e, T) in enumerate(zip(walk.edges, P)):
+        v = g.values[e] if k == 0 else g.values[e][1:]
+        vals.append(v)
+        for arr, x in zip((th, x0, z0), T):
+            arr.append(np.full(len(v), float(x)))
+    values = np.concatenate(vals)
+    th, x0, z0 = (np.concatenate(a) for a in (th, x0, z0))
+    if walk.frames is not None:
+        n = max(1, min(walk.frames, len(values)))
+        values, th, x0, z0 = values[:n], th[:n], x0[:n], z0[:n]
+    codec = PoseCodec(g.skeleton, g.motion_root, g.position_channels)
+    parts = apply_floor_transform(codec.decode(values), th, x0, z0)
+    return Motion(g.skeleton, 1.0 / g.fps, codec.encode(parts))
+
+
+def root_track(g: SnappedGraph, motion: Motion):
+    """Root floor positions [F, 2] and headings [F] (radians, unwrapped) of a motion."""
+    p, r = forward_kinematics(motion.skeleton, motion.values, g.position_channels)
+    f = r[:, g.motion_root] @ g.forward_axis
+    return p[:, g.motion_root][:, [0, 2]], np.unwrap(np.arctan2(f[:, 0], f[:, 2])), p
+
+
+def junction_frames(g: SnappedGraph, walk: Walk) -> list[int]:
+    """Output frame index of each hub visit (the frame shared by consecutive clips), start and end included."""
+    out, n = [0], 0
+    for e in walk.edges:
+        n += int(g.frames[e]) - 1
+        out.append(n)
+    if walk.frames is not None:
+        out = [f for f in out if f < walk.frames]
+    return out
+
+
+# --- mode 1: random walk -------------------------------------------------------------------
+
+def plan_random_walk(g: SnappedGraph, seconds: float, seed: int = 0, start: int | None = None) -> Walk:
+    """Uniformly among the least-used out-edges at each hub, until the walk lasts ``seconds``."""
+    if not (math.isfinite(seconds) and seconds > 0):
+        raise SynthError(f"--walk: duration must be a positive number of seconds, not {seconds!r}")
+    rng = np.random.default_rng(seed)
+    hub = _start_hub(g, start) if start is not None else g.hubs[int(rng.integers(len(g.hubs)))]
+    want = int(round(seconds * g.fps)) + 1
+    used = np.zeros(len(g.edge_ids), dtype=np.int64)
+    edges, frames = [], 1
+    while frames < want:
+        cand = g.out_edges[hub]
+        low = cand[used[cand] == used[cand].min()]
+        e = int(low[int(rng.integers(len(low)))])
+        used[e] += 1
+        edges.append(e)
+        frames += int(g.frames[e]) - 1
+        hub = int(g.dst[e])
+    return Walk(edges, _ident(), want)
+
+
+def _start_hub(g, start):
+    if start not in g.out_edges:
+        raise SynthError(f"--start {start}: no such hub; the graph's hubs are {', '.join(map(str, g.hubs))}")
+    return int(start)
+
+
+# --- paths -----------------------------------------------------------------------------------
+
+class FloorPath:
+    """A polyline on the floor, resampled densely for planning."""
+
+    def __init__(self, points: np.ndarray, spacing: float):
+        pts = np.asarray(points, dtype=np.float64)
+        keep = np.concatenate([[True], np.hypot(*np.diff(pts, axis=0).T) > 0])
+        self.points = pts[keep]
+        seg = np.diff(self.points, axis=0)
+        self.seg_len = np.hypot(seg[:, 0], seg[:, 1])
+        self.cum = np.concatenate([[0.0], np.cumsum(self.seg_len)])
+        self.length = float(self.cum[-1])
+        n = max(2, int(math.ceil(self.length / spacing)) + 1)
+        self.s = np.linspace(0.0, self.length, n)
+        self.q = np.stack([np.interp(self.s, self.cum, self.points[:, 0]),
+                           np.interp(self.s, self.cum, self.points[:, 1])], -1)
+        self.spacing = self.length / (n - 1)
+        seg_heading = np.arctan2(seg[:, 0], seg[:, 1])
+        idx = np.clip(np.searchsorted(self.cum, self.s, side="right") - 1, 0, len(seg) - 1)
+        self.tangent = seg_heading[idx]
+
+    def distance(self, xz: np.ndarray) -> np.ndarray:
+        """Exact distance of points [N, 2] to the polyline."""
+        a, b = self.points[:-1], self.points[1:]
+        ab = b - a
+        out = np.full(len(xz), np.inf)
+        for lo in range(0, len(a), 256):
+            sl = slice(lo, lo + 256)
+            ap = xz[:, None, :] - a[None, sl]
+            u = np.clip(np.sum(ap * ab[None, sl], -1) / np.maximum(np.sum(ab[sl] ** 2, -1), 1e-300), 0, 1)
+            d = np.hypot(*(ap - u[..., None] * ab[None, sl]).transpose(2, 0, 1))
+            out = np.minimum(out, d.min(axis=1))
+        return out
+
+    def nearest(self, xz: np.ndarray, start: np.ndarray, back: int, ahead: int):
+        """Nearest dense point of points xz [N, S, 2] within [start − back, start + ahead] of each row."""
+        offs = np.arange(-back, ahead + 1)
+        idx = np.clip(start[:, None] + offs[None], 0, len(self.q) - 1)  # [N, W]
+        d2 = np.sum((xz[:, :, None, :] - self.q[idx][:, None, :, :]) ** 2, -1)  # [N, S, W]
+        k = np.argmin(d2, axis=-1)
+        return np.sqrt(np.take_along_axis(d2, k[..., None], -1)[..., 0]), np.take_along_axis(idx, k, 1)
+
+
+def read_points_csv(path, columns: int, what: str) -> np.ndarray:
+    """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise SynthError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise SynthError(f"{what} {path}: not a UTF-8 text CSV file") from None
+    out, header = [], None
+    for n, row in enumerate(rows, 1):
+        cells = [c.strip() for c in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        if header is None and not out and not _numeric(cells[0]):
+            header = [c.lower() for c in cells]
+            continue
+        if len(cells) != columns:
+            raise SynthError(f"{what} {path}, line {n}: {len(cells)} values; expected {columns}")
+        try:
+            vals = [float(c) for c in cells]
+        except ValueError:
+            bad = next(c for c in cells if not _numeric(c))
+            raise SynthError(f"{what} {path}, line {n}: {bad!r} is not a number") from None
+        if not all(math.isfinite(v) for v in vals):
+            raise SynthError(f"{what} {path}, line {n}: values must be finite numbers (found {', '.join(cells)})")
+        out.append(vals)
+    if not out:
+        raise SynthError(f"{what} {path}: no data rows")
+    arr = np.array(out, dtype=np.float64)
+    arr.header = None  # type: ignore[attr-defined]
+    return arr if header is None else _with_header(arr, header)
+
+
+class _Table(np.ndarray):
+    header: list | None = None
+
+
+def _with_header(arr, header):
+    t = arr.view(_Table)
+    t.header = header
+    return t
+
+
+def _numeric(text):
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def read_path_csv(path) -> np.ndarray:
+    pts = read_points_csv(path, 2, "--path")
+    if getattr(pts, "header", None) and pts.header != ["x", "z"]:
+        raise SynthError(f"--path {path}: header must be 'x,z', not {','.join(pts.header)!r}")
+    pts = np.asarray(pts)
+    if len(pts) < 2:
+        raise SynthError(f"--path {path}: a path needs at least two points (x,z rows)")
+    if np.sum(np.hypot(*np.diff(pts, axis=0).T)) <= 0:
+        raise SynthError(f"--path {path}: all points are the same; the path has no length")
+    return pts
+
+
+# --- mode 2: path following (receding-horizon beam search) --------------------------------
+
+@dataclass
+class PathPlanner:
+    """Beam search over (hub, floor position, heading) with an incremental horizon.
+
+    Each round searches walks from the current state over ``horizon`` seconds, keeping the
+    ``beam`` best partial walks per depth (one per (hub, cell, heading bin)); a walk's score is
+    ∫ (deviation / height)² dt − progress_weight · progress / height (+ a heading term at the
+    horizon). The round commits the best walk's edges that start in the first half of the horizon.
+    """
+
+    g: SnappedGraph
+    horizon: float = 3.0
+    beam: int = 24
+    progress_weight: float = 0.05
+    heading_weight: float = 0.05
+    sample_stride: int = 6
+    max_seconds: float | None = None
+
+    def __post_init__(self):
+        g = self.g
+        E = len(g.edge_ids)
+        S = max(int(math.ceil((f - 1) / self.sample_stride)) for f in g.frames)
+        self.samp_xz = np.zeros((E, S, 2))
+        self.samp_t = np.zeros((E, S))
+        self.samp_h = np.zeros((E, S))
+        self.samp_ok = np.zeros((E, S), dtype=bool)
+        for e in range(E):
+            k = np.arange(self.sample_stride, g.frames[e] - 1, self.sample_stride).tolist() + [g.frames[e] - 1]
+            k = np.array(k[:S])
+            n = len(k)
+            self.samp_xz[e, :n] = g.local_xz[e][k]
+            self.samp_xz[e, n:] = g.local_xz[e][k[-1]]
+            self.samp_t[e, :n] = k / g.fps
+            self.samp_t[e, n:] = np.inf
+            self.samp_h[e, :n] = g.local_heading[e][k]
+            self.samp_ok[e, :n] = True
+        self.dt = self.sample_stride / g.fps
+
+    def _children(self, par, pairs_parent, pairs_edge, M, path, t_end):
+        """Child states of (parent row, edge) pairs with junction transforms M; par is a dict of arrays."""
+        g = self.g
+        Wp = tuple(par["W"][pairs_parent].T)
+        W = np.stack(compose_floor(Wp, tuple(M.T)), -1)
+        e = pairs_edge
+        xz = _apply(tuple(W.T), self.samp_xz[e])
+        ts = par["t"][pairs_parent, None] + self.samp_t[e]
+        ok = self.samp_ok[e] & (ts <= t_end + 1e-9)
+        start = par["sidx"][pairs_parent]
+        d, idx = path.nearest(xz, start, self.back, self.ahead)
+        d = d / g.height
+        cost = par["cost"][pairs_parent] + np.sum(np.where(ok, d * d, 0.0), axis=1) * self.dt
+        sidx = np.maximum(start, np.max(np.where(ok, idx, 0), axis=1))
+        # heading at the last valid sample (relative to the path's tangent there)
+        lastk = np.maximum(np.sum(ok, axis=1) - 1, 0)
+        h = W[:, 0] + self.samp_h[e, lastk]
+        herr = 1 - np.cos(h - path.tangent[sidx])
+        t = par["t"][pairs_parent] + g.seconds[e]
+        return {"last": e.astype(np.int64), "W": W, "t": t, "sidx": sidx, "cost": cost, "herr": herr,
+                "hub": g.dst[e], "parent": pairs_parent}
+
+    def _score(self, st, s0, t_end, path, optimistic):
+        g = self.g
+        prog = (path.s[st["sidx"]] - s0) / g.height
+        if optimistic:
+            remaining = np.clip(t_end - st["t"], 0, None)
+            prog = prog + np.minimum(remaining * g.typical_speed, path.length - path.s[st["sidx"]]) / g.height
+        return st["cost"] - self.progress_weight * prog + self.heading_weight * st["herr"]
+
+    def plan(self, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
+        g = self.g
+        end_tol = 0.1 * g.height
+        self.back = max(2, int(0.5 * g.height / path.spacing))
+        self.ahead = int(math.ceil((g.max_travel + g.height) / path.spacing))
+        max_t = self.max_seconds or (2.0 * path.length / max(g.typical_speed, 1e-9) + 10.0)
+        th0 = float(path.tangent[0])
+        W0 = (th0, float(path.q[0, 0]), float(path.q[0, 1]))
+        hubs = [_start_hub(g, start)] if start is not None else list(g.hubs)
+        state = {"last": np.full(len(hubs), -1), "W": np.tile(W0, (len(hubs), 1)), "t": np.zeros(len(hubs)),
+                 "sidx": np.zeros(len(hubs), dtype=np.int64), "cost": np.zeros(len(hubs)),
+                 "herr": np.zeros(len(hubs)), "hub": np.array(hubs)}
+        edges: list[int] = []
+        first_hub = None
+        rounds = 0
+        while True:
+            t0 = float(state["t"][0])
+            if path.s[state["sidx"][0]] >= path.length - end_tol or t0 >= max_t:
+                break
+            seq, chosen = self._search(state, path, t0 + self.horizon, end_tol)
+            rounds += 1
+            if not seq:
+                break
+            # commit the edges that start in the first half of the horizon (at least one)
+            commit, t = [], t0
+            for e in seq:
+                if commit and t >= t0 + 0.5 * self.horizon:
+                    break
+                commit.append(e)
+                t += g.seconds[e]
+            if first_hub is None:
+                first_hub = int(state["hub"][chosen])
+                state = _take(state, np.array([chosen]))
+            for e in commit:
+                l = int(state["last"][0])
+                M = g.succ_M[l][np.searchsorted(g.succ[l], e)][None] if l >= 0 else np.zeros((1, 3))
+                state = self._children(state, np.array([0]), np.array([e]), M, path, np.inf)
+            edges += commit
+        walk = Walk(edges, W0)
+        return walk, {"rounds": rounds, "start_hub": first_hub, "time_cap": round(max_t, 3)}
+
+    def _search(self, states, path, t_end, end_tol):
+        """Best edge sequence from ``states`` (and the index of the state it starts from)."""
+        g = self.g
+        s0 = float(path.s[states["sidx"]].min())
+        frontiers = [states]
+        best, best_score = None, np.inf
+        frontier = states
+        while True:
+            p, e, M = _expand_all(g, frontier)
+            ch = self._children(frontier, p, e, M, path, t_end)
+            done = (ch["t"] >= t_end - 1e-9) | (path.s[ch["sidx"]] >= path.length - end_tol)
+            if np.any(done):
+                sc = self._score(_take(ch, done), s0, t_end, path, False)
+                k = int(np.argmin(sc))
+                if sc[k] < best_score:
+                    best_score = sc[k]
+                    i = int(np.nonzero(done)[0][k])
+                    best = _backtrack(frontiers, int(ch["parent"][i]), int(ch["last"][i]))
+            live = np.nonzero(~done)[0]
+            if not len(live):
+                break
+            sub = _take(ch, live)
+            sc = self._score(sub, s0, t_end, path, True)
+            q = g.height * 0.1
+            key = np.stack([sub["hub"], np.round(sub["W"][:, 1] / q), np.round(sub["W"][:, 2] / q),
+                            np.round(_wrap(sub["W"][:, 0]) / np.radians(10))], -1)
+            keep = _dedup(key, sc, self.beam)
+            frontier = _take(sub, keep)
+            frontiers.append(frontier)
+        if best is None:
+            return [], 0
+        return best
+
+
+def _take(st, idx):
+    return {k: v[idx] for k, v in st.items()}
+
+
+def _backtrack(frontiers, parent, edge):
+    """Edge sequence ending with ``edge`` whose parent is row ``parent`` of the last frontier."""
+    seq = [edge]
+    for level in range(len(frontiers) - 1, 0, -1):
+        f = frontiers[level]
+        seq.append(int(f["last"][parent]))
+        parent = int(f["parent"][parent])
+    return seq[::-1], parent
+
+
+# --- mode 3: reach a target ------------------------------------------------------------------
+
+def _expand_all(g, frontier):
+    """(parent rows, edges, M) for every out-edge of every frontier state."""
+    pp, ee, mm = [], [], []
+    for i in range(len(frontier["t"])):
+        l = int(frontier["last"][i])
+        if l >= 0:
+            cand, M = g.succ[l], g.succ_M[l]
+        else:
+            cand = g.out_edges[int(frontier["hub"][i])]
+            M = np.zeros((len(cand), 3))
+        pp.append(np.full(len(cand), i))
+        ee.append(cand)
+        mm.append(M)
+    return np.concatenate(pp), np.concatenate(ee), np.concatenate(mm)
+
+
+def _dedup(key, score, limit):
+    """Rows (best score first) keeping one per distinct key row, at most ``limit``."""
+    order = np.argsort(score, kind="stable")
+    _, first = np.unique(key[order], axis=0, return_index=True)
+    return order[np.sort(first)][:limit]
+
+
+def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = None, tolerance=None,
+                heading_tolerance_deg: float = 15.0, beam: int = 256, max_seconds: float | None = None):
+    """Earliest frame (over walks from the origin, facing +Z) within ``tolerance`` of the target.
+
+    Level-by-level beam search over (hub, position, heading) with branch and bound: a state whose
+    time plus its straight-line distance at the graph's top speed cannot beat the best arrival is
+    dropped. Without an arrival within tolerance, the walk whose frame came nearest is returned.
+    The walk ends at that frame (mid-clip if need be).
+    """
+    tx, tz = float(target[0]), float(target[1])
+    want_h = None if heading_deg is None else math.radians(float(heading_deg))
+    tol = 0.06 * g.height if tolerance is None else float(tolerance)
+    htol = math.radians(heading_tolerance_deg)
+    dist0 = math.hypot(tx, tz)
+    max_t = max_seconds or (3.0 * dist0 / max(g.typical_speed, 1e-9) + 10.0)
+    Fmax = int(g.frames.max())
+    E = len(g.edge_ids)
+    lxz = np.zeros((E, Fmax, 2))
+    lh = np.zeros((E, Fmax))
+    lok = np.zeros((E, Fmax), dtype=bool)
+    for e in range(E):
+        f = g.frames[e]
+        lxz[e, :f], lxz[e, f:] = g.local_xz[e], g.local_xz[e][-1]
+        lh[e, :f], lh[e, f:] = g.local_heading[e], g.local_heading[e][-1]
+        lok[e, :f] = True
+    frame_t = np.arange(Fmax) / g.fps
+    hubs = [_start_hub(g, start)] if start is not None else list(g.hubs)
+    n0 = len(hubs)
+    frontier = {"last": np.full(n0, -1), "W": np.zeros((n0, 3)), "t": np.zeros(n0), "hub": np.array(hubs),
+                "parent": np.full(n0, -1)}
+    frontiers = [frontier]
+    best_goal, goal_walk = np.inf, None
+    best_err, err_walk = np.inf, None
+    vmax = max(g.max_speed, 1e-9)
+    q = g.height * 0.08
+    levels = 0
+    while len(frontier["t"]) and levels < 10_000:
+        levels += 1
+        p, e, M = _expand_all(g, frontier)
+        W = np.stack(compose_floor(tuple(frontier["W"][p].T), tuple(M.T)), -1)
+        xz = _apply(tuple(W.T), lxz[e])  # [N, Fmax, 2]
+        d = np.hypot(xz[..., 0] - tx, xz[..., 1] - tz)
+        herr = np.abs(_wrap(W[:, :1] + lh[e] - want_h)) if want_h is not None else np.zeros_like(d)
+        t_frame = frontier["t"][p][:, None] + frame_t[None]
+        ok = lok[e] & (t_frame <= max_t)
+        goal = ok & (d <= tol) & (herr <= htol)
+        if np.any(goal):
+            tt = np.where(goal, t_frame, np.inf)
+            r, c = np.unravel_index(int(np.argmin(tt)), tt.shape)
+            if tt[r, c] < best_goal:
+                best_goal, goal_walk = float(tt[r, c]), (_backtrack(frontiers, int(p[r]), int(e[r]))[0], int(c))
+        err = np.where(ok, d / g.height + (herr / np.pi if want_h is not None else 0), np.inf)
+        r, c = np.unravel_index(int(np.argmin(err)), err.shape)
+        if err[r, c] < best_err:
+            best_err, err_walk = float(err[r, c]), (_backtrack(frontiers, int(p[r]), int(e[r]))[0], int(c))
+        t = frontier["t"][p] + g.seconds[e]
+        Wend = np.stack(compose_floor(tuple(W.T), tuple(g.disp[e].T)), -1)
+        dend = np.hypot(Wend[:, 1] - tx, Wend[:, 2] - tz)
+        bound = t + np.maximum(dend - tol - g.max_travel, 0) / vmax
+        live = np.nonzero((t < max_t) & (bound < best_goal))[0]
+        if not len(live):
+            break
+        bearing = np.arctan2(tx - Wend[live, 1], tz - Wend[live, 2])
+        hnow = Wend[live, 0]
+        f = t[live] + dend[live] / g.typical_speed \
+            + 0.3 * np.abs(_wrap(hnow - bearing)) * np.minimum(1, dend[live] / g.height)
+        if want_h is not None:
+            f = f + 0.3 * np.abs(_wrap(hnow - want_h)) * np.maximum(0, 1 - dend[live] / (2 * g.height))
+        key = np.stack([g.dst[e[live]], np.round(W[live, 1] / q), np.round(W[live, 2] / q),
+                        np.round(_wrap(W[live, 0]) / np.radians(8))], -1)
+        keep = live[_dedup(key, f, beam)]
+        frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.dst[e[keep]], "parent": p[keep]}
+        frontiers.append(frontier)
+    found = goal_walk is not None
+    seq, col = goal_walk if found else err_walk
+    frames = walk_frames(g, seq[:-1]) + col if len(seq) > 1 else col + 1
+    return Walk(seq, _ident(), max(int(frames), 1)), {
+        "reached": found, "tolerance": tol, "heading_tolerance_deg": heading_tolerance_deg,
+        "start_hub": int(g.src[seq[0]]), "time_cap": round(max_t, 3), "levels": levels}
+
+# --- mode 4: scripted steering commands ------------------------------------------------------
+
+def read_commands_csv(path) -> dict:
+    """time, heading (degrees) and/or speed per row: header ``time,heading[,speed]`` or ``time,speed``;
+    without a header two columns are time,heading. An empty cell keeps the previous value."""
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            rows = [[c.strip() for c in r] for r in csv.reader(fh)]
+    except OSError as exc:
+        raise SynthError(f"--commands {path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise SynthError(f"--commands {path}: not a UTF-8 text CSV file") from None
+    rows = [(n, r) for n, r in enumerate(rows, 1) if any(r) and not r[0].startswith("#")]
+    if not rows:
+        raise SynthError(f"--commands {path}: no data rows")
+    header = ["time", "heading"]
+    if not _numeric(rows[0][1][0]):
+        header = [c.lower() for c in rows[0][1]]
+        rows = rows[1:]
+        if header[:1] != ["time"] or not set(header[1:]) <= {"heading", "speed"} or len(header) < 2 \
+                or len(set(header)) != len(header):
+            raise SynthError(f"--commands {path}: header must be time,heading / time,speed / time,heading,speed, "
+                             f"not {','.join(header)!r}")
+    cols = {k: [] for k in header}
+    for n, r in rows:
+        if len(r) != len(header):
+            raise SynthError(f"--commands {path}, line {n}: {len(r)} values; expected {len(header)} "
+                             f"({','.join(header)})")
+        for k, c in zip(header, r):
+            if c == "" and k != "time":
+                cols[k].append(np.nan)
+                continue
+            try:
+                v = float(c)
+            except ValueError:
+                raise SynthError(f"--commands {path}, line {n}: {k} {c!r} is not a number") from None
+            if not math.isfinite(v):
+                raise SynthError(f"--commands {path}, line {n}: {k} must be a finite number, not {c!r}")
+            if k in ("time", "speed") and v < 0:
+                raise SynthError(f"--commands {path}, line {n}: {k} must not be negative ({c})")
+            cols[k].append(v)
+    if not rows:
+        raise SynthError(f"--commands {path}: no data rows")
+    t = np.array(cols["time"])
+    if np.any(np.diff(t) < 0):
+        raise SynthError(f"--commands {path}: times must not decrease")
+    return {k: np.array(v) for k, v in cols.items()}
+
+
+def plan_commands(g: SnappedGraph, commands: dict, duration: float | None = None, start: int | None = None,
+                  lookahead: int = 2):
+    """At each hub, the out-edge (with the best follow-up within ``lookahead`` edges) that best serves
+    the command active at that moment: heading error after the edge, speed error of the edge."""
+    times = commands["time"]
+    n = len(times)
+    heading = commands.get("heading", np.full(n, np.nan))
+    speed = commands.get("speed", np.full(n, np.nan))
+    # empty cells keep the previous value
+    for arr in (heading, speed):
+        for i in range(1, n):
+            if np.isnan(arr[i]):
+                arr[i] = arr[i - 1]
+    end = float(times[-1] + 3.0) if duration is None else float(duration)
+    if not (math.isfinite(end) and end > 0):
+        raise SynthError(f"--duration must be a positive number of seconds, not {duration!r}")
+    hub = _start_hub(g, start) if start is not None else g.hubs[0]
+    W = np.zeros(3)
+    last, t, edges, choice_times, choice_cmd = -1, 0.0, [], [], []
+    spd = g.speed
+    vscale = max(g.typical_speed, 1e-9)
+
+    def err(Wend, e, c):
+        h = heading[c]
+        eh = np.abs(_wrap(Wend[..., 0] - math.radians(h))) / np.pi if not np.isnan(h) else 0.0
+        es = np.abs(spd[e] - speed[c]) / vscale if not np.isnan(speed[c]) else 0.0
+        return eh + es
+
+    while t < end - 1e-9:
+        c = int(np.searchsorted(times, t + 1e-9, side="right") - 1)
+        cand = g.succ[last] if last >= 0 else g.out_edges[hub]
+        Ms = g.succ_M[last] if last >= 0 else np.zeros((len(cand), 3))
+        if c < 0:  # before the first command: keep going the cheapest way (longest edge, lowest id)
+            k = int(np.argmax(g.seconds[cand]))
+        else:
+            Ws = np.stack(compose_floor(tuple(np.broadcast_to(W, (len(cand), 3)).T), tuple(Ms.T)), -1)
+            Wend = np.stack(compose_floor(tuple(Ws.T), tuple(g.disp[cand].T)), -1)
+            score = err(Wend, cand, c)
+            if lookahead > 1:
+                follow = np.zeros(len(cand))
+                for i, e in enumerate(cand):
+                    nxt = g.succ[e]
+                    W2 = np.stack(compose_floor(tuple(np.broadcast_to(Ws[i], (len(nxt), 3)).T),
+                                                tuple(g.succ_M[e].T)), -1)
+                    W2e = np.stack(compose_floor(tuple(W2.T), tuple(g.disp[nxt].T)), -1)
+                    follow[i] = err(W2e, nxt, c).min()
+                score = score + 0.5 * follow
+            k = int(np.argmin(score))
+        e = int(cand[k])
+        W = compose_floor(tuple(W), tuple(Ms[k])) if last >= 0 else W
+        W = np.array(W, dtype=np.float64)
+        edges.append(e)
+        choice_times.append(t)
+        choice_cmd.append(c)
+        t += float(g.seconds[e])
+        last = e
+    frames = int(round(end * g.fps)) + 1
+    return Walk(edges, _ident(), frames), {"choice_times": choice_times, "choice_command": choice_cmd,
+                                           "heading": heading, "speed": speed, "duration": end,
+                                           "command_times": times,
+                                           "start_hub": int(g.src[edges[0]])}
+
+
+# --- metrics and the stage -------------------------------------------------------------------
+
+def _round(x, n=4):
+    return None if x is None else round(float(x), n)
+
+
+def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, commands_file=None,
+          duration=None, start=None, output=None, preview=None, gif=None, tolerance=None,
+          heading_tolerance=15.0) -> dict:
+    """Plan a walk in the snapped graph of RUN, write it as one BVH, return the summary."""
+    if mode not in MODES:
+        raise SynthError(f"unknown mode {mode!r}")
+    if gif:
+        try:
+            import PIL  # noqa: F401
+        except ImportError:
+            raise SynthError("--gif needs pillow (pip install pillow); use --preview for a PNG") from None
+    inputs = {}
+    if mode == "walk":
+        if seconds is None or not (math.isfinite(seconds) and seconds > 0):
+            raise SynthError(f"--walk: duration must be a positive number of seconds, not {seconds!r}")
+    elif mode == "path":
+        inputs["path"] = read_path_csv(path_file)
+    elif mode == "target":
+        target = parse_target(target)
+    elif mode == "commands":
+        inputs["commands"] = read_commands_csv(commands_file)
+        if duration is not None and not (math.isfinite(duration) and duration > 0):
+            raise SynthError(f"--duration must be a positive number of seconds, not {duration!r}")
+    if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
+        raise SynthError(f"--tolerance must be a positive length, not {tolerance!r}")
+
+    t_load = time.perf_counter()
+    g = load_graph(run)
+    t_load = time.perf_counter() - t_load
+    t_plan = time.perf_counter()
+    info: dict = {}
+    fpath = None
+    if mode == "walk":
+        walk = plan_random_walk(g, seconds, seed, start)
+        info["start_hub"] = int(g.src[walk.edges[0]])
+    elif mode == "path":
+        fpath = FloorPath(inputs["path"], 0.04 * g.height)
+        walk, info = PathPlanner(g).plan(fpath, start)
+        if not walk.edges:
+            raise SynthError("the planner found no walk")
+    elif mode == "target":
+        walk, info = plan_target(g, target[:2], target[2], start, tolerance, heading_tolerance)
+    else:
+        walk, info = plan_commands(g, inputs["commands"], duration, start)
+    t_plan = time.perf_counter() - t_plan
+
+    t_syn = time.perf_counter()
+    if mode == "path":  # end at the frame nearest the path's end once the walk got there
+        full = synthesize(g, walk)
+        xz, _, _ = root_track(g, full)
+        lastn = int(g.frames[walk.edges[-1]])
+        tail = np.arange(max(0, len(xz) - lastn), len(xz))
+        dend = np.hypot(*(xz[tail] - fpath.points[-1]).T)
+        walk.frames = int(tail[int(np.argmin(dend))]) + 1
+    motion = synthesize(g, walk)
+    xz, psi, positions = root_track(g, motion)
+    t_syn = time.perf_counter() - t_syn
+    metrics: dict = {}
+    if mode == "path":
+        dev = fpath.distance(xz)
+        metrics = {"mean_deviation": _round(dev.mean()), "max_deviation": _round(dev.max()),
+                   "path_length": _round(fpath.length), "end_error": _round(np.hypot(*(xz[-1] - fpath.points[-1]))),
+                   "reached_end": bool(np.hypot(*(xz[-1] - fpath.points[-1])) <= 0.5 * g.height),
+                   "rounds": info["rounds"]}
+    elif mode == "target":
+        err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
+        metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),
+                   "reached": info["reached"], "time": _round((len(xz) - 1) / g.fps),
+                   "final_error": _round(err), "tolerance": _round(info["tolerance"])}
+        if target[2] is not None:
+            metrics["final_heading_error_deg"] = _round(abs(math.degrees(float(_wrap(psi[-1] - math.radians(
+                target[2]))))), 2)
+    elif mode == "commands":
+        metrics = {"commands": command_report(g, walk, info, psi)}
+    elif mode == "walk":
+        metrics = {"seed": seed, "distinct_edges": len(set(walk.edges)),
+                   "repeated_edges": len(walk.edges) - len(set(walk.edges))}
+    junctions = junction_frames(g, walk)
+    summary = {
+        "mode": mode, "run": os.fspath(run), "duration": _round((motion.frames - 1) / g.fps), "frames": motion.frames,
+        "fps": g.fps, "edges": [g.edge_ids[e] for e in walk.edges], "edge_count": len(walk.edges),
+        "hubs_visited": [int(g.src[walk.edges[0]])] + [int(g.dst[e]) for e in walk.edges],
+        "start_hub": info.get("start_hub"), "metrics": metrics,
+        "timings": {"load": _round(t_load), "planning": _round(t_plan, 5), "synthesis": _round(t_syn)},
+        "output": os.fspath(output) if output else None,
+    }
+    if output:
+        write_bvh(output, motion)
+    if preview:
+        draw_preview(preview, g, motion, positions, xz, junctions, fpath, target, summary)
+        summary["preview"] = os.fspath(preview)
+    if gif:
+        draw_gif(gif, g, positions, xz)
+        summary["gif"] = os.fspath(gif)
+    return summary
+
+
+def parse_target(text):
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) not in (2, 3):
+        raise SynthError(f"--target must be X,Z or X,Z,HEADING_DEG, not {text!r}")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        raise SynthError(f"--target must be numbers X,Z[,HEADING_DEG], not {text!r}") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise SynthError(f"--target values must be finite, not {text!r}")
+    return vals[0], vals[1], (vals[2] if len(vals) == 3 else None)
+
+
+def command_report(g: SnappedGraph, walk: Walk, info: dict, psi: np.ndarray) -> list[dict]:
+    """Per command: latency (command time → start of the first clip chosen while it is active; None if
+    a later command came first) and settle time (until the facing heading is within 20° and the chosen
+    edges' speed within 25 % of the command; None if not before the next command)."""
+    heading, speed, ct = info["heading"], info["speed"], info["command_times"]
+    choice_t = np.asarray(info["choice_times"])
+    choice_c = np.asarray(info["choice_command"])
+    frame_t = np.arange(len(psi)) / g.fps
+    sp = g.speed[np.asarray(walk.edges)]
+    rows = []
+    for c in range(len(ct)):
+        nxt = ct[c + 1] if c + 1 < len(ct) else np.inf
+        row = {"time": _round(ct[c], 3), "heading": None if np.isnan(heading[c]) else _round(heading[c], 2),
+               "speed": None if np.isnan(speed[c]) else _round(speed[c], 3)}
+        mine = np.nonzero(choice_c == c)[0]
+        row["latency"] = _round(choice_t[mine[0]] - ct[c], 3) if len(mine) else None
+        settle = 0.0
+        if not np.isnan(heading[c]):
+            ok = (frame_t >= ct[c]) & (frame_t < nxt) & (np.abs(np.degrees(_wrap(psi - math.radians(heading[c]))))
+                                                         <= 20)
+            settle = frame_t[np.argmax(ok)] - ct[c] if np.any(ok) else None
+        if settle is not None and not np.isnan(speed[c]):
+            ok = (choice_t >= ct[c]) & (choice_t < nxt) & (np.abs(sp - speed[c]) <= 0.25 * max(speed[c], 1e-9))
+            settle = max(settle, choice_t[np.argmax(ok)] - ct[c]) if np.any(ok) else None
+        row["settle"] = _round(settle, 3)
+        rows.append(row)
+    return rows
+
+
+# --- previews ------------------------------------------------------------------------------
+
+def _bones(skeleton: Skeleton, body: np.ndarray):
+    inside = set(body.tolist())
+    return [(j.parent, n) for n, j in enumerate(skeleton.joints) if j.parent >= 0 and n in inside
+            and j.parent in inside]
+
+
+def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, target=None, summary=None,
+                 strip: int = 8):
+    """Top-down root trajectory (over the path or target, hub visits marked) and a filmstrip of poses."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure(figsize=(12, 9), dpi=100)
+    grid = fig.add_gridspec(2, strip, height_ratios=[3, 1])
+    ax = fig.add_subplot(grid[0, :])
+    if fpath is not None:
+        ax.plot(fpath.points[:, 0], fpath.points[:, 1], "-", color="0.6", lw=6, alpha=0.5, label="path")
+    if target is not None:
+        ax.plot([target[0]], [target[1]], "r*", ms=18, label="target")
+        if target[2] is not None:
+            h = math.radians(target[2])
+            ax.annotate("", xy=(target[0] + 0.3 * g.height * math.sin(h), target[1] + 0.3 * g.height * math.cos(h)),
+                        xytext=(target[0], target[1]), arrowprops={"arrowstyle": "->", "color": "r"})
+    ax.plot(xz[:, 0], xz[:, 1], "-", color="C0", lw=1.5, label="root")
+    j = np.asarray(junctions, dtype=np.int64)
+    ax.plot(xz[j, 0], xz[j, 1], "o", color="C1", ms=4, label="hub visits")
+    ax.plot(xz[:1, 0], xz[:1, 1], "g^", ms=10, label="start")
+    ax.plot(xz[-1:, 0], xz[-1:, 1], "ks", ms=8, label="end")
+    shown = np.linspace(0, len(xz) - 1, strip).round().astype(int)
+    ax.plot(xz[shown, 0], xz[shown, 1], "x", color="C3", ms=8, label="filmstrip poses")
+    for n, f in enumerate(shown):
+        ax.annotate(str(n + 1), (xz[f, 0], xz[f, 1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_xlabel("x")
+    ax.set_ylabel("z")
+    ax.legend(loc="best", fontsize=8)
+    if summary:
+        m = summary.get("metrics", {})
+        extra = ", ".join(f"{k} {v}" for k, v in m.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
+        ax.set_title(f"{summary['mode']}: {summary['duration']} s, {summary['edge_count']} edges" +
+                     (f"; {extra}" if extra else ""), fontsize=10)
+    bones = _bones(g.skeleton, g.body)
+    lo = positions[:, g.body, 1].min()
+    hi = positions[:, g.body, 1].max()
+    for n, f in enumerate(shown):
+        a = fig.add_subplot(grid[1, n])
+        p = positions[f] - np.array([xz[f, 0], 0, xz[f, 1]])
+        for u, v in bones:  # side view: the floor axis across the screen is x
+            a.plot([p[u, 0], p[v, 0]], [p[u, 1], p[v, 1]], "-", color="k", lw=1)
+        a.set_xlim(-0.5 * (hi - lo), 0.5 * (hi - lo))
+        a.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+        a.set_aspect("equal")
+        a.set_xticks([])
+        a.set_yticks([])
+        a.set_title(f"{n + 1}: {f / g.fps:.1f} s", fontsize=8)
+    fig.tight_layout()
+    from .run import atomic_write_bytes
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def draw_gif(path, g: SnappedGraph, positions, xz, fps: float = 15.0, max_frames: int = 450):
+    """An animated stick figure (oblique view following the root), matplotlib.animation + PillowWriter."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    step = max(1, int(round(g.fps / fps)))
+    frames = np.arange(0, len(positions), step)[:max_frames]
+    bones = _bones(g.skeleton, g.body)
+    az, el = math.radians(35), math.radians(20)
+
+    def project(p):
+        x, y, z = p[..., 0], p[..., 1], p[..., 2]
+        u = math.cos(az) * x - math.sin(az) * z
+        w = math.sin(az) * x + math.cos(az) * z
+        return np.stack([u, y * math.cos(el) + w * math.sin(el)], -1)
+
+    scr = project(positions)
+    trail = project(np.stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]], -1))
+    h = g.height
+    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
+    lines = [ax.plot([], [], "k-", lw=1.5)[0] for _ in bones]
+    tr, = ax.plot([], [], "-", color="C0", lw=1, alpha=0.6)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+    label = ax.set_title("")
+
+    def update(f):
+        c = scr[f, g.motion_root]
+        for ln, (a, b) in zip(lines, bones):
+            ln.set_data([scr[f, a, 0], scr[f, b, 0]], [scr[f, a, 1], scr[f, b, 1]])
+        tr.set_data(trail[: f + 1, 0], trail[: f + 1, 1])
+        ax.set_xlim(c[0] - 0.9 * h, c[0] + 0.9 * h)
+        ax.set_ylim(c[1] - 1.0 * h, c[1] + 0.8 * h)
+        label.set_text(f"{f / g.fps:.2f} s")
+        return lines + [tr, label]
+
+    anim = FuncAnimation(fig, update, frames=frames, blit=False)
+    tmp = os.path.join(os.path.dirname(os.path.abspath(path)), f".tmp-{os.getpid()}-{os.path.basename(path)}")
+    try:
+        anim.save(tmp, writer=PillowWriter(fps=g.fps / step))
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        if os.path.exists(tmp):
+            os.unlink(tmp)

@@ -1,0 +1,635 @@
+"""Tests of ``stmcl graph RUN``: hubs, edges, pruning, hand-picked hubs, suggestions, bad input.
+
+One bandai-namco match run (--threshold q0.01) is shared by the module and copied for every test
+that writes into it; a tiny synthetic corpus whose recurring poses are known by construction
+checks that the hubs are those poses.
+"""
+
+from __future__ import annotations
+
+import collections
+import csv
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import BANDAI_DIR
+
+STMCL = Path(sys.executable).parent / "stmcl"
+
+
+def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    if not STMCL.exists():
+        pytest.skip(f"console script {STMCL} not installed")
+    return subprocess.run([str(STMCL), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL, **kw)
+
+
+def run_ok(*args, **kw) -> subprocess.CompletedProcess:
+    p = stmcl(*args, **kw)
+    assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"
+    return p
+
+
+def read_graph(run) -> dict:
+    return json.loads((Path(run) / "graph.json").read_text())
+
+
+def copy_run(src, dst) -> Path:
+    """A copy of a match run without any graph outputs (the distance images are not needed)."""
+    dst = Path(dst)
+    shutil.copytree(src, dst, ignore=shutil.ignore_patterns("distances", "graph.json", "graph.png", "*.tmp*"))
+    return dst
+
+
+# --- the synthetic corpus -------------------------------------------------------------------
+#
+# A tiny skeleton: a root with 6 channels and 10 joints with 3 rotation channels. Rotations of
+# a joint matter to the point cloud only when it has a child joint (End Sites are not cloud
+# points), so the key poses are set on the five joints that carry children: Spine, both arms,
+# both upper legs. The feet are named LeftFoot/RightFoot so that `stmcl match` finds them.
+
+ROOT_CHANNELS = ["Xposition", "Yposition", "Zposition", "Yrotation", "Xrotation", "Zrotation"]
+ROT_CHANNELS = ["Yrotation", "Xrotation", "Zrotation"]
+BONES = [("Hips", None, (0, 0, 0)), ("Spine", "Hips", (0, 20, 0)), ("Head", "Spine", (0, 25, 0)),
+         ("LeftArm", "Spine", (15, 20, 0)), ("LeftHand", "LeftArm", (25, 0, 0)),
+         ("RightArm", "Spine", (-15, 20, 0)), ("RightHand", "RightArm", (-25, 0, 0)),
+         ("LeftUpLeg", "Hips", (8, -5, 0)), ("LeftFoot", "LeftUpLeg", (0, -45, 0)),
+         ("RightUpLeg", "Hips", (-8, -5, 0)), ("RightFoot", "RightUpLeg", (0, -45, 0))]
+ANIMATED = ["Spine", "LeftArm", "RightArm", "LeftUpLeg", "RightUpLeg"]
+HIP_HEIGHT = 50.0  # plus the pose's own offset (the sixth row of a pose), so that the root moves in every clip
+FPS = 30
+
+# Key-pose orders per clip. A, B, C and D recur in at least 3 clips each; E occurs twice only
+# (two members < --min-members 3), so it must not become a hub. Every clip starts and ends with a
+# transition from/to a pose of its own, so that each key pose sits inside its clip (full window).
+SEQUENCES = ["ABCA", "BDAB", "CADC", "DBCD", "ACEBD", "BEAC"]
+RECURRING = {"A", "B", "C", "D"}
+
+
+def synthetic_skeleton():
+    from stmcl.bvh import Joint, Skeleton
+
+    joints, index = [], {}
+    parents = {p for _, p, _ in BONES if p}
+    for name, parent, off in BONES:
+        index[name] = len(joints)
+        joints.append(Joint(name, index[parent] if parent else -1, np.array(off, dtype=np.float64),
+                            list(ROOT_CHANNELS if parent is None else ROT_CHANNELS)))
+        if name not in parents:
+            end = np.array((0.0, -4.0, 8.0) if "Foot" in name else (0.0, 8.0, 0.0) if name == "Head" else
+                           (8.0 if "Left" in name else -8.0, 0.0, 0.0))
+            joints.append(Joint(name + "_End", index[name], end, [], True))
+    return Skeleton(joints)
+
+
+def synthetic_corpus(folder: Path):
+    """Write the clips of SEQUENCES; return {clip name: [(key pose, frame), ...]} by construction.
+
+    Between two poses X → Y the joint angles follow X + (Y - X)·e(s) + sin²(πs)·R with the cosine
+    ease e(s) = (1 - cos πs)/2 over s ∈ [0, 1] (20-30 frames) and R a random detour of its own
+    per transition: both terms have zero slope at the ends, so the frames next to a key pose stay
+    close to it whatever the approach, while the middle of a transition never recurs (without R,
+    the mid-frames of X → Y in one clip would match those of X → Y or Y → X in another and make
+    hubs of their own). Each key pose is held for exactly one frame.
+    """
+    from stmcl.bvh import Motion, write_bvh
+
+    rng = np.random.default_rng(7)
+    skeleton = synthetic_skeleton()
+    dof = (len(ANIMATED) + 1, 3)  # rows: the animated joints' Y X Z angles, then the hip height offset (row 5, col 0)
+    keys = {k: rng.uniform(-75, 75, dof) for k in "ABCDE"}
+    joint_slot = {j.name: n for n, j in enumerate(skeleton.joints)}
+    slices = skeleton.channel_slices()
+    truth = {}
+    folder.mkdir(parents=True, exist_ok=True)
+    for c, seq in enumerate(SEQUENCES):
+        poses = [rng.uniform(-75, 75, dof)] + [keys[k] for k in seq] + [rng.uniform(-75, 75, dof)]
+        frames, marks = [poses[0][None]], []
+        for n, (x, y) in enumerate(zip(poses[:-1], poses[1:])):
+            length = int(rng.integers(24, 31))
+            s = np.arange(1, length + 1) / length
+            detour = rng.uniform(-60, 60, dof)
+            ease = (1 - np.cos(np.pi * s)) / 2
+            frames.append(x + (y - x) * ease[:, None, None] + (np.sin(np.pi * s) ** 2)[:, None, None] * detour)
+            if n < len(seq):
+                marks.append((seq[n], sum(len(f) for f in frames) - 1))
+        angles = np.concatenate(frames)  # [F, joints, 3] in Y X Z order
+        values = np.zeros((len(angles), skeleton.channel_count))
+        heading = 360.0 * c / len(SEQUENCES) + 17.0  # a different root position and heading per clip
+        values[:, 0:3] = (100.0 * math.cos(c), HIP_HEIGHT, 80.0 * math.sin(1.7 * c))
+        values[:, 1] += angles[:, len(ANIMATED), 0] / 10  # ±7.5 length units
+        values[:, 3] = heading
+        for j, name in enumerate(ANIMATED):
+            values[:, slices[joint_slot[name]]] = angles[:, j]
+        name = f"clip{c}_{seq}"
+        write_bvh(folder / f"{name}.bvh", Motion(skeleton, 1.0 / FPS, values))
+        truth[name] = marks
+    return truth
+
+
+# --- shared runs ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def bandai_match(tmp_path_factory):
+    """One match run of the bandai-namco corpus (no distance images: the graph stage does not read them)."""
+    if not BANDAI_DIR.is_dir():
+        pytest.skip("bandai-namco corpus absent")
+    run = tmp_path_factory.mktemp("bandai") / "RUN"
+    run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
+    return run
+
+
+@pytest.fixture(scope="module")
+def bandai_graph(bandai_match, tmp_path_factory):
+    """(run folder, graph.json, --json summary) of the default graph of a copy of the match run."""
+    run = copy_run(bandai_match, tmp_path_factory.mktemp("graph") / "RUN")
+    p = run_ok("graph", run, "--json")
+    graph = read_graph(run)
+    print(f"\nbandai graph: {json.dumps(graph['summary'])}; pruned {len(graph['pruned']['hubs'])} hubs, "
+          f"{len(graph['pruned']['edges'])} edges, {graph['pruned']['frames_lost']} frames")
+    return run, graph, json.loads(p.stdout)
+
+
+@pytest.fixture(scope="module")
+def manifest(bandai_match):
+    return json.loads((bandai_match / "manifest.json").read_text())
+
+
+def all_hubs(graph) -> list[dict]:
+    """Kept and pruned hubs, each with its original id (kept hubs keep their order when renumbered)."""
+    pruned_ids = {h["original_id"] for h in graph["pruned"]["hubs"]}
+    total = len(graph["hubs"]) + len(pruned_ids)
+    kept_ids = [i for i in range(total) if i not in pruned_ids]
+    assert len(kept_ids) == len(graph["hubs"])
+    out = [dict(h, original_id=o) for h, o in zip(graph["hubs"], kept_ids)]
+    return out + list(graph["pruned"]["hubs"])
+
+
+def member_set(hub) -> set:
+    return {(m["clip"], m["frame"]) for m in hub["members"]}
+
+
+# --- 1. the bandai graph --------------------------------------------------------------------
+
+def test_edges_run_from_member_to_member(bandai_graph, manifest):
+    run, graph, _ = bandai_graph
+    fps = manifest["fps"]
+    members = {h["id"]: member_set(h) for h in graph["hubs"]}
+    assert graph["edges"], "no edges"
+    assert [e["id"] for e in graph["edges"]] == list(range(len(graph["edges"])))
+    assert [h["id"] for h in graph["hubs"]] == list(range(len(graph["hubs"])))
+    for e in graph["edges"]:
+        assert (e["clip"], e["start"]) in members[e["from"]], e
+        assert (e["clip"], e["end"]) in members[e["to"]], e
+        assert 0 <= e["start"] < e["end"] < manifest["clips"][e["clip"]]["frames"], e
+        assert e["seconds"] == pytest.approx((e["end"] - e["start"]) / fps, abs=1e-6), e
+    assert (run / "graph.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_edges_are_exactly_consecutive_hub_frames(bandai_graph):
+    """All hubs (kept + pruned): consecutive hub frames along a clip are exactly the edges (kept + pruned)."""
+    _, graph, _ = bandai_graph
+    hubs = all_hubs(graph)
+    owner = {}
+    for h in hubs:
+        for key in member_set(h):
+            owner[key] = h["original_id"]
+    per_clip = collections.defaultdict(list)
+    for clip, frame in owner:
+        per_clip[clip].append(frame)
+    want = set()
+    for clip, frames in per_clip.items():
+        frames.sort()
+        want |= {(clip, a, b, owner[(clip, a)], owner[(clip, b)]) for a, b in zip(frames, frames[1:])}
+    kept_original = {h["id"]: h["original_id"] for h in hubs[:len(graph["hubs"])]}
+    got = [(e["clip"], e["start"], e["end"], kept_original[e["from"]], kept_original[e["to"]]) for e in graph["edges"]]
+    got += [(e["clip"], e["start"], e["end"], e["from_original"], e["to_original"]) for e in graph["pruned"]["edges"]]
+    assert len(got) == len(set(got)), "an edge listed twice"
+    assert set(got) == want
+    # kept hubs only: no kept-hub frame lies strictly inside a kept edge of its clip
+    kept_frames = collections.defaultdict(list)
+    for h in graph["hubs"]:
+        for clip, frame in member_set(h):
+            kept_frames[clip].append(frame)
+    for e in graph["edges"]:
+        inside = [f for f in kept_frames[e["clip"]] if e["start"] < f < e["end"]]
+        assert not inside, (e, inside)
+    # pruned edges touch a pruned hub; kept edges join kept hubs
+    pruned_ids = {h["original_id"] for h in graph["pruned"]["hubs"]}
+    for e in graph["pruned"]["edges"]:
+        assert e["from_original"] in pruned_ids or e["to_original"] in pruned_ids, e
+
+
+def reachable(start, adjacency) -> set:
+    seen, queue = {start}, collections.deque([start])
+    while queue:
+        for nxt in adjacency[queue.popleft()]:
+            if nxt not in seen:
+                seen.add(nxt)
+                queue.append(nxt)
+    return seen
+
+
+def test_kept_graph_is_strongly_connected(bandai_graph):
+    _, graph, _ = bandai_graph
+    ids = {h["id"] for h in graph["hubs"]}
+    forward, backward = collections.defaultdict(set), collections.defaultdict(set)
+    for e in graph["edges"]:
+        assert e["from"] in ids and e["to"] in ids, e
+        forward[e["from"]].add(e["to"])
+        backward[e["to"]].add(e["from"])
+    start = graph["hubs"][0]["id"]
+    assert reachable(start, forward) == ids
+    assert reachable(start, backward) == ids
+    # the largest such component: no pruned hub can reach a kept hub and be reached back
+    assert len(graph["hubs"]) >= 2
+
+
+def test_hub_frames_are_disjoint_and_respect_the_min_gap(bandai_graph, manifest):
+    _, graph, _ = bandai_graph
+    gap = graph["parameters"]["min_gap"]
+    assert gap == manifest["min_gap"]
+    seen = collections.Counter()
+    for h in all_hubs(graph):
+        frames = [(m["clip"], m["frame"]) for m in h["members"]]
+        assert len(frames) == len(set(frames)), h["original_id"]
+        seen.update(frames)
+        assert {"clip": h["medoid"]["clip"], "frame": h["medoid"]["frame"]} in \
+            [{"clip": c, "frame": f} for c, f in frames], "the medoid is not a member"
+        per_clip = collections.defaultdict(list)
+        for c, f in frames:
+            per_clip[c].append(f)
+        for c, fs in per_clip.items():
+            fs.sort()
+            assert all(b - a >= gap for a, b in zip(fs, fs[1:])), (h["original_id"], c, fs)
+        assert len(frames) >= graph["parameters"]["min_members"]
+        for m in h["members"]:
+            assert m["contacts"] in ("LR", "L-", "-R", "--"), m
+    twice = [k for k, n in seen.items() if n > 1]
+    assert not twice, f"frames in two hubs: {twice[:5]}"
+    # every hub frame was taken out of the candidates with its neighbourhood: hub frames of
+    # different hubs in one clip lie at least the min gap apart too
+    per_clip = collections.defaultdict(list)
+    for c, f in seen:
+        per_clip[c].append(f)
+    for c, fs in per_clip.items():
+        fs.sort()
+        assert all(b - a >= gap for a, b in zip(fs, fs[1:])), (c, fs)
+
+
+def test_members_lie_within_T_of_the_medoid_unless_keep_outliers(bandai_graph, bandai_match, tmp_path):
+    _, graph, _ = bandai_graph
+    T = graph["parameters"]["threshold"]
+    hubs = all_hubs(graph)
+    assert max(m["distance_to_medoid"] for h in hubs for m in h["members"]) <= T
+    for h in hubs:
+        medoid = [m for m in h["members"] if (m["clip"], m["frame"]) == (h["medoid"]["clip"], h["medoid"]["frame"])]
+        assert medoid and medoid[0]["distance_to_medoid"] == pytest.approx(0, abs=1e-3)
+        for o in h["outliers"]:
+            assert o["distance_to_medoid"] > T and o["kept"] is False
+            assert (o["clip"], o["frame"]) not in member_set(h)
+    dropped = sum(len(h["outliers"]) for h in hubs)
+    assert graph["summary"]["outliers_dropped"] == dropped
+
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    run_ok("graph", run, "--keep-outliers")
+    kept = read_graph(run)
+    assert kept["parameters"]["keep_outliers"] is True
+    khubs = all_hubs(kept)
+    over = [(h["original_id"], m) for h in khubs for m in h["members"] if m["distance_to_medoid"] > T]
+    reported = [(h["original_id"], o) for h in khubs for o in h["outliers"]]
+    assert all(o["kept"] is True for _, o in reported)
+    if dropped:  # the same corpus keeps its far members now, and says so
+        assert reported and over
+    for hid, m in over:
+        h = next(x for x in khubs if x["original_id"] == hid)
+        assert any((o["clip"], o["frame"]) == (m["clip"], m["frame"]) for o in h["outliers"])
+    assert kept["summary"]["outliers_dropped"] == 0
+
+
+def test_summary_and_coverage(bandai_graph, manifest):
+    _, graph, printed = bandai_graph
+    s = graph["summary"]
+    edges = graph["edges"]
+    frames = manifest["counts"]["frames"]
+    assert s["hubs"] == len(graph["hubs"]) and s["edges"] == len(edges)
+    assert s["coverage"] == pytest.approx(sum(e["end"] - e["start"] for e in edges) / frames, abs=1e-6)
+    assert 0 < s["coverage"] <= 1
+    secs = np.array([e["seconds"] for e in edges])
+    assert s["edge_seconds"]["min"] == pytest.approx(secs.min(), abs=1e-4)
+    assert s["edge_seconds"]["median"] == pytest.approx(np.median(secs), abs=1e-4)
+    assert s["edge_seconds"]["max"] == pytest.approx(secs.max(), abs=1e-4)
+    assert s["self_loops"] == sum(1 for e in edges if e["from"] == e["to"])
+    assert graph["pruned"]["frames_lost"] == sum(e["end"] - e["start"] for e in graph["pruned"]["edges"])
+    for key in ("hubs", "edges", "coverage", "edge_seconds"):
+        assert printed[key] == s[key]
+    assert printed["pruned"] == {"hubs": len(graph["pruned"]["hubs"]), "edges": len(graph["pruned"]["edges"]),
+                                 "frames_lost": graph["pruned"]["frames_lost"]}
+    p = graph["parameters"]
+    assert (p["min_members"], p["max_hubs"], p["hubs_file"], p["hubs_only"], p["keep_outliers"]) == \
+        (3, None, None, False, False)
+    assert p["threshold"] == manifest["threshold"]["value"] and p["fps"] == manifest["fps"]
+
+
+def _comparable(graph):
+    g = json.loads(json.dumps(graph))
+    g.pop("command", None)
+    g["summary"].pop("seconds", None)
+    return g
+
+
+def test_deterministic(bandai_graph, bandai_match, tmp_path):
+    _, graph, _ = bandai_graph
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    run_ok("graph", run, "--json")
+    assert _comparable(read_graph(run)) == _comparable(graph)
+
+
+def test_max_hubs(bandai_graph, bandai_match, tmp_path):
+    """--max-hubs 4: at most 4 hubs before pruning, the same first hubs as without the limit."""
+    _, graph, _ = bandai_graph
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    p = stmcl("graph", run, "--max-hubs", "4")
+    if p.returncode == 2:  # four hubs may form no cycle: then the message says so
+        assert "prunes to nothing" in p.stderr and "Traceback" not in p.stderr
+        return
+    assert p.returncode == 0, p.stderr
+    g = read_graph(run)
+    hubs = all_hubs(g)
+    assert len(hubs) <= 4
+    full = {h["original_id"]: member_set(h) for h in all_hubs(graph)}
+    for h in hubs:
+        assert member_set(h) == full[h["original_id"]]
+
+
+# --- 2. hand-picked hubs, 3. suggestions ----------------------------------------------------
+
+@pytest.fixture(scope="module")
+def suggestions(bandai_match):
+    return json.loads(run_ok("graph", bandai_match, "--suggest", "6", "--json").stdout)["suggestions"]
+
+
+def test_suggest_rows_sorted(bandai_match, suggestions, manifest):
+    assert len(suggestions) == 6
+    keys = [(s["clips_covered"], s["members"]) for s in suggestions]
+    assert keys == sorted(keys, reverse=True)
+    names = [c["name"] for c in manifest["clips"]]
+    for s in suggestions:
+        assert names[s["clip_index"]] == s["clip"]
+        assert 0 <= s["frame"] < manifest["clips"][s["clip_index"]]["frames"]
+        assert s["time"] == pytest.approx(s["frame"] / manifest["fps"], abs=1e-3)
+        assert 1 <= s["clips_covered"] <= s["members"]
+    assert not (bandai_match / "graph.json").exists(), "--suggest must not build"
+    plain = run_ok("graph", bandai_match, "--suggest", "4").stdout.strip().splitlines()
+    assert len(plain) == 1 + 4 and "members" in plain[0]
+    for line, s in zip(plain[1:], suggestions):
+        assert line.split()[0] == s["clip"] and int(line.split()[1]) == s["frame"]
+
+
+def test_hand_picked_hubs(bandai_match, suggestions, tmp_path):
+    a, b = suggestions[1], suggestions[2]  # one by frame, one by time
+    hubs_file = tmp_path / "hubs.json"
+    hubs_file.write_text(json.dumps([{"clip": a["clip"], "frame": a["frame"]},
+                                     {"clip": b["clip"], "time": b["time"]}]))
+    picked = [(a["clip_index"], a["frame"]), (b["clip_index"], b["frame"])]
+
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    run_ok("graph", run, "--hubs", hubs_file)
+    g = read_graph(run)
+    hubs = all_hubs(g)
+    by_hand = [h for h in hubs if h["by_hand"]]
+    assert len(by_hand) == 2
+    for pose, h in zip(picked, sorted(by_hand, key=lambda h: h["original_id"])):
+        assert (h["seed"]["clip"], h["seed"]["frame"]) == pose
+        assert pose in member_set(h) or pose == (h["medoid"]["clip"], h["medoid"]["frame"])
+    assert len(hubs) > 2, "automatic hubs should follow the hand-picked ones without --hubs-only"
+    assert g["parameters"]["hubs_file"] == str(hubs_file)
+
+    run2 = copy_run(bandai_match, tmp_path / "RUN2")
+    p = stmcl("graph", run2, "--hubs", hubs_file, "--hubs-only", "--json")
+    if p.returncode == 2:
+        assert "prunes to nothing" in p.stderr and "Traceback" not in p.stderr
+        assert not (run2 / "graph.json").exists()
+        return
+    assert p.returncode == 0, p.stderr
+    g2 = read_graph(run2)
+    hubs2 = all_hubs(g2)
+    assert len(hubs2) <= 2 and all(h["by_hand"] for h in hubs2)
+    assert {(h["seed"]["clip"], h["seed"]["frame"]) for h in hubs2} == set(picked)
+    assert json.loads(p.stdout)["hubs"] == len(g2["hubs"]) <= 2
+
+
+# --- 4. synthetic corpus with known recurring poses ------------------------------------------
+
+# Measured on this corpus (seed 7, window half 2): two occurrences of one key pose are at most
+# D ≈ 4.9 apart, two distinct key poses at least D ≈ 560, and any pair of frames closer than
+# D ≈ 7.3 lies within 3 frames of one key pose (≈ 12.6 for 4 frames). T = 6 thus makes every
+# occurrence of a key pose a match of every other, and nothing else.
+SYN_THRESHOLD = "6"
+
+
+@pytest.fixture(scope="module")
+def synthetic_graph(tmp_path_factory):
+    base = tmp_path_factory.mktemp("synthetic")
+    truth = synthetic_corpus(base / "clips")
+    run = base / "RUN"
+    # --no-same-contacts: the key poses put the feet at arbitrary heights; --window-half 2 keeps the
+    # window (5 frames) well inside the 24-30 frame transitions; no images needed
+    run_ok("match", base / "clips", "--threshold", SYN_THRESHOLD, "-o", run, "--no-same-contacts",
+           "--window-half", "2", "--images", "none")
+    run_ok("graph", run, "--min-members", "3")
+    return run, truth, read_graph(run), json.loads((run / "manifest.json").read_text())
+
+
+def test_synthetic_hubs_are_the_key_poses(synthetic_graph):
+    run, truth, graph, manifest = synthetic_graph
+    names = [c["name"] for c in manifest["clips"]]
+    hub_key = {}
+    for h in all_hubs(graph):
+        keys = set()
+        for m in h["members"]:
+            near = [(k, abs(m["frame"] - f)) for k, f in truth[names[m["clip"]]] if abs(m["frame"] - f) <= 2]
+            assert near, f"hub {h['original_id']}: member {m} is not within 2 frames of a key pose"
+            keys |= {k for k, _ in near}
+        assert len(keys) == 1, f"hub {h['original_id']} mixes key poses {keys}"
+        hub_key[h["original_id"]] = keys.pop()
+    found = set(hub_key.values())
+    assert RECURRING <= found, f"key poses without a hub: {RECURRING - found}"
+    assert "E" not in found  # two occurrences only: fewer than --min-members
+    # each recurring pose's hub holds (nearly) all its occurrences
+    for k in RECURRING:
+        occurrences = sum(1 for n in names for kk, _ in truth[n] if kk == k)
+        best = max(len(h["members"]) for h in all_hubs(graph) if hub_key[h["original_id"]] == k)
+        assert best >= min(3, occurrences)
+
+
+def test_synthetic_edges_follow_the_key_pose_orders(synthetic_graph):
+    """Along each clip the edges are the consecutive key poses that have hubs, in the clip's order."""
+    run, truth, graph, manifest = synthetic_graph
+    names = [c["name"] for c in manifest["clips"]]
+    key_of = {}
+    for h in graph["hubs"]:
+        m = h["members"][0]
+        key_of[h["id"]] = min(truth[names[m["clip"]]], key=lambda kf: abs(kf[1] - m["frame"]))[0]
+    kept_keys = set(key_of.values())
+    for c, name in enumerate(names):
+        seq = [k for k, _ in truth[name] if k in kept_keys]
+        want = list(zip(seq, seq[1:]))
+        edges = sorted((e for e in graph["edges"] if e["clip"] == c), key=lambda e: e["start"])
+        got = [(key_of[e["from"]], key_of[e["to"]]) for e in edges]
+        assert got == want, name
+    assert graph["summary"]["coverage"] > 0.4
+
+
+# --- 5. bad input ---------------------------------------------------------------------------
+
+def first_lonely_frame(run) -> tuple[str, int]:
+    """(clip name, frame) of a frame with no match at all: a hub of one member, with no edges."""
+    manifest = json.loads((Path(run) / "manifest.json").read_text())
+    with open(Path(run) / "matches.csv", newline="") as fh:
+        matched = {(int(r["clip_a"]), int(r["frame_a"])) for r in csv.DictReader(fh)}
+    for c, clip in enumerate(manifest["clips"]):
+        for f in range(clip["frames"]):
+            if (c, f) not in matched:
+                return clip["name"], f
+    pytest.skip("every frame has a match")
+
+
+@pytest.fixture(scope="module")
+def built_run(bandai_graph):
+    """A run folder holding a finished graph; bad-input tests copy it and check graph.json stays."""
+    return bandai_graph[0]
+
+
+def _hubs(tmp_path, entries) -> Path:
+    path = tmp_path / "hubs.json"
+    path.write_text(entries if isinstance(entries, str) else json.dumps(entries))
+    return path
+
+
+BAD = {
+    "no-manifest": (lambda run, tmp: ([], "no finished match stage")),
+    "no-folder": (lambda run, tmp: ([], "no such run folder")),
+    "hubs-not-json": (lambda run, tmp: (["--hubs", _hubs(tmp, "[{bad")], "not valid JSON")),
+    "hubs-not-a-list": (lambda run, tmp: (["--hubs", _hubs(tmp, {"clip": "x"})], "expected a list")),
+    "hubs-missing-file": (lambda run, tmp: (["--hubs", tmp / "nope.json"], "cannot read")),
+    "hubs-bad-entry": (lambda run, tmp: (["--hubs", _hubs(tmp, [{"clip": "x"}])], "entry 0")),
+    "hubs-unknown-clip": (lambda run, tmp: (["--hubs", _hubs(tmp, [{"clip": "no_such_clip", "frame": 3}])],
+                                            "no_such_clip")),
+    "hubs-frame-out-of-range": (lambda run, tmp: (["--hubs", _hubs(tmp, [{"clip": _clip0(run), "frame": 99999}])],
+                                                  "frame 99999")),
+    "hubs-negative-frame": (lambda run, tmp: (["--hubs", _hubs(tmp, [{"clip": _clip0(run), "frame": -1}])],
+                                              "frame -1")),
+    "hubs-time-out-of-range": (lambda run, tmp: (["--hubs", _hubs(tmp, [{"clip": _clip0(run), "time": 1e5}])],
+                                                 "time 100000")),
+    "no-hub-at-threshold": (lambda run, tmp: (["--min-members", "100000"], "no hub found")),
+    "prunes-to-nothing": (lambda run, tmp: (["--hubs-only", "--hubs", _hubs(tmp, [dict(
+        zip(("clip", "frame"), first_lonely_frame(run)))])], "prunes to nothing")),
+}
+
+
+def _clip0(run) -> str:
+    return json.loads((Path(run) / "manifest.json").read_text())["clips"][0]["name"]
+
+
+@pytest.mark.parametrize("case", list(BAD))
+def test_bad_input(case, built_run, tmp_path):
+    run = tmp_path / "RUN"
+    shutil.copytree(built_run, run)
+    before = (run / "graph.json").read_bytes()
+    args, message = BAD[case](run, tmp_path)
+    target = run
+    if case == "no-manifest":
+        (run / "manifest.json").unlink()
+    elif case == "no-folder":
+        target = tmp_path / "nothing-here"
+    p = stmcl("graph", target, *args)
+    assert p.returncode == 2, f"{case}: exit {p.returncode}\n{p.stderr[-2000:]}"
+    assert "Traceback" not in p.stderr + p.stdout
+    assert "stmcl: error:" in p.stderr and message in p.stderr, p.stderr
+    assert (run / "graph.json").read_bytes() == before, "graph.json changed"
+    assert not (tmp_path / "nothing-here").exists()
+    if case == "no-hub-at-threshold":
+        assert "--min-members" in p.stderr and "threshold" in p.stderr  # says what to change
+    if case == "prunes-to-nothing":
+        assert "threshold" in p.stderr
+
+
+def test_bad_input_writes_no_graph_in_a_fresh_run(bandai_match, tmp_path):
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    p = stmcl("graph", run, "--min-members", "100000")
+    assert p.returncode == 2 and "Traceback" not in p.stderr
+    assert not (run / "graph.json").exists() and not (run / "graph.png").exists()
+
+
+@pytest.mark.parametrize("entry", [{"time": "Infinity"}, {"frame": "1e400"}], ids=["time-inf", "frame-1e400"])
+@pytest.mark.xfail(strict=True, reason="stmcl/graph.py parse_hubs_file: int(round(inf)) raises OverflowError, "
+                                       "which is not caught: exit 1 'internal error' instead of exit 2")
+def test_bad_input_infinite_pose(entry, built_run, tmp_path):
+    run = tmp_path / "RUN"
+    shutil.copytree(built_run, run)
+    key, value = next(iter(entry.items()))
+    hubs = _hubs(tmp_path, f'[{{"clip": "{_clip0(run)}", "{key}": {value}}}]')
+    p = stmcl("graph", run, "--hubs", hubs)
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr
+
+
+@pytest.mark.xfail(strict=True, reason="stmcl/graph.py parse_hubs_file: int(2.5) silently truncates a "
+                                       "non-integer frame to 2 instead of rejecting the entry")
+def test_bad_input_fractional_frame(built_run, tmp_path):
+    run = tmp_path / "RUN"
+    shutil.copytree(built_run, run)
+    p = stmcl("graph", run, "--hubs", _hubs(tmp_path, [{"clip": _clip0(run), "frame": 2.5}]), "--hubs-only")
+    assert p.returncode == 2, p.stderr
+
+
+def test_usage_errors(bandai_match):
+    for args in (["--min-members", "0"], ["--max-hubs", "0"], ["--suggest", "0"], ["--hubs-only"]):
+        p = stmcl("graph", bandai_match, *args)
+        assert p.returncode == 2 and "Traceback" not in p.stderr, (args, p.stderr)
+    assert not (bandai_match / "graph.json").exists()
+
+
+# --- choose_hubs on hand-made match sets -----------------------------------------------------
+
+def _line_sets(positions):
+    """One frame per clip; frame 0's match set holds every frame; distance = |x_a - x_b|."""
+    from stmcl.graph import MatchSets
+
+    n = len(positions)
+    matches = {"clip_a": np.zeros(n - 1, np.int64), "frame_a": np.zeros(n - 1, np.int64),
+               "clip_b": np.arange(1, n), "frame_b": np.zeros(n - 1, np.int64)}
+    x = np.asarray(positions, dtype=np.float64)
+    return MatchSets.from_matches(matches, np.arange(n + 1)), (lambda r, c: np.abs(x[r] - x[c]))
+
+
+@pytest.mark.xfail(strict=True, reason="stmcl/graph.py choose_hubs.make: outliers are dropped once against the "
+                                       "first medoid, then the medoid is recomputed; a kept member can lie "
+                                       "farther than T from the new medoid (here 13 > T = 10)")
+def test_members_within_T_of_the_final_medoid():
+    from stmcl.graph import choose_hubs
+
+    sets, distance = _line_sets([0, 1, 2, 8, 9, 15, 19])  # medoid 8 drops 19; the rest tie 2 and 8, argmin takes 2
+    hubs = choose_hubs(sets, distance, threshold=10, gap=1, min_members=3)
+    assert hubs
+    for h in hubs:
+        assert (h.distance_to_medoid <= 10).all(), (h.members, h.medoid, h.distance_to_medoid)
+
+
+@pytest.mark.xfail(strict=True, reason="stmcl/graph.py choose_hubs.make: a hand-picked pose farther than T from "
+                                       "its set's medoid is dropped as an outlier, so its own hub does not hold it")
+def test_hand_picked_pose_stays_in_its_hub():
+    from stmcl.graph import choose_hubs
+
+    sets, distance = _line_sets([100, 0, 1, 2])  # the picked pose (frame 0) is far from the others
+    hubs = choose_hubs(sets, distance, threshold=50, gap=1, min_members=1, by_hand=[0], hubs_only=True)
+    assert len(hubs) == 1
+    assert 0 in hubs[0].members or hubs[0].medoid == 0
