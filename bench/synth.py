@@ -52,7 +52,7 @@ def fake_snap(run) -> None:
 
 
 def snap_available() -> bool:
-    from cli import main
+    from stmcl.cli import main
 
     return "snap" in main.commands
 
@@ -80,7 +80,7 @@ def paths(speed: float, seconds: float) -> dict:
 
 
 def main(argv):
-    from stmcl.synth import FloorPath, PathPlanner, load_graph, plan_random_walk, plan_target, synthesize, \
+    from stmcl.synth import FloorPath, plan_path, load_graph, plan_random_walk, plan_target, synthesize, \
         root_track
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -96,7 +96,7 @@ def main(argv):
             best = math.inf
             for _ in range(3):
                 t = time.perf_counter()
-                walk, _info = PathPlanner(g).plan(fp)
+                walk, _info = plan_path(g, fp)
                 best = min(best, time.perf_counter() - t)
             xz = root_track(g, synthesize(g, walk))[0]
             dev = fp.distance(xz)

@@ -26,9 +26,14 @@ def command(ctx, run, as_json):
         moved = max((h["max_joint_move_fraction_of_height"] for h in report["hubs"]), default=0)
         click.echo(f"snapped {report['clips']} edge clips into {run}/clips; members moved at most "
                    f"{moved:.1%} of body height", err=True)
-        click.echo(f"C0: max {c['c0_max']:.2e} (limit {c['c0_limit']:.2e}) {'ok' if c['c0_ok'] else 'FAILED'}; "
-                   f"C1: max velocity jump {c['c1_max_jump']:.3g} (limit {c['c1_limit']:.3g}) "
-                   f"{'ok' if c['c1_ok'] else 'FAILED'}; over {c['pairs']} in/out pairs", err=True)
-        click.echo(f"foot skate: {c['foot_skate_max_before']:.3g} before cleanup, {c['foot_skate_max_after']:.3g} "
-                   f"after (limit {c['foot_skate_limit']:.3g} per frame) "
+        click.echo(f"C0: max {c['c0_max']:.2e} (limit {c['c0_limit']:.2e}) {'ok' if c['c0_ok'] else 'FAILED'}, "
+                   f"over {c['pairs']} in/out pairs", err=True)
+        click.echo(f"C1: velocity discontinuity max {c['c1_max_discontinuity']:.3g} (limit {c['c1_limit']:.3g}, the "
+                   f"corpus's median velocity change per frame; {c['c1_pairs_discontinuity_over_limit']} pairs above) "
+                   f"{'ok' if c['c1_ok'] else 'FAILED'}; raw velocity change across the cut median "
+                   f"{c['c1_median_jump']:.3g}, max {c['c1_max_jump']:.3g} ({c['c1_pairs_over_limit']} pairs above)",
+                   err=True)
+        click.echo(f"foot skate (largest step of a planted foot per frame): {c['foot_skate_max_before']:.3g} before "
+                   f"cleanup, {c['foot_skate_max_after']:.3g} after, median edge {c['foot_skate_median_after']:.3g}; "
+                   f"{c['edges_within_skate_limit']:.0%} of edges within {c['foot_skate_limit']:.3g} "
                    f"{'ok' if c['foot_skate_ok'] else 'FAILED'}", err=True)

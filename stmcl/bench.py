@@ -68,7 +68,8 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
     ref = Reference(corpus.cloud_positions(), corpus.frame_counts, spec) if len(rows) else None
     if engine_name == "reference":
         t = time.perf_counter()
-        ref_rows = [ref.row(int(i)) for i in rows]
+        for i in rows:
+            ref.row(int(i))
         dt = (time.perf_counter() - t) * pairs / (len(rows) * n)
         return {"engine": "reference (float64, direct)", "device": "numpy", "frames": n, "pairs": pairs, "k": k,
                 "seconds": dt, "extrapolated": True, "error_q01": 0.0, "peak_rss_mib": _peak_rss_mib()}

@@ -132,10 +132,10 @@ class ContactModel:
                 "body_height": self.body_height}
 
 
-def contact_model(corpus: Corpus, feet: dict, height_fraction=0.06, speed_fraction=0.4) -> ContactModel:
+def contact_model(corpus: Corpus, feet: dict, height_fraction=0.06, speed_fraction=0.15) -> ContactModel:
     """Floor = 1% quantile of foot heights over the corpus (an exporter's vertical offset is harmless);
     thresholds scale with body height (98% quantile of the highest joint above that floor):
-    planted = height < 6% of body height (≈10 cm) and horizontal speed < 40% of it per second."""
+    planted = height < 6% of body height (≈10 cm) and horizontal speed < 15% of it per second (≈25 cm/s)."""
     pos = corpus.positions
     foot_joints = feet["L"] + feet["R"]
     floor = float(np.quantile(pos[:, foot_joints, 1], 0.01))

@@ -23,8 +23,8 @@ def align(p: np.ndarray, q: np.ndarray, w: np.ndarray):
 
     p, q: [..., K, 3]; w: [K], sums to 1. Returns D, theta, x0, z0, each [...].
     """
-    x, y, z = p[..., 0], p[..., 1], p[..., 2]
-    xq, yq, zq = q[..., 0], q[..., 1], q[..., 2]
+    x, z = p[..., 0], p[..., 2]
+    xq, zq = q[..., 0], q[..., 2]
     xbar, zbar = np.sum(w * x, -1), np.sum(w * z, -1)
     xqbar, zqbar = np.sum(w * xq, -1), np.sum(w * zq, -1)
     num = np.sum(w * (x * zq - xq * z), -1) - (xbar * zqbar - xqbar * zbar)

@@ -52,10 +52,14 @@ def _central_velocity(parts: PoseParts, t: int) -> dict:
     }
 
 
-def _rotate_y(v, theta):
-    c, s = np.cos(theta), np.sin(theta)
-    x, y, z = v[..., 0], v[..., 1], v[..., 2]
-    return np.stack([c * x + s * z, y, -s * x + c * z], -1)
+def advance(parts: PoseParts, velocity: dict, steps: float) -> PoseParts:
+    """One frame moved by ``steps`` frames of velocity (rotations: exp(ω·steps) · q)."""
+    out = parts.copy()
+    out.root_pos = parts.root_pos + steps * velocity["root_pos"]
+    out.root_rot = quat_mul(quat_exp(steps * velocity["root_rot"]), parts.root_rot)
+    out.local_rot = quat_mul(quat_exp(steps * velocity["local_rot"]), parts.local_rot)
+    out.local_pos = parts.local_pos + steps * velocity["local_pos"]
+    return out
 
 
 def _neighbour(parts: PoseParts, t: int, step: int) -> PoseParts:
@@ -111,27 +115,6 @@ class CommonPose:
         return {"root_position_per_frame": v["root_pos"].round(6).tolist(),
                 "root_angular_per_frame": v["root_rot"].round(9).tolist(),
                 "local_angular_per_frame": {n: w.round(9).tolist() for n, w in zip(names, v["local_rot"])}}
-
-
-def plant_common_pose(cp: CommonPose, codec: PoseCodec, legs: dict, planted_share: dict) -> CommonPose:
-    """Feet planted at the hub (by most members) stay put over its prev/next frames too.
-
-    Averaging members whose planted foot drifts a little gives the common neighbours a foot
-    velocity; pinning it to the common pose keeps a planted foot still across every cut.
-    ``planted_share`` is {side: {joint: fraction of members with that joint planted}}.
-    """
-    planted, anchors = {}, {}
-    for side, shares in planted_share.items():
-        joints = {j: np.full(3, share >= 0.5) for j, share in shares.items()}
-        if any(m[0] for m in joints.values()):
-            planted[side] = joints
-            anchors[side] = (np.ones(3, int), np.ones(3, int), np.zeros(3), np.ones(3))
-    if not anchors:
-        return cp
-    three = PoseParts(*(np.concatenate([getattr(p, k) for p in (cp.prev, cp.parts, cp.next)])
-                        for k in ("root_pos", "root_rot", "local_rot", "local_pos", "helper_values")))
-    fixed = clean_feet(codec, three, {s: legs[s] for s in anchors}, planted, protect=(1,), anchors=anchors)
-    return CommonPose(fixed.frames(slice(1, 2)), fixed.frames(slice(0, 1)), fixed.frames(slice(2, 3)))
 
 
 def common_pose(member_parts: list[PoseParts], member_frames: list[int], transforms) -> CommonPose:
@@ -269,19 +252,21 @@ def plant_intervals(mask: np.ndarray) -> list[tuple[int, int]]:
 
 def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
     """Per frame: where its foot contact is pinned, as (frame a, frame b, u) — the pin is the
-    blend (1 − u)·pos[a] + u·pos[b] — and the pin weight.
+    blend (1 − u)·pos[a] + u·pos[b] — the pin weight, and for eased frames their run's boundary.
 
-    A contact is a run of frames where any joint of the foot is planted. A run reaching a hub end
-    (frames 0–1 or n−1–n, fixed by the hub's common pose and its neighbour) is pinned where that
-    neighbour frame has the foot, so the foot does not jump at the fixed frames; a run reaching
+    A contact is a run of frames where any joint of the foot is planted. A run reaching a hub frame
+    (0 or n, fixed to the hub's common pose) is pinned where that frame has the foot; a run reaching
     both ends glides smoothly from one to the other (two common poses need not put the foot in
-    one place); otherwise it is pinned at its middle frame. The weight is 1 over the run and eases
-    to 0 over ``blend`` frames on either side.
+    one place); otherwise it is pinned at its middle frame. The weight is 1 over the run. Outside a
+    run, over ``blend`` frames on either side, the correction the pin made at the run's boundary
+    frame fades out (weight easing to 0; ``edge`` names that boundary frame, −1 inside runs), so a
+    foot leaving the floor keeps its own swing instead of being dragged back to the pin.
     """
     n = len(side_planted) - 1
-    first, last = min(1, n), max(n - 1, 0)
+    first, last = 0, n
     fa = np.full(n + 1, -1)
     fb = np.full(n + 1, -1)
+    edge = np.full(n + 1, -1)
     u = np.zeros(n + 1)
     weight = np.zeros(n + 1)
     for a, b in plant_intervals(side_planted):
@@ -299,8 +284,12 @@ def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
             w = 0.5 * (1 + np.cos(np.pi * k / (blend + 1)))
             for tt, src in ((a - k, a), (b + k, b)):
                 if 0 <= tt <= n and weight[tt] < w:
-                    weight[tt], fa[tt], fb[tt], u[tt] = w, fa[src], fb[src], u[src]
-    return fa, fb, u, weight
+                    weight[tt], fa[tt], fb[tt], u[tt], edge[tt] = w, fa[src], fb[src], u[src], src
+    # corrections ease out towards the hub frames, which stay the common pose
+    if last > first:
+        x = np.clip(np.minimum(np.arange(n + 1) - first, last - np.arange(n + 1)) / (blend + 1), 0.0, 1.0)
+        weight *= 0.5 * (1 - np.cos(np.pi * x))
+    return fa, fb, u, weight, edge
 
 
 def _solve_leg(leg: Leg, pos, rot, frames, ankle_goal, toe_goal, toe_pinned):
@@ -353,24 +342,30 @@ def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, pr
         if anchors is not None:
             if side not in anchors:
                 continue
-            fa, fb, u, weight = anchors[side]
+            fa, fb, u, weight, edge = anchors[side]
         else:
-            fa, fb, u, weight = contact_anchors(np.any(np.stack(list(joints.values())), axis=0))
+            fa, fb, u, weight, edge = contact_anchors(np.any(np.stack(list(joints.values())), axis=0))
         frames = np.nonzero((weight > 0) & free)[0]
         if not len(frames):
             continue
         w = weight[frames, None]
         uu = u[frames, None]
+        inside = edge[frames] < 0
+        src = np.where(inside, frames, edge[frames])
 
-        def pin(j):
-            return (1 - uu) * pos[fa[frames], j] + uu * pos[fb[frames], j]
+        def goal(j):
+            """Inside a run: the pin (eased near the hub frames). Outside: own position plus the
+            boundary's correction, fading."""
+            pin = (1 - uu) * pos[fa[frames], j] + uu * pos[fb[frames], j]
+            return np.where(inside[:, None], pos[frames, j] + w * (pin - pos[frames, j]),
+                            pos[frames, j] + w * (pin - pos[src, j]))
 
         A, T = pos[frames, leg.ankle], pos[frames, leg.toe] if leg.toe is not None else pos[frames, leg.ankle]
-        ankle_pin = joints[leg.ankle][np.clip(frames, 0, n - 1)] | (weight[frames] < 1)
-        toe_pin = joints[leg.toe][frames] if leg.toe is not None else np.zeros(len(frames), bool)
-        toe_goal = T + w * (pin(leg.toe) - T) if leg.toe is not None else T
+        ankle_pin = joints[leg.ankle][frames] | ~inside
+        toe_pin = (joints[leg.toe][frames] | ~inside) if leg.toe is not None else np.zeros(len(frames), bool)
+        toe_goal = goal(leg.toe) if leg.toe is not None else T
         # ankle goal: its own pin; when only the toe is down (heel off), where the toe's pin puts it
-        ankle_goal = np.where(ankle_pin[:, None], A + w * (pin(leg.ankle) - A), toe_goal - (T - A))
+        ankle_goal = np.where(ankle_pin[:, None], goal(leg.ankle), toe_goal - (T - A))
         plans[side] = (frames, ankle_goal, toe_goal, toe_pin)
     if not plans:
         return out
@@ -395,6 +390,21 @@ def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, pr
         out.local_rot[frames, leg.knee] = quat_from_matrix(np.einsum("fba,fbc->fac", R_hip, R_knee))
         out.local_rot[frames, leg.ankle] = quat_from_matrix(np.einsum("fba,fbc->fac", R_knee, R_ankle))
     return out
+
+
+def plant_shift(codec: PoseCodec, placed: PoseParts, original_positions: np.ndarray, planted_now: dict):
+    """Floor shift (x, z) that puts the placed common pose's planted foot joints where the clip had them.
+
+    The placement of a common pose in an edge is free up to a floor transform (cuts are aligned
+    rigidly anyway); sliding it so a planted foot stays put moves the change into the root path,
+    where it shows far less than a skating foot.
+    """
+    joints = [j for side in planted_now.values() for j, down in side.items() if down]
+    if not joints:
+        return np.zeros(2)
+    pos = forward_kinematics(codec.skeleton, codec.encode(placed), codec.mode)[0][0]
+    d = np.mean(original_positions[joints] - pos[joints], axis=0)
+    return np.array([d[0], d[2]])
 
 
 def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict:
@@ -478,28 +488,46 @@ def check_graph(graph: dict, clip_frames: list[int]):
             raise SnapError(f"graph.json edge {eid}: it ends at (clip {c}, frame {t}), not a member of hub {b}")
 
 
-def junction_checks(clips: dict, edges: list, height: float, corpus_jerk: float) -> dict:
-    """For every hub and every (in-edge, out-edge): C0 and the C1 velocity jump at the cut."""
+def junction_checks(clips: dict, edges: list, height: float, corpus_change: float) -> dict:
+    """For every hub and every (in-edge, out-edge): C0 and C1 at the cut, on body joints.
+
+    ``clips[id]`` holds an edge clip's first three and last three frames of joint positions.
+    C0: the out-edge, rigidly aligned to continue from the in-edge, starts where it ended.
+    C1: the velocity change across the cut, Δv = (p₁ − p₀) − (pₙ − pₙ₋₁), max over joints. A
+    sampled smooth motion changes velocity by its acceleration every frame, so the cut is also
+    measured by its discontinuity: Δv minus the mean of the accelerations on either side of it.
+    Both are compared with the median frame-to-frame velocity change inside the corpus clips.
+    """
     from .reference import apply_transform
 
-    by_to, by_from = {}, {}
+    by_from = {}
     for e in edges:
-        by_to.setdefault(e["to"], []).append(e["id"])
         by_from.setdefault(e["from"], []).append(e["id"])
-    worst_c0, worst_c1, pairs = 0.0, 0.0, 0
-    for hub, ins in by_to.items():
-        for i in ins:
-            p_in = clips[i]
-            for o in by_from.get(hub, []):
-                p_out = clips[o]
-                th, x0, z0 = align_frames(p_in[-1], p_out[0])
-                moved = apply_transform(p_out[:2], np.full(2, th), np.full(2, x0), np.full(2, z0))
-                worst_c0 = max(worst_c0, float(np.linalg.norm(moved[0] - p_in[-1], axis=1).max()))
-                jump = np.linalg.norm((moved[1] - moved[0]) - (p_in[-1] - p_in[-2]), axis=1).max()
-                worst_c1 = max(worst_c1, float(jump))
-                pairs += 1
+    worst_c0 = worst_jump = worst_disc = 0.0
+    jumps, discs, pairs = [], [], 0
+    for e in edges:
+        p_in = clips[e["id"]][3:]  # frames n−2, n−1, n
+        for o in by_from.get(e["to"], []):
+            th, x0, z0 = align_frames(p_in[-1], clips[o][0])
+            k = 3
+            p_out = apply_transform(clips[o][:k], np.full(k, th), np.full(k, x0), np.full(k, z0))
+            worst_c0 = max(worst_c0, float(np.linalg.norm(p_out[0] - p_in[-1], axis=1).max()))
+            dv = (p_out[1] - p_out[0]) - (p_in[2] - p_in[1])
+            acc_before = p_in[2] - 2 * p_in[1] + p_in[0]
+            acc_after = p_out[2] - 2 * p_out[1] + p_out[0]
+            jump = float(np.linalg.norm(dv, axis=1).max())
+            disc = float(np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=1).max())
+            worst_jump, worst_disc = max(worst_jump, jump), max(worst_disc, disc)
+            jumps.append(jump)
+            discs.append(disc)
+            pairs += 1
+    limit = corpus_change
     return {"pairs": pairs, "c0_max": worst_c0, "c0_limit": 1e-4 * height, "c0_ok": worst_c0 <= 1e-4 * height,
-            "c1_max_jump": worst_c1, "c1_limit": corpus_jerk, "c1_ok": worst_c1 <= corpus_jerk}
+            "c1_limit": limit, "c1_max_jump": worst_jump,
+            "c1_median_jump": float(np.median(jumps)) if jumps else 0.0,
+            "c1_pairs_over_limit": int(np.sum(np.array(jumps) > limit)),
+            "c1_pairs_discontinuity_over_limit": int(np.sum(np.array(discs) > limit)),
+            "c1_max_discontinuity": worst_disc, "c1_ok": worst_disc <= limit}
 
 
 def corpus_velocity_change(corpus) -> float:
@@ -549,12 +577,6 @@ def run_snap(run_path, command="", progress=None) -> dict:
                          cm["height_limit"], cm["speed_limit"], cm["body_height"])
     legs = find_legs(sk, model.feet)
     height = model.body_height
-    planted_cache = {}
-
-    def clip_planted(c):
-        if c not in planted_cache:
-            planted_cache[c] = planted_joints(corpus.clips[c].positions, legs, model, fps)
-        return planted_cache[c]
 
     # common poses, and where each member sits relative to its hub's base frame
     common, transform_of = {}, {}
@@ -566,9 +588,6 @@ def run_snap(run_path, command="", progress=None) -> dict:
         _, th, x0, z0 = pairs_from_features(features, features, np.full(len(frames), base), frames)
         trs = [(0.0, 0.0, 0.0) if fr == base else (th[k], x0[k], z0[k]) for k, fr in enumerate(frames)]
         cp = common_pose([clip_parts(c) for c, _ in members], [f for _, f in members], trs)
-        share = {side: {j: float(np.mean([clip_planted(c)[side][j][f] for c, f in members]))
-                        for j in clip_planted(members[0][0])[side]} for side in legs}
-        cp = plant_common_pose(cp, codec, legs, share)
         common[hub["id"]] = cp
         for (c, f), tr in zip(members, trs):
             transform_of[(hub["id"], c, f)] = invert_floor(tr)  # T_k⁻¹: base frame → member's place
@@ -588,18 +607,22 @@ def run_snap(run_path, command="", progress=None) -> dict:
         for e in (progress(edges, len(edges)) if progress else edges):
             c, s, t = e["clip"], e["start"], e["end"]
             original = clip_parts(c).frames(slice(s, t + 1))
+            raw_pos = forward_kinematics(sk, codec.encode(original), codec.mode)[0]
+            planted = planted_joints(raw_pos, legs, model, fps)
             ends = []
             for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
                 prev, here, nxt = common[hub_id].placed(transform_of[(hub_id, c, frame)])
-                neighbour = nxt if direction > 0 else prev
-                ends.append((_with_helpers(here, clip_parts(c), frame),
-                             _with_helpers(neighbour, clip_parts(c), frame + direction)))
+                neighbour = _with_helpers(nxt if direction > 0 else prev, clip_parts(c), frame + direction)
+                here = _with_helpers(here, clip_parts(c), frame)
+                k = 0 if direction > 0 else t - s
+                near = slice(0, 3) if direction > 0 else slice(max(t - s - 2, 0), t - s + 1)  # planted by the hub
+                shift = plant_shift(codec, here, raw_pos[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
+                                                              for side, joints in planted.items()})
+                ends.append(tuple(apply_floor_transform(p, 0.0, shift[0], shift[1]) for p in (here, neighbour)))
             snapped = snap_edge(original, ends[0], ends[1], fps, window)
-            raw_pos = forward_kinematics(sk, codec.encode(original), codec.mode)[0]
-            planted = planted_joints(raw_pos, legs, model, fps)
             before = forward_kinematics(sk, codec.encode(snapped), codec.mode)[0]
-            # hub frames and their neighbours carry C0 and C1: the cleanup leaves them alone
-            cleaned = clean_feet(codec, snapped, legs, planted, protect=(0, 1, t - s - 1, t - s))
+            # the hub frames are the common pose exactly: the cleanup leaves them alone
+            cleaned = clean_feet(codec, snapped, legs, planted, protect=(0, t - s))
             values = codec.encode(cleaned)
             after = forward_kinematics(sk, values, codec.mode)[0]
             name = f"{e['id']}.bvh"
@@ -613,13 +636,17 @@ def run_snap(run_path, command="", progress=None) -> dict:
         for e in edges:
             m = read_bvh(os.path.join(tmp_dir, f"{e['id']}.bvh"))
             # body joints only: static helpers above the motion root do not move with the body
-            junction_positions[e["id"]] = forward_kinematics(sk, m.values, codec.mode)[0][[0, 1, -2, -1]][
-                :, corpus.cloud_joints]
+            junction_positions[e["id"]] = forward_kinematics(sk, m.values, codec.mode)[0][
+                [0, 1, 2, -3, -2, -1]][:, corpus.cloud_joints]
         checks = junction_checks(junction_positions, edges, height, corpus_velocity_change(corpus))
         skate_limit = 0.5 * (height / 170.0) * (30.0 / fps)  # 0.5 cm/frame at 30 fps for a 1.7 m body
         after = max((r["foot_skate_after_cleanup"] for r in edge_report), default=0.0)
         before = max((r["foot_skate_before_cleanup"] for r in edge_report), default=0.0)
+        per_edge = np.array([r["foot_skate_after_cleanup"] for r in edge_report])
         checks.update({"foot_skate_max_after": after, "foot_skate_max_before": before,
+                       "foot_skate_median_after": round(float(np.median(per_edge)), 4) if len(per_edge) else 0.0,
+                       "edges_within_skate_limit": round(float(np.mean(per_edge <= skate_limit)), 4)
+                       if len(per_edge) else 1.0,
                        "foot_skate_limit": round(skate_limit, 4), "foot_skate_ok": after <= skate_limit,
                        "foot_skate_improved": after <= before})
         final = os.path.join(run_path, "clips")

@@ -340,6 +340,7 @@ class FloorPath:
         self.q = np.stack([np.interp(self.s, self.cum, self.points[:, 0]),
                            np.interp(self.s, self.cum, self.points[:, 1])], -1)
         self.spacing = self.length / (n - 1)
+        self.field = None
         seg_heading = np.arctan2(seg[:, 0], seg[:, 1])
         idx = np.clip(np.searchsorted(self.cum, self.s, side="right") - 1, 0, len(seg) - 1)
         self.tangent = seg_heading[idx]
@@ -358,15 +359,42 @@ class FloorPath:
         return out
 
     def nearest(self, xz: np.ndarray, start: np.ndarray, back: int, ahead: int):
-        """Nearest dense point of points xz [N, S, 2] within [start − back, start + ahead] of each row."""
+        """Nearest dense point of points xz [N, 2] within [start − back, start + ahead] of each row."""
         offs = np.arange(-back, ahead + 1)
         idx = np.clip(start[:, None] + offs[None], 0, len(self.q) - 1)  # [N, W]
-        d2 = np.sum((xz[:, :, None, :] - self.q[idx][:, None, :, :]) ** 2, -1)  # [N, S, W]
+        d2 = np.sum((xz[:, None, :] - self.q[idx]) ** 2, -1)  # [N, W]
         k = np.argmin(d2, axis=-1)
-        return np.sqrt(np.take_along_axis(d2, k[..., None], -1)[..., 0]), np.take_along_axis(idx, k, 1)
+        rows = np.arange(len(xz))
+        return np.sqrt(d2[rows, k]), idx[rows, k]
+
+    def build_field(self, cell: float, margin: float, max_cells: int = 4_000_000):
+        """A distance field over the path's bounding box plus ``margin`` (scipy's exact EDT of the
+        rasterized dense path): :meth:`field_distance` is then one lookup per point."""
+        from scipy.ndimage import distance_transform_edt
+
+        lo = self.q.min(axis=0) - margin
+        hi = self.q.max(axis=0) + margin
+        cell = max(cell, math.sqrt(np.prod(hi - lo) / max_cells))
+        shape = np.maximum(np.ceil((hi - lo) / cell).astype(int) + 1, 2)
+        fine = max(2, int(math.ceil(self.length / (0.5 * cell))) + 1)
+        s = np.linspace(0.0, self.length, fine)
+        pts = np.stack([np.interp(s, self.cum, self.points[:, 0]), np.interp(s, self.cum, self.points[:, 1])], -1)
+        ij = np.round((pts - lo) / cell).astype(int)
+        occ = np.ones(tuple(shape), dtype=bool)
+        occ[ij[:, 0], ij[:, 1]] = False
+        self.field = distance_transform_edt(occ) * cell
+        self.field_lo, self.field_cell, self.field_shape = lo, cell, shape
+
+    def field_distance(self, xz: np.ndarray) -> np.ndarray:
+        """Distance to the path from the field (outside it: the border's value plus the way there)."""
+        u = (xz - self.field_lo) / self.field_cell
+        c = np.clip(np.round(u), 0, self.field_shape - 1)
+        out = np.hypot(*np.moveaxis((u - c) * self.field_cell, -1, 0))
+        c = c.astype(np.int64)
+        return self.field[c[..., 0], c[..., 1]] + np.where(out > 0.5 * self.field_cell, out, 0.0)
 
 
-def read_points_csv(path, columns: int, what: str) -> np.ndarray:
+def read_points_csv(path, columns: int, what: str):
     """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
     try:
         with open(path, encoding="utf-8-sig", newline="") as fh:
@@ -395,19 +423,7 @@ def read_points_csv(path, columns: int, what: str) -> np.ndarray:
         out.append(vals)
     if not out:
         raise SynthError(f"{what} {path}: no data rows")
-    arr = np.array(out, dtype=np.float64)
-    arr.header = None  # type: ignore[attr-defined]
-    return arr if header is None else _with_header(arr, header)
-
-
-class _Table(np.ndarray):
-    header: list | None = None
-
-
-def _with_header(arr, header):
-    t = arr.view(_Table)
-    t.header = header
-    return t
+    return np.array(out, dtype=np.float64), header
 
 
 def _numeric(text):
@@ -419,10 +435,9 @@ def _numeric(text):
 
 
 def read_path_csv(path) -> np.ndarray:
-    pts = read_points_csv(path, 2, "--path")
-    if getattr(pts, "header", None) and pts.header != ["x", "z"]:
-        raise SynthError(f"--path {path}: header must be 'x,z', not {','.join(pts.header)!r}")
-    pts = np.asarray(pts)
+    pts, header = read_points_csv(path, 2, "--path")
+    if header is not None and header != ["x", "z"]:
+        raise SynthError(f"--path {path}: header must be 'x,z', not {','.join(header)!r}")
     if len(pts) < 2:
         raise SynthError(f"--path {path}: a path needs at least two points (x,z rows)")
     if np.sum(np.hypot(*np.diff(pts, axis=0).T)) <= 0:
@@ -446,7 +461,8 @@ class PathPlanner:
     horizon: float = 3.0
     beam: int = 24
     progress_weight: float = 0.05
-    heading_weight: float = 0.05
+    heading_weight: float = 0.3
+    end_weight: float = 1.0
     sample_stride: int = 6
     max_seconds: float | None = None
 
@@ -480,16 +496,18 @@ class PathPlanner:
         ts = par["t"][pairs_parent, None] + self.samp_t[e]
         ok = self.samp_ok[e] & (ts <= t_end + 1e-9)
         start = par["sidx"][pairs_parent]
-        d, idx = path.nearest(xz, start, self.back, self.ahead)
-        d = d / g.height
+        d = path.field_distance(xz) / g.height
         cost = par["cost"][pairs_parent] + np.sum(np.where(ok, d * d, 0.0), axis=1) * self.dt
-        sidx = np.maximum(start, np.max(np.where(ok, idx, 0), axis=1))
-        # heading at the last valid sample (relative to the path's tangent there)
         lastk = np.maximum(np.sum(ok, axis=1) - 1, 0)
+        rows = np.arange(len(pairs_edge))
+        _, idx = path.nearest(xz[rows, lastk], start, self.back, self.ahead)
+        sidx = np.maximum(start, idx)
+        # heading at the last valid sample (relative to the path's tangent there)
         h = W[:, 0] + self.samp_h[e, lastk]
         herr = 1 - np.cos(h - path.tangent[sidx])
+        dend = d[rows, lastk]
         t = par["t"][pairs_parent] + g.seconds[e]
-        return {"last": e.astype(np.int64), "W": W, "t": t, "sidx": sidx, "cost": cost, "herr": herr,
+        return {"last": e.astype(np.int64), "W": W, "t": t, "sidx": sidx, "cost": cost, "herr": herr, "dend": dend,
                 "hub": g.dst[e], "parent": pairs_parent}
 
     def _score(self, st, s0, t_end, path, optimistic):
@@ -498,20 +516,23 @@ class PathPlanner:
         if optimistic:
             remaining = np.clip(t_end - st["t"], 0, None)
             prog = prog + np.minimum(remaining * g.typical_speed, path.length - path.s[st["sidx"]]) / g.height
-        return st["cost"] - self.progress_weight * prog + self.heading_weight * st["herr"]
+        return (st["cost"] - self.progress_weight * prog + self.heading_weight * st["herr"]
+                + self.end_weight * st["dend"] ** 2)
 
     def plan(self, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
         g = self.g
         end_tol = 0.1 * g.height
         self.back = max(2, int(0.5 * g.height / path.spacing))
         self.ahead = int(math.ceil((g.max_travel + g.height) / path.spacing))
+        if getattr(path, "field", None) is None:
+            path.build_field(0.04 * g.height, 3 * g.height)
         max_t = self.max_seconds or (2.0 * path.length / max(g.typical_speed, 1e-9) + 10.0)
         th0 = float(path.tangent[0])
         W0 = (th0, float(path.q[0, 0]), float(path.q[0, 1]))
         hubs = [_start_hub(g, start)] if start is not None else list(g.hubs)
         state = {"last": np.full(len(hubs), -1), "W": np.tile(W0, (len(hubs), 1)), "t": np.zeros(len(hubs)),
                  "sidx": np.zeros(len(hubs), dtype=np.int64), "cost": np.zeros(len(hubs)),
-                 "herr": np.zeros(len(hubs)), "hub": np.array(hubs)}
+                 "herr": np.zeros(len(hubs)), "dend": np.zeros(len(hubs)), "hub": np.array(hubs)}
         edges: list[int] = []
         first_hub = None
         rounds = 0
@@ -573,6 +594,42 @@ class PathPlanner:
         if best is None:
             return [], 0
         return best
+
+
+PATH_SETTINGS = ({}, {"beam": 48}, {"end_weight": 3.0, "heading_weight": 1.0}, {"horizon": 4.0, "beam": 32})
+
+
+def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
+    """Root floor positions of a walk from the planning data alone (no poses)."""
+    W, out, last = tuple(walk.start), [], -1
+    for e in walk.edges:
+        if last >= 0:
+            W = compose_floor(W, tuple(g.succ_M[last][np.searchsorted(g.succ[last], e)]))
+        p = _apply(tuple(np.array([v]) for v in W), g.local_xz[e][None])[0]
+        out.append(p if last < 0 else p[1:])
+        last = e
+    return np.concatenate(out)
+
+
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.1):
+    """PathPlanner with its default settings; when the planned mean deviation exceeds ``good`` × height
+    (a receding horizon can commit to the wrong side of a corner), a few other settings are tried and the
+    best plan kept. Each try is bounded, so this is too."""
+    best = None
+    for n, kw in enumerate(PATH_SETTINGS):
+        walk, info = PathPlanner(g, **kw).plan(path, start)
+        if not walk.edges:
+            continue
+        dev = float(path.distance(predicted_track(g, walk)).mean())
+        info = dict(info, tries=n + 1)
+        if best is None or dev < best[0]:
+            best = (dev, walk, info)
+        if dev <= good * g.height:
+            break
+    if best is None:
+        return Walk([], (0.0, 0.0, 0.0)), {"rounds": 0, "start_hub": None, "tries": len(PATH_SETTINGS)}
+    best[2]["tries"] = info["tries"]
+    return best[1], best[2]
 
 
 def _take(st, idx):
@@ -659,6 +716,7 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
         herr = np.abs(_wrap(W[:, :1] + lh[e] - want_h)) if want_h is not None else np.zeros_like(d)
         t_frame = frontier["t"][p][:, None] + frame_t[None]
         ok = lok[e] & (t_frame <= max_t)
+        ok[:, 0] &= frontier["last"][p] < 0  # a later clip's first frame is written as the previous clip's last
         goal = ok & (d <= tol) & (herr <= htol)
         if np.any(goal):
             tt = np.where(goal, t_frame, np.inf)
@@ -849,7 +907,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         info["start_hub"] = int(g.src[walk.edges[0]])
     elif mode == "path":
         fpath = FloorPath(inputs["path"], 0.04 * g.height)
-        walk, info = PathPlanner(g).plan(fpath, start)
+        walk, info = plan_path(g, fpath, start)
         if not walk.edges:
             raise SynthError("the planner found no walk")
     elif mode == "target":
@@ -875,7 +933,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         metrics = {"mean_deviation": _round(dev.mean()), "max_deviation": _round(dev.max()),
                    "path_length": _round(fpath.length), "end_error": _round(np.hypot(*(xz[-1] - fpath.points[-1]))),
                    "reached_end": bool(np.hypot(*(xz[-1] - fpath.points[-1])) <= 0.5 * g.height),
-                   "rounds": info["rounds"]}
+                   "rounds": info["rounds"], "planner_tries": info.get("tries", 1)}
     elif mode == "target":
         err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
         metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),
@@ -901,7 +959,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
     if output:
         write_bvh(output, motion)
     if preview:
-        draw_preview(preview, g, motion, positions, xz, junctions, fpath, target, summary)
+        draw_preview(preview, g, positions, xz, junctions, fpath, target, summary)
         summary["preview"] = os.fspath(preview)
     if gif:
         draw_gif(gif, g, positions, xz)

@@ -1,0 +1,359 @@
+"""`stmcl synth`: random walks, path following, target reaching, steering; BVH output; bad input.
+
+Most tests run on a *fake* snapped run (each edge's frames cut from the corpus, see bench/synth.py's
+fake_snap): planning and assembly do not depend on how the clips were snapped. The junction C0/C1
+test runs on what `stmcl snap` produces and skips when that command is not registered.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from conftest import BANDAI_DIR
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location("bench_synth", ROOT / "bench" / "synth.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def cli(*args):
+    from stmcl.cli import main
+
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def ok(*args):
+    r = cli(*args)
+    assert r.exit_code == 0, f"stmcl {' '.join(map(str, args))}: {r.exit_code}\n{r.output}"
+    return r
+
+
+@pytest.fixture(scope="module")
+def graph_run(tmp_path_factory):
+    if not BANDAI_DIR.is_dir():
+        pytest.skip("bandai-namco corpus absent")
+    run = tmp_path_factory.mktemp("synth") / "RUN"
+    ok("-q", "match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
+    ok("-q", "graph", run)
+    return run
+
+
+@pytest.fixture(scope="module")
+def fake_run(graph_run, tmp_path_factory):
+    run = tmp_path_factory.mktemp("fake") / "RUN"
+    shutil.copytree(graph_run, run)
+    _bench().fake_snap(run)
+    return run
+
+
+@pytest.fixture(scope="module")
+def snapped_run(graph_run, tmp_path_factory):
+    from stmcl.cli import main
+
+    if "snap" not in main.commands:
+        pytest.skip("`stmcl snap` is not registered yet")
+    run = tmp_path_factory.mktemp("snapped") / "RUN"
+    shutil.copytree(graph_run, run)
+    ok("-q", "snap", run)
+    return run
+
+
+def summary(*args):
+    return json.loads(ok(*args, "--json").stdout)
+
+
+def write(path, text):
+    path.write_text(text)
+    return path
+
+
+# --- a minimal independent BVH reader ---------------------------------------------------------
+
+def mini_read(path):
+    """(joints [(name, parent, offset, channels)], frame_time, values) — a reader sharing no code with stmcl."""
+    text = Path(path).read_text().split("MOTION")
+    toks = text[0].split()
+    joints, stack, i = [], [], 1
+    while i < len(toks):
+        t = toks[i]
+        if t in ("ROOT", "JOINT"):
+            joints.append([toks[i + 1], stack[-1] if stack else -1, None, []])
+            i += 2
+        elif t == "End":
+            joints.append([joints[stack[-1]][0] + "_End", stack[-1], None, []])
+            i += 2
+        elif t == "{":
+            stack.append(len(joints) - 1)
+            i += 1
+        elif t == "}":
+            stack.pop()
+            i += 1
+        elif t == "OFFSET":
+            joints[-1][2] = np.array([float(v) for v in toks[i + 1:i + 4]])
+            i += 4
+        elif t == "CHANNELS":
+            n = int(toks[i + 1])
+            joints[-1][3] = toks[i + 2:i + 2 + n]
+            i += 2 + n
+        else:
+            raise ValueError(t)
+    lines = [ln for ln in text[1].strip().splitlines() if ln.strip()]
+    frames = int(lines[0].split(":")[1])
+    ft = float(lines[1].split(":")[1])
+    values = np.array([[float(v) for v in ln.split()] for ln in lines[2:]])
+    assert values.shape[0] == frames
+    return joints, ft, values
+
+
+def mini_positions(joints, values):
+    """Global positions by plain matrix products (position channels replace OFFSET)."""
+    def rot(axis, deg):
+        a = math.radians(deg)
+        c, s = math.cos(a), math.sin(a)
+        return {"X": np.array([[1, 0, 0], [0, c, -s], [0, s, c]]), "Y": np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]]),
+                "Z": np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])}[axis]
+
+    out = np.zeros((len(values), len(joints), 3))
+    for f, row in enumerate(values):
+        col, G, P = 0, [], []
+        for j, (name, parent, offset, chans) in enumerate(joints):
+            t, R = offset.copy(), np.eye(3)
+            for ch in chans:
+                v = row[col]
+                col += 1
+                if ch.endswith("position"):
+                    t["XYZ".index(ch[0])] = v
+                else:
+                    R = R @ rot(ch[0], v)
+            if parent < 0:
+                G.append(R)
+                P.append(t)
+            else:
+                G.append(G[parent] @ R)
+                P.append(P[parent] + G[parent] @ t)
+            out[f, j] = P[-1]
+    return out
+
+
+# --- random walks -------------------------------------------------------------------------------
+
+def test_walk_bvh_reads_with_two_readers(fake_run, tmp_path):
+    from stmcl.bvh import read_bvh
+    from stmcl.skeleton import forward_kinematics
+
+    out = tmp_path / "walk.bvh"
+    s = summary("synth", fake_run, "--walk", 8, "--seed", 3, "-o", out)
+    assert s["mode"] == "walk" and s["frames"] == 8 * 30 + 1 and abs(s["duration"] - 8) < 1e-9
+    assert s["edge_count"] >= 2 and s["timings"]["planning"] < 1
+    m = read_bvh(out)
+    assert m.frames == s["frames"] and abs(m.fps - 30) < 1e-6
+    joints, ft, values = mini_read(out)
+    assert [j[0] for j in joints] == m.skeleton.names and abs(ft - m.frame_time) < 1e-12
+    assert np.allclose(values, m.values, atol=1e-6)
+    ours = forward_kinematics(m.skeleton, m.values)[0]
+    theirs = mini_positions(joints, values[::10])
+    assert np.abs(ours[::10] - theirs).max() < 1e-6 * max(1.0, np.abs(ours).max())
+
+
+def test_walk_seeds_deterministic_and_varied(fake_run, tmp_path):
+    a, b, c = tmp_path / "a.bvh", tmp_path / "b.bvh", tmp_path / "c.bvh"
+    sa = summary("synth", fake_run, "--walk", 20, "--seed", 7, "-o", a)
+    summary("synth", fake_run, "--walk", 20, "--seed", 7, "-o", b)
+    sc = summary("synth", fake_run, "--walk", 20, "--seed", 8, "-o", c)
+    assert a.read_bytes() == b.read_bytes()
+    assert sa["edges"] != sc["edges"]
+
+
+def test_walk_avoids_repeating_edges(fake_run):
+    from stmcl.synth import load_graph, plan_random_walk
+
+    g = load_graph(fake_run)
+    walk = plan_random_walk(g, 40.0, seed=1)
+    used = {}
+    for e in walk.edges:
+        hub = int(g.src[e])
+        fresh = [x for x in g.out_edges[hub] if used.get(int(x), 0) < used.get(e, 0)]
+        assert not fresh, f"edge {e} repeated while {fresh} at hub {hub} were less used"
+        used[e] = used.get(e, 0) + 1
+
+
+def test_walk_follows_the_graph_and_lines_up(fake_run):
+    """Consecutive clips differ by the planner's junction transform: predicted root track == written one."""
+    from stmcl.synth import load_graph, plan_random_walk, root_track, synthesize, _apply
+    from stmcl.pose import compose_floor
+
+    g = load_graph(fake_run)
+    walk = plan_random_walk(g, 15.0, seed=2)
+    walk.frames = None
+    xz = root_track(g, synthesize(g, walk))[0]
+    for a, b in zip(walk.edges[:-1], walk.edges[1:]):
+        assert g.dst[a] == g.src[b]
+    W, pred, last = (0.0, 0.0, 0.0), [], -1
+    for e in walk.edges:
+        if last >= 0:
+            W = compose_floor(W, tuple(g.succ_M[last][np.searchsorted(g.succ[last], e)]))
+        p = _apply(tuple(np.array([v]) for v in W), g.local_xz[e][None])[0]
+        pred.append(p if last < 0 else p[1:])
+        last = e
+    assert np.abs(np.concatenate(pred) - xz).max() < 1e-6 * g.height
+
+
+# --- junctions of real snap output ----------------------------------------------------------
+
+def test_junctions_c0_c1_on_snap_output(snapped_run):
+    from stmcl.corpus import load_corpus_from_manifest
+    from stmcl.run import read_manifest
+    from stmcl.synth import load_graph, placements, plan_random_walk, synthesize
+    from stmcl.skeleton import forward_kinematics
+
+    g = load_graph(snapped_run)
+    walk = plan_random_walk(g, 30.0, seed=0)
+    walk.frames = None
+    motion = synthesize(g, walk)
+    pos = forward_kinematics(motion.skeleton, motion.values, g.position_channels)[0][:, g.body]
+    # C0: each next clip's (dropped) first frame, placed, equals the written junction frame
+    P = placements(g, walk)
+    j = 0
+    for k, e in enumerate(walk.edges):
+        if k:
+            th, x0, z0 = P[k]
+            q = g.positions[e][0, g.body]
+            c, s = math.cos(th), math.sin(th)
+            moved = np.stack([c * q[:, 0] + s * q[:, 2] + x0, q[:, 1], -s * q[:, 0] + c * q[:, 2] + z0], -1)
+            assert np.abs(moved - pos[j]).max() <= 1e-4 * g.height, f"junction {k}: C0"
+        j += int(g.frames[e]) - 1
+    # C1: the velocity jump at each junction ≤ the corpus's median frame-to-frame velocity change
+    corpus = load_corpus_from_manifest(read_manifest(snapped_run))
+    changes = np.concatenate([np.linalg.norm(np.diff(c.positions[:, g.body], 2, axis=0), axis=-1).mean(axis=1)
+                              for c in corpus.clips])
+    limit = float(np.median(changes))
+    junctions = np.cumsum([int(g.frames[e]) - 1 for e in walk.edges])[:-1]
+    jumps = np.linalg.norm(pos[junctions + 1] - 2 * pos[junctions] + pos[junctions - 1], axis=-1).mean(axis=1)
+    assert jumps.max() <= limit, f"C1: velocity jumps {np.sort(jumps)[-5:]} vs limit {limit:.3g}"
+
+
+# --- path following, targets, commands ----------------------------------------------------------
+
+@pytest.mark.parametrize("name,points", [("straight", "0,0\n0,600\n"), ("L", "0,0\n0,500\n400,500\n")])
+def test_path_following(fake_run, tmp_path, name, points):
+    path = write(tmp_path / f"{name}.csv", "x,z\n" + points)
+    s = summary("synth", fake_run, "--path", path, "-o", tmp_path / "p.bvh", "--preview", tmp_path / "p.png")
+    m = s["metrics"]
+    assert m["mean_deviation"] < 30 and m["reached_end"], m
+    assert m["max_deviation"] >= m["mean_deviation"]
+    assert (tmp_path / "p.png").stat().st_size > 10_000
+    assert s["timings"]["planning"] < 2
+
+
+def test_target_5m(fake_run, tmp_path):
+    s = summary("synth", fake_run, "--target", "300,400", "-o", tmp_path / "t.bvh")
+    m = s["metrics"]
+    assert m["reached"] and m["final_error"] < 30 and 0 < m["time"] < 15, m
+    s = summary("synth", fake_run, "--target", "-300,400,-90")
+    m = s["metrics"]
+    assert m["final_error"] < 30 and m["final_heading_error_deg"] <= 15 + 1e-6, m
+
+
+def test_commands_latency(fake_run, tmp_path):
+    cmds = write(tmp_path / "c.csv", "time,heading\n0,0\n3,90\n6,-45\n")
+    s = summary("synth", fake_run, "--commands", cmds, "-o", tmp_path / "c.bvh")
+    rows = s["metrics"]["commands"]
+    assert len(rows) == 3 and abs(s["duration"] - 9) < 1e-9
+    for r in rows:
+        assert r["latency"] is not None and 0 <= r["latency"] <= 1.5
+    assert all(r["settle"] is None or r["settle"] >= r["latency"] for r in rows)
+    s = summary("synth", fake_run, "--commands", write(tmp_path / "s.csv", "time,speed\n0,100\n4,300\n"))
+    assert all(r["latency"] is not None for r in s["metrics"]["commands"])
+
+
+def test_gif_and_preview(fake_run, tmp_path):
+    s = summary("synth", fake_run, "--walk", 2, "--gif", tmp_path / "w.gif", "--preview", tmp_path / "w.png")
+    assert (tmp_path / "w.gif").read_bytes()[:3] == b"GIF"
+    assert (tmp_path / "w.png").read_bytes()[:4] == b"\x89PNG"
+    assert s["gif"] and s["preview"]
+
+
+# --- an impossible path: bounded time, best walk with its error -----------------------------
+
+def test_impossible_circle_on_walk_only_corpus(tmp_path):
+    if not BANDAI_DIR.is_dir():
+        pytest.skip("bandai-namco corpus absent")
+    corpus = tmp_path / "walks"
+    corpus.mkdir()
+    for f in sorted(BANDAI_DIR.glob("dataset-2_walk_*.bvh")):
+        shutil.copy(f, corpus / f.name)
+    run = tmp_path / "RUN"
+    ok("-q", "match", corpus, "--threshold", "q0.02", "-o", run, "--images", "none")
+    ok("-q", "graph", run)
+    _bench().fake_snap(run)
+    a = np.linspace(0, 2 * np.pi, 73)
+    circle = write(tmp_path / "circle.csv", "".join(f"{300 * math.sin(t):.3f},{300 - 300 * math.cos(t):.3f}\n"
+                                                     for t in a))
+    t = time.perf_counter()
+    s = summary("synth", run, "--path", circle, "-o", tmp_path / "c.bvh")
+    assert time.perf_counter() - t < 30
+    m = s["metrics"]
+    assert m["mean_deviation"] > 0 and math.isfinite(m["max_deviation"]) and s["frames"] > 1
+    assert s["timings"]["planning"] < 10
+
+
+# --- bad input --------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("text,needle", [
+    ("x,z\n0,0\n1,abc\n", "'abc' is not a number"),
+    ("x,z\n0,0\n0,nan\n", "finite"),
+    ("x,z\n0,0\n1,2,3\n", "3 values"),
+    ("x,z\n0,0\n", "at least two points"),
+    ("", "no data rows"),
+    ("a,b\n0,0\n1,1\n", "header"),
+])
+def test_bad_path_csv(fake_run, tmp_path, text, needle):
+    r = cli("synth", fake_run, "--path", write(tmp_path / "p.csv", text))
+    assert r.exit_code == 2 and needle in r.output, r.output
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["--walk", "-1"], "positive"),
+    (["--walk", "nan"], "positive"),
+    (["--walk", "0"], "positive"),
+    (["--target", "1,nan"], "finite"),
+    (["--target", "1"], "X,Z"),
+    (["--walk", "2", "--start", "999"], "no such hub"),
+    ([], "exactly one"),
+])
+def test_bad_options(fake_run, args, needle):
+    r = cli("synth", fake_run, *args)
+    assert r.exit_code == 2 and needle in r.output, r.output
+
+
+def test_bad_commands(fake_run, tmp_path):
+    for text, needle in (("time,heading\n0,0\n-1,5\n", "negative"), ("time,heading\n2,0\n1,5\n", "decrease"),
+                         ("time,heading\n0,inf\n", "finite"), ("time,colour\n0,1\n", "header")):
+        r = cli("synth", fake_run, "--commands", write(tmp_path / "c.csv", text))
+        assert r.exit_code == 2 and needle in r.output, (text, r.output)
+
+
+def test_not_snapped(graph_run, fake_run, tmp_path):
+    r = cli("synth", graph_run, "--walk", 2)
+    assert r.exit_code == 2 and "not snapped" in r.output
+    broken = tmp_path / "RUN"
+    shutil.copytree(fake_run, broken)
+    (broken / "clips" / "0.bvh").unlink()
+    r = cli("synth", broken, "--walk", 2)
+    assert r.exit_code == 2 and "not snapped" in r.output and "missing" in r.output
+    r = cli("synth", tmp_path / "nowhere", "--walk", 2)
+    assert r.exit_code == 2
