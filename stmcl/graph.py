@@ -109,12 +109,16 @@ def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_membe
             if all(sets.clip_of[f] != sets.clip_of[k] or abs(int(f) - int(k)) >= gap for k in kept):
                 kept.append(int(f))
         m = np.array(sorted(kept), dtype=np.int64)
-        mi, row = medoid_of(m, distance)
-        outliers = [(int(f), float(d)) for f, d in zip(m, row) if d > threshold]
-        if outliers and not keep_outliers:
-            keep = row <= threshold
-            m, row = m[keep], row[keep]
+        outliers = []
+        while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
             mi, row = medoid_of(m, distance)
+            far = (row > threshold) & ~(hand & (m == seed))
+            if not far.any() or keep_outliers:
+                if keep_outliers:
+                    outliers = [(int(f), float(d)) for f, d in zip(m, row) if d > threshold]
+                break
+            outliers += [(int(f), float(d)) for f, d in zip(m[far], row[far])]
+            m = m[~far]
         if len(m) < (1 if hand else min_members):
             return None
         return Hub(len(hubs), int(seed), m, int(m[mi]), row, outliers, hand)
@@ -285,14 +289,22 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
         if clip not in index:
             raise GraphError(f"--hubs {path}: entry {n}: no clip named {clip!r} in this run")
         c = index[clip]
-        try:
-            frame = int(entry["frame"]) if "frame" in entry else int(round(float(entry["time"]) * fps))
-        except (TypeError, ValueError):
-            raise GraphError(f"--hubs {path}: entry {n}: frame/time must be a number, not {entry!r}") from None
-        if not 0 <= frame < clip_frames[c]:
-            what = f"frame {entry['frame']}" if "frame" in entry else f"time {entry['time']} s"
+        frames = clip_frames[c]
+        value = entry.get("frame", entry.get("time"))
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise GraphError(f"--hubs {path}: entry {n}: frame/time must be a finite number, not {value!r}")
+        if "frame" in entry:
+            if float(value) != int(value):
+                raise GraphError(f"--hubs {path}: entry {n}: frame {value!r} is not a whole number")
+            frame = int(value)
+            ok = 0 <= frame < frames
+        else:  # a time picks the nearest frame; the last frame covers half a frame past it
+            ok = 0 <= value <= (frames - 0.5) / fps
+            frame = min(int(round(value * fps)), frames - 1)
+        if not ok:
+            what = f"frame {value}" if "frame" in entry else f"time {value} s"
             raise GraphError(f"--hubs {path}: entry {n}: {what} is not in clip {clip!r} "
-                             f"({clip_frames[c]} frames, {clip_frames[c] / fps:.2f} s)")
+                             f"(frames 0–{frames - 1}, times 0–{(frames - 1) / fps:.3f} s)")
         out.append(int(clip_starts[c] + frame))
     return out
 
@@ -342,6 +354,8 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
         return pairs_from_features(features, features, rows, cols)[0]
 
     by_hand = parse_hubs_file(hubs_file, names, [c.frames for c in corpus.clips], fps, starts) if hubs_file else []
+    if hubs_only and not by_hand:
+        raise GraphError(f"--hubs-only: {hubs_file} lists no poses")
     hubs = choose_hubs(sets, distance, threshold, gap, min_members, max_hubs, by_hand, hubs_only, keep_outliers)
     if not hubs:
         best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)

@@ -570,8 +570,6 @@ def test_bad_input_writes_no_graph_in_a_fresh_run(bandai_match, tmp_path):
 
 
 @pytest.mark.parametrize("entry", [{"time": "Infinity"}, {"frame": "1e400"}], ids=["time-inf", "frame-1e400"])
-@pytest.mark.xfail(strict=True, reason="stmcl/graph.py parse_hubs_file: int(round(inf)) raises OverflowError, "
-                                       "which is not caught: exit 1 'internal error' instead of exit 2")
 def test_bad_input_infinite_pose(entry, built_run, tmp_path):
     run = tmp_path / "RUN"
     shutil.copytree(built_run, run)
@@ -582,8 +580,6 @@ def test_bad_input_infinite_pose(entry, built_run, tmp_path):
     assert "Traceback" not in p.stderr
 
 
-@pytest.mark.xfail(strict=True, reason="stmcl/graph.py parse_hubs_file: int(2.5) silently truncates a "
-                                       "non-integer frame to 2 instead of rejecting the entry")
 def test_bad_input_fractional_frame(built_run, tmp_path):
     run = tmp_path / "RUN"
     shutil.copytree(built_run, run)
@@ -611,9 +607,6 @@ def _line_sets(positions):
     return MatchSets.from_matches(matches, np.arange(n + 1)), (lambda r, c: np.abs(x[r] - x[c]))
 
 
-@pytest.mark.xfail(strict=True, reason="stmcl/graph.py choose_hubs.make: outliers are dropped once against the "
-                                       "first medoid, then the medoid is recomputed; a kept member can lie "
-                                       "farther than T from the new medoid (here 13 > T = 10)")
 def test_members_within_T_of_the_final_medoid():
     from stmcl.graph import choose_hubs
 
@@ -624,8 +617,6 @@ def test_members_within_T_of_the_final_medoid():
         assert (h.distance_to_medoid <= 10).all(), (h.members, h.medoid, h.distance_to_medoid)
 
 
-@pytest.mark.xfail(strict=True, reason="stmcl/graph.py choose_hubs.make: a hand-picked pose farther than T from "
-                                       "its set's medoid is dropped as an outlier, so its own hub does not hold it")
 def test_hand_picked_pose_stays_in_its_hub():
     from stmcl.graph import choose_hubs
 
