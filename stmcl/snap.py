@@ -449,8 +449,24 @@ def read_graph(run_path) -> dict:
         raise SnapError(f"{file}: cannot read ({exc})") from None
 
 
+def _is_index(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
 def check_graph(graph: dict, clip_frames: list[int]):
     """A graph.json edited by hand into inconsistency gets a clear error, not a crash later."""
+    for h in graph.get("hubs", []) if isinstance(graph, dict) else []:
+        values = [h.get("id")] + [v for m in h.get("members", []) if isinstance(m, dict)
+                                  for v in (m.get("clip"), m.get("frame"))]
+        medoid = h.get("medoid")
+        values += [medoid.get("clip"), medoid.get("frame")] if isinstance(medoid, dict) else [None]
+        if not all(_is_index(v) for v in values):
+            raise SnapError(f"graph.json hub {h.get('id')!r}: malformed: ids, clips and frames must be integers ≥ 0")
+    for e in graph.get("edges", []) if isinstance(graph, dict) else []:
+        if not isinstance(e, dict) or not all(_is_index(e.get(k)) for k in ("id", "from", "to", "clip", "start", "end")):
+            which = e.get("id") if isinstance(e, dict) else e
+            raise SnapError(f"graph.json edge {which!r}: malformed: id, from, to, clip, start and end must be "
+                            "integers ≥ 0")
     try:
         hubs = {h["id"]: h for h in graph["hubs"]}
         edges = graph["edges"]
