@@ -4,8 +4,16 @@
 
 Without RUN: matches ../shared/corpus/bandai-namco (q0.01), builds its graph into a temporary run and,
 when `stmcl snap` is not available, fakes the snap stage by cutting each edge's frames from the
-corpus (``fake_snap``). Prints a table: mode, planned seconds, edges, planning time (best of 3),
-load time, mean/max deviation.
+corpus (``fake_snap``). Prints a table: mode, planned seconds, edges, planning time (cold: the first
+call, which also builds the graph's sequence bank and the path's distance field; warm: best of 3 with
+the bank kept on the graph), mean/max deviation of the synthesized root track from the path.
+
+Measured on /tmp/run_synth (a real `stmcl snap` of the shared corpus, 13 hubs, 171 edges), one core:
+
+    case                   planned s  edges  cold s  warm s  mean dev  max dev
+    path straight               54.5     98   0.089   0.072       3.5     13.0
+    path L-shape                54.4     98   0.143   0.084       4.1     30.1
+    path s-curves               57.0    103   0.112   0.093       4.4     14.9
 """
 
 from __future__ import annotations
@@ -79,6 +87,15 @@ def paths(speed: float, seconds: float) -> dict:
             "s-curves": wave}
 
 
+def _cut_at_end(g, walk, fp):
+    """Frames to keep: up to the last clip's frame nearest the path's end, as `stmcl synth --path` does."""
+    from stmcl.synth import root_track, synthesize
+
+    xz = root_track(g, synthesize(g, walk))[0]
+    tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
+    return int(tail[int(np.argmin(np.hypot(*(xz[tail] - fp.points[-1]).T)))]) + 1
+
+
 def main(argv):
     from stmcl.synth import FloorPath, plan_path, load_graph, plan_random_walk, plan_target, synthesize, \
         root_track
@@ -90,24 +107,32 @@ def main(argv):
         load = time.perf_counter() - t
         print(f"graph: {len(g.hubs)} hubs, {len(g.edge_ids)} edges; typical speed {g.typical_speed:.1f} units/s; "
               f"load {load:.2f} s")
-        print(f"{'case':<22} {'planned s':>9} {'edges':>6} {'plan s (best of 3)':>19} {'mean dev':>9} {'max dev':>8}")
+        import scipy.ndimage  # noqa: F401  (an import, not planning)
+
+        print(f"{'case':<22} {'planned s':>9} {'edges':>6} {'cold s':>7} {'warm s':>7} {'mean dev':>9} {'max dev':>8}")
         for name, pts in paths(g.typical_speed, 60.0).items():
-            fp = FloorPath(pts, 0.04 * g.height)
-            best = math.inf
-            for _ in range(3):
+            g.__dict__.pop("_banks", None)  # cold: the sequence bank is built inside the first call
+            best, cold = math.inf, None
+            for _ in range(4):
+                fp = FloorPath(pts, 0.04 * g.height)
                 t = time.perf_counter()
                 walk, _info = plan_path(g, fp)
-                best = min(best, time.perf_counter() - t)
+                dt = time.perf_counter() - t
+                if cold is None:
+                    cold = dt
+                else:
+                    best = min(best, dt)
+            walk.frames = _cut_at_end(g, walk, fp)
             xz = root_track(g, synthesize(g, walk))[0]
             dev = fp.distance(xz)
-            print(f"{'path ' + name:<22} {(len(xz) - 1) / g.fps:>9.1f} {len(walk.edges):>6} {best:>19.3f} "
+            print(f"{'path ' + name:<22} {(len(xz) - 1) / g.fps:>9.1f} {len(walk.edges):>6} {cold:>7.3f} {best:>7.3f} "
                   f"{dev.mean():>9.1f} {dev.max():>8.1f}")
         t = time.perf_counter()
         walk = plan_random_walk(g, 60.0, seed=0)
-        print(f"{'walk 60 s':<22} {60.0:>9.1f} {len(walk.edges):>6} {time.perf_counter() - t:>19.4f}")
+        print(f"{'walk 60 s':<22} {60.0:>9.1f} {len(walk.edges):>6} {time.perf_counter() - t:>7.4f}")
         t = time.perf_counter()
         walk, info = plan_target(g, (300.0, 400.0))
-        print(f"{'target 5 m':<22} {'':>9} {len(walk.edges):>6} {time.perf_counter() - t:>19.3f}  reached "
+        print(f"{'target 5 m':<22} {'':>9} {len(walk.edges):>6} {time.perf_counter() - t:>7.3f}  reached "
               f"{info['reached']}")
 
 

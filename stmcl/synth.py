@@ -382,7 +382,11 @@ class FloorPath:
         ij = np.round((pts - lo) / cell).astype(int)
         occ = np.ones(tuple(shape), dtype=bool)
         occ[ij[:, 0], ij[:, 1]] = False
-        self.field = distance_transform_edt(occ) * cell
+        arc = np.zeros(tuple(shape), dtype=np.float32)
+        arc[ij[:, 0], ij[:, 1]] = s  # where the path passes a cell twice, the later arc length
+        dist, (ii, jj) = distance_transform_edt(occ, return_indices=True)
+        self.field = (dist * cell).astype(np.float32)
+        self.arc_field = arc[ii, jj]  # arc length of the nearest path cell (the progress a point stands for)
         self.field_lo, self.field_cell, self.field_shape = lo, cell, shape
 
     def field_distance(self, xz: np.ndarray) -> np.ndarray:
@@ -392,6 +396,11 @@ class FloorPath:
         out = np.hypot(*np.moveaxis((u - c) * self.field_cell, -1, 0))
         c = c.astype(np.int64)
         return self.field[c[..., 0], c[..., 1]] + np.where(out > 0.5 * self.field_cell, out, 0.0)
+
+    def field_arc(self, xz: np.ndarray) -> np.ndarray:
+        """Arc length of the path point nearest to each point (from the field; clamped at its border)."""
+        c = np.clip(np.round((xz - self.field_lo) / self.field_cell), 0, self.field_shape - 1).astype(np.int64)
+        return self.arc_field[c[..., 0], c[..., 1]]
 
 
 def read_points_csv(path, columns: int, what: str):
@@ -445,158 +454,224 @@ def read_path_csv(path) -> np.ndarray:
     return pts
 
 
-# --- mode 2: path following (receding-horizon beam search) --------------------------------
+# --- mode 2: path following (receding horizon over precomputed edge sequences) -------------
+
+def _compose(A, B):
+    """compose_floor on [N, 3] arrays (θ, x, z)."""
+    return np.stack(compose_floor(tuple(np.asarray(A).T), tuple(np.asarray(B).T)), -1)
+
+
+class SequenceBank:
+    """Every way to spend ``horizon`` seconds from each hub, precomputed once per graph.
+
+    Per hub: the edge sequences leaving it that last ``horizon`` seconds (the last edge cut there),
+    deduplicated by where they end (hub, floor position to ``quant`` × height, heading to
+    ``quant_deg``, time to 2 frames), with the root track sampled every ``stride`` frames in the start
+    frame of the sequence's first edge (junctions inside a sequence use the exact M(e, e')). A planning
+    round places them all at once with one floor transform per first edge.
+    Also per hub: the heading change range its sequences reach within the horizon (``cap_lo``,
+    ``cap_hi``), the cost-to-go term's measure of how well a hub can turn.
+    """
+
+    def __init__(self, g: SnappedGraph, horizon: float = 1.0, stride: int = 3, quant: float = 0.05,
+                 quant_deg: float = 5.0):
+        self.horizon, self.stride = horizon, stride
+        Hf = max(stride, int(round(horizon * g.fps / stride)) * stride)  # horizon in frames
+        self.Hf, self.K, self.dt = Hf, Hf // stride, stride / g.fps
+        E, Fmax = len(g.edge_ids), int(g.frames.max())
+        LXZ, LH = np.zeros((E, Fmax, 2)), np.zeros((E, Fmax))
+        for e in range(E):
+            f = g.frames[e]
+            LXZ[e, :f], LXZ[e, f:] = g.local_xz[e], g.local_xz[e][-1]
+            LH[e, :f], LH[e, f:] = g.local_heading[e], g.local_heading[e][-1]
+        q, qa = quant * g.height, math.radians(quant_deg)
+        steps = (g.frames - 1).astype(np.int64)
+        taus = np.arange(1, self.K + 1) * stride  # sample times, frames after the sequence's start
+        big = np.iinfo(np.int64).max // 4
+        self.hubs: dict[int, dict] = {}
+        for h in g.hubs:
+            cand = g.out_edges[h]
+            n = len(cand)
+            # partial sequences: edges [n, d], their start frames [n, d, 3] and start times [n, d]
+            Es, Ws, Ts = cand[:, None], np.zeros((n, 1, 3)), np.zeros((n, 1), dtype=np.int64)
+            tend = steps[cand]
+            done = []
+            while True:
+                fin = tend >= Hf
+                if np.any(fin):
+                    done.append((Es[fin], Ws[fin], Ts[fin]))
+                live = np.nonzero(~fin)[0]
+                if not len(live):
+                    break
+                Es, Ws, Ts, tend = Es[live], Ws[live], Ts[live], tend[live]
+                last = Es[:, -1]
+                par = np.concatenate([np.full(len(g.succ[l]), i) for i, l in enumerate(last)])
+                ne = np.concatenate([g.succ[l] for l in last])
+                Wn = _compose(Ws[par, -1], np.concatenate([g.succ_M[l] for l in last]))
+                We = _compose(Wn, g.disp[ne])
+                te = tend[par] + steps[ne]
+                key = np.stack([g.dst[ne], np.round(We[:, 1] / q), np.round(We[:, 2] / q),
+                                np.round(_wrap(We[:, 0]) / qa), np.minimum(te, Hf) // 2], -1)
+                _, keep = np.unique(key, axis=0, return_index=True)
+                par, ne, Wn, te = par[keep], ne[keep], Wn[keep], te[keep]
+                Es = np.concatenate([Es[par], ne[:, None]], 1)
+                Ws = np.concatenate([Ws[par], Wn[:, None]], 1)
+                Ts = np.concatenate([Ts[par], tend[par][:, None]], 1)
+                tend = te
+            D, N = max(a.shape[1] for a, _, _ in done), sum(len(a) for a, _, _ in done)
+            edges = np.full((N, D), -1, dtype=np.int64)
+            Wst = np.zeros((N, D, 3))
+            T0 = np.full((N, D), big, dtype=np.int64)
+            r = 0
+            for a, b, c in done:
+                k, d = a.shape
+                edges[r:r + k, :d], Wst[r:r + k, :d], T0[r:r + k, :d] = a, b, c
+                r += k
+            slot = np.sum(T0[:, None, :] < taus[None, :, None], axis=-1) - 1  # [N, K] edge covering each sample
+            rows = np.arange(N)[:, None]
+            e = edges[rows, slot]
+            f = np.minimum(taus[None] - T0[rows, slot], steps[e])
+            Wk = Wst[rows, slot]
+            P = _apply((Wk[..., 0], Wk[..., 1], Wk[..., 2]), LXZ[e, f][..., None, :])[..., 0, :]
+            psi = Wk[:, -1, 0] + LH[e[:, -1], f[:, -1]]
+            self.hubs[h] = {"edges": edges, "T0": T0, "P": P, "psi": psi, "cand": cand,
+                            "first": np.searchsorted(cand, edges[:, 0]), "end_hub": g.dst[e[:, -1]]}
+        self.cap_hi = np.zeros(max(g.hubs) + 1)
+        self.cap_lo = np.zeros(max(g.hubs) + 1)
+        for h, b in self.hubs.items():
+            self.cap_hi[h], self.cap_lo[h] = b["psi"].max(), b["psi"].min()
+        self.size = {h: len(b["edges"]) for h, b in self.hubs.items()}
+
+
+def sequence_bank(g: SnappedGraph, horizon: float = 1.0, stride: int = 3) -> SequenceBank:
+    """The graph's SequenceBank for (horizon, stride), built on first use and kept on the graph."""
+    cache = g.__dict__.setdefault("_banks", {})
+    key = (round(horizon, 6), int(stride))
+    if key not in cache:
+        cache[key] = SequenceBank(g, horizon, stride)
+    return cache[key]
+
 
 @dataclass
 class PathPlanner:
-    """Beam search over (hub, floor position, heading) with an incremental horizon.
+    """Receding-horizon path following over a :class:`SequenceBank` (Kovar et al.'s path synthesis,
+    with the horizon's search replaced by an exhaustive, vectorized sweep of precomputed sequences).
 
-    Each round searches walks from the current state over ``horizon`` seconds, keeping the
-    ``beam`` best partial walks per depth (one per (hub, cell, heading bin)); a walk's score is
-    ∫ (deviation / height)² dt − progress_weight · progress / height (+ a heading term at the
-    horizon). The round commits the best walk's edges that start in the first half of the horizon.
+    State: (hub, last edge, its start frame W, progress s along the path). Each round places every
+    ``horizon``-second sequence from the current hub (its first edge aligned to the last one's end by
+    the exact M) and scores it, lengths in skeleton heights:
+
+        ∫ deviation² dt                                   (distance field of the path)
+        − progress_weight · (s at the horizon − s now)    (arc length of the nearest path point, windowed)
+        + heading_weight · (1 − cos(ψ − bearing))         (ψ: heading at the horizon; bearing: towards the
+                                                           path point ``lookahead`` heights further on)
+        + end_weight · deviation at the horizon²
+        + cap_weight · shortfall²                         (how much of that bearing change the hub the
+                                                           sequence ends at cannot turn within a horizon:
+                                                           keeps the walk out of straight-only corners
+                                                           of the graph before a bend)
+
+    and commits the best sequence's first edge (the whole of it, up to the path's end, once it gets
+    there). Stops at the path's end, after ``max_seconds`` (default twice the path at typical speed
+    plus 10 s), or after 10 s without progress: time is bounded, and the walk so far is the result.
     """
 
     g: SnappedGraph
-    horizon: float = 3.0
-    beam: int = 24
+    horizon: float = 1.0
+    stride: int = 3
     progress_weight: float = 0.05
-    heading_weight: float = 0.3
+    heading_weight: float = 1.0
     end_weight: float = 1.0
-    sample_stride: int = 6
+    lookahead: float = 0.7
+    cap_weight: float = 2.0
     max_seconds: float | None = None
-
-    def __post_init__(self):
-        g = self.g
-        E = len(g.edge_ids)
-        S = max(int(math.ceil((f - 1) / self.sample_stride)) for f in g.frames)
-        self.samp_xz = np.zeros((E, S, 2))
-        self.samp_t = np.zeros((E, S))
-        self.samp_h = np.zeros((E, S))
-        self.samp_ok = np.zeros((E, S), dtype=bool)
-        for e in range(E):
-            k = np.arange(self.sample_stride, g.frames[e] - 1, self.sample_stride).tolist() + [g.frames[e] - 1]
-            k = np.array(k[:S])
-            n = len(k)
-            self.samp_xz[e, :n] = g.local_xz[e][k]
-            self.samp_xz[e, n:] = g.local_xz[e][k[-1]]
-            self.samp_t[e, :n] = k / g.fps
-            self.samp_t[e, n:] = np.inf
-            self.samp_h[e, :n] = g.local_heading[e][k]
-            self.samp_ok[e, :n] = True
-        self.dt = self.sample_stride / g.fps
-
-    def _children(self, par, pairs_parent, pairs_edge, M, path, t_end):
-        """Child states of (parent row, edge) pairs with junction transforms M; par is a dict of arrays."""
-        g = self.g
-        Wp = tuple(par["W"][pairs_parent].T)
-        W = np.stack(compose_floor(Wp, tuple(M.T)), -1)
-        e = pairs_edge
-        xz = _apply(tuple(W.T), self.samp_xz[e])
-        ts = par["t"][pairs_parent, None] + self.samp_t[e]
-        ok = self.samp_ok[e] & (ts <= t_end + 1e-9)
-        start = par["sidx"][pairs_parent]
-        d = path.field_distance(xz) / g.height
-        cost = par["cost"][pairs_parent] + np.sum(np.where(ok, d * d, 0.0), axis=1) * self.dt
-        lastk = np.maximum(np.sum(ok, axis=1) - 1, 0)
-        rows = np.arange(len(pairs_edge))
-        _, idx = path.nearest(xz[rows, lastk], start, self.back, self.ahead)
-        sidx = np.maximum(start, idx)
-        # heading at the last valid sample (relative to the path's tangent there)
-        h = W[:, 0] + self.samp_h[e, lastk]
-        herr = 1 - np.cos(h - path.tangent[sidx])
-        dend = d[rows, lastk]
-        t = par["t"][pairs_parent] + g.seconds[e]
-        return {"last": e.astype(np.int64), "W": W, "t": t, "sidx": sidx, "cost": cost, "herr": herr, "dend": dend,
-                "hub": g.dst[e], "parent": pairs_parent}
-
-    def _score(self, st, s0, t_end, path, optimistic):
-        g = self.g
-        prog = (path.s[st["sidx"]] - s0) / g.height
-        if optimistic:
-            remaining = np.clip(t_end - st["t"], 0, None)
-            prog = prog + np.minimum(remaining * g.typical_speed, path.length - path.s[st["sidx"]]) / g.height
-        return (st["cost"] - self.progress_weight * prog + self.heading_weight * st["herr"]
-                + self.end_weight * st["dend"] ** 2)
 
     def plan(self, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
         g = self.g
-        end_tol = 0.1 * g.height
-        self.back = max(2, int(0.5 * g.height / path.spacing))
-        self.ahead = int(math.ceil((g.max_travel + g.height) / path.spacing))
+        bank = sequence_bank(g, self.horizon, self.stride)
+        hgt = g.height
+        end_tol = 0.1 * hgt
+        L = path.length
         if getattr(path, "field", None) is None:
-            path.build_field(0.04 * g.height, 3 * g.height)
-        max_t = self.max_seconds or (2.0 * path.length / max(g.typical_speed, 1e-9) + 10.0)
-        th0 = float(path.tangent[0])
-        W0 = (th0, float(path.q[0, 0]), float(path.q[0, 1]))
+            path.build_field(0.04 * hgt, 3 * hgt)
+        back = max(2, int(0.5 * hgt / path.spacing))
+        ahead = int(math.ceil((self.horizon * g.max_speed + hgt) / path.spacing))
+        la = max(1, int(round(self.lookahead * hgt / path.spacing)))
+        nq = len(path.q)
+        max_t = self.max_seconds or (2.0 * L / max(g.typical_speed, 1e-9) + 10.0)
+        W0 = np.array([float(path.tangent[0]), float(path.q[0, 0]), float(path.q[0, 1])])
         hubs = [_start_hub(g, start)] if start is not None else list(g.hubs)
-        state = {"last": np.full(len(hubs), -1), "W": np.tile(W0, (len(hubs), 1)), "t": np.zeros(len(hubs)),
-                 "sidx": np.zeros(len(hubs), dtype=np.int64), "cost": np.zeros(len(hubs)),
-                 "herr": np.zeros(len(hubs)), "dend": np.zeros(len(hubs)), "hub": np.array(hubs)}
+        last, Wl, sidx, t = -1, W0, 0, 0.0
         edges: list[int] = []
-        first_hub = None
-        rounds = 0
-        while True:
-            t0 = float(state["t"][0])
-            if path.s[state["sidx"][0]] >= path.length - end_tol or t0 >= max_t:
-                break
-            seq, chosen = self._search(state, path, t0 + self.horizon, end_tol)
+        rounds, first_hub, best_s, stall_t, stop = 0, None, 0.0, 0.0, "time cap"
+        while t < max_t:
             rounds += 1
-            if not seq:
-                break
-            # commit the edges that start in the first half of the horizon (at least one)
-            commit, t = [], t0
-            for e in seq:
-                if commit and t >= t0 + 0.5 * self.horizon:
-                    break
-                commit.append(e)
-                t += g.seconds[e]
+            if last < 0:
+                parts = [(h, np.tile(W0, (len(bank.hubs[h]["cand"]), 1))) for h in hubs]
+            else:
+                parts = [(int(g.dst[last]), _compose(np.broadcast_to(Wl, (len(g.succ[last]), 3)), g.succ_M[last]))]
+            best = None
+            for h, Wf in parts:
+                b = bank.hubs[h]
+                Wi = Wf[b["first"]]
+                xz = _apply((Wi[:, 0], Wi[:, 1], Wi[:, 2]), b["P"])  # [N, K, 2]
+                d = path.field_distance(xz) / hgt
+                endp = xz[:, -1]
+                idx = np.rint(path.field_arc(endp) / path.spacing).astype(np.int64)
+                far = (idx < sidx - back) | (idx > sidx + ahead)  # another stretch of the path: search locally
+                if np.any(far):
+                    idx[far] = path.nearest(endp[far], np.full(int(far.sum()), sidx), back, ahead)[1]
+                idx = np.clip(idx, sidx, nq - 1)
+                v = path.q[np.minimum(idx + la, nq - 1)] - endp
+                dist = np.hypot(v[:, 0], v[:, 1])
+                bearing = np.where(dist > 1e-6 * hgt, np.arctan2(v[:, 0], v[:, 1]), path.tangent[idx])
+                psi = Wi[:, 0] + b["psi"]
+                wgt = np.minimum(1.0, dist / (self.lookahead * hgt))
+                need = _wrap(bearing - psi)
+                eh = b["end_hub"]
+                short = np.maximum(0, need - bank.cap_hi[eh]) + np.maximum(0, bank.cap_lo[eh] - need)
+                score = (np.sum(d * d, axis=1) * bank.dt
+                         - self.progress_weight * (path.s[idx] - path.s[sidx]) / hgt
+                         + (self.heading_weight * (1 - np.cos(need)) + self.cap_weight * short ** 2) * wgt
+                         + self.end_weight * d[:, -1] ** 2)
+                k = int(np.argmin(score))
+                if best is None or score[k] < best[0]:
+                    best = (score[k], h, k, Wf)
+            _, h, k, Wf = best
+            b = bank.hubs[h]
+            seq, T0 = b["edges"][k], b["T0"][k]
+            n, finish = 1, False
+            if path.s[sidx] > L - (self.horizon * g.max_speed + hgt):  # does it reach the path's end?
+                xz = _apply(tuple(np.array([v]) for v in Wf[b["first"][k]]), b["P"][k][None])[0]
+                near = np.nonzero(np.hypot(*(xz - path.q[-1]).T) <= end_tol)[0]
+                if len(near):
+                    n = max(1, int(np.sum((T0 < (near[0] + 1) * bank.stride) & (seq >= 0))))
+                    finish = True
             if first_hub is None:
-                first_hub = int(state["hub"][chosen])
-                state = _take(state, np.array([chosen]))
-            for e in commit:
-                l = int(state["last"][0])
-                M = g.succ_M[l][np.searchsorted(g.succ[l], e)][None] if l >= 0 else np.zeros((1, 3))
-                state = self._children(state, np.array([0]), np.array([e]), M, path, np.inf)
-            edges += commit
-        walk = Walk(edges, W0)
-        return walk, {"rounds": rounds, "start_hub": first_hub, "time_cap": round(max_t, 3)}
-
-    def _search(self, states, path, t_end, end_tol):
-        """Best edge sequence from ``states`` (and the index of the state it starts from)."""
-        g = self.g
-        s0 = float(path.s[states["sidx"]].min())
-        frontiers = [states]
-        best, best_score = None, np.inf
-        frontier = states
-        while True:
-            p, e, M = _expand_all(g, frontier)
-            ch = self._children(frontier, p, e, M, path, t_end)
-            done = (ch["t"] >= t_end - 1e-9) | (path.s[ch["sidx"]] >= path.length - end_tol)
-            if np.any(done):
-                sc = self._score(_take(ch, done), s0, t_end, path, False)
-                k = int(np.argmin(sc))
-                if sc[k] < best_score:
-                    best_score = sc[k]
-                    i = int(np.nonzero(done)[0][k])
-                    best = _backtrack(frontiers, int(ch["parent"][i]), int(ch["last"][i]))
-            live = np.nonzero(~done)[0]
-            if not len(live):
+                first_hub = h
+            for e in seq[:n]:
+                e = int(e)
+                if last >= 0:
+                    Wl = _compose(Wl[None], g.succ_M[last][np.searchsorted(g.succ[last], e)][None])[0]
+                last = e
+                edges.append(e)
+                t += float(g.seconds[e])
+                endp = _apply(tuple(np.array([v]) for v in Wl), g.local_xz[e][-1][None, None])[0]
+                sidx = max(sidx, int(path.nearest(endp, np.array([sidx]), back, ahead)[1][0]))
+            if finish or path.s[sidx] >= L - end_tol:
+                stop = "end"
                 break
-            sub = _take(ch, live)
-            sc = self._score(sub, s0, t_end, path, True)
-            q = g.height * 0.1
-            key = np.stack([sub["hub"], np.round(sub["W"][:, 1] / q), np.round(sub["W"][:, 2] / q),
-                            np.round(_wrap(sub["W"][:, 0]) / np.radians(10))], -1)
-            keep = _dedup(key, sc, self.beam)
-            frontier = _take(sub, keep)
-            frontiers.append(frontier)
-        if best is None:
-            return [], 0
-        return best
+            if path.s[sidx] > best_s + 0.05 * hgt:
+                best_s, stall_t = path.s[sidx], t
+            elif t - stall_t > 10.0:
+                stop = "no progress"
+                break
+        return Walk(edges, tuple(W0)), {"rounds": rounds, "start_hub": first_hub, "time_cap": round(max_t, 3),
+                                        "stop": stop}
 
 
-PATH_SETTINGS = ({}, {"beam": 48}, {"end_weight": 3.0, "heading_weight": 1.0}, {"horizon": 4.0, "beam": 32})
+# tried in turn while the planned mean deviation exceeds plan_path's ``good``
+PATH_SETTINGS = ({}, {"heading_weight": 2.0, "cap_weight": 5.0}, {"heading_weight": 4.0, "lookahead": 2.5})
 
 
 def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
@@ -611,24 +686,30 @@ def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
     return np.concatenate(out)
 
 
-def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.1):
-    """PathPlanner with its default settings; when the planned mean deviation exceeds ``good`` × height
-    (a receding horizon can commit to the wrong side of a corner), a few other settings are tried and the
-    best plan kept. Each try is bounded, so this is too."""
-    best = None
-    for n, kw in enumerate(PATH_SETTINGS):
+def _track_deviation(g, path, walk):
+    """Mean deviation of the walk's predicted track, cut where synth cuts it (nearest the path's end)."""
+    xz = predicted_track(g, walk)
+    tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
+    n = int(tail[int(np.argmin(np.hypot(*(xz[tail] - path.points[-1]).T)))]) + 1
+    return float(path.distance(xz[:n]).mean())
+
+
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.07):
+    """PathPlanner with its default settings; when the planned mean deviation exceeds ``good`` × height,
+    the other PATH_SETTINGS are tried and the best plan kept. Each try is bounded, so this is too."""
+    best, n = None, 0
+    for n, kw in enumerate(PATH_SETTINGS, 1):
         walk, info = PathPlanner(g, **kw).plan(path, start)
         if not walk.edges:
             continue
-        dev = float(path.distance(predicted_track(g, walk)).mean())
-        info = dict(info, tries=n + 1)
+        dev = _track_deviation(g, path, walk)
         if best is None or dev < best[0]:
-            best = (dev, walk, info)
+            best = (dev, walk, dict(info, planned_mean_deviation=round(dev, 4)))
         if dev <= good * g.height:
             break
     if best is None:
-        return Walk([], (0.0, 0.0, 0.0)), {"rounds": 0, "start_hub": None, "tries": len(PATH_SETTINGS)}
-    best[2]["tries"] = info["tries"]
+        return Walk([], (0.0, 0.0, 0.0)), {"rounds": 0, "start_hub": None, "tries": n}
+    best[2]["tries"] = n
     return best[1], best[2]
 
 
