@@ -125,6 +125,21 @@ def read_manifest(path) -> dict:
     return manifest
 
 
+def read_graph(path, needs: str = "stmcl graph") -> dict:
+    """RUN/graph.json; RunError naming the stage to run when it is missing or does not parse."""
+    from .errors import RunError
+
+    path = os.fspath(path)
+    file = os.path.join(path, "graph.json")
+    if not os.path.exists(file):
+        raise RunError(f"{path}: no graph here (no graph.json); run `{needs} {path}` first")
+    try:
+        with open(file, encoding="utf-8") as fh:
+            return json.load(fh)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise RunError(f"{file}: cannot read the graph ({exc})") from None
+
+
 def read_matches(path) -> dict:
     """matches.csv as columns: clip_a, frame_a, clip_b, frame_b (int), distance, theta, x0, z0 (float), contacts."""
     import csv

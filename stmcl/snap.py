@@ -438,17 +438,6 @@ def foot_skate(positions: np.ndarray, planted: dict) -> float:
 
 # --- the stage -----------------------------------------------------------------------------
 
-def read_graph(run_path) -> dict:
-    file = os.path.join(os.fspath(run_path), "graph.json")
-    if not os.path.exists(file):
-        raise SnapError(f"{run_path}: no graph here (no graph.json); run `stmcl graph {run_path}` first")
-    try:
-        with open(file, encoding="utf-8") as fh:
-            return json.load(fh)
-    except (OSError, json.JSONDecodeError) as exc:
-        raise SnapError(f"{file}: cannot read ({exc})") from None
-
-
 def _is_index(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool) and x >= 0
 
@@ -567,7 +556,7 @@ def run_snap(run_path, command="", progress=None) -> dict:
     from .corpus import load_corpus_from_manifest
     from .engine.alignment import pairs_from_features
     from .match import ContactModel
-    from .run import atomic_write_json, read_manifest
+    from .run import atomic_write_json, read_graph, read_manifest
 
     t0 = time.perf_counter()
     manifest = read_manifest(run_path)

@@ -123,18 +123,11 @@ def load_graph(run) -> SnappedGraph:
     """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh."""
     from .corpus import find_motion_root
     from .reference import align
-    from .run import read_manifest
+    from .run import read_graph, read_manifest
 
     run = os.fspath(run)
     manifest = read_manifest(run)
-    gfile = os.path.join(run, "graph.json")
-    if not os.path.exists(gfile):
-        raise SynthError(f"{run}: no graph (no graph.json); run `stmcl graph {run}` and `stmcl snap {run}` first")
-    try:
-        with open(gfile, encoding="utf-8") as fh:
-            graph = json.load(fh)
-    except (OSError, json.JSONDecodeError) as exc:
-        raise SynthError(f"{gfile}: cannot read the graph ({exc})") from None
+    graph = read_graph(run, needs=f"stmcl graph {run} && stmcl snap")
     snap = graph.get("snap")
     if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
         raise _not_snapped(run, "graph.json has no 'snap' section")
