@@ -4,9 +4,9 @@
  * For row window i and column window j:
  *   a = Σ_t w_t [P0(f,g) + dx_i dx_j + dz_i dz_j]
  *   b = Σ_t w_t [P1(f,g) + dx_i dz_j − dz_i dx_j]
- *   c = Σ_t w_t [P2(f,g) − ½ (my_i − my_j)²]
+ *   c = Σ_t w_t P2(f,g)      (P2 holds the height term −½ (my_i − my_j)², see frame_products.cl)
  *   D = S_i + S_j − 2c − 2 √(a² + b²)        (clamped at 0)
- * P is indexed in "extended frame" space: every clip is padded with its replicated end
+ * P starts at P + poff. P is indexed in "extended frame" space: every clip is padded with its replicated end
  * frames, so window i's (clamped) frames are the contiguous run e_i … e_i + T − 1, i.e.
  * f = re[i] − F0 + t and g = ce[j] − G0 + t. Consecutive windows of one clip have
  * consecutive e, so 8 neighbouring columns read one float8 of P per row; a block of 8 that
@@ -26,17 +26,15 @@
 #define ST8(v, p) { (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3; \
                     (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7; }
 #define IMIN(a, b) ((a) < (b) ? (a) : (b))
-/* One t for row X ∈ {A, B} (dxj, dzj, cmj: the shared column vectors of this t). */
+/* One t for row X ∈ {A, B, C, E} (dxj, dzj: the shared column vectors of this t). */
 #define STEP(X, iX, p0, p1, p2) { \
         const float wdx = w * rdx[iX * T + t], wdz = w * rdz[iX * T + t]; \
-        const float8 dmy = rmy[iX * T + t] - cmj; \
         a##X = w * (p0) + a##X; a##X = wdx * dxj + a##X; a##X = wdz * dzj + a##X; \
         b##X = w * (p1) + b##X; b##X = wdx * dzj + b##X; b##X = b##X - wdz * dxj; \
-        c##X = w * (p2) + c##X; c##X = c##X - hw * (dmy * dmy); }
+        c##X = w * (p2) + c##X; }
 #define COLS_T \
-        const float w = wt[t], hw = 0.5f * w; \
-        const float8 dxj = LD8(cdx + t * cstride + j), dzj = LD8(cdz + t * cstride + j); \
-        const float8 cmj = LD8(cmy + t * cstride + j);
+        const float w = wt[t]; \
+        const float8 dxj = LD8(cdx + t * cstride + j), dzj = LD8(cdz + t * cstride + j);
 #define FINISH(X, iX, out) { \
         const float8 d0 = rself[iX] + cs - 2.0f * c##X - 2.0f * sqrt(a##X * a##X + b##X * b##X); \
         const float8 d = d0 > 0.0f ? d0 : (float8)(0.0f);  /* fmax(d0, 0) without PoCL's call */ \
@@ -45,11 +43,11 @@
             if (n > 4) out[4] = d.s4; if (n > 5) out[5] = d.s5; if (n > 6) out[6] = d.s6; } }
 
 /* Each work-item: rows i … i + 3 (sharing the column loads) × 8 consecutive columns. */
-__kernel void window_distance(__global const float *P, const int nf, const int pitch,
+__kernel void window_distance(__global const float *P, const int poff, const int nf, const int pitch,
                               __global const int *re, __global const float *rdx, __global const float *rdz,
-                              __global const float *rmy, __global const float *rself,
+                              __global const float *rself,
                               __global const int *ce, __global const float *cdx, __global const float *cdz,
-                              __global const float *cmy, __global const float *cself,
+                              __global const float *cself,
                               __constant float *wt, const int T,
                               const int r0, const int nr, const int F0,
                               const int c0, const int nc, const int G0, const int cstride,
@@ -63,6 +61,7 @@ __kernel void window_distance(__global const float *P, const int nf, const int p
     if (upper && r0 + ii > c0 + IMIN(jj + 7, nc - 1)) return;
     const int iA = r0 + ii, iB = r0 + IMIN(ii + 1, nr - 1), iC = r0 + IMIN(ii + 2, nr - 1), iE = r0 + IMIN(ii + 3, nr - 1), j = c0 + jj;
     const int plane = nf * pitch;
+    P += poff;
     const int fA = re[iA] - F0, fB = re[iB] - F0, fC = re[iC] - F0, fE = re[iE] - F0;
     float8 aA = (float8)(0.0f), bA = (float8)(0.0f), cA = (float8)(0.0f);
     float8 aB = (float8)(0.0f), bB = (float8)(0.0f), cB = (float8)(0.0f);

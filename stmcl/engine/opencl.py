@@ -127,16 +127,18 @@ class FrameProductsKernel(_Kernel):
     def __init__(self, ctx, device):
         super().__init__(ctx, device, {"ROWS": self.ROWS})
 
-    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, local0=16, upper=False):
-        """cstride: the column arrays' joint stride (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8).
+    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, poff, local0=16,
+                 upper=False):
+        """rows/cols: (ux, uz, v, centroid height) per extended frame; cstride: the column arrays' joint stride
+        (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8); P starts at out + poff.
 
         upper: leave blocks with every frame f > g unwritten (symmetric tile, lower part mirrored)."""
         local = self.local_2d(local0)
         gsize = (_round_up((ng + self.COLS - 1) // self.COLS, local[0]),
                  _round_up((nf + self.ROWS - 1) // self.ROWS, local[1]))
-        return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], cols[0], cols[1], cols[2],
-                           np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
-                           np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out)
+        return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], rows[3], cols[0], cols[1], cols[2],
+                           cols[3], np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
+                           np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out, np.int32(poff))
 
 
 class WindowDistanceKernel(_Kernel):
@@ -145,17 +147,45 @@ class WindowDistanceKernel(_Kernel):
     file, entry = "window_distance.cl", "window_distance"
     ROWS, COLS = 4, 8
 
-    def __call__(self, queue, P, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out, dpitch,
-                 local0=16, upper=False):
-        """rwin/cwin: (extended start, dx, dz, my, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7).
+    def __call__(self, queue, P, poff, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out,
+                 dpitch, local0=16, upper=False):
+        """rwin/cwin: (extended start, dx, dz, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7).
 
         upper: leave 4×8 blocks with every pair i > j unwritten (the host mirrors them)."""
         local = self.local_2d(local0)
         gsize = (_round_up((nc + self.COLS - 1) // self.COLS, local[0]),
                  _round_up((nr + self.ROWS - 1) // self.ROWS, local[1]))
-        return self.kernel(queue, gsize, local, P, np.int32(nf), np.int32(pitch), *rwin, *cwin, wt, np.int32(T),
+        return self.kernel(queue, gsize, local, P, np.int32(poff), np.int32(nf), np.int32(pitch), *rwin, *cwin, wt,
+                           np.int32(T),
                            np.int32(r0), np.int32(nr), np.int32(F0), np.int32(c0), np.int32(nc), np.int32(G0),
                            np.int32(ncols_total), out, np.int32(dpitch), np.int32(bool(upper)))
+
+
+class WindowSlideKernel(_Kernel):
+    """Uniform time weights: each work-item slides along R diagonal steps × 8 lanes (window_slide.cl)."""
+
+    file, entry = "window_slide.cl", "window_slide"
+    R, COLS, OFF = 16, 8, 32
+
+    def __init__(self, ctx, device):
+        super().__init__(ctx, device, {"R": self.R, "OFF": self.OFF})
+        self.left = (self.R + 6) // 8  # extra lane blocks left of the tile (a < 0)
+
+    def anchors(self, r0: int, c0: int) -> tuple[int, int]:
+        """First row and column whose frames P must hold for a tile at (r0, c0): the pairs' anchors."""
+        return r0 - r0 % self.R, max(0, c0 - (self.R - 1))
+
+    def __call__(self, queue, P, poff, nf, pitch, rs, cs, T, w, r0, nr, ra, F0, c0, nc, ca, G0, out, dpitch,
+                 local0=16, upper=False):
+        """rs: (extended starts, dx, dz, rw); cs: (extended starts, cw, cw stride), both from
+        _DeviceFeatures.slide_data; P holds rows from ra and columns from ca (anchors())."""
+        local = self.local_2d(local0)
+        gsize = (_round_up(self.left + (nc + self.COLS - 1) // self.COLS, local[0]),
+                 _round_up((r0 + nr - ra + self.R - 1) // self.R, local[1]))
+        return self.kernel(queue, gsize, local, P, np.int32(poff), np.int32(nf), np.int32(pitch), *rs,
+                           cs[0], cs[1], np.int32(cs[2]), np.int32(T), np.float32(w),
+                           np.int32(r0), np.int32(nr), np.int32(ra), np.int32(F0), np.int32(c0), np.int32(nc),
+                           np.int32(ca), np.int32(G0), out, np.int32(dpitch), np.int32(bool(upper)))
 
 
 class PairAlignmentKernel(_Kernel):
@@ -208,20 +238,48 @@ class _DeviceFeatures:
         T = f.frames.shape[1]
         self.ext_start, ext = extended_frames(f.frames)
         # frame-major, weighted, extended (rows of frame_products); frame-major unweighted (pair_alignment)
-        self.row_frames = tuple(buf((x * wj)[ext]) for x in (f.ux, f.uz, f.v))
+        height = f.centroid[:, 1]
+        self.row_frames = tuple(buf((x * wj)[ext]) for x in (f.ux, f.uz, f.v)) + (buf(height[ext]),)
         self.pair_frames = tuple(buf(x) for x in (f.ux, f.uz, f.v))
         # joint-major, extended (columns of frame_products), each joint padded so float8 loads stay inside
         self.col_stride = _round_up(len(ext), 8) + 8
-        self.col_frames = tuple(buf(_pad_cols(x[ext].T, self.col_stride)) for x in (f.ux, f.uz, f.v))
+        self.col_frames = (tuple(buf(_pad_cols(x[ext].T, self.col_stride)) for x in (f.ux, f.uz, f.v))
+                           + (buf(_pad_cols(height[ext][None, :], self.col_stride)),))
         # window-major (rows, pairs) and time-major, padded (columns of window_distance)
         self.row_windows = (buf(f.frames, np.int32), buf(f.dx), buf(f.dz), buf(f.my), buf(f.self_term))
-        self.win_rows = (buf(self.ext_start, np.int32),) + self.row_windows[1:]
+        self.win_rows = (buf(self.ext_start, np.int32), self.row_windows[1], self.row_windows[2], self.row_windows[4])
         self.win_stride = _round_up(f.count, 8) + 8
         pad = lambda a: _pad_cols(np.asarray(a, dtype=np.float32).reshape(-1, f.count), self.win_stride)
         self.win_cols = (buf(_pad_cols(self.ext_start[None, :], self.win_stride, np.int32), np.int32),
-                         buf(pad(f.dx.T)), buf(pad(f.dz.T)), buf(pad(f.my.T)), buf(pad(f.self_term)))
+                         buf(pad(f.dx.T)), buf(pad(f.dz.T)), buf(pad(f.self_term)))
         self.pair_windows = self.row_windows + (buf(f.xbar), buf(f.zbar))
         self.frame_index = f.frames
+        self._ctx, self._f, self.slide = ctx, f, None
+
+    def slide_data(self, off: int):
+        """Row and column arrays of window_slide.cl (built on first use): see the kernel's comment."""
+        if self.slide is None:
+            f, n, T = self._f, self._f.count, self._f.frames.shape[1]
+            nxt = np.minimum(np.arange(n) + 1, n - 1)
+            last = f.centroid[f.frames[nxt, T - 1]]
+            ex, ez = last[:, 0] - f.xbar, last[:, 2] - f.zbar
+            lx, lz = f.dx[:, 0], f.dz[:, 0]
+            tx, tz = f.xbar[nxt] - f.xbar, f.zbar[nxt] - f.zbar
+            rw = np.stack([f.self_term, ex, ez, lx, lz, T * tx, T * tz, np.zeros(n)], axis=1)
+            rows = np.concatenate([np.stack([f.self_term, ex, ez, lx, lz, tx, tz]), f.dx.T, f.dz.T])
+            stride = off + _round_up(n, 8) + off
+            cw = np.empty((rows.shape[0], stride), dtype=np.float32)
+            cw[:, off:off + n] = rows
+            cw[:, :off] = rows[:, :1]
+            cw[:, off + n:] = rows[:, -1:]
+            ce = np.empty(stride, dtype=np.int32)
+            ce[off:off + n] = self.ext_start
+            ce[:off], ce[off + n:] = self.ext_start[0], self.ext_start[-1]
+            mf = cl.mem_flags
+            buf = lambda a: cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
+            rs = (self.win_rows[0], self.win_rows[1], self.win_rows[2], buf(rw.astype(np.float32)))
+            self.slide = (rs, (buf(ce), buf(cw), stride))
+        return self.slide
 
 
 class OpenCLEngine(Engine):
@@ -239,6 +297,8 @@ class OpenCLEngine(Engine):
         self.device = f"{dev.platform.name.strip()} / {dev.name.strip()}"
         self.products = FrameProductsKernel(self.ctx, dev)
         self.window = WindowDistanceKernel(self.ctx, dev)
+        self.slide = WindowSlideKernel(self.ctx, dev)
+        self.use_slide = True  # uniform time weights: sliding diagonal sums (window_slide.cl)
         self.pair = PairAlignmentKernel(self.ctx, dev)
         self._features = {}
 
@@ -260,17 +320,25 @@ class OpenCLEngine(Engine):
 
     def _prepare(self, a: Features, b: Features):
         self._da, self._db = self._on_device(a), self._on_device(b)
+        wt = np.asarray(a.spec.time_weights, dtype=np.float64)
         self._wt = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                             hostbuf=a.spec.time_weights.astype(np.float32))
+                             hostbuf=wt.astype(np.float32))
+        # one weight for every t (taper "none"), T ≥ 2: window sums slide along diagonals
+        self._uniform = (float(wt.mean()) if self.use_slide and len(wt) >= 2
+                         and float(np.ptp(wt)) <= 1e-6 * float(np.abs(wt).max()) else None)
         self._P = None
         self._D = [None, None]
         self._cap = [0, 0, 0]
 
+    P_MARGIN = 64  # floats before and after P's 3 planes (window_slide.cl extrapolates out-of-tile lanes)
+
     def _buffers(self, nf, pitch, nr, nc, slot=0):
         """P (shared: the in-order queue serializes tiles) and one of two D buffers (slot 0/1)."""
-        need_p, need_d = 3 * nf * pitch, nr * nc
+        need_p, need_d = 3 * nf * pitch + 2 * self.P_MARGIN, nr * nc
         if self._P is None or need_p > self._cap[0]:
             self._P = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * need_p)
+            # margins (and any unwritten part) read as zeros by window_slide's out-of-tile lanes
+            cl.enqueue_fill_buffer(self.queue, self._P, np.float32(0), 0, 4 * need_p)
             self._cap[0] = need_p
         if self._D[slot] is None or need_d > self._cap[1 + slot]:
             self._D[slot] = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, 4 * need_d)
@@ -285,20 +353,29 @@ class OpenCLEngine(Engine):
         """
         da, db = self._da, self._db
         J, T = len(a.spec.joint_weights), a.spec.window
-        # extended-frame ranges of the tile's windows (starts increase with the window index)
-        F0, F1 = int(da.ext_start[r0]), int(da.ext_start[r1 - 1]) + T
-        G0, G1 = int(db.ext_start[c0]), int(db.ext_start[c1 - 1]) + T
+        # extended-frame ranges of the tile's windows (starts increase with the window index);
+        # window_slide also needs its pairs' anchors, up to R − 1 rows and columns before the tile
+        ra, ca = self.slide.anchors(r0, c0) if self._uniform is not None else (r0, c0)
+        F0, F1 = int(da.ext_start[ra]), int(da.ext_start[r1 - 1]) + T
+        G0, G1 = int(db.ext_start[ca]), int(db.ext_start[c1 - 1]) + T
         nf, ng = F1 - F0, G1 - G0
         pitch = _round_up(ng, 16)
         nr, nc = r1 - r0, c1 - c0
         P, D = self._buffers(nf, pitch, nr, nc, slot)
         if self.poison:
-            self._fill_nan(P, 3 * nf * pitch)
+            self._fill_nan(P, 3 * nf * pitch + 2 * self.P_MARGIN)
             self._fill_nan(D, nr * nc)
-        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P,
+        poff = self.P_MARGIN
+        self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P, poff,
                       upper=upper)
-        self.window(self.queue, P, nf, pitch, da.win_rows, db.win_cols, self._wt, T,
-                    r0, nr, F0, c0, nc, G0, db.win_stride, D, nc, upper=upper)
+        if self._uniform is not None:
+            rs, _ = da.slide_data(self.slide.OFF)
+            _, cs = db.slide_data(self.slide.OFF)
+            self.slide(self.queue, P, poff, nf, pitch, rs, cs, T, self._uniform, r0, nr, ra, F0, c0, nc, ca, G0,
+                       D, nc, upper=upper)
+        else:
+            self.window(self.queue, P, poff, nf, pitch, da.win_rows, db.win_cols, self._wt, T,
+                        r0, nr, F0, c0, nc, G0, db.win_stride, D, nc, upper=upper)
         out = np.empty((nr, nc), dtype=np.float32)
         event = cl.enqueue_copy(self.queue, out, D, is_blocking=False)
         self.queue.flush()
