@@ -3,21 +3,28 @@
 Why: tests and benchmarks need BVH data with the structure real locomotion has (poses that
 recur, feet on the floor, turns, speed changes) without shipping mocap files.
 
-Model. Every joint angle is a smooth periodic function of a gait phase φ (one cycle = two
-steps; the left heel strikes at φ = 0, the right leg runs half a cycle behind) blended by
-speed s in m/s: a walk curve set and a run curve set, mixed by a smooth walk→run weight,
-each scaled by an amplitude that goes to 0 as s → 0, so standing is the straight neutral
-pose plus a tiny breathing/weight-shift idle that fades out once the character moves.
-The phase advances at :func:`gait_frequency` (cadence rises with speed), so at a constant
-speed the same phase gives the same local pose. The root travels along its heading at s;
-the heading turns at a turn rate in degrees per second, **positive = right turn**
-(clockwise seen from above). The Hips ``Yrotation`` channel is the heading ψ (plus a small
-pelvis twist); the forward direction is (sin ψ, 0, cos ψ), so a right turn *decreases* ψ.
-The knees follow fixed curves; each hip angle is solved so the ankle's fore-aft offset from
-the hip follows a smoothed triangle wave (constant backward speed in stance, matching the
-body's forward speed), and the hip height is set per frame so the lowest foot/toe joint
-touches y = 0 (running adds a flight lift). Walking feet still skate ~20-30 cm/s, running
-more; nothing here is physically exact.
+Model. A gait phase φ (one cycle = two steps; the left heel strikes at φ = 0, the right leg
+runs half a cycle behind) advances at :func:`gait_frequency` (cadence rises with speed s in
+m/s). The root travels along its heading at s; the heading turns at a turn rate in degrees
+per second, **positive = right turn** (clockwise seen from above). The Hips ``Yrotation``
+channel is the heading ψ (plus a small pelvis twist); the forward direction is
+(sin ψ, 0, cos ψ), so a right turn *decreases* ψ. Upper body and pelvis sway/roll/twist are
+smooth periodic functions of φ, blended walk→run by speed and scaled by an amplitude that
+goes to 0 as s → 0, so standing is a neutral pose plus a tiny breathing/weight-shift idle.
+
+Legs are planned, not keyed: each foot is down for a stance fraction of its cycle (0.6
+walking, 0.25-0.4 running, so running has a flight phase) and gets one foothold per cycle,
+beside the root path where the body will be at mid-stance, turned with the heading (plus a
+little toe-out). In stance the foot strikes toes-up, rolls down about the ankle, lies flat,
+then the heel rises about the Toe joint (toe segment flat on the floor) until toe-off, so
+the joint carrying the weight does not move at all; in swing the foot travels (smoothstep
+plus a lift bump) from the toe-off Toe joint to the next heel-strike ankle, its pitch
+continuing the roll. The pelvis height follows the gait (walking: high at mid-stance, low in
+double support; running: low at mid-stance, high in flight) under a smooth lower envelope
+of what the legs reach; hips and knees come from two-bone IK to the planned ankle, the foot
+joint from the planned foot orientation. At a constant gait the same phase gives the same
+local pose; steps are planned ``PAD_SECONDS`` beyond both clip ends, so clip edges are not
+special. Nothing here is physically exact.
 
 Units: centimetres, Y up, the character faces +Z at heading 0, its left is +X.
 """
@@ -29,7 +36,7 @@ import os
 import numpy as np
 
 from .bvh import Joint, Motion, Skeleton, write_bvh
-from .skeleton import axis_matrices, euler_from_matrix, forward_kinematics
+from .skeleton import axis_matrices, euler_from_matrix
 
 ROOT_CHANNELS = ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
 JOINT_CHANNELS = ["Zrotation", "Xrotation", "Yrotation"]
@@ -83,11 +90,6 @@ def gait_frequency(speed):
     return 0.55 + 0.3 * s - 0.02 * s * s
 
 
-def _bump(phi, centre, kappa):
-    """A smooth periodic bump (von Mises shape) peaking at ``centre`` (fraction of a cycle)."""
-    return np.exp(kappa * (np.cos(phi - TAU * centre) - 1.0))
-
-
 def _keyed(t, keys):
     """Piecewise smoothstep through (time s, value) keys; constant outside them."""
     kt = np.array([k[0] for k in keys], dtype=np.float64)
@@ -104,71 +106,199 @@ def _prefix_integral(rate, dt):
     return np.concatenate([np.zeros((1,) + rate.shape[1:]), np.cumsum(rate[:-1], axis=0) * dt])
 
 
-def _sweep_series(stance, harmonics=8, n=1024):
-    """Fourier coefficients of the foot's fore-aft travel over one cycle, in units of half a step.
-
-    Planted feet move backwards at constant speed under a body moving forwards, so the
-    travel is a triangle wave: linear from +1 to -1 during ``stance`` (fraction of a cycle),
-    back to +1 in swing. Keeping a few harmonics (Lanczos-damped) makes it smooth.
-    """
-    u = np.arange(n) / n
-    g = np.where(u < stance, 1 - 2 * u / stance, -np.cos(np.pi * (u - stance) / (1 - stance)))
-    k = np.arange(harmonics + 1)
-    c = np.fft.rfft(g)[: harmonics + 1] / n * np.where(k == 0, 1.0, 2.0) * np.sinc(k / (harmonics + 1))
-    return c
-
-
-_SWEEP = {"walk": (0.6, _sweep_series(0.6)), "run": (0.36, _sweep_series(0.36))}
 _THIGH, _SHIN = 42.0, 42.0
+_REACH = 83.85  # the longest hip-to-ankle distance the pelvis height allows (knee bent ≥ ~5°)
+_TOE = np.array([0.0, -6.0, 13.0])  # Toe joint from the ankle in the foot's frame (the leg's last offset)
+_HIP = (9.0, -5.0)  # UpLeg offset from the Hips: sideways, down
+_UP = np.array([0.0, 1.0, 0.0])
 
 
-def _sweep(phi, series):
-    k = np.arange(len(series))
-    return np.real(np.exp(1j * phi[:, None] * k) @ series)
+def _smooth(x):
+    """Smoothstep on [0, 1], clamped: 0 → 0 and 1 → 1 with zero slope at both ends."""
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3 - 2 * x)
 
 
-def _leg(phi, speed, freq, walk, wa, ra):
-    """Hip flexion, knee flexion, global foot pitch, toe angle (degrees) of one leg.
+def _lerp(a, b, w):
+    return a + (b - a) * w
 
-    ``wa``/``ra`` are the walk and run weights (blend × amplitude); ``walk`` is the
-    blend alone. Hip flexion and foot pitch are relative to the vertical/horizontal,
-    positive = thigh forward / toes down. The knee follows fixed curves; the hip angle is
-    solved so that the ankle's fore-aft offset from the hip follows the stance sweep, which
-    keeps planted feet roughly still (a two-bone leg of straight length 84 cm).
+
+def _interp_rows(f, table):
+    """Rows of ``table`` [N, ...] linearly interpolated at fractional indices ``f`` (clamped)."""
+    f = np.clip(f, 0, len(table) - 1)
+    i = np.minimum(np.floor(f).astype(int), len(table) - 2) if len(table) > 1 else np.zeros(len(f), int)
+    w = (f - i).reshape((-1,) + (1,) * (table.ndim - 1))
+    j = np.minimum(i + 1, len(table) - 1)
+    return table[i] * (1 - w) + table[j] * w
+
+
+def _yaw_pitch(yaw, pitch):
+    """Global foot rotations Ry(yaw) · Rx(pitch) [F, 3, 3] (degrees; + pitch = toes down)."""
+    return axis_matrices("Y", yaw) @ axis_matrices("X", pitch)
+
+
+def _footholds(cycles, frame_of, stance, mid, ground, psi, lateral, toe_out, sign):
+    """Planned footholds of one leg: first cycle index, floor points [K, 3] under the flat ankle, yaws [K].
+
+    ``cycles`` is the leg's gait-cycle count per padded frame (increasing; heel strike at integers).
+    Cycle k's foot is placed at the mid-stance frame (a fraction ``mid`` of the stance) beside the
+    root path, ``lateral`` cm to the leg's side of it, turned out by ``toe_out`` degrees.
     """
-    knee = (wa * (4 + 14 * _bump(phi, 0.12, 12) + 55 * _bump(phi, 0.70, 4))
-            + ra * (10 + 35 * _bump(phi, 0.12, 10) + 95 * _bump(phi, 0.65, 4)))
-    stance = walk * _SWEEP["walk"][0] + (1 - walk) * _SWEEP["run"][0]
-    half_step = 100.0 * speed * stance / (2 * np.maximum(freq, 1e-9))  # cm the foot travels either side
-    x = half_step * (walk * _sweep(phi, _SWEEP["walk"][1]) + (1 - walk) * _sweep(phi, _SWEEP["run"][1]))
-    half_knee = np.radians(knee) / 2
-    reach = (_THIGH + _SHIN) * np.cos(half_knee)
-    hip = np.degrees(np.arcsin(np.clip(x / reach, -0.95, 0.95)) + half_knee)
-    foot = (wa * (-14 * _bump(phi, 0.02, 12) + 28 * _bump(phi, 0.60, 16))
-            + ra * (-8 * _bump(phi, 0.0, 10) + 35 * _bump(phi, 0.36, 12)))
-    toe = -wa * 25 * _bump(phi, 0.58, 16) - ra * 25 * _bump(phi, 0.34, 14)
-    return hip, knee, foot, toe
+    k0 = int(np.floor(cycles[0]))
+    ks = np.arange(k0, int(np.floor(cycles[-1])) + 2, dtype=np.float64)
+    at_strike = np.interp(ks, cycles, frame_of)
+    f = np.interp(ks + _interp_rows(at_strike, mid) * _interp_rows(at_strike, stance), cycles, frame_of)
+    p = _interp_rows(f, psi)
+    left = np.stack([np.cos(p), np.zeros_like(p), -np.sin(p)], -1)
+    points = _interp_rows(f, ground) + (sign * _interp_rows(f, lateral))[:, None] * left
+    return k0, points, np.degrees(p) + sign * _interp_rows(f, toe_out)
 
 
-def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0):
+def _foot_track(cycles, k0, points, yaws, stance, g):
+    """Ankle positions [F, 3], global foot rotations [F, 3, 3] and toe angles [F] of one leg.
+
+    Stance (leg phase u < ``stance``): heel strike with the toes up, rolling down about the
+    ankle (which stays put) to a flat foot, then the heel rises about the Toe joint (which stays
+    put, the toe segment flat on the floor) until toe-off. Swing: the foot's reference point
+    moves from the Toe joint (toe-off) to the ankle (next heel strike), smoothstep on the floor
+    plane plus a lift bump, the pitch a Hermite curve continuing the stance roll.
+    ``g`` holds the per-frame gait parameters (see :func:`_gait`).
+    """
+    k = np.floor(cycles)
+    u = cycles - k
+    idx = (k - k0).astype(int)
+    beta = stance
+    on = u < beta
+    hs, to, v1, v2, lift = g["heel"], g["toe_off"], g["rocker"], g["heel_off"], g["lift"]
+
+    # stance
+    v = np.clip(u / beta, 0.0, 1.0)
+    rise = np.clip((v - v2) / (1 - v2), 0.0, 1.0)
+    heel_up = to * rise * rise * (2 - rise)  # slope 0 at heel-off, to / (1 - v2) per stance at toe-off
+    p_st = np.where(v < v1, -hs * (1 - _smooth(v / v1)), heel_up)
+    ref_st = (v > 0.5 * (v1 + v2)).astype(np.float64)  # 0: ankle pivot, 1: Toe joint pivot
+    toe_st = -heel_up
+    # swing
+    w = np.clip((u - beta) / (1 - beta), 0.0, 1.0)
+    s = _smooth(w)  # the foot's progress from foothold to foothold
+    m0 = to / (1 - v2) * (1 - beta) / beta  # d pitch / d w at toe-off, continuing the heel rise
+    w2, w3 = w * w, w * w * w
+    p_sw = (2 * w3 - 3 * w2 + 1) * to + (w3 - 2 * w2 + w) * m0 - (3 * w2 - 2 * w3) * hs
+    toe_sw = -p_sw * (1 - _smooth(w / 0.7))
+
+    pitch = np.where(on, p_st, p_sw)
+    y0, y1 = yaws[idx], yaws[np.minimum(idx + 1, len(yaws) - 1)]
+    yaw = np.where(on, y0, y0 + (y1 - y0) * s)
+    rot = _yaw_pitch(yaw, pitch)
+    flat0 = points[idx] + 6.0 * _UP
+    toe0 = flat0 + (axis_matrices("Y", y0) @ _TOE)
+    flat1 = points[np.minimum(idx + 1, len(points) - 1)] + 6.0 * _UP
+    ref = np.where(on, ref_st, 1 - s)
+    anchor_st = np.where(ref_st[:, None] > 0, toe0, flat0)
+    b = g["lift_shape"]  # the lift bump w² (1 - w)^b, scaled to peak 1 at w = 2 / (2 + b): early for b > 2
+    peak = 2 / (2 + b)
+    bump = w2 * (1 - w) ** b / (peak * peak * (1 - peak) ** b)
+    anchor_sw = toe0 + (flat1 - toe0) * s[:, None] + (lift * bump)[:, None] * _UP
+    anchor = np.where(on[:, None], anchor_st, anchor_sw)
+    ankle = anchor - ref[:, None] * (rot @ _TOE)
+    free = np.where(on, 0.0, 16 * w2 * (1 - w) ** 2)  # 0 on the floor (and flat there), 1 mid-swing
+    return ankle, rot, np.where(on, toe_st, toe_sw), free, yaw
+
+
+def _two_bone(hip, ankle, pole):
+    """Thigh rotations [F, 3, 3] and knee flexion (degrees) putting the ankle at ``ankle`` (or
+    as near as the leg reaches), the knee bending towards ``pole`` (a horizontal direction)."""
+    d_vec = ankle - hip
+    d = np.linalg.norm(d_vec, axis=-1)
+    e = d_vec / np.maximum(d, 1e-9)[:, None]
+    # beyond _REACH (only swinging feet get there) the reach saturates smoothly below the leg's length
+    room = _THIGH + _SHIN - 0.05 - _REACH
+    d = np.where(d > _REACH, _REACH + room * np.tanh((d - _REACH) / room), np.maximum(d, 1.0))
+    cos_knee = (_THIGH ** 2 + _SHIN ** 2 - d * d) / (2 * _THIGH * _SHIN)
+    knee = np.pi - np.arccos(np.clip(cos_knee, -1.0, 1.0))
+    alpha = np.arccos(np.clip((_THIGH ** 2 + d * d - _SHIN ** 2) / (2 * _THIGH * d), -1.0, 1.0))
+    q = pole - np.sum(pole * e, -1, keepdims=True) * e
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    ca, sa = np.cos(alpha)[:, None], np.sin(alpha)[:, None]
+    thigh = ca * e + sa * q  # hip → knee
+    z = -sa * e + ca * q  # the knee's forward axis
+    y = -thigh
+    x = np.cross(y, z)
+    return np.stack([x, y, z], axis=-1), np.degrees(knee)
+
+
+def _stance_fraction(speed, freq, run):
+    """Fraction of a gait cycle each foot is down: 0.6 walking, 0.3-0.4 running (so a flight
+    phase), shorter at high speed so the body travels at most ~0.9 m (walk) / 0.8 m (run) over a planted foot."""
+    reach = _lerp(0.9, 0.7, run) * freq / np.maximum(speed, 1e-6)
+    return np.clip(reach, 0.25, _lerp(0.6, 0.4, run))
+
+
+def _gait(wa, ra, run):
+    """Per-frame foot-roll parameters: heel-strike and toe-off pitch (degrees), where in the stance
+    the heel rocker ends and the heel rises (fractions), swing lift (cm), foothold lateral offset
+    (cm), toe-out (degrees), and where in the stance the flat ankle is under the root path."""
+    return {"heel": 12 * wa + 6 * ra, "toe_off": 50 * wa + 38 * ra,
+            "lift_shape": _lerp(2.0, 3.0, run),
+            "rocker": _lerp(0.16, 0.14, run), "heel_off": _lerp(0.5, 0.42, run),
+            "lift": 8 * wa + 22 * ra, "lateral": 9 - 2 * np.minimum(wa, 1) - 4 * np.minimum(ra, 1) * run,
+            "toe_out": _lerp(6.0, 3.0, run), "mid": _lerp(0.38, 0.35, run)}
+
+
+def _erode_blur(x, r):
+    """A smooth lower envelope of ``x``: a min filter of radius ``r`` frames, then a Hann blur of
+    the same radius, so the result never exceeds ``x`` (edges are padded with the end values)."""
+    if r < 1 or len(x) < 2:
+        return x.copy()
+    padded = np.concatenate([np.full(r, x[0]), x, np.full(r, x[-1])])
+    low = np.lib.stride_tricks.sliding_window_view(padded, 2 * r + 1).min(axis=1)
+    kernel = np.hanning(2 * r + 3)[1:-1]
+    padded = np.concatenate([np.full(r, low[0]), low, np.full(r, low[-1])])
+    return np.convolve(padded, kernel / kernel.sum(), mode="valid")
+
+
+def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0, pad=0):
     """Channel values [F, C] for per-frame speed (m/s) and turn rate (deg/s, + = right).
 
-    Vectorized over frames: the only loops are over joints (inside forward kinematics).
+    ``speed`` and ``turn`` cover ``pad`` extra frames before and after the clip (footholds of
+    steps that began before the clip or end after it are planned there); frame ``pad`` gets
+    ``start``, ``heading0`` and ``phase0``. Vectorized over frames.
     """
-    frames, dt = len(speed), 1.0 / fps
-    t = np.arange(frames) * dt
-    s = np.maximum(speed, 0.0)
-    freq = gait_frequency(s)
-    phi = phase0 + TAU * _prefix_integral(freq, dt)
-    run = _keyed(s, [(1.8, 0.0), (2.6, 1.0)])  # walk→run blend
-    move = amp * np.tanh(s / 0.7) / np.tanh(1.2 / 0.7)  # 0 standing, 1 at 1.2 m/s
-    wa = (1 - run) * move
-    ra = run * amp * np.clip(s / 3.5, 0.75, 1.2)
+    total, dt = len(speed), 1.0 / fps
+    frames = total - 2 * pad
+    r = max(1, int(round(0.04 * fps)))  # pelvis-height smoothing radii
+    big = max(1, int(round(0.45 * fps)))
+    margin = min(pad, 2 * big)
+    ext = slice(pad - margin, pad + frames + margin)  # the clip plus a margin for the smoothing
+    n = frames + 2 * margin
+    s_all = np.maximum(np.asarray(speed, dtype=np.float64), 0.0)
+    freq_all = gait_frequency(s_all)
+    cyc = _prefix_integral(freq_all, dt)
+    cyc = cyc - cyc[pad] + phase0 / TAU  # left-leg gait cycles; heel strikes at integers
+    turned = _prefix_integral(np.asarray(turn, dtype=np.float64), dt)
+    heading_all = heading0 - (turned - turned[pad])  # + turn = right
+    psi_all = np.radians(heading_all)
+    fwd_all = np.stack([np.sin(psi_all), np.zeros(total), np.cos(psi_all)], -1)
+    travel = _prefix_integral(100.0 * s_all[:, None] * fwd_all, dt)
+    path_all = np.asarray(start, dtype=np.float64) + travel - travel[pad]
+    path_all[:, 1] = 0.0
+    run_all = _keyed(s_all, [(1.8, 0.0), (2.6, 1.0)])  # walk→run blend
+    move_all = amp * np.tanh(s_all / 0.7) / np.tanh(1.2 / 0.7)  # 0 standing, 1 at 1.2 m/s
+    wa_all = (1 - run_all) * move_all
+    ra_all = run_all * amp * np.clip(s_all / 3.5, 0.75, 1.2)
+    beta_all = _stance_fraction(s_all, freq_all, run_all)
+    g_all = _gait(wa_all, ra_all, run_all)
+
+    t = (np.arange(n) - margin) * dt
+    s, run, wa, ra = s_all[ext], run_all[ext], wa_all[ext], ra_all[ext]
+    phi = TAU * cyc[ext]
+    beta = beta_all[ext]
+    g = {key: val[ext] for key, val in g_all.items()}
     idle = np.exp(-((s / 0.3) ** 2))
 
-    ang = {j.name: np.zeros((frames, 3)) for j in skeleton.joints if j.channels}  # (Z, X, Y)
-    roll = (3 * wa + 4 * ra) * np.sin(phi) + idle * 0.8 * np.sin(TAU * 0.11 * t)
-    twist = -(5 * wa + 7 * ra) * np.cos(phi)
+    ang = {j.name: np.zeros((n, 3)) for j in skeleton.joints if j.channels}  # (Z, X, Y)
+    roll = (3 * wa + 4 * ra) * np.sin(phi) + idle * 0.5 * np.sin(TAU * 0.11 * t)
+    twist = -(6 * wa + 8 * ra) * np.cos(phi)
     pitch = wa * (2 + np.cos(2 * phi)) + ra * (6 + 2 * np.cos(2 * phi))
     lean = 2 * wa + 6 * ra
     for name, k in (("Spine", 0.6), ("Chest", 0.8)):
@@ -184,11 +314,6 @@ def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0):
 
     swing = 18 * wa + 30 * ra
     for side, sign, leg_phi in (("Left", 1, phi), ("Right", -1, phi + np.pi)):
-        hip, knee, foot, toe = _leg(leg_phi, s, freq, 1 - run, wa, ra)
-        ang[side + "UpLeg"][:] = np.stack([-roll, -hip - pitch, -twist], -1)
-        ang[side + "Leg"][:, 1] = knee
-        ang[side + "Foot"][:, 1] = foot + hip - knee
-        ang[side + "Toe"][:, 1] = toe
         # the arm swings forward as the same-side leg goes back; +Y swings the right arm forward
         forward = -swing * np.cos(leg_phi)
         elbow = 8 + 10 * wa + 75 * ra + (6 * wa + 10 * ra) * np.maximum(forward, 0) / np.maximum(swing, 1e-9)
@@ -197,41 +322,80 @@ def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0):
         ang[side + "ForeArm"][:, 2] = -sign * elbow
         ang[side + "Shoulder"][:, 0] = sign * (2 * wa + 4 * ra) * np.cos(2 * phi)
 
-    heading = heading0 - _prefix_integral(np.asarray(turn, dtype=np.float64), dt)  # + turn = right
-    psi = np.radians(heading)
-    fwd = np.stack([np.sin(psi), np.zeros(frames), np.cos(psi)], -1)
-    left = np.stack([np.cos(psi), np.zeros(frames), -np.sin(psi)], -1)
+    # the pelvis: root path plus a sideways sway over the stance foot, yaw = heading + twist
+    psi = psi_all[ext]
+    left = np.stack([np.cos(psi), np.zeros(n), -np.sin(psi)], -1)
     sway = (2.5 * wa + 1.0 * ra) * np.sin(phi) + idle * 1.0 * np.sin(TAU * 0.11 * t)
-    pos = np.asarray(start, dtype=np.float64) + _prefix_integral(100.0 * s[:, None] * fwd, dt)
-    pos += sway[:, None] * left
+    pos = path_all[ext] + sway[:, None] * left
+    yaw = heading_all[ext] + twist
+    root_rot = axis_matrices("Y", yaw) @ axis_matrices("X", pitch) @ axis_matrices("Z", roll)
 
-    yaw = heading + twist
-    m = axis_matrices("Y", yaw) @ axis_matrices("X", pitch) @ axis_matrices("Z", roll)
-    zxy = euler_from_matrix(m, "ZXY")
+    # the feet: footholds planned along the root path, then each leg's ankle track
+    frame_of = np.arange(total, dtype=np.float64)
+    legs = {}
+    for side, sign, offset in (("Left", 1, 0.0), ("Right", -1, 0.5)):
+        leg_cyc = cyc + offset
+        k0, points, yaws = _footholds(leg_cyc, frame_of, beta_all, g_all["mid"], path_all, psi_all,
+                                      g_all["lateral"], g_all["toe_out"], sign)
+        ankle, foot_rot, toe, free, foot_yaw = _foot_track(leg_cyc[ext], k0, points, yaws, beta, g)
+        hip_off = root_rot @ np.array([sign * _HIP[0], _HIP[1], 0.0])
+        legs[side] = (ankle, foot_rot, toe, hip_off, free, np.radians(foot_yaw))
+
+    # pelvis height: under what both legs reach (``cap``); walking, highest at mid-stance (knee ~15°)
+    # and lowest at the double support (the deepest nearby cap); running, lowest at mid-stance
+    # (knee ~40°) and highest in flight
+    caps = []
+    for ankle, _, _, hip_off, free, _ in legs.values():
+        reach = _REACH ** 2 - np.sum((ankle - pos - hip_off)[:, [0, 2]] ** 2, axis=1)
+        # a swinging foot need not reach its planned track exactly (the leg stretches towards it)
+        caps.append(ankle[:, 1] - hip_off[:, 1] + np.sqrt(np.maximum(reach, 1.0)) + 40.0 * free)
+    cap = np.minimum(*caps)
+    tip = _erode_blur(cap, big)
+    bob = np.cos(2 * phi - TAU * beta)  # 1 at mid-stance (β/2) of either foot
+    straight = 6.0 - _HIP[1] + _THIGH + _SHIN  # root height over a flat foot with a straight leg
+    top = straight - 84.0 * (1 - np.cos(np.radians(7.5 * np.minimum(wa, 1.2))))
+    walk = np.minimum(tip, top) + (top - np.minimum(tip, top)) * (1 + bob) / 2
+    bottom = straight - 84.0 * (1 - np.cos(np.radians(20.0 * np.minimum(ra, 1.2))))
+    air = np.clip(tip + 1.0, bottom, bottom + 6.0)
+    wanted = _lerp(walk, bottom + (air - bottom) * (1 - bob) / 2, run)
+    cap = _erode_blur(cap, r)
+    low = np.minimum(wanted, cap)
+    tau = 0.7
+    pos[:, 1] = low - tau * np.log(np.exp(-(wanted - low) / tau) + np.exp(-(cap - low) / tau))
+
+    for side, (ankle, foot_rot, toe, hip_off, _, foot_yaw) in legs.items():
+        knee_dir = np.stack([np.sin(foot_yaw), np.zeros(n), np.cos(foot_yaw)], -1)  # knee over the toes
+        thigh, knee = _two_bone(pos + hip_off, ankle, knee_dir)
+        ang[side + "UpLeg"][:] = euler_from_matrix(np.swapaxes(root_rot, 1, 2) @ thigh, "ZXY")
+        ang[side + "Leg"][:, 1] = knee
+        shin = thigh @ axis_matrices("X", knee)
+        ang[side + "Foot"][:] = euler_from_matrix(np.swapaxes(shin, 1, 2) @ foot_rot, "ZXY")
+        ang[side + "Toe"][:, 1] = toe
+
+    zxy = euler_from_matrix(root_rot, "ZXY")
     zxy[:, 2] += 360.0 * np.round((yaw - zxy[:, 2]) / 360.0)  # keep the Y channel continuous
 
-    values = np.zeros((frames, skeleton.channel_count))
+    values = np.zeros((n, skeleton.channel_count))
     for joint, sl in zip(skeleton.joints, skeleton.channel_slices()):
         if joint.parent < 0:
             values[:, sl] = np.concatenate([pos, zxy], axis=1)
         elif joint.channels:
             values[:, sl] = ang[joint.name]
-    values[:, 1] = 0.0
-    positions, _ = forward_kinematics(skeleton, values)
-    feet = [skeleton.names.index(n) for n in FOOT_JOINTS]
-    flight = ra * 5 * _bump(2 * phi, 0.9, 20)  # both feet up between running steps
-    values[:, 1] = -positions[:, feet, 1].min(axis=1) + flight
-    return values
+    return values[margin:margin + frames]
+
+
+PAD_SECONDS = 2.0  # > one gait cycle at the slowest cadence (0.55 Hz), for footholds planned off the clip
 
 
 def _motion(skeleton, fps, frames, speed_keys, turn_keys, rng):
     """One clip from speed/turn keys, placed at a random start position, heading and phase."""
-    t = np.arange(frames) / fps
+    pad = int(np.ceil(PAD_SECONDS * fps))
+    t = (np.arange(frames + 2 * pad) - pad) / fps
     start = (rng.uniform(-300, 300), 0.0, rng.uniform(-300, 300))
     heading0, phase0 = rng.uniform(-180, 180), rng.uniform(0, TAU)
     amp = 1.0 + float(np.clip(rng.normal(0, 0.04), -0.1, 0.1))
     speed = _keyed(t, speed_keys) * (1.0 + rng.uniform(-0.04, 0.04))
-    values = _synthesize(skeleton, fps, speed, _keyed(t, turn_keys), start, heading0, phase0, amp)
+    values = _synthesize(skeleton, fps, speed, _keyed(t, turn_keys), start, heading0, phase0, amp, pad)
     return Motion(skeleton, 1.0 / fps, values)
 
 

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from stmcl.bvh import read_bvh
+from stmcl.corpus import load_corpus
+from stmcl.match import contact_model, contact_states, find_feet
 from stmcl.skeleton import forward_kinematics
 from stmcl.synthetic import (FOOT_JOINTS, example_clips, gait_frequency, humanoid_skeleton,
                              make_example_corpus, synthetic_motions)
@@ -16,6 +18,24 @@ RUNS = ("run_slow", "run_fast")
 @pytest.fixture(scope="module")
 def clips():
     return dict(example_clips())
+
+
+@pytest.fixture(scope="module")
+def contacts(tmp_path_factory):
+    """The example corpus as the match stage sees it: {clip: (positions, per-frame contact states)}, model."""
+    folder = tmp_path_factory.mktemp("example")
+    make_example_corpus(folder)
+    corpus = load_corpus(folder)
+    model = contact_model(corpus, find_feet(corpus.skeleton.names))
+    states = contact_states(corpus, model)
+    out = {c.name: (c.positions, states[a:a + c.frames]) for c, a in zip(corpus.clips, corpus.clip_starts)}
+    return out, model, corpus.fps
+
+
+def runs(mask):
+    """Index arrays of the maximal runs of equal values."""
+    mask = np.asarray(mask)
+    return np.split(np.arange(len(mask)), np.flatnonzero(mask[1:] != mask[:-1]) + 1)
 
 
 def positions(motion):
@@ -110,7 +130,9 @@ def test_walk_poses_recur_every_gait_period(clips):
     speed = np.linalg.norm(m.values[-1, [0, 2]] - m.values[0, [0, 2]]) / 100 / ((frames - 1) / FPS)
     assert 1.1 < speed < 1.35
     assert best == pytest.approx(FPS / gait_frequency(speed), abs=0.5)
-    assert error(best).max() < 3.0 and error(best).mean() < 0.3
+    # the knee's quick extension at heel strike (a sharp minimum) costs a few degrees under linear
+    # interpolation at fractional lags; on average the pose recurs to a fraction of a degree
+    assert error(best).max() < 5.0 and error(best).mean() < 0.15
     assert error(best / 2).max() > 20.0  # half a cycle later the pose really is different
 
 
@@ -175,3 +197,67 @@ def test_synthetic_motions_exact_and_deterministic():
     assert not np.array_equal(a[0][1].values, c[0][1].values)
     assert synthetic_motions(0) == []
     assert sum(m.frames for _, m in synthetic_motions(7, fps=60)) == 7
+
+
+def test_planted_feet_stay_put(contacts):
+    """While the match stage says a foot is planted, some joint of it (the one carrying the weight:
+    the ankle in the heel rocker and flat foot, the Toe joint while the heel rises) does not move.
+
+    The first and last frame of a contact straddle touch-down and lift-off and are left out.
+    walk_stop is left out too: its last tiny shuffling steps (speed < ~0.15 m/s) stay low and
+    slower than the speed threshold, so the rule calls the swinging foot planted.
+    """
+    per_clip, model, fps = contacts
+    for name, (pos, states) in per_clip.items():
+        step = np.linalg.norm(np.diff(pos[:, :, [0, 2]], axis=0), axis=2) * fps  # cm/s between frames
+        for k, side in enumerate("LR"):
+            on = np.array([s[k] == side for s in states])
+            joints = model.feet[side]
+            inner = [r[1:-1] for r in runs(on) if on[r[0]] and len(r) > 3]
+            assert inner or name == "stand_idle", (name, side)
+            if not inner or name == "walk_stop":
+                continue
+            pairs = np.concatenate([r[:-1] for r in inner])
+            speed = step[pairs][:, joints].min(axis=1)
+            assert speed.max() < 5.0, (name, side, speed.max())
+            low = pos[np.concatenate(inner)][:, joints, 1].min(axis=1)
+            assert low.max() < 3.0, (name, side)  # on the floor (the toes are still dropping after heel strike)
+        if name != "stand_idle":
+            for k in range(2):
+                planted = np.mean([s[k] != "-" for s in states])
+                assert 0.2 < planted < 0.85, name  # and feet do leave the floor
+
+
+def test_stance_feet_barely_slide(clips):
+    """Old model: planted feet slid 20-80 cm/s. Now the Toe joint of a flat or rolling foot stays put
+    (walk_stop's last shuffling steps aside, see test_planted_feet_stay_put)."""
+    for name in ("walk_straight", "walk_turn_left", "walk_turn_right", "walk_to_run") + RUNS:
+        m = clips[name]
+        names = m.skeleton.names
+        pos = positions(m)
+        for side in ("Left", "Right"):
+            toe = pos[:, names.index(side + "Toe")]
+            down = toe[:, 1] < 0.01  # on the floor (flat foot or heel rising)
+            both = down[1:] & down[:-1]
+            speed = np.linalg.norm(np.diff(toe[:, [0, 2]], axis=0), axis=1)[both] * FPS
+            assert both.mean() > 0.15, (name, side)
+            assert speed.max() < 3.0, (name, side, speed.max())
+
+
+def test_contacts_do_not_flicker(contacts):
+    per_clip, _, _ = contacts
+    for name in ("walk_straight", "walk_turn_left", "walk_turn_right", "run_slow", "run_fast"):
+        states = per_clip[name][1]
+        inner = runs(states)[1:-1]  # runs cut by the clip ends may be short
+        assert min(len(r) for r in inner) >= 3, name  # no single-frame (or two-frame) states
+        for k, side in enumerate("LR"):
+            on = np.array([s[k] == side for s in states])
+            assert min(len(r) for r in runs(on)[1:-1]) >= 5, (name, side)
+    walk = per_clip["walk_straight"][1]
+    order = [str(walk[r[0]]) for r in runs(walk)]
+    assert set(order) <= {"LR", "L-", "-R"}  # walking: never both feet up
+    # double support between single supports, the feet alternating
+    singles = [s for s in order if s != "LR"]
+    assert all(a != b for a, b in zip(singles, singles[1:]))
+    run = per_clip["run_fast"][1]
+    assert "--" in set(run.tolist()) and "LR" not in set(run.tolist())  # running: flight, no double support
