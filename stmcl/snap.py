@@ -257,7 +257,8 @@ def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
     A contact is a run of frames where any joint of the foot is planted. A run reaching a hub frame
     (0 or n, fixed to the hub's common pose) is pinned where that frame has the foot; a run reaching
     both ends glides smoothly from one to the other (two common poses need not put the foot in
-    one place); otherwise it is pinned at its middle frame. The weight is 1 over the run. Outside a
+    one place); otherwise it is pinned at its middle frame. Each foot joint takes the anchor
+    frames clipped to its own run of planted frames (see clean_feet). The weight is 1 over the run. Outside a
     run, over ``blend`` frames on either side, the correction the pin made at the run's boundary
     frame fades out (weight easing to 0; ``edge`` names that boundary frame, −1 inside runs), so a
     foot leaving the floor keeps its own swing instead of being dragged back to the pin.
@@ -322,6 +323,15 @@ def _solve_leg(leg: Leg, pos, rot, frames, ankle_goal, toe_goal, toe_pinned):
     return R_hip, R_knee, R_ankle
 
 
+def _run_bounds(mask: np.ndarray):
+    """For every frame, the first and last frame of the run of True it lies in (itself when False)."""
+    n = len(mask)
+    lo, hi = np.arange(n), np.arange(n)
+    for a, b in plant_intervals(mask):
+        lo[a:b + 1], hi[a:b + 1] = a, b
+    return lo, hi
+
+
 def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, protect=(0,),
                anchors: dict | None = None) -> PoseParts:
     """Planted ankles and toes stay where they were planted (two-bone IK; hips moved if out of reach).
@@ -355,8 +365,13 @@ def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, pr
 
         def goal(j):
             """Inside a run: the pin (eased near the hub frames). Outside: own position plus the
-            boundary's correction, fading."""
-            pin = (1 - uu) * pos[fa[frames], j] + uu * pos[fb[frames], j]
+            boundary's correction, fading. A joint is pinned where it stands at the anchor frames
+            clipped to its own run of planted frames (a toe down longer than its heel glides from
+            where it first stood to where it last stood)."""
+            lo, hi = _run_bounds(joints[j])
+            a = np.clip(fa[frames], lo[src], hi[src])
+            b = np.clip(fb[frames], lo[src], hi[src])
+            pin = (1 - uu) * pos[a, j] + uu * pos[b, j]
             return np.where(inside[:, None], pos[frames, j] + w * (pin - pos[frames, j]),
                             pos[frames, j] + w * (pin - pos[src, j]))
 
@@ -364,8 +379,11 @@ def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, pr
         ankle_pin = joints[leg.ankle][frames] | ~inside
         toe_pin = (joints[leg.toe][frames] | ~inside) if leg.toe is not None else np.zeros(len(frames), bool)
         toe_goal = goal(leg.toe) if leg.toe is not None else T
-        # ankle goal: its own pin; when only the toe is down (heel off), where the toe's pin puts it
-        ankle_goal = np.where(ankle_pin[:, None], goal(leg.ankle), toe_goal - (T - A))
+        # a toe that is down carries the foot: the ankle goes where the toe's pin puts it, the foot
+        # keeping its own orientation (flat, or rolling up at heel-off); else a planted ankle (heel
+        # strike) is pinned itself
+        ankle_goal = np.where(toe_pin[:, None], toe_goal - (T - A),
+                              np.where(ankle_pin[:, None], goal(leg.ankle), A))
         plans[side] = (frames, ankle_goal, toe_goal, toe_pin)
     if not plans:
         return out
@@ -407,8 +425,12 @@ def plant_shift(codec: PoseCodec, placed: PoseParts, original_positions: np.ndar
     return np.array([d[0], d[2]])
 
 
+RISE_FRACTION = 0.25  # a joint rising faster than this share of the speed limit is lifting off
+
+
 def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict:
-    """{side: {joint: bool[F]}} by the match stage's rule (height and horizontal speed thresholds)."""
+    """{side: {joint: bool[F]}}: the match stage's rule (low, slow horizontally), per foot joint, and
+    not rising — a heel lifting about planted toes is not planted, so it is not pinned down."""
     out = {}
     n = positions.shape[0]
     for side, leg in legs.items():
@@ -416,11 +438,16 @@ def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict
         for j in [leg.ankle] + ([leg.toe] if leg.toe is not None else []):
             p = positions[:, j]
             speed = np.zeros(n)
+            rise = np.zeros(n)
             if n > 1:
                 step = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1) * fps
                 speed[0], speed[-1] = step[0], step[-1]
                 speed[1:-1] = np.minimum(step[:-1], step[1:])
-            out[side][j] = (p[:, 1] - model.floor < model.height_limit) & (speed < model.speed_limit)
+                up = np.diff(p[:, 1]) * fps
+                rise[:-1] = up
+                rise[-1] = up[-1]
+            out[side][j] = ((p[:, 1] - model.floor < model.height_limit) & (speed < model.speed_limit)
+                            & (rise < RISE_FRACTION * model.speed_limit))
     return out
 
 
