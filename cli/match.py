@@ -29,12 +29,25 @@ from .options import corpus_options, engine_options, load_from_options, make_eng
               show_default=True, help="Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the pair sample for quantiles.")
 @click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
+@click.option("--workers", type=int, default=None,
+              help="Compute the tiles on a Dask LocalCluster of N worker processes on this machine "
+                   "(needs the cluster extra: pip install 'stmcl[cluster]').")
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Compute the tiles on the running Dask cluster with this scheduler.")
+@click.option("--connect-timeout", type=float, default=10.0, show_default=True,
+              help="Seconds to reach --scheduler and for its first worker to appear; then exit 2.")
+@click.option("--fresh", is_flag=True, help="Ignore (and delete) the finished tiles an interrupted run left "
+                                            "in RUN/.tiles instead of reusing them.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
 @click.pass_context
 def command(ctx, corpus, threshold, run, fps, position_channels, skip_mismatched, joints, window_half, taper,
             joint_weights, engine_name, device, tile, memory_budget, min_gap, minima, same_contacts, feet, images,
-            seed, force, as_json):
-    """Find match frames of every frame in CORPUS (BVH folders or files) and write the run folder RUN."""
+            seed, force, workers, scheduler, connect_timeout, fresh, as_json):
+    """Find match frames of every frame in CORPUS (BVH folders or files) and write the run folder RUN.
+
+    Resumable: finished tiles are kept in RUN/.tiles until the run succeeds; the same command
+    after a crash computes only the missing ones. RUN/.lock keeps a second run off RUN (exit 2).
+    """
     import time
 
     quiet = ctx.obj.get("quiet", False) if ctx.obj else False
@@ -46,10 +59,13 @@ def command(ctx, corpus, threshold, run, fps, position_channels, skip_mismatched
     with progress_bar(None, "distance tiles", quiet) as wrap:
         manifest = run_match(data, spec, engine, run, threshold, min_gap=min_gap, minima=minima,
                              same_contacts=same_contacts, feet=feet, images=images, force=force, seed=seed,
-                             command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, timings=timings)
+                             command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, timings=timings,
+                             workers=workers, scheduler=scheduler, connect_timeout=connect_timeout, fresh=fresh,
+                             engine_settings=(engine.name, device, int(memory_budget) << 20))
     th = manifest["threshold"]
     summary = {"run": run, "threshold": th["value"], "threshold_given": th["given"], "quantiles": th["quantiles"],
-               "counts": manifest["counts"], "timings": manifest["timings"], "device": manifest["device"],
+               "counts": manifest["counts"], "tiles": manifest["tiles"], "timings": manifest["timings"],
+               "device": manifest["device"],
                "paths": {"manifest": f"{run}/manifest.json", "matches": f"{run}/matches.csv",
                          "preview": f"{run}/overview.png" if manifest["outputs"]["preview"] else None}}
     if as_json:
@@ -60,3 +76,7 @@ def command(ctx, corpus, threshold, run, fps, position_channels, skip_mismatched
         c = manifest["counts"]
         click.echo(f"{c['frames']} frames in {c['clips']} clips: {c['matches']} matches, {c['match_sets']} frames "
                    f"with matches; {c['images']} images; wrote {run}", err=True)
+        tl = manifest["tiles"]
+        if tl["reused"]:
+            click.echo(f"tiles: {tl['reused']} of {tl['count']} reused from an interrupted run, "
+                       f"{tl['computed']} computed", err=True)

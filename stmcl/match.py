@@ -280,12 +280,25 @@ def format_matches(corpus: Corpus, m: Matches, theta, x0, z0, contacts) -> str:
 
 def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None, minima="row",
               same_contacts=True, feet=None, images="auto", force=False, seed=0, command="",
-              progress=None, timings=None) -> dict:
-    """The match stage: stream tiles → matches, images; write RUN atomically; return the manifest."""
+              progress=None, timings=None, workers=None, scheduler=None, connect_timeout=10.0, fresh=False,
+              engine_settings=None) -> dict:
+    """The match stage: tiles → matches, images; write RUN atomically; return the manifest.
+
+    Tiles run on ``engine`` in this process (default), on a LocalCluster of ``workers`` processes,
+    or on the Dask cluster at ``scheduler``; each finished tile is kept under ``RUN/.tiles/`` until
+    the run succeeds, so a rerun after a crash computes only the missing ones (``fresh``: none
+    reused). ``RUN/.lock`` keeps a second run off RUN meanwhile. ``engine_settings``
+    (name, device, host_budget) tells workers how to build their engines (default: ``engine``'s
+    kind on the default device).
+    """
+    import contextlib
+    import logging
     import os
     import time
 
     from . import __version__
+    from .cluster import (Merger, RunLock, TileJob, TileStore, _import_dask, compute_distributed, open_client, run_key,
+                          stream_tiles, tile_result, warm_workers)
     from .clouds import make_features
     from .images import BlockImages, Overview, write_preview_png
     from .run import RunFolder, atomic_write_json, atomic_write_text
@@ -297,94 +310,172 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
     gap = spec.window if min_gap is None else int(min_gap)
     if gap < 1:
         raise MatchError(f"--min-gap must be at least 1, not {gap}")
+    if minima not in MINIMA:
+        raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {minima!r}")
     parse_threshold(threshold)  # fail before any work
-    folder = RunFolder(run_path, force=force)
-    timings = dict(timings or {})
-    t = time.perf_counter()
-    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
-    names = corpus.skeleton.names
-    model = contact_model(corpus, find_feet(names, feet))
-    contacts = contact_states(corpus, model)
-    timings["features"] = time.perf_counter() - t
-
-    t = time.perf_counter()
-    resolved = resolve_threshold(threshold, sample_distances(engine, features, seed=seed))
-    timings["threshold"] = time.perf_counter() - t
-
-    partial = folder.begin()
+    log = logging.getLogger("stmcl")
+    distributed = workers is not None or bool(scheduler)
+    cluster = open_client(workers, scheduler, connect_timeout) if distributed else None  # checks the options
+    if distributed:
+        _import_dask()
+    RunFolder(run_path, force=force)  # a finished run without --force: refuse before taking the lock
+    existed = os.path.isdir(run_path)
+    lock = RunLock(run_path, command).acquire()
+    ok = False
+    stack = contextlib.ExitStack()
     try:
-        dist_dir = os.path.join(partial, "distances")
-        os.makedirs(dist_dir)
-        clip_of = np.repeat(np.arange(len(corpus.clips)), corpus.frame_counts)
-        collector = MinimaCollector(clip_of, resolved["value"], gap, minima)
-        provenance = {"stmcl_version": __version__, "fps": f"{corpus.fps:g}", "window_half": str(spec.window_half),
-                      "weights": spec.describe(), "units": "squared length units of the corpus"}
-        blocks = BlockImages(dist_dir, [c.name for c in corpus.clips], corpus.clip_starts, provenance,
-                             enabled=images == "all")
+        folder = RunFolder(run_path, force=force)  # again, under the lock
+        timings = dict(timings or {})
+        handle = None
+        if distributed:  # first, so an unreachable scheduler fails fast
+            t = time.perf_counter()
+            handle = stack.enter_context(cluster)
+            timings["cluster_start"] = time.perf_counter() - t
+        t = time.perf_counter()
+        features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+        names = corpus.skeleton.names
+        model = contact_model(corpus, find_feet(names, feet))
+        contacts = contact_states(corpus, model)
+        timings["features"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        resolved = resolve_threshold(threshold, sample_distances(engine, features, seed=seed))
+        timings["threshold"] = time.perf_counter() - t
+
+        side = engine.fixed_tile or engine.tile_size(features)
+        settings = tuple(engine_settings) if engine_settings else (engine.name, None, engine.host_budget)
         overview = Overview(corpus.frames) if images != "none" else None
-        t = time.perf_counter()
-        tiles = engine.tiles(features, halo=1)
-        count = engine.tile_count(features)
-        for tile in (progress(tiles, count) if progress else tiles):
-            collector(tile)
-            for d, r, c, rs, cs in collector.views(tile):
-                core = d[rs, cs]
-                if images == "all":
-                    blocks.add(core, r[rs], c[cs])
-                if overview is not None:
-                    overview.add(core, r[rs], c[cs])
-        timings["distances"] = time.perf_counter() - t
+        job = TileJob(engine=settings, side=int(side), frames=corpus.frames,
+                      clip_starts=tuple(int(x) for x in corpus.clip_starts), threshold=float(resolved["value"]),
+                      min_gap=gap, minima=minima, images=images,
+                      overview_factor=overview.factor if overview is not None else 1)
+        key, key_params = run_key(corpus, features, spec, engine.name, str(getattr(engine, "dtype", "")), job)
+        store = TileStore(run_path, key, key_params, fresh=fresh)
+        count = len(job.cores())
 
-        t = time.perf_counter()
-        found = collector.result()
-        if same_contacts:
-            keep = contacts[found.rows] == contacts[found.cols]
-            found = Matches(found.rows[keep], found.cols[keep], found.distance[keep])
-        _, theta, x0, z0 = engine.pairs(features, None, found.rows, found.cols)
-        atomic_write_text(os.path.join(partial, "matches.csv"),
-                          format_matches(corpus, found, theta, x0, z0, contacts))
-        timings["matches"] = time.perf_counter() - t
+        partial = folder.begin()
+        try:
+            dist_dir = os.path.join(partial, "distances")
+            os.makedirs(dist_dir)
+            provenance = {"stmcl_version": __version__, "fps": f"{corpus.fps:g}",
+                          "window_half": str(spec.window_half), "weights": spec.describe(),
+                          "units": "squared length units of the corpus"}
+            blocks = BlockImages(dist_dir, [c.name for c in corpus.clips], corpus.clip_starts, provenance,
+                                 enabled=images == "all")
+            merger = Merger(job, blocks, overview)
+            t = time.perf_counter()
+            missing = []
+            for index in range(count):
+                res = store.load(index)
+                if res is None:
+                    missing.append(index)
+                else:
+                    merger.add(res)
+            reused = count - len(missing)
+            timings["tiles_reused"] = time.perf_counter() - t
+            if reused:
+                log.info("%d of %d tiles reused from %s, %d to compute", reused, count, store.folder, len(missing))
 
-        t = time.perf_counter()
-        image_list = blocks.finish() if images == "all" else []
-        if overview is not None:
-            from .images import write_exr
-            write_exr(os.path.join(dist_dir, "overview.exr"), overview.d,
-                      dict(provenance, pool_factor=str(overview.factor), pooling="min"))
-            image_list.append({"file": "distances/overview.exr", "clip_a": None, "clip_b": None})
-            write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts,
-                              found.rows, found.cols,
-                              title=f"{corpus.frames} frames, {len(found.rows)} matches, T = {resolved['value']:.4g}")
-        timings["images"] = time.perf_counter() - t
+            cluster_info = None
+            if handle is not None and missing:
+                t = time.perf_counter()
+                cluster_info = dict(handle.describe(), devices=sorted(set(warm_workers(handle, job).values())))
+                timings["cluster_engines"] = time.perf_counter() - t
+            t = time.perf_counter()
+            if handle is not None:
+                results = compute_distributed(handle, job, features, missing)
+                for res in (progress(results, len(missing)) if progress else results):
+                    store.save(res)
+                    merger.add(res)
+                stack.close()  # the cluster is done: stop it before the images are written
+            else:
+                stream = stream_tiles(engine, features, job, missing)
+                for index, tile in (progress(stream, len(missing)) if progress else stream):
+                    res = tile_result(tile, job, index)
+                    store.save(res)
+                    merger.add(res)
+            timings["distances"] = time.perf_counter() - t
+            if merger.count != count:
+                raise RuntimeError(f"{count - merger.count} of {count} tiles missing after the distance stage")
 
-        match_sets = len(np.unique(found.rows))
-        manifest = {
-            "version": __version__,
-            "command": command,
-            "clips": [{"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps, "sha256": c.sha256,
-                       "native_fps": c.native_fps} for c in corpus.clips],
-            "joints": corpus.cloud_joint_names,
-            "fps": corpus.fps,
-            "window_half": spec.window_half,
-            "weights": spec.describe(),
-            "threshold": resolved,
-            "min_gap": gap,
-            "minima": minima,
-            "same_contacts": same_contacts,
-            "contacts": model.describe(names),
-            "position_channels": corpus.position_channels,
-            "device": engine.device,
-            "engine": engine.name,
-            "timings": {k: round(v, 4) for k, v in timings.items()},
-            "counts": {"clips": len(corpus.clips), "frames": corpus.frames, "pairs": corpus.frames ** 2,
-                       "matches": int(len(found.rows)), "match_sets": int(match_sets),
-                       "tiles": int(count), "images": len(image_list)},
-            "images": image_list,
-            "outputs": {"matches": "matches.csv", "preview": "overview.png" if overview is not None else None},
-        }
-        atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
-        folder.commit(["distances", "matches.csv", "overview.png", "manifest.json"])
-    except BaseException:
-        folder.abort()
-        raise
+            t = time.perf_counter()
+            found = merger.matches()
+            if same_contacts:
+                keep = contacts[found.rows] == contacts[found.cols]
+                found = Matches(found.rows[keep], found.cols[keep], found.distance[keep])
+            _, theta, x0, z0 = engine.pairs(features, None, found.rows, found.cols)
+            atomic_write_text(os.path.join(partial, "matches.csv"),
+                              format_matches(corpus, found, theta, x0, z0, contacts))
+            timings["matches"] = time.perf_counter() - t
+
+            t = time.perf_counter()
+            image_list = blocks.finish() if images == "all" else []
+            if overview is not None:
+                from .images import write_exr
+                write_exr(os.path.join(dist_dir, "overview.exr"), overview.d,
+                          dict(provenance, pool_factor=str(overview.factor), pooling="min"))
+                image_list.append({"file": "distances/overview.exr", "clip_a": None, "clip_b": None})
+                write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts,
+                                  found.rows, found.cols,
+                                  title=f"{corpus.frames} frames, {len(found.rows)} matches, "
+                                        f"T = {resolved['value']:.4g}")
+            timings["images"] = time.perf_counter() - t
+
+            match_sets = len(np.unique(found.rows))
+            manifest = {
+                "version": __version__,
+                "command": command,
+                "clips": [{"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps,
+                           "sha256": c.sha256, "native_fps": c.native_fps} for c in corpus.clips],
+                "joints": corpus.cloud_joint_names,
+                "fps": corpus.fps,
+                "window_half": spec.window_half,
+                "weights": spec.describe(),
+                "threshold": resolved,
+                "min_gap": gap,
+                "minima": minima,
+                "same_contacts": same_contacts,
+                "contacts": model.describe(names),
+                "position_channels": corpus.position_channels,
+                "device": engine.device,
+                "engine": engine.name,
+                "timings": {k: round(v, 4) for k, v in timings.items()},
+                "counts": {"clips": len(corpus.clips), "frames": corpus.frames, "pairs": corpus.frames ** 2,
+                           "matches": int(len(found.rows)), "match_sets": int(match_sets),
+                           "tiles": int(count), "images": len(image_list)},
+                "tiles": {"side": int(side), "count": int(count), "reused": int(reused),
+                          "computed": int(len(missing)), "key": key,
+                          "where": ("scheduler " + scheduler if scheduler else
+                                    f"{workers} local worker processes" if workers is not None else "this process"),
+                          "cluster": cluster_info},
+                "images": image_list,
+                "outputs": {"matches": "matches.csv", "preview": "overview.png" if overview is not None else None},
+            }
+            atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
+            folder.commit(["distances", "matches.csv", "overview.png", "manifest.json"])
+        except BaseException:
+            folder.abort()
+            raise
+        store.remove()  # finished: the tiles are in the outputs now
+        ok = True
+    finally:
+        stack.close()
+        lock.release()
+        if not ok:
+            _remove_if_unused(run_path, remove_folder=not existed)
     return manifest
+
+
+def _remove_if_unused(run_path, remove_folder: bool) -> None:
+    """A run that failed before its first tile leaves no tile folder, nor a run folder it created, behind."""
+    import os
+    import shutil
+
+    tiles = os.path.join(os.fspath(run_path), ".tiles")
+    if os.path.isdir(tiles) and not any(n.endswith(".tile") for _, _, fs in os.walk(tiles) for n in fs):
+        shutil.rmtree(tiles, ignore_errors=True)
+    if remove_folder:
+        try:
+            os.rmdir(run_path)  # only when empty
+        except OSError:
+            pass

@@ -1,0 +1,693 @@
+"""Tiles as tasks: one distance tile's matches and image pieces, on this process or a Dask cluster.
+
+The unit of work is one core tile of the symmetric tile grid (with a one-frame halo, so the
+minimum tests near its edges need no other tile). :func:`tile_result` turns an engine Tile into a
+:class:`TileResult`: the matches found in its core (both views, as ``MinimaCollector`` finds
+them), its min-pooled overview pieces and the clip-pair image pieces it covers (core values
+only, never a whole matrix). The single-process path streams tiles from its own engine into the
+same function; a Dask worker (:func:`tile_task`) builds its engine once per process (OpenCL
+contexts do not pickle; workers spawn, never fork) and computes the tile itself. Results are
+merged by :class:`Merger` independently of the order they finish in (matches are concatenated
+in tile-grid order, image pieces are disjoint, the overview is a minimum), so outputs are
+byte-identical however the tiles were scheduled.
+
+Resume: every finished tile is written to ``RUN/.tiles/<key>/`` (:class:`TileStore`), one file
+per tile with a SHA-256 of its payload, by an atomic rename; ``key`` hashes the corpus contents
+and every parameter that affects a tile's values. A rerun of the same command reuses every valid
+tile file and computes only the missing ones; a finished run deletes ``RUN/.tiles``.
+
+``RUN/.lock`` (:class:`RunLock`) keeps two runs from writing one run folder at once.
+
+Dask is optional (the ``cluster`` extra) and only imported by :func:`open_client` and
+:func:`compute_distributed`; nothing else here needs it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import logging
+import os
+import shutil
+import socket
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from .errors import RunError
+
+log = logging.getLogger("stmcl")
+
+TILE_FORMAT = 1
+TILE_MAGIC = b"STMCL-TILE\x01\n"
+TILES_DIR = ".tiles"
+LOCK_NAME = ".lock"
+HALO = 1
+TEST_DELAY_ENV = "STMCL_TEST_TILE_DELAY"  # seconds slept per tile (tests: make runs slow enough to interrupt)
+
+
+class ClusterError(RunError):
+    """A Dask cluster that cannot be used (not installed, unreachable, no workers, tasks failing)."""
+
+
+# --- the task unit ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TileJob:
+    """Everything a tile needs besides the features: small, pickles cheaply to every task."""
+
+    engine: tuple  # (name, device, host_budget): how a worker builds its engine
+    side: int
+    frames: int
+    clip_starts: tuple  # corpus clip starts, len = clips + 1
+    threshold: float
+    min_gap: int
+    minima: str
+    images: str  # "all", "overview" or "none"
+    overview_factor: int
+    halo: int = HALO
+
+    def cores(self) -> list[tuple[int, int, int, int]]:
+        from .engine.base import tile_grid
+
+        return tile_grid(self.frames, self.frames, self.side, True)
+
+
+@dataclass
+class TileResult:
+    """One core tile's share of the outputs."""
+
+    index: int
+    rows: np.ndarray  # matches found in the core (both views), sorted by (row, col)
+    cols: np.ndarray
+    d: np.ndarray  # float32
+    overview: list = field(default_factory=list)  # [(pooled-row indices, pooled-col indices, float32 minima)]
+    blocks: list = field(default_factory=list)  # [(clip a, clip b, row0, col0 in the block, float32 values)]
+
+    def to_bytes(self) -> bytes:
+        arrays = {"index": np.array([self.index], np.int64), "rows": self.rows.astype(np.int64),
+                  "cols": self.cols.astype(np.int64), "d": self.d.astype(np.float32)}
+        for k, (gr, gc, v) in enumerate(self.overview):
+            arrays[f"ov{k}_r"], arrays[f"ov{k}_c"], arrays[f"ov{k}_d"] = gr, gc, v
+        for k, (a, b, r, c, v) in enumerate(self.blocks):
+            arrays[f"bk{k}_at"], arrays[f"bk{k}_d"] = np.array([a, b, r, c], np.int64), v
+        buf = io.BytesIO()
+        np.savez(buf, **arrays)
+        return buf.getvalue()
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "TileResult":
+        with np.load(io.BytesIO(data), allow_pickle=False) as z:
+            files = set(z.files)
+            out = cls(int(z["index"][0]), z["rows"], z["cols"], z["d"])
+            k = 0
+            while f"ov{k}_d" in files:
+                out.overview.append((z[f"ov{k}_r"], z[f"ov{k}_c"], z[f"ov{k}_d"]))
+                k += 1
+            k = 0
+            while f"bk{k}_d" in files:
+                a, b, r, c = (int(x) for x in z[f"bk{k}_at"])
+                out.blocks.append((a, b, r, c, z[f"bk{k}_d"]))
+                k += 1
+        return out
+
+
+@lru_cache(maxsize=4)
+def _clip_of(starts: tuple) -> np.ndarray:
+    s = np.asarray(starts, dtype=np.int64)
+    return np.repeat(np.arange(len(s) - 1), np.diff(s))
+
+
+def _pool(d, rows, cols, p):
+    """Overview.add's min-pooling of one view: (pooled row indices, pooled col indices, minima)."""
+    gr, gc = rows // p, cols // p
+    rstart = np.concatenate([[0], np.nonzero(np.diff(gr))[0] + 1])
+    cstart = np.concatenate([[0], np.nonzero(np.diff(gc))[0] + 1])
+    pooled = np.minimum.reduceat(np.minimum.reduceat(d, rstart, axis=0), cstart, axis=1)
+    return gr[rstart].astype(np.int64), gc[cstart].astype(np.int64), pooled.astype(np.float32)
+
+
+def _block_pieces(d, rows, cols, clip_of, starts):
+    """BlockImages.add's split of one view into clip-pair pieces (clip_a ≤ clip_b)."""
+    out = []
+    rc, cc = clip_of[rows], clip_of[cols]
+    for a in np.unique(rc):
+        rsel = np.nonzero(rc == a)[0]
+        for b in np.unique(cc[cc >= a]):
+            csel = np.nonzero(cc == b)[0]
+            piece = np.array(d[rsel[0]:rsel[-1] + 1, csel[0]:csel[-1] + 1], dtype=np.float32)
+            out.append((int(a), int(b), int(rows[rsel[0]] - starts[a]), int(cols[csel[0]] - starts[b]), piece))
+    return out
+
+
+def tile_result(tile, job: TileJob, index: int) -> TileResult:
+    """The matches, overview pieces and clip-pair pieces of one engine Tile's core."""
+    from .match import MinimaCollector
+
+    delay = float(os.environ.get(TEST_DELAY_ENV) or 0)
+    if delay > 0:
+        time.sleep(delay)
+    clip_of = _clip_of(job.clip_starts)
+    collector = MinimaCollector(clip_of, job.threshold, job.min_gap, job.minima)
+    collector(tile)
+    found = collector.result()
+    res = TileResult(index, found.rows.astype(np.int64), found.cols.astype(np.int64),
+                     found.distance.astype(np.float32))
+    if job.images != "none":
+        starts = np.asarray(job.clip_starts, dtype=np.int64)
+        for d, r, c, rs, cs in collector.views(tile):
+            core, rows, cols = d[rs, cs], r[rs], c[cs]
+            res.overview.append(_pool(core, rows, cols, job.overview_factor))
+            if job.images == "all":
+                res.blocks += _block_pieces(core, rows, cols, clip_of, starts)
+    return res
+
+
+def _window(core, halo, n):
+    return (max(core[0] - halo, 0), min(core[1] + halo, n), max(core[2] - halo, 0), min(core[3] + halo, n))
+
+
+def _opencl_ready(engine, features):
+    """Prepare an OpenCL engine for tiles of ``features`` against itself, unless it already is."""
+    da = engine._on_device(features)
+    if getattr(engine, "_da", None) is not da or getattr(engine, "_db", None) is not da:
+        engine._prepare(features, features)
+
+
+def _is_opencl(engine) -> bool:
+    return hasattr(engine, "_enqueue") and hasattr(engine, "_finish")
+
+
+def stream_tiles(engine, features, job: TileJob, indices):
+    """(index, Tile) for the listed core indices of the grid, in the order given.
+
+    All tiles: the engine's own stream (``Engine.tiles``). A subset (a resumed run): the same
+    per-tile computation, pipelined on OpenCL the way ``OpenCLEngine.tiles`` is.
+    """
+    from .engine.base import Tile, _mirror_lower
+
+    cores = job.cores()
+    indices = list(indices)
+    n = job.frames
+    if indices == list(range(len(cores))):
+        yield from enumerate(engine.tiles(features, tile=job.side, halo=job.halo))
+        return
+    if _is_opencl(engine):
+        _opencl_ready(engine, features)
+        pending = None
+        for k, index in enumerate(indices):
+            r0, r1, c0, c1 = _window(cores[index], job.halo, n)
+            upper = c0 >= r0 and c1 >= r1 and c0 < r1
+            ev = engine._enqueue(features, features, r0, r1, c0, c1, slot=k % 2, upper=upper)
+            job_k = (index, ev + ((r0, r1, c0, c1), cores[index]))
+            if pending is not None:
+                yield pending[0], engine._finish(pending[1], True)
+            pending = job_k
+        if pending is not None:
+            yield pending[0], engine._finish(pending[1], True)
+        return
+    engine._prepare(features, features)
+    for index in indices:
+        r0, r1, c0, c1 = _window(cores[index], job.halo, n)
+        d = engine._tile(features, features, r0, r1, c0, c1)
+        _mirror_lower(d, r0, r1, c0, c1)
+        yield index, Tile(r0, r1, c0, c1, d, cores[index])
+
+
+def engine_tile(engine, features, job: TileJob, index: int):
+    """One Tile (core ``index`` with its halo), computed on ``engine``."""
+    return next(stream_tiles(engine, features, job, [index]))[1]
+
+
+# --- workers: one engine per process, built lazily ----------------------------------------------
+
+_ENGINES: dict = {}
+_ENGINES_LOCK = threading.Lock()
+
+
+def worker_engine(settings: tuple):
+    """This process's engine for ``settings`` = (name, device, host_budget), built once, with its lock."""
+    with _ENGINES_LOCK:
+        if settings not in _ENGINES:
+            from .engine import get_engine
+
+            name, device, budget = settings
+            engine = get_engine(name, device=device, host_budget=int(budget))
+            if engine.name != name:
+                raise RunError(f"this worker built the {engine.name} engine, not {name}: results would differ")
+            _ENGINES[settings] = (engine, threading.Lock())
+        return _ENGINES[settings]
+
+
+def warm_engine(settings: tuple) -> dict:
+    """Build this worker's engine now (``client.run`` at the start): errors show before any tile runs."""
+    return {"device": worker_engine(settings)[0].device, "malloc_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_")}
+
+
+def tile_task(job: TileJob, features, index: int) -> TileResult:
+    """One tile, computed and reduced on this worker's engine. Pure: same inputs, same result."""
+    engine, lock = worker_engine(job.engine)
+    with lock:  # one engine's queue and buffers serve one tile at a time (workers may have threads)
+        tile = engine_tile(engine, features, job, index)
+    return tile_result(tile, job, index)
+
+
+def tiles_task(job: TileJob, features, indices: tuple) -> list[TileResult]:
+    """The Dask task: a few tiles (one task per tile costs ~ms of scheduling each), each exactly as
+    :func:`tile_task` computes it, pipelined on the device the way the single-process path is."""
+    engine, lock = worker_engine(job.engine)
+    with lock:
+        return [tile_result(tile, job, index) for index, tile in stream_tiles(engine, features, job, indices)]
+
+
+def batch_size(tiles: int, threads: int, most: int = 16) -> int:
+    """Tiles per task: at least ~8 tasks per worker thread (balance, little lost to a dead worker),
+    at most ``most`` tiles per task (bounded memory and retry cost)."""
+    return max(1, min(most, tiles // max(1, 8 * threads)))
+
+
+# --- merging ---------------------------------------------------------------------------------
+
+class Merger:
+    """Puts tile results into the outputs; independent of the order results arrive in."""
+
+    def __init__(self, job: TileJob, blocks=None, overview=None):
+        self.job, self.blocks, self.overview = job, blocks, overview
+        self._matches: dict[int, tuple] = {}
+
+    def add(self, res: TileResult) -> None:
+        if res.index in self._matches:
+            return  # a tile computed twice (a retried task): identical, keep one
+        self._matches[res.index] = (res.rows, res.cols, res.d)
+        if self.overview is not None:
+            for gr, gc, v in res.overview:
+                ix = np.ix_(gr, gc)
+                self.overview.d[ix] = np.minimum(self.overview.d[ix], v)
+        if self.blocks is not None and self.job.images == "all":
+            starts = self.job.clip_starts
+            for a, b, r, c, v in res.blocks:
+                rows = np.arange(starts[a] + r, starts[a] + r + v.shape[0])
+                cols = np.arange(starts[b] + c, starts[b] + c + v.shape[1])
+                self.blocks.add(v, rows, cols)
+
+    @property
+    def count(self) -> int:
+        return len(self._matches)
+
+    def matches(self):
+        from .match import Matches
+
+        if not self._matches:
+            return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
+        parts = [self._matches[k] for k in sorted(self._matches)]
+        rows, cols, d = (np.concatenate([p[i] for p in parts]) for i in range(3))
+        order = np.lexsort((cols, rows))
+        return Matches(rows[order], cols[order], d[order])
+
+
+# --- persistence -------------------------------------------------------------------------------
+
+def run_key(corpus, features, spec, engine_name: str, engine_dtype: str, job: TileJob) -> tuple[str, dict]:
+    """(hex key, the parameters it covers): corpus contents and everything that changes a tile."""
+    from . import __version__
+
+    h = hashlib.sha256()
+    for name in ("frames", "ux", "uz", "v", "dx", "dz", "my", "self_term"):
+        a = np.ascontiguousarray(getattr(features, name))
+        h.update(f"{name}{a.dtype}{a.shape}".encode())
+        h.update(a.data)
+    params = {
+        "format": TILE_FORMAT, "stmcl_version": __version__,
+        "clips": [c.sha256 for c in corpus.clips], "frame_counts": [int(x) for x in corpus.frame_counts],
+        "fps": float(corpus.fps), "joints": list(corpus.cloud_joint_names),
+        "position_channels": str(corpus.position_channels), "weights": spec.describe(),
+        "threshold": float(job.threshold).hex(), "min_gap": job.min_gap, "minima": job.minima,
+        "images": job.images, "overview_factor": job.overview_factor, "tile": job.side, "halo": job.halo,
+        "engine": engine_name, "engine_dtype": engine_dtype, "features_sha256": h.hexdigest(),
+    }
+    key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
+    return key, params
+
+
+class TileStore:
+    """``RUN/.tiles/<key>/NNNNNNNN.tile``: one checksummed file per finished tile."""
+
+    def __init__(self, run_path, key: str, params: dict, fresh: bool = False):
+        self.root = os.path.join(os.fspath(run_path), TILES_DIR)
+        self.folder = os.path.join(self.root, key)
+        self.key = key
+        if os.path.isdir(self.root):
+            for name in sorted(os.listdir(self.root)):
+                if fresh:
+                    log.info("--fresh: removing %s", os.path.join(self.root, name))
+                    shutil.rmtree(os.path.join(self.root, name), ignore_errors=True)
+                elif name != key:  # never used here; kept (a mistyped rerun must not cost a long run's tiles)
+                    log.info("ignoring %s: tiles of other inputs or parameters (removed when this run finishes)",
+                             os.path.join(self.root, name))
+        os.makedirs(self.folder, exist_ok=True)
+        info = os.path.join(self.folder, "key.json")
+        if not os.path.exists(info):
+            _write_atomic(info, (json.dumps(params, indent=1) + "\n").encode())
+
+    def path(self, index: int) -> str:
+        return os.path.join(self.folder, f"{index:08d}.tile")
+
+    def save(self, res: TileResult) -> None:
+        payload = res.to_bytes()
+        _write_atomic(self.path(res.index), TILE_MAGIC + hashlib.sha256(payload).digest() + payload)
+
+    def load(self, index: int) -> TileResult | None:
+        """The stored result of tile ``index``; None when absent, torn or corrupt (then it is recomputed)."""
+        path = self.path(index)
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            log.warning("%s: unreadable (%s); recomputing that tile", path, exc)
+            return None
+        head = len(TILE_MAGIC)
+        payload = data[head + 32:]
+        if data[:head] != TILE_MAGIC or hashlib.sha256(payload).digest() != data[head:head + 32]:
+            log.warning("%s: checksum mismatch (a torn or damaged file); recomputing that tile", path)
+            return None
+        try:
+            res = TileResult.from_bytes(payload)
+        except Exception as exc:  # noqa: BLE001 - any decoding failure means: recompute
+            log.warning("%s: cannot decode (%s); recomputing that tile", path, exc)
+            return None
+        return res if res.index == index else None
+
+    def remove(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def _write_atomic(path: str, data: bytes) -> None:
+    """Temporary file + rename, no fsync: the checksum rejects a file a crash left torn."""
+    tmp = f"{path}.tmp-{os.getpid()}-{threading.get_ident()}"
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+# --- the run lock ------------------------------------------------------------------------------
+
+class RunLock:
+    """``RUN/.lock`` (JSON: pid, host, start time, command) held while a run writes RUN.
+
+    Taken by a hard link of a complete temporary file (atomic, never half-written); a lock of a
+    process that no longer exists on this host (or whose pid now belongs to a newer process) is
+    stale and taken over with a warning; a live one, or one from another host, makes the run refuse.
+    """
+
+    def __init__(self, run_path, command: str = ""):
+        self.run = os.fspath(run_path)
+        self.path = os.path.join(self.run, LOCK_NAME)
+        self.command = command
+        self._content = None
+
+    def acquire(self) -> "RunLock":
+        os.makedirs(self.run, exist_ok=True)
+        now = time.time()
+        info = {"pid": os.getpid(), "host": socket.gethostname(), "started": now,
+                "started_at": time.strftime("%Y-%m-%dT%H:%M:%S%z", time.localtime(now)), "command": self.command}
+        content = (json.dumps(info) + "\n").encode()
+        tmp = f"{self.path}.{os.getpid()}.tmp"
+        with open(tmp, "wb") as fh:
+            fh.write(content)
+        try:
+            for _ in range(5):
+                if self._try_link(tmp):
+                    self._content = content
+                    return self
+                raw, other = self._read()
+                why = self._stale(other, raw is None)
+                if why is None:
+                    raise RunError(self._held_message(other))
+                log.warning("%s: taking over a stale lock (%s)", self.path, why)
+                raw_again, _ = self._read()
+                if raw_again == raw:
+                    try:
+                        os.unlink(self.path)
+                    except FileNotFoundError:
+                        pass
+            raise RunError(f"{self.path}: cannot take the run lock (another run keeps taking it)")
+        finally:
+            try:
+                os.unlink(tmp)
+            except FileNotFoundError:
+                pass
+
+    def _try_link(self, tmp: str) -> bool:
+        try:
+            os.link(tmp, self.path)
+            return True
+        except FileExistsError:
+            return False
+        except OSError:  # a file system without hard links: exclusive create instead
+            try:
+                fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+            except FileExistsError:
+                return False
+            with os.fdopen(fd, "wb") as fh, open(tmp, "rb") as src:
+                fh.write(src.read())
+            return True
+
+    def _read(self):
+        try:
+            with open(self.path, "rb") as fh:
+                raw = fh.read()
+        except FileNotFoundError:
+            return b"", None
+        except OSError:
+            return None, None
+        try:
+            return raw, json.loads(raw)
+        except (ValueError, UnicodeDecodeError):
+            return raw, None
+
+    def _stale(self, other, unreadable: bool) -> str | None:
+        """Why the lock is stale, or None when its holder may be alive."""
+        if other is None:
+            if unreadable:
+                return None
+            try:
+                age = time.time() - os.path.getmtime(self.path)
+            except FileNotFoundError:
+                return "it was just released"
+            return f"unparseable, {age:.0f} s old" if age > 60 else None
+        if not isinstance(other, dict) or other.get("host") != socket.gethostname():
+            return None
+        pid = other.get("pid")
+        if not isinstance(pid, int):
+            return "no pid in it"
+        from .run import _alive
+
+        if not _alive(pid):
+            return f"pid {pid} on {other.get('host')} is gone (started {other.get('started_at', '?')})"
+        try:
+            import psutil
+
+            if psutil.Process(pid).create_time() > float(other.get("started", 0)) + 2:
+                return f"pid {pid} now belongs to a newer process"
+        except Exception:  # noqa: BLE001 - no psutil or no access: trust the pid
+            pass
+        return None
+
+    def _held_message(self, other) -> str:
+        if isinstance(other, dict):
+            who = (f"pid {other.get('pid')} on {other.get('host')} since {other.get('started_at', '?')}"
+                   f" ({other.get('command') or 'stmcl'})")
+        else:
+            who = "another run"
+        return (f"{self.run} is in use by {who}: {self.path} is held. Wait for that run to end, or, if it "
+                f"is certainly gone (e.g. it ran on another host), delete {self.path}")
+
+    def release(self) -> None:
+        if self._content is None:
+            return
+        raw, _ = self._read()
+        if raw == self._content:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+        self._content = None
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+# --- Dask ------------------------------------------------------------------------------------------
+
+def _import_dask():
+    try:
+        import dask  # noqa: F401
+        import distributed  # noqa: F401
+    except ImportError as exc:
+        raise ClusterError(f"--workers and --scheduler need Dask distributed, which is not installed here "
+                           f"({exc}); install it with: pip install 'stmcl[cluster]'") from None
+
+
+class open_client:
+    """A Dask Client: a LocalCluster of ``workers`` spawned single-threaded processes, or ``scheduler``.
+
+    Unreachable scheduler, or no worker within ``timeout`` seconds: ClusterError (exit 2).
+    """
+
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, timeout: float = 10.0):
+        if workers is not None and scheduler:
+            raise ClusterError("give either --workers (a cluster on this machine) or --scheduler, not both")
+        if workers is not None and workers < 1:
+            raise ClusterError(f"--workers must be at least 1, not {workers}")
+        if timeout <= 0:
+            raise ClusterError(f"--connect-timeout must be positive, not {timeout}")
+        self.workers, self.scheduler, self.timeout = workers, scheduler, float(timeout)
+        self.cluster = self.client = None
+
+    def __enter__(self):
+        _import_dask()
+        import dask
+        from distributed import Client, LocalCluster
+
+        if not log.isEnabledFor(logging.DEBUG):  # Dask's INFO lines would drown stmcl's own (-v shows them)
+            for name in ("distributed", "dask"):
+                if logging.getLogger(name).level in (logging.NOTSET, logging.INFO):
+                    logging.getLogger(name).setLevel(logging.WARNING)
+
+        try:
+            if self.scheduler:
+                try:
+                    self.client = Client(self.scheduler, timeout=self.timeout, set_as_default=False)
+                except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError (bad address)
+                    raise ClusterError(f"--scheduler {self.scheduler}: cannot reach the Dask scheduler within "
+                                       f"{self.timeout:g} s ({type(exc).__name__}: {exc})") from None
+            else:
+                # spawn: forking after OpenCL started hangs. No MALLOC_TRIM_THRESHOLD_: setting it turns off
+                # glibc's adaptive mmap threshold, and every tile's temporaries then cost page faults (2× slower)
+                with dask.config.set({"distributed.worker.multiprocessing-method": "spawn",
+                                      "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}):
+                    self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                dashboard_address=None, scheduler_port=0,
+                                                host="127.0.0.1", silence_logs=logging.ERROR)
+                self.client = Client(self.cluster, set_as_default=False)
+            try:
+                self.client.wait_for_workers(1, timeout=self.timeout if self.scheduler else 120)
+            except Exception as exc:  # noqa: BLE001 - TimeoutError
+                raise ClusterError(f"no Dask worker joined {self.address} within {self.timeout:g} s ({exc})") from None
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    @property
+    def address(self) -> str:
+        return self.scheduler or (self.cluster.scheduler_address if self.cluster else "?")
+
+    def describe(self) -> dict:
+        info = self.client.scheduler_info() if self.client else {}
+        workers = info.get("workers", {}) if isinstance(info, dict) else {}
+        return {"scheduler": self.scheduler, "local_workers": self.workers, "workers_at_start": len(workers),
+                "threads_at_start": int(sum(w.get("nthreads", 1) for w in workers.values()))}
+
+    def __exit__(self, *exc):
+        for thing in (self.client, self.cluster):
+            if thing is not None:
+                try:
+                    thing.close()
+                except Exception:  # noqa: BLE001 - closing a broken cluster must not hide the real error
+                    pass
+        self.client = self.cluster = None
+        return False
+
+
+def warm_workers(handle: open_client, job: TileJob) -> dict:
+    """Every current worker builds its engine now: {worker address: device}; ClusterError if one cannot
+    (workers that join later build theirs with their first task)."""
+    try:
+        info = handle.client.run(warm_engine, job.engine)
+    except Exception as exc:  # noqa: BLE001 - a worker without OpenCL, an unknown device
+        raise ClusterError(f"a Dask worker cannot build the {job.engine[0]} engine: {type(exc).__name__}: {exc}") \
+            from None
+    log.info("Dask workers: %s", ", ".join(f"{w} ({i['device']})" for w, i in sorted(info.items())))
+    trimmed = [w for w, i in info.items() if i.get("malloc_trim")]
+    if trimmed:
+        log.warning("%d of %d Dask workers run with MALLOC_TRIM_THRESHOLD_ set (Dask's nanny default), which makes "
+                    "every tile's temporaries cost page faults (about 2× slower); set "
+                    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_: null in the workers' Dask config",
+                    len(trimmed), len(info))
+    return {w: i["device"] for w, i in info.items()}
+
+
+def compute_distributed(handle: open_client, job: TileJob, features, indices, rounds: int = 3):
+    """Yield the TileResult of every listed tile, computed on the cluster, as they finish.
+
+    The features are scattered once (broadcast to every worker). Tiles go out in
+    small batches (:func:`batch_size`), a few batches per worker thread in flight (results are
+    persisted and merged as they come, so memory stays bounded). A worker that dies takes its
+    running tasks with it: the scheduler reruns them elsewhere. Tasks that still fail
+    (``retries`` spent, data lost) are resubmitted in up to ``rounds`` rounds with the features
+    scattered again; then ClusterError.
+    """
+    from distributed import as_completed
+
+    client = handle.client
+    todo = list(indices)
+    tag = uuid.uuid4().hex[:12]  # this call's tasks: never confused with another run's on a shared cluster
+    last_error = None
+    for round_ in range(rounds):
+        if not todo:
+            return
+        remote = client.scatter(features, broadcast=True, hash=False)
+        threads = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()))
+        size = batch_size(len(todo), threads)
+        batches = iter([tuple(todo[k:k + size]) for k in range(0, len(todo), size)])
+        window = 3 * threads
+        batch_of = {}
+        failed = []
+        ac = as_completed(loop=client.loop)
+
+        def submit():
+            batch = next(batches, None)
+            if batch is None:
+                return
+            fut = client.submit(tiles_task, job, remote, batch, key=f"stmcl-tiles-{tag}-r{round_}-{batch[0]}",
+                                pure=False, retries=2)
+            batch_of[fut.key] = batch
+            ac.add(fut)
+
+        for _ in range(window):
+            submit()
+        for fut in ac:
+            batch = batch_of.pop(fut.key)
+            try:
+                results = fut.result()
+            except Exception as exc:  # noqa: BLE001 - KilledWorker, lost data, a task's own error
+                failed += batch
+                last_error = exc
+                log.warning("tiles %d–%d failed on the cluster (%s: %s); will retry", batch[0], batch[-1],
+                            type(exc).__name__, exc)
+            else:
+                yield from results
+            fut.release()
+            submit()
+        remote = None  # drop this round's scattered features
+        todo = failed
+    if todo:
+        raise ClusterError(f"{len(todo)} tiles failed on the cluster after {rounds} rounds; last error: "
+                           f"{type(last_error).__name__}: {last_error}")
