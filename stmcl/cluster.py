@@ -168,55 +168,13 @@ def tile_result(tile, job: TileJob, index: int) -> TileResult:
     return res
 
 
-def _window(core, halo, n):
-    return (max(core[0] - halo, 0), min(core[1] + halo, n), max(core[2] - halo, 0), min(core[3] + halo, n))
-
-
-def _opencl_ready(engine, features):
-    """Prepare an OpenCL engine for tiles of ``features`` against itself, unless it already is."""
-    da = engine._on_device(features)
-    if getattr(engine, "_da", None) is not da or getattr(engine, "_db", None) is not da:
-        engine._prepare(features, features)
-
-
-def _is_opencl(engine) -> bool:
-    return hasattr(engine, "_enqueue") and hasattr(engine, "_finish")
-
-
 def stream_tiles(engine, features, job: TileJob, indices):
-    """(index, Tile) for the listed core indices of the grid, in the order given.
-
-    All tiles: the engine's own stream (``Engine.tiles``). A subset (a resumed run): the same
-    per-tile computation, pipelined on OpenCL the way ``OpenCLEngine.tiles`` is.
-    """
-    from .engine.base import Tile, _mirror_lower
-
-    cores = job.cores()
+    """(index, Tile) for the listed core indices of the grid, in the order given (all of them, or
+    the missing ones of a resumed run), from the engine's own stream."""
     indices = list(indices)
-    n = job.frames
-    if indices == list(range(len(cores))):
-        yield from enumerate(engine.tiles(features, tile=job.side, halo=job.halo))
-        return
-    if _is_opencl(engine):
-        _opencl_ready(engine, features)
-        pending = None
-        for k, index in enumerate(indices):
-            r0, r1, c0, c1 = _window(cores[index], job.halo, n)
-            upper = c0 >= r0 and c1 >= r1 and c0 < r1
-            ev = engine._enqueue(features, features, r0, r1, c0, c1, slot=k % 2, upper=upper)
-            job_k = (index, ev + ((r0, r1, c0, c1), cores[index]))
-            if pending is not None:
-                yield pending[0], engine._finish(pending[1], True)
-            pending = job_k
-        if pending is not None:
-            yield pending[0], engine._finish(pending[1], True)
-        return
-    engine._prepare(features, features)
-    for index in indices:
-        r0, r1, c0, c1 = _window(cores[index], job.halo, n)
-        d = engine._tile(features, features, r0, r1, c0, c1)
-        _mirror_lower(d, r0, r1, c0, c1)
-        yield index, Tile(r0, r1, c0, c1, d, cores[index])
+    tiles = engine.tiles(features, tile=job.side, halo=job.halo,
+                         only=None if indices == list(range(len(job.cores()))) else indices)
+    yield from zip(indices, tiles)
 
 
 def engine_tile(engine, features, job: TileJob, index: int):

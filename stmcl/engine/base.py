@@ -101,14 +101,21 @@ class Engine:
     def tile_size(self, a: Features) -> int:
         raise NotImplementedError
 
-    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0):
-        """Yield Tiles whose cores cover D(a, b) (upper triangle incl. diagonal when b is None)."""
+    def grid(self, a: Features, b: Features | None = None, tile: int | None = None, only=None) -> list:
+        """The tile cores ``tiles`` yields: tile_grid, or its entries at the indices ``only``."""
+        side = tile or self.fixed_tile or self.tile_size(a)
+        cores = tile_grid(a.count, (a if b is None else b).count, side, b is None)
+        return cores if only is None else [cores[i] for i in only]
+
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None):
+        """Yield Tiles whose cores cover D(a, b) (upper triangle incl. diagonal when b is None);
+        ``only`` (indices into the grid) computes just those tiles, in that order (resumed runs)."""
         check_features(a, b)
         symmetric = b is None
         other = a if symmetric else b
-        side = tile or self.fixed_tile or self.tile_size(a)
+        cores = self.grid(a, b, tile, only)
         self._prepare(a, other)
-        for core in tile_grid(a.count, other.count, side, symmetric):
+        for core in cores:
             r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
             c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
             d = self._tile(a, other, r0, r1, c0, c1)

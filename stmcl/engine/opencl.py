@@ -18,7 +18,7 @@ from importlib import resources
 import numpy as np
 
 from ..clouds import Features
-from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, Tile, _mirror_lower, check_features, tile_grid, tile_side
+from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, Tile, _mirror_lower, check_features, tile_side
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +235,6 @@ class _DeviceFeatures:
 
         self.count = f.count
         # extended frames: window i's clamped frames are ext[e_i … e_i + T − 1] (see extended_frames)
-        T = f.frames.shape[1]
         self.ext_start, ext = extended_frames(f.frames)
         # frame-major, weighted, extended (rows of frame_products); frame-major unweighted (pair_alignment)
         height = f.centroid[:, 1]
@@ -386,7 +385,7 @@ class OpenCLEngine(Engine):
         event.wait()
         return out
 
-    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0):
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None):
         """Engine.tiles, pipelined: tile k + 1's kernels and copy are enqueued before tile k is
         yielded (two D buffers), so the device works while the consumer handles tile k.
 
@@ -397,10 +396,10 @@ class OpenCLEngine(Engine):
         check_features(a, b)
         symmetric = b is None
         other = a if symmetric else b
-        side = tile or self.fixed_tile or self.tile_size(a)
+        cores = self.grid(a, b, tile, only)
         self._prepare(a, other)
         pending = None
-        for n, core in enumerate(tile_grid(a.count, other.count, side, symmetric)):
+        for n, core in enumerate(cores):
             r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
             c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
             upper = symmetric and c0 >= r0 and c1 >= r1 and c0 < r1
