@@ -16,7 +16,6 @@ enforced by analytic two-bone leg IK (hub frames stay exactly the common pose).
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from dataclasses import dataclass

@@ -24,7 +24,6 @@ Headings are degrees in that convention everywhere in the CLI; lengths are corpu
 from __future__ import annotations
 
 import csv
-import json
 import math
 import os
 import time
@@ -128,6 +127,7 @@ def load_graph(run) -> SnappedGraph:
     run = os.fspath(run)
     manifest = read_manifest(run)
     graph = read_graph(run, needs=f"stmcl graph {run} && stmcl snap")
+    gfile = os.path.join(run, "graph.json")
     snap = graph.get("snap")
     if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
         raise _not_snapped(run, "graph.json has no 'snap' section")
@@ -166,7 +166,6 @@ def load_graph(run) -> SnappedGraph:
         root = find_motion_root(skeleton, positions)
     codec = PoseCodec(skeleton, root, mode)
     body = np.array(sorted(codec._below_root()), dtype=np.int64)
-    allpos = np.concatenate(positions)
     height = float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions]))
     height = max(height, 1e-9)
 
