@@ -360,3 +360,22 @@ def test_not_snapped(graph_run, fake_run, tmp_path):
     assert r.exit_code == 2 and "not snapped" in r.output and "missing" in r.output
     r = cli("synth", tmp_path / "nowhere", "--walk", 2)
     assert r.exit_code == 2
+
+
+def test_graph_without_edges_or_exits(fake_run, tmp_path):
+    """A graph.json edited so that nothing can be walked: a clear error naming graph.json, exit 2."""
+    import json
+
+    for how in ("no-edges", "dead-end"):
+        broken = tmp_path / how
+        shutil.copytree(fake_run, broken)
+        graph = json.loads((broken / "graph.json").read_text())
+        if how == "no-edges":
+            graph["edges"] = []
+        else:  # every edge leaving one hub removed: walks into it could never go on
+            hub = graph["edges"][0]["from"]
+            graph["edges"] = [e for e in graph["edges"] if e["from"] != hub]
+        (broken / "graph.json").write_text(json.dumps(graph))
+        r = cli("synth", broken, "--walk", 2)
+        assert r.exit_code == 2, r.output
+        assert "graph.json" in r.output and "Traceback" not in r.output, r.output
