@@ -367,21 +367,37 @@ def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, pr
             boundary's correction, fading. A joint is pinned where it stands at the anchor frames
             clipped to its own run of planted frames (a toe down longer than its heel glides from
             where it first stood to where it last stood)."""
+            pin = pinned(j, j)
+            return np.where(inside[:, None], pos[frames, j] + w * (pin - pos[frames, j]),
+                            pos[frames, j] + w * (pin - pos[src, j]))
+
+        def pinned(j, where):
+            """Position of joint ``where`` at joint j's anchor frames (clipped to j's planted run)."""
             lo, hi = _run_bounds(joints[j])
             a = np.clip(fa[frames], lo[src], hi[src])
             b = np.clip(fb[frames], lo[src], hi[src])
-            pin = (1 - uu) * pos[a, j] + uu * pos[b, j]
-            return np.where(inside[:, None], pos[frames, j] + w * (pin - pos[frames, j]),
-                            pos[frames, j] + w * (pin - pos[src, j]))
+            return (1 - uu) * pos[a, where] + uu * pos[b, where]
 
         A, T = pos[frames, leg.ankle], pos[frames, leg.toe] if leg.toe is not None else pos[frames, leg.ankle]
         ankle_pin = joints[leg.ankle][frames] | ~inside
         toe_pin = (joints[leg.toe][frames] | ~inside) if leg.toe is not None else np.zeros(len(frames), bool)
         toe_goal = goal(leg.toe) if leg.toe is not None else T
-        # a toe that is down carries the foot: the ankle goes where the toe's pin puts it, the foot
-        # keeping its own orientation (flat, or rolling up at heel-off); else a planted ankle (heel
-        # strike) is pinned itself
-        ankle_goal = np.where(toe_pin[:, None], toe_goal - (T - A),
+        # a toe that is down carries the foot: the ankle goes where the toe's pin puts it — with the
+        # foot as it stood at the toe's anchor while the heel is down too (a flat foot stays rigid),
+        # with its own orientation once the heel rises; else a planted ankle (heel strike) is pinned
+        if leg.toe is not None:
+            # 1 while the whole foot is down, easing to 0 over the frames after the heel rises
+            flat = joints[leg.toe] & joints[leg.ankle]
+            rigid = flat.astype(float)
+            for k in range(1, BLEND_FRAMES + 1):
+                after = np.zeros_like(flat)
+                after[k:] = flat[:-k] & joints[leg.toe][k:]
+                rigid = np.maximum(rigid, after * (1 - k / (BLEND_FRAMES + 1)))
+            r = (rigid[frames] * inside)[:, None] * w  # eased like the pins, towards the hub frames
+            foot = r * (pinned(leg.ankle, leg.toe) - pinned(leg.ankle, leg.ankle)) + (1 - r) * (T - A)
+        else:
+            foot = T - A
+        ankle_goal = np.where(toe_pin[:, None], toe_goal - foot,
                               np.where(ankle_pin[:, None], goal(leg.ankle), A))
         plans[side] = (frames, ankle_goal, toe_goal, toe_pin)
     if not plans:
