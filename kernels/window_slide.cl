@@ -19,8 +19,8 @@
  * columns c0 + a + k … + 7 (a parallelogram along the diagonal; a = 8·gid0 − 8·AL may be negative
  * to cover the tile's left columns). Rows before r0 and lanes outside [c0, c0 + nc) are computed
  * (anchor history, or on extrapolated addresses: P and the column arrays have margins) but never
- * stored. Fast path (most strips): the strip's rows stay in one clip and all its lanes in one;
- * otherwise each step decides per lane (slide, or restart and select).
+ * stored. Fast path (most strips): all the strip's lanes stay in one column clip (rows may start a clip:
+ * every lane restarts there); otherwise each step decides per lane (slide, or restart and select).
  * Row data: re (extended starts), rdx/rdz window-major [i*T + t], rw[i*8 + k] =
  * (S, Ex, Ez, Lx, Lz, T·δx, T·δz, 0). Column data cw[k*cstride + OFF + j]: rows 0 S, 1 Ex, 2 Ez,
  * 3 Lx, 4 Lz, 5 δx, 6 δz, 7 … 7+T−1 dx_t, 7+T … 7+2T−1 dz_t; ce[OFF + j].
@@ -97,28 +97,41 @@ __kernel void window_slide(__global const float *P, const int poff, const int nf
     float8 s0v = (float8)(0.0f), s1v = (float8)(0.0f), s2v = (float8)(0.0f);
     float8 ac = (float8)(0.0f), bc = (float8)(0.0f);
     float8 es[R], xs[R];
-    if (j0 >= 0 && re[sb + ns - 1] - re[sb] == ns - 1 && ce[j0 + ns + 6] - ce[j0] == ns + 6) {
-        /* fast path (most strips): every step after the first slides, lanes contiguous in P */
-        const int fi = re[sb] - F0, g = ce[j0] - G0;
-        DIRECT_DX(sb, j0)
-        for (int t = 0; t < T; ++t) {
-            __global const float *p = P + (fi + t) * pitch + g + t;
-            s0v += LD8(p); s1v += LD8(p + plane); s2v += LD8(p + 2 * plane);
-        }
-        __global const float *pa = P + (fi + T) * pitch + g + T;   /* entering pair of step 1 */
-        __global const float *ps = P + fi * pitch + g;             /* leaving pair of step 1 */
-        __global const float *q = rw + sb * 8;
-        __global const float *cj = cw + j0;
+    if (j0 >= 0 && ce[j0 + ns + 6] - ce[j0] == ns + 6) {
+        /* fast path (most strips): all lanes in one column clip, lanes contiguous in P; every step slides,
+         * except the first and a row that starts a clip (restart: the slow path's operations with every lane
+         * restarting, so values are the same as there) */
+        __global const float *pa, *ps, *q, *cj;
         const int step = pitch + 1;
+#define RESTART(i, jc) { \
+            const int fi = re[i] - F0, g = ce[jc] - G0; \
+            DIRECT_DX(i, jc) \
+            s0v = (float8)(0.0f); s1v = (float8)(0.0f); s2v = (float8)(0.0f); \
+            for (int t = 0; t < T; ++t) { \
+                __global const float *p = P + (fi + t) * pitch + g + t; \
+                s0v += LD8(p); s1v += LD8(p + plane); s2v += LD8(p + 2 * plane); \
+            } \
+            pa = P + (fi + T) * pitch + g + T;   /* entering pair of the next step */ \
+            ps = P + fi * pitch + g;             /* leaving pair of the next step */ \
+            q = rw + (i) * 8; cj = cw + (jc); }
+        RESTART(sb, j0)
+        int en = re[sb];
         for (int k = 0; ; ++k) {
             const float8 av = w * (s0v + ac), bv = w * (s1v + bc), cv = w * s2v;
             es[k] = q[0] + LD8(cj) - 2.0f * cv;
             xs[k] = av * av + bv * bv;
             if (k + 1 >= ns) break;
-            SLIDE_P(LD8(pa), LD8(pa + plane), LD8(pa + 2 * plane), LD8(ps), LD8(ps + plane), LD8(ps + 2 * plane))
-            SLIDE_DX(q, cj)
-            pa += step; ps += step; q += 8; cj += 1;
+            const int en1 = re[sb + k + 1];
+            if (en1 - en != 1) {
+                RESTART(sb + k + 1, j0 + k + 1)
+            } else {
+                SLIDE_P(LD8(pa), LD8(pa + plane), LD8(pa + 2 * plane), LD8(ps), LD8(ps + plane), LD8(ps + 2 * plane))
+                SLIDE_DX(q, cj)
+                pa += step; ps += step; q += 8; cj += 1;
+            }
+            en = en1;
         }
+#undef RESTART
     } else {
         for (int k = 0; k < ns; ++k) {
             const int i = sb + k, jc = j0 + k;

@@ -326,13 +326,15 @@ class OpenCLEngine(Engine):
         self._uniform = (float(wt.mean()) if self.use_slide and len(wt) >= 2
                          and float(np.ptp(wt)) <= 1e-6 * float(np.abs(wt).max()) else None)
         self._P = None
-        self._D = [None, None]
-        self._cap = [0, 0, 0]
+        self._D = [None] * self.DEPTH
+        self._cap = [0] * (1 + self.DEPTH)
 
     P_MARGIN = 64  # floats before and after P's 3 planes (window_slide.cl extrapolates out-of-tile lanes)
 
+    DEPTH = 3  # tiles() keeps up to DEPTH (≥ 2) tiles enqueued, one D buffer each (bench/NOTES.md v12)
+
     def _buffers(self, nf, pitch, nr, nc, slot=0):
-        """P (shared: the in-order queue serializes tiles) and one of two D buffers (slot 0/1)."""
+        """P (shared: the in-order queue serializes tiles) and one of DEPTH D buffers (slot 0 … DEPTH − 1)."""
         need_p, need_d = 3 * nf * pitch + 2 * self.P_MARGIN, nr * nc
         if self._P is None or need_p > self._cap[0]:
             self._P = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * need_p)
@@ -386,8 +388,8 @@ class OpenCLEngine(Engine):
         return out
 
     def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None):
-        """Engine.tiles, pipelined: tile k + 1's kernels and copy are enqueued before tile k is
-        yielded (two D buffers), so the device works while the consumer handles tile k.
+        """Engine.tiles, pipelined: tiles k + 1 … k + DEPTH − 1 have their kernels and copies enqueued
+        before tile k is yielded (DEPTH D buffers), so the device works while the consumer handles tile k.
 
         Symmetric tiles whose square [max(r0, c0), min(r1, c1)) holds every strictly-lower pair
         (all of them on tile_grid's symmetric grid, halo or not) skip computing those pairs:
@@ -398,17 +400,17 @@ class OpenCLEngine(Engine):
         other = a if symmetric else b
         cores = self.grid(a, b, tile, only)
         self._prepare(a, other)
-        pending = None
+        pending = []
         for n, core in enumerate(cores):
             r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
             c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
             upper = symmetric and c0 >= r0 and c1 >= r1 and c0 < r1
-            job = self._enqueue(a, other, r0, r1, c0, c1, slot=n % 2, upper=upper) + ((r0, r1, c0, c1), core)
-            if pending is not None:
-                yield self._finish(pending, symmetric)
-            pending = job
-        if pending is not None:
-            yield self._finish(pending, symmetric)
+            job = self._enqueue(a, other, r0, r1, c0, c1, slot=n % self.DEPTH, upper=upper) + ((r0, r1, c0, c1), core)
+            if len(pending) == self.DEPTH - 1:
+                yield self._finish(pending.pop(0), symmetric)
+            pending.append(job)
+        while pending:
+            yield self._finish(pending.pop(0), symmetric)
 
     @staticmethod
     def _finish(job, symmetric):
