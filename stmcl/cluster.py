@@ -40,6 +40,7 @@ from functools import lru_cache
 import numpy as np
 
 from .errors import RunError
+from .images import clip_pair_pieces, pool_view
 
 log = logging.getLogger("stmcl")
 
@@ -123,28 +124,6 @@ def _clip_of(starts: tuple) -> np.ndarray:
     return np.repeat(np.arange(len(s) - 1), np.diff(s))
 
 
-def _pool(d, rows, cols, p):
-    """Overview.add's min-pooling of one view: (pooled row indices, pooled col indices, minima)."""
-    gr, gc = rows // p, cols // p
-    rstart = np.concatenate([[0], np.nonzero(np.diff(gr))[0] + 1])
-    cstart = np.concatenate([[0], np.nonzero(np.diff(gc))[0] + 1])
-    pooled = np.minimum.reduceat(np.minimum.reduceat(d, rstart, axis=0), cstart, axis=1)
-    return gr[rstart].astype(np.int64), gc[cstart].astype(np.int64), pooled.astype(np.float32)
-
-
-def _block_pieces(d, rows, cols, clip_of, starts):
-    """BlockImages.add's split of one view into clip-pair pieces (clip_a ≤ clip_b)."""
-    out = []
-    rc, cc = clip_of[rows], clip_of[cols]
-    for a in np.unique(rc):
-        rsel = np.nonzero(rc == a)[0]
-        for b in np.unique(cc[cc >= a]):
-            csel = np.nonzero(cc == b)[0]
-            piece = np.array(d[rsel[0]:rsel[-1] + 1, csel[0]:csel[-1] + 1], dtype=np.float32)
-            out.append((int(a), int(b), int(rows[rsel[0]] - starts[a]), int(cols[csel[0]] - starts[b]), piece))
-    return out
-
-
 def tile_result(tile, job: TileJob, index: int) -> TileResult:
     """The matches, overview pieces and clip-pair pieces of one engine Tile's core."""
     from .match import MinimaCollector
@@ -162,9 +141,9 @@ def tile_result(tile, job: TileJob, index: int) -> TileResult:
         starts = np.asarray(job.clip_starts, dtype=np.int64)
         for d, r, c, rs, cs in collector.views(tile):
             core, rows, cols = d[rs, cs], r[rs], c[cs]
-            res.overview.append(_pool(core, rows, cols, job.overview_factor))
+            res.overview.append(pool_view(core, rows, cols, job.overview_factor))
             if job.images == "all":
-                res.blocks += _block_pieces(core, rows, cols, clip_of, starts)
+                res.blocks += clip_pair_pieces(core, rows, cols, clip_of, starts)
     return res
 
 
@@ -244,14 +223,10 @@ class Merger:
         self._matches[res.index] = (res.rows, res.cols, res.d)
         if self.overview is not None:
             for gr, gc, v in res.overview:
-                ix = np.ix_(gr, gc)
-                self.overview.d[ix] = np.minimum(self.overview.d[ix], v)
+                self.overview.add_pooled(gr, gc, v)
         if self.blocks is not None and self.job.images == "all":
-            starts = self.job.clip_starts
-            for a, b, r, c, v in res.blocks:
-                rows = np.arange(starts[a] + r, starts[a] + r + v.shape[0])
-                cols = np.arange(starts[b] + c, starts[b] + c + v.shape[1])
-                self.blocks.add(v, rows, cols)
+            for piece in res.blocks:
+                self.blocks.add_piece(*piece)
 
     @property
     def count(self) -> int:

@@ -41,31 +41,23 @@ class BlockImages:
     def __init__(self, folder, clip_names, clip_starts, attributes: dict, enabled: bool = True):
         self.folder, self.names, self.starts = folder, clip_names, np.asarray(clip_starts)
         self.attributes, self.enabled = attributes, enabled
-        self.clip_of = np.repeat(np.arange(len(clip_names)), np.diff(self.starts))
         self.pending: dict[tuple[int, int], list] = {}
         self.written: list[dict] = []
 
-    def add(self, d, rows, cols):
-        """A view: d[len(rows), len(cols)] at global frames rows × cols (core only)."""
+    def add_piece(self, a: int, b: int, r: int, c: int, piece: np.ndarray):
+        """Rows r… of clip a × columns c… of clip b; the block is written once it is complete."""
         if not self.enabled:
             return
-        rc, cc = self.clip_of[rows], self.clip_of[cols]
-        for a in np.unique(rc):
-            rsel = np.nonzero(rc == a)[0]
-            for b in np.unique(cc[cc >= a]):
-                csel = np.nonzero(cc == b)[0]
-                key = (int(a), int(b))
-                if key not in self.pending:
-                    shape = (self.starts[a + 1] - self.starts[a], self.starts[b + 1] - self.starts[b])
-                    self.pending[key] = [np.full(shape, np.nan, dtype=np.float32), 0]
-                block = self.pending[key]
-                r = rows[rsel] - self.starts[a]
-                c = cols[csel] - self.starts[b]
-                block[0][r[0]:r[-1] + 1, c[0]:c[-1] + 1] = d[rsel[0]:rsel[-1] + 1, csel[0]:csel[-1] + 1]
-                block[1] += len(rsel) * len(csel)
-                if block[1] == block[0].size:
-                    self._write(key, block[0])
-                    del self.pending[key]
+        key = (int(a), int(b))
+        if key not in self.pending:
+            shape = (self.starts[a + 1] - self.starts[a], self.starts[b + 1] - self.starts[b])
+            self.pending[key] = [np.full(shape, np.nan, dtype=np.float32), 0]
+        block = self.pending[key]
+        block[0][r:r + piece.shape[0], c:c + piece.shape[1]] = piece
+        block[1] += piece.size
+        if block[1] == block[0].size:
+            self._write(key, block[0])
+            del self.pending[key]
 
     def _write(self, key, d):
         a, b = key
@@ -88,14 +80,31 @@ class Overview:
         side = -(-n // self.factor)
         self.d = np.full((side, side), np.inf, dtype=np.float32)
 
-    def add(self, d, rows, cols):
-        p = self.factor
-        gr, gc = rows // p, cols // p
-        rstart = np.concatenate([[0], np.nonzero(np.diff(gr))[0] + 1])
-        cstart = np.concatenate([[0], np.nonzero(np.diff(gc))[0] + 1])
-        pooled = np.minimum.reduceat(np.minimum.reduceat(d, rstart, axis=0), cstart, axis=1)
-        ix = np.ix_(gr[rstart], gc[cstart])
+    def add_pooled(self, gr, gc, pooled):
+        ix = np.ix_(gr, gc)
         self.d[ix] = np.minimum(self.d[ix], pooled)
+
+
+def pool_view(d, rows, cols, factor: int):
+    """Min-pool a view d[rows × cols] by ``factor``: (pooled row indices, pooled column indices, minima)."""
+    gr, gc = rows // factor, cols // factor
+    rstart = np.concatenate([[0], np.nonzero(np.diff(gr))[0] + 1])
+    cstart = np.concatenate([[0], np.nonzero(np.diff(gc))[0] + 1])
+    pooled = np.minimum.reduceat(np.minimum.reduceat(d, rstart, axis=0), cstart, axis=1)
+    return gr[rstart].astype(np.int64), gc[cstart].astype(np.int64), pooled.astype(np.float32)
+
+
+def clip_pair_pieces(d, rows, cols, clip_of, starts):
+    """A view d[rows × cols] split into clip-pair pieces (clip_a ≤ clip_b): (a, b, row in a, column in b, piece)."""
+    out = []
+    rc, cc = clip_of[rows], clip_of[cols]
+    for a in np.unique(rc):
+        rsel = np.nonzero(rc == a)[0]
+        for b in np.unique(cc[cc >= a]):
+            csel = np.nonzero(cc == b)[0]
+            piece = np.array(d[rsel[0]:rsel[-1] + 1, csel[0]:csel[-1] + 1], dtype=np.float32)
+            out.append((int(a), int(b), int(rows[rsel[0]] - starts[a]), int(cols[csel[0]] - starts[b]), piece))
+    return out
 
 
 def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, match_cols=None, title=""):
