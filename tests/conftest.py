@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -81,3 +83,20 @@ def opencl_engine():
         return opencl.OpenCLEngine(device=device, poison=True)
     except EngineError as exc:
         pytest.skip(f"no PoCL OpenCL device: {exc}")
+
+
+STMCL = Path(sys.executable).parent / "stmcl"  # the console script of the installed package
+
+
+def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
+    """Run the `stmcl` console script as a user would (a separate process, no stdin)."""
+    if not STMCL.exists():
+        pytest.skip(f"console script {STMCL} not installed")
+    return subprocess.run([str(STMCL), *map(str, args)], capture_output=True, text=True, timeout=timeout,
+                          stdin=subprocess.DEVNULL, **kw)
+
+
+def run_ok(*args, **kw) -> subprocess.CompletedProcess:
+    p = stmcl(*args, **kw)
+    assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"
+    return p

@@ -12,29 +12,15 @@ import csv
 import json
 import math
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import BANDAI_DIR
-
-STMCL = Path(sys.executable).parent / "stmcl"
+from conftest import BANDAI_DIR, run_ok, stmcl
 
 
-def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
-    if not STMCL.exists():
-        pytest.skip(f"console script {STMCL} not installed")
-    return subprocess.run([str(STMCL), *map(str, args)], capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL, **kw)
 
-
-def run_ok(*args, **kw) -> subprocess.CompletedProcess:
-    p = stmcl(*args, **kw)
-    assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"
-    return p
 
 
 def read_graph(run) -> dict:

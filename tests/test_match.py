@@ -15,33 +15,20 @@ import os
 import shutil
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from conftest import BANDAI_DIR, MINI_DIR, requires_corpus
+from conftest import BANDAI_DIR, MINI_DIR, STMCL, requires_corpus, run_ok, stmcl
 
-STMCL = Path(sys.executable).parent / "stmcl"
 MANIFEST_KEYS = ("version", "command", "clips", "joints", "fps", "window_half", "weights", "threshold",
                  "device", "timings", "counts", "images")
 CSV_HEADER = "clip_a,frame_a,clip_b,frame_b,distance,theta,x0,z0,contacts_a,contacts_b"
 BORDERLINE_MAX_FRACTION = 0.005
 
 
-def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
-    if not STMCL.exists():
-        pytest.skip(f"console script {STMCL} not installed")
-    return subprocess.run([str(STMCL), *map(str, args)], capture_output=True, text=True, timeout=timeout,
-                          stdin=subprocess.DEVNULL, **kw)
-
-
-def run_ok(*args, **kw) -> subprocess.CompletedProcess:
-    p = stmcl(*args, **kw)
-    assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"
-    return p
 
 
 def read_csv_rows(path) -> list[dict]:
