@@ -4,10 +4,11 @@ from .bvh import BvhError
 from .clouds import CloudError
 from .corpus import CorpusError
 from .engine.base import EngineError
+from .pose import PoseError
 
 
 class RunError(ValueError):
     """A run folder or stage input that cannot be used (missing stage, finished run, lock)."""
 
 
-USER_ERRORS = (BvhError, CorpusError, CloudError, EngineError, RunError)
+USER_ERRORS = (BvhError, CorpusError, CloudError, EngineError, RunError, PoseError)
