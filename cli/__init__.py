@@ -41,9 +41,11 @@ class StmclGroup(click.Group):
 @click.pass_context
 def main(ctx, verbose, quiet):
     """Snap-together motion graphs from motion capture."""
-    level = logging.INFO - 10 * verbose + 10 * quiet
-    logging.basicConfig(level=max(level, logging.DEBUG), stream=sys.stderr,
+    level = max(logging.INFO - 10 * verbose + 10 * quiet, logging.DEBUG)
+    # stmcl's own messages at the chosen level; other libraries' (pyopencl, matplotlib) only from -vv
+    logging.basicConfig(level=logging.WARNING if verbose < 2 else logging.DEBUG, stream=sys.stderr,
                         format="stmcl: %(levelname)s: %(message)s")
+    logging.getLogger("stmcl").setLevel(level)
     ctx.obj = {"quiet": quiet > 0, "verbose": verbose}
 
 

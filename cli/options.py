@@ -76,7 +76,7 @@ class progress_bar:
 
     def __enter__(self):
         def wrap(items, length=None):
-            if self.quiet or not sys.stderr.isatty() and length is None and self.length is None:
+            if self.quiet or not sys.stderr.isatty():  # batch jobs and cron: no bar in their logs
                 return items
             self._bar = click.progressbar(items, length=length or self.length, label=self.label, file=sys.stderr)
             return self._iterate(items)
