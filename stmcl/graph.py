@@ -377,10 +377,7 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     cm = manifest.get("contacts")
     contacts = None
     if cm:
-        index = {n: i for i, n in enumerate(corpus.skeleton.names)}
-        model = ContactModel({s: [index[j] for j in v] for s, v in cm["feet"].items()}, cm["floor"],
-                             cm["height_limit"], cm["speed_limit"], cm["body_height"])
-        contacts = contact_states(corpus, model)
+        contacts = contact_states(corpus, ContactModel.from_description(cm, corpus.skeleton.names))
 
     def hub_json(h, hid):
         c, fr = where(h.medoid)

@@ -131,6 +131,24 @@ class ContactModel:
                 "height_limit": self.height_limit, "speed_limit": self.speed_limit,
                 "body_height": self.body_height}
 
+    @classmethod
+    def from_description(cls, d: dict, names) -> "ContactModel":
+        """The model a run recorded with describe() (the manifest's "contacts")."""
+        index = {n: i for i, n in enumerate(names)}
+        return cls({s: [index[j] for j in v] for s, v in d["feet"].items()}, d["floor"], d["height_limit"],
+                   d["speed_limit"], d["body_height"])
+
+
+def horizontal_speed(positions: np.ndarray, fps: float) -> np.ndarray:
+    """Per-frame floor-plane speed of points [F, ..., 3]: the slower of the steps on either side of a
+    frame (robust at the ends of a plant), one-sided at a clip's ends; zero for a one-frame clip."""
+    speed = np.zeros(positions.shape[:-1])
+    if positions.shape[0] > 1:
+        step = np.linalg.norm(np.diff(positions[..., [0, 2]], axis=0), axis=-1) * fps
+        speed[0], speed[-1] = step[0], step[-1]
+        speed[1:-1] = np.minimum(step[:-1], step[1:])
+    return speed
+
 
 def contact_model(corpus: Corpus, feet: dict, height_fraction=0.06, speed_fraction=0.15) -> ContactModel:
     """Floor = 1% quantile of foot heights over the corpus (an exporter's vertical offset is harmless);
@@ -149,12 +167,7 @@ def contact_states(corpus: Corpus, model: ContactModel) -> np.ndarray:
     out = []
     for clip in corpus.clips:
         pos = clip.positions
-        vel = np.zeros(pos.shape[:2])
-        if clip.frames > 1:
-            step = np.linalg.norm(np.diff(pos[:, :, [0, 2]], axis=0), axis=2) * corpus.fps
-            vel[1:] = step
-            vel[0] = step[0]
-            vel[1:-1] = np.minimum(step[:-1], step[1:])  # central: the slower side, robust at plant ends
+        vel = horizontal_speed(pos, corpus.fps)
         planted = {}
         for side, joints in model.feet.items():
             low = pos[:, joints, 1] - model.floor < model.height_limit

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RunError
+from .match import ContactModel, horizontal_speed
 from .pose import (PoseCodec, PoseParts, apply_floor_transform, align_frames, invert_floor, quat_average, quat_conj,
                    quat_exp, quat_log, quat_mul)
 from .skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
@@ -452,12 +453,9 @@ def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict
         out[side] = {}
         for j in [leg.ankle] + ([leg.toe] if leg.toe is not None else []):
             p = positions[:, j]
-            speed = np.zeros(n)
+            speed = horizontal_speed(p, fps)
             rise = np.zeros(n)
             if n > 1:
-                step = np.linalg.norm(np.diff(p[:, [0, 2]], axis=0), axis=1) * fps
-                speed[0], speed[-1] = step[0], step[-1]
-                speed[1:-1] = np.minimum(step[:-1], step[1:])
                 up = np.diff(p[:, 1]) * fps
                 rise[:-1] = up
                 rise[-1] = up[-1]
@@ -597,7 +595,6 @@ def run_snap(run_path, command="", progress=None) -> dict:
     from .clouds import make_features, spec_from_description
     from .corpus import load_corpus_from_manifest
     from .engine.alignment import pairs_from_features
-    from .match import ContactModel
     from .run import atomic_write_json, read_graph, read_manifest
 
     t0 = time.perf_counter()
@@ -618,10 +615,7 @@ def run_snap(run_path, command="", progress=None) -> dict:
             parts[c] = codec.decode(corpus.clips[c].motion.values)
         return parts[c]
 
-    cm = manifest["contacts"]
-    index = {n: i for i, n in enumerate(sk.names)}
-    model = ContactModel({s: [index[j] for j in v] for s, v in cm["feet"].items()}, cm["floor"],
-                         cm["height_limit"], cm["speed_limit"], cm["body_height"])
+    model = ContactModel.from_description(manifest["contacts"], sk.names)
     legs = find_legs(sk, model.feet)
     height = model.body_height
 

@@ -311,10 +311,7 @@ def test_foot_skate_recomputed_from_files(run):
     from stmcl.snap import find_legs, foot_skate, planted_joints
 
     sk = run.skeleton
-    cm = run.manifest["contacts"]
-    idx = {n: i for i, n in enumerate(sk.names)}
-    model = ContactModel({s: [idx[j] for j in v] for s, v in cm["feet"].items()}, cm["floor"],
-                         cm["height_limit"], cm["speed_limit"], cm["body_height"])
+    model = ContactModel.from_description(run.manifest["contacts"], sk.names)
     legs = find_legs(sk, model.feet)
     assert legs, "no legs found"
     rows = {r["edge"]: r for r in run.report["edges"]}
