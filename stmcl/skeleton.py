@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .bvh import Motion, Skeleton
+from .bvh import Skeleton
 
 AXES = {"X": 0, "Y": 1, "Z": 2}
 POSITION_MODES = ("replace", "add")
@@ -94,10 +94,6 @@ def forward_kinematics(skeleton: Skeleton, values: np.ndarray, position_channels
 def global_quaternions(skeleton: Skeleton, values: np.ndarray, position_channels: str = "replace") -> np.ndarray:
     """Global joint rotations as unit quaternions [F, J, 4], (w, x, y, z)."""
     return quat_from_matrix(forward_kinematics(skeleton, values, position_channels)[1])
-
-
-def motion_positions(motion: Motion, position_channels: str = "replace") -> np.ndarray:
-    return forward_kinematics(motion.skeleton, motion.values, position_channels)[0]
 
 
 # --- quaternions (w, x, y, z) -------------------------------------------------------------

@@ -124,8 +124,7 @@ class Engine:
             yield Tile(r0, r1, c0, c1, d, core)
 
     def tile_count(self, a: Features, b: Features | None = None, tile: int | None = None) -> int:
-        side = tile or self.fixed_tile or self.tile_size(a)
-        return len(tile_grid(a.count, (b or a).count, side, b is None))
+        return len(self.grid(a, b, tile))
 
     def matrix(self, a: Features, b: Features | None = None) -> np.ndarray:
         """Whole D for small corpora and tests (mirrors the symmetric case)."""
