@@ -16,7 +16,7 @@ from stmcl.graph import run_graph
 @click.option("--hubs", "hubs_file", type=click.Path(dir_okay=False), default=None,
               help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": s}.')
 @click.option("--hubs-only", is_flag=True, help="Use only the hand-picked hubs.")
-@click.option("--keep-outliers", is_flag=True, help="Keep members farther than T from their hub's medoid.")
+@click.option("--keep-outliers", is_flag=True, help="Keep members farther than T from their hub's medoid, and those whose motion disagrees.")
 @click.option("--suggest", "suggest_count", type=int, default=None,
               help="Print the N best candidate hubs and exit without building.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")

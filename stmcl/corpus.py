@@ -70,6 +70,13 @@ class Corpus:
         """Positions of the cloud joints [N, Jc, 3] float64."""
         return self.positions[:, self.cloud_joints, :]
 
+    def median_velocity_change(self) -> float:
+        """Median over frames of the largest body-joint velocity change between consecutive frames,
+        |p(t+1) − 2p(t) + p(t−1)| (the C1 bound of snapped cuts and of hub members' agreement)."""
+        changes = [np.linalg.norm(np.diff(c.positions[:, self.cloud_joints], n=2, axis=0), axis=2).max(axis=1)
+                   for c in self.clips if c.frames >= 3]
+        return float(np.median(np.concatenate(changes))) if changes else float("inf")
+
     @property
     def cloud_joint_names(self) -> list[str]:
         names = self.skeleton.names

@@ -58,7 +58,7 @@ class Hub:
     members: np.ndarray  # corpus frames
     medoid: int
     distance_to_medoid: np.ndarray
-    outliers: list = field(default_factory=list)  # [(frame, distance)] dropped
+    outliers: list = field(default_factory=list)  # [(frame, distance to the medoid, reason)] dropped
     by_hand: bool = False
 
 
@@ -75,6 +75,64 @@ def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
     return best, d[best]
 
 
+class MotionAgreement:
+    """Whether a hub's members can be cut into each other C1: the predicted velocity jump per cut.
+
+    Snapping gives every edge at a hub the members' mean centred velocity change ā (frames
+    f−1, f, f+1, brought into the medoid's frame); an in-edge from member k meets it with its own
+    velocity change a⁻ₖ just before (f−2, f−1, f), an out-edge from member m with a⁺ₘ just after
+    (f, f+1, f+2). The cut's velocity jump (the difference of the one-sided velocities) is then
+    about |ā − ½(a⁻ₖ + a⁺ₘ)| — zero for members that move alike, even through a change of
+    acceleration, and large where a member's own motion jumps (a foot strike) or moves unlike the
+    others. Velocities count too: the displacement map takes a member's velocity to the common one
+    within about half an edge, a change of ~|v − v̄| / (window / 2) per frame there, so each side
+    adds ½ · ``velocity_weight`` · |v − v̄| (velocity_weight = 2 / window). Max over body joints.
+    """
+
+    def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0):
+        p = positions  # [N, J, 3] body joints
+        n = len(p)
+        clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
+        self.before, self.centre, self.after, self.velocity = (np.full(p.shape, np.nan) for _ in range(4))
+        for dst, (a, b, c) in ((self.before, (-2, -1, 0)), (self.centre, (-1, 0, 1)), (self.after, (0, 1, 2))):
+            f = np.arange(-a, n - c)
+            f = f[(clip[f + a] == clip[f]) & (clip[f + c] == clip[f])]
+            dst[f] = p[f + a] - 2 * p[f + b] + p[f + c]
+            if b == 0:
+                self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
+        self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
+        self.velocity_weight = velocity_weight
+
+    def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
+        """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
+        where a clip end leaves k no frames before or m none after (no such edge)."""
+        from .reference import apply_transform
+
+        th = self.align(np.full(len(members), medoid), members)
+        zero = np.zeros(len(members))
+
+        def turned(a):
+            return apply_transform(a[members], th, zero, zero)
+
+        centre, before, after, v = (turned(a) for a in (self.centre, self.before, self.after, self.velocity))
+        if np.all(np.isnan(centre[:, 0, 0])):
+            return np.full((len(members), len(members)), np.nan)
+        mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
+        jump = np.linalg.norm(mean - 0.5 * (before[:, None] + after[None, :]), axis=3).max(axis=2)
+        off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
+        return jump + off[:, None] + off[None, :]
+
+    def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
+        """Per member: its worst cut, in or out, with any member (0 where it has none)."""
+        d = self.pairs(members, medoid)
+        if np.all(np.isnan(d)):
+            return np.zeros(len(members))
+        d = np.where(np.isnan(d), -np.inf, d)
+        worst = np.maximum(d.max(axis=1), d.max(axis=0))
+        # of a pair's two members, the one with more bad cuts goes first
+        return np.maximum(worst, 0.0) + 1e-9 * np.maximum(d, 0).sum(axis=1) + 1e-9 * np.maximum(d, 0).sum(axis=0)
+
+
 def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
     """Every frame within the min gap of one of ``frames`` in the same clip."""
     out = []
@@ -87,11 +145,13 @@ def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarra
 
 def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
                 max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
-                keep_outliers: bool = False) -> list[Hub]:
+                keep_outliers: bool = False, disagreement=None, motion_bound: float = float("inf")) -> list[Hub]:
     """Greedy hubs: hand-picked first, then the best remaining match set (distinct clips, then members).
 
     A member already taken (or within the min gap of a taken member in its clip) is not
-    available; members farther than T from the set's medoid are dropped unless keep_outliers.
+    available; members farther than T from the set's medoid are dropped unless keep_outliers, and
+    so, one at a time, is the member whose motion disagrees most with the others
+    (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
     """
     n = len(sets.members)
     available = np.ones(n, dtype=bool)
@@ -113,12 +173,21 @@ def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_membe
         while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
             mi, row = medoid_of(m, distance)
             far = (row > threshold) & ~(hand & (m == seed))
-            if not far.any() or keep_outliers:
-                if keep_outliers:
-                    outliers = [(int(f), float(d)) for f, d in zip(m, row) if d > threshold]
+            dev = disagreement(m, m[mi]) if disagreement is not None and len(m) > 1 else np.zeros(len(m))
+            dev[hand & (m == seed)] = 0.0
+            if keep_outliers:
+                outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
+                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, dev) if x > motion_bound]
                 break
-            outliers += [(int(f), float(d)) for f, d in zip(m[far], row[far])]
-            m = m[~far]
+            if far.any():
+                outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
+                m = m[~far]
+                continue
+            worst = int(np.argmax(dev))
+            if dev[worst] <= motion_bound:
+                break
+            outliers.append((int(m[worst]), float(row[worst]), "motion"))
+            m = np.delete(m, worst)
         if len(m) < (1 if hand else min_members):
             return None
         return Hub(len(hubs), int(seed), m, int(m[mi]), row, outliers, hand)
@@ -356,7 +425,12 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     by_hand = parse_hubs_file(hubs_file, names, [c.frames for c in corpus.clips], fps, starts) if hubs_file else []
     if hubs_only and not by_hand:
         raise GraphError(f"--hubs-only: {hubs_file} lists no poses")
-    hubs = choose_hubs(sets, distance, threshold, gap, min_members, max_hubs, by_hand, hubs_only, keep_outliers)
+    agreement = MotionAgreement(corpus.cloud_positions(), starts,
+                                lambda rows, cols: pairs_from_features(features, features, rows, cols)[1],
+                                2.0 / spec.window)
+    motion_bound = corpus.median_velocity_change()
+    hubs = choose_hubs(sets, distance, threshold, gap, min_members, max_hubs, by_hand, hubs_only, keep_outliers,
+                       agreement, motion_bound)
     if not hubs:
         best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)
         raise GraphError(f"no hub found at threshold {threshold:.4g} with --min-members {min_members} (the largest "
@@ -390,7 +464,7 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
         return {"id": hid, "medoid": {"clip": c, "frame": fr}, "seed": {"clip": sc, "frame": sf},
                 "by_hand": h.by_hand, "members": members,
                 "outliers": [{"clip": where(f)[0], "frame": where(f)[1], "distance_to_medoid": round(d, 6),
-                              "kept": keep_outliers} for f, d in h.outliers]}
+                              "reason": why, "kept": keep_outliers} for f, d, why in h.outliers]}
 
     def edge_json(e, eid):
         return {"id": eid, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip, "start": e.start,
@@ -402,13 +476,15 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
                "edge_seconds": {"min": round(float(seconds.min()), 4), "median": round(float(np.median(seconds)), 4),
                                 "max": round(float(seconds.max()), 4)},
                "self_loops": sum(1 for e in kept_edges if e.source == e.target),
-               "outliers_dropped": 0 if keep_outliers else sum(len(h.outliers) for h in hubs)}
+               "outliers_dropped": 0 if keep_outliers else sum(len(h.outliers) for h in hubs),
+               "motion_outliers_dropped": 0 if keep_outliers else
+               sum(1 for h in hubs for o in h.outliers if o[2] == "motion")}
     graph = {
         "version": __version__,
         "command": command,
         "parameters": {"min_members": min_members, "max_hubs": max_hubs, "hubs_file": hubs_file,
                        "hubs_only": hubs_only, "keep_outliers": keep_outliers, "threshold": threshold,
-                       "min_gap": gap, "fps": fps},
+                       "min_gap": gap, "fps": fps, "motion_bound": round(motion_bound, 6)},
         "summary": summary,
         "hubs": [hub_json(h, new_id[h.id]) for h in kept_hubs],
         "edges": [edge_json(e, n) for n, e in enumerate(kept_edges)],

@@ -31,6 +31,7 @@ from .skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
 log = logging.getLogger(__name__)
 FADE_SECONDS = 1.0
 BLEND_FRAMES = 3
+HUB_EASE_FRAMES = 3  # foot corrections ease in over this many frames from a hub frame
 
 
 class SnapError(RunError):
@@ -288,7 +289,7 @@ def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
                     weight[tt], fa[tt], fb[tt], u[tt], edge[tt] = w, fa[src], fb[src], u[src], src
     # corrections ease out towards the hub frames, which stay the common pose
     if last > first:
-        x = np.clip(np.minimum(np.arange(n + 1) - first, last - np.arange(n + 1)) / (blend + 1), 0.0, 1.0)
+        x = np.clip(np.minimum(np.arange(n + 1) - first, last - np.arange(n + 1)) / HUB_EASE_FRAMES, 0.0, 1.0)
         weight *= 0.5 * (1 - np.cos(np.pi * x))
     return fa, fb, u, weight, edge
 
@@ -575,16 +576,6 @@ def junction_checks(clips: dict, edges: list, height: float, corpus_change: floa
             "c1_max_discontinuity": worst_disc, "c1_ok": worst_disc <= limit}
 
 
-def corpus_velocity_change(corpus) -> float:
-    """Median over corpus frames of the largest joint velocity change between consecutive frames."""
-    changes = []
-    for clip in corpus.clips:
-        p = clip.positions
-        if p.shape[0] >= 3:
-            changes.append(np.linalg.norm(np.diff(p, n=2, axis=0), axis=2).max(axis=1))
-    return float(np.median(np.concatenate(changes))) if changes else float("inf")
-
-
 def run_snap(run_path, command="", progress=None) -> dict:
     """Snap every kept edge of RUN's graph; write RUN/clips/<id>.bvh and extend graph.json atomically."""
     import shutil
@@ -679,7 +670,7 @@ def run_snap(run_path, command="", progress=None) -> dict:
             # body joints only: static helpers above the motion root do not move with the body
             junction_positions[e["id"]] = forward_kinematics(sk, m.values, codec.mode)[0][
                 [0, 1, 2, -3, -2, -1]][:, corpus.cloud_joints]
-        checks = junction_checks(junction_positions, edges, height, corpus_velocity_change(corpus))
+        checks = junction_checks(junction_positions, edges, height, corpus.median_velocity_change())
         skate_limit = 0.5 * (height / 170.0) * (30.0 / fps)  # 0.5 cm/frame at 30 fps for a 1.7 m body
         after = max((r["foot_skate_after_cleanup"] for r in edge_report), default=0.0)
         before = max((r["foot_skate_before_cleanup"] for r in edge_report), default=0.0)

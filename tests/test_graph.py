@@ -279,7 +279,8 @@ def test_members_lie_within_T_of_the_medoid_unless_keep_outliers(bandai_graph, b
         medoid = [m for m in h["members"] if (m["clip"], m["frame"]) == (h["medoid"]["clip"], h["medoid"]["frame"])]
         assert medoid and medoid[0]["distance_to_medoid"] == pytest.approx(0, abs=1e-3)
         for o in h["outliers"]:
-            assert o["distance_to_medoid"] > T and o["kept"] is False
+            assert o["reason"] in ("distance", "motion") and o["kept"] is False
+            assert o["reason"] == "motion" or o["distance_to_medoid"] > T
             assert (o["clip"], o["frame"]) not in member_set(h)
     dropped = sum(len(h["outliers"]) for h in hubs)
     assert graph["summary"]["outliers_dropped"] == dropped
@@ -610,3 +611,59 @@ def test_hand_picked_pose_stays_in_its_hub():
     hubs = choose_hubs(sets, distance, threshold=50, gap=1, min_members=1, by_hand=[0], hubs_only=True)
     assert len(hubs) == 1
     assert 0 in hubs[0].members or hubs[0].medoid == 0
+
+
+def test_members_agree_in_motion(bandai_graph, manifest):
+    """Every kept member's velocity change just before and just after its frame (f−2..f, f..f+2),
+    turned into the medoid's frame, lies within the corpus median velocity change of the members'
+    mean centred one (f−1..f+1), counting velocity differences at 2 / window — recomputed here from
+    the corpus positions; members dropped for motion are reported with reason "motion"."""
+    from stmcl.clouds import make_features, spec_from_description
+    from stmcl.corpus import load_corpus_from_manifest
+    from stmcl.engine.alignment import pairs_from_features
+    from stmcl.reference import apply_transform
+
+    _, graph, _ = bandai_graph
+    corpus = load_corpus_from_manifest(manifest)
+    spec = spec_from_description(manifest["weights"])
+    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    starts = corpus.clip_starts
+    body = corpus.cloud_joints
+    # the bound, recomputed: median over frames of the max over body joints of |Δ²p|
+    bound = float(np.median(np.concatenate([np.linalg.norm(np.diff(c.positions[:, body], n=2, axis=0), axis=2)
+                                            .max(axis=1) for c in corpus.clips])))
+    assert graph["parameters"]["motion_bound"] == pytest.approx(bound, rel=1e-5)
+    worst = 0.0
+    for h in graph["hubs"]:
+        frames = [(m["clip"], m["frame"]) for m in h["members"]]
+        medoid = starts[h["medoid"]["clip"]] + h["medoid"]["frame"]
+        flat = np.array([starts[c] + f for c, f in frames])
+        th = pairs_from_features(features, features, np.full(len(flat), medoid), flat)[1]
+
+        def turned(k, vec):
+            return apply_transform(vec[None], np.array([th[k]]), np.zeros(1), np.zeros(1))[0]
+
+        centre, before, after, vel = [], [], [], []
+        for k, (c, f) in enumerate(frames):
+            p = corpus.clips[c].positions[:, body]
+            n = len(p)
+            centre.append(turned(k, p[f + 1] - 2 * p[f] + p[f - 1]) if 1 <= f < n - 1 else None)
+            vel.append(turned(k, (p[f + 1] - p[f - 1]) / 2) if 1 <= f < n - 1 else None)
+            before.append(turned(k, p[f] - 2 * p[f - 1] + p[f - 2]) if f >= 2 else None)
+            after.append(turned(k, p[f + 2] - 2 * p[f + 1] + p[f]) if f + 2 < n else None)
+        known = [a for a in centre if a is not None]
+        if len(known) < 2:
+            continue
+        mean = np.mean(known, axis=0)
+        mean_v = np.mean([v for v in vel if v is not None], axis=0)
+        for k in range(len(frames)):
+            dev = max([np.linalg.norm(a - mean, axis=1).max() for a in (before[k], after[k]) if a is not None],
+                      default=0.0)
+            if vel[k] is not None:
+                dev += 2.0 / spec.window * np.linalg.norm(vel[k] - mean_v, axis=1).max()
+            worst = max(worst, dev)
+    print(f"\nworst member motion disagreement {worst:.3f} (bound {bound:.3f}); "
+          f"{graph['summary']['motion_outliers_dropped']} members dropped for motion")
+    assert worst <= bound * (1 + 1e-6)
+    reported = [o for h in graph["hubs"] for o in h["outliers"] if o["reason"] == "motion"]
+    assert graph["summary"]["motion_outliers_dropped"] >= len(reported) > 0

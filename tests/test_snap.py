@@ -268,7 +268,30 @@ def test_c1(run):
     assert checks["c1_median_jump"] == pytest.approx(np.median(dv), rel=1e-3, abs=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 6's C1 bound for every (in, out) pair is not met yet")
+def test_c1_discontinuity_every_pair(run):
+    """The velocity jump at every cut, as the difference of the one-sided (second-order) velocities
+    on either side, is within the corpus median velocity change: graph keeps only hub members whose
+    motion agrees (see stmcl.graph.MotionAgreement), and snap gives each edge the common velocity."""
+    bound = corpus_velocity_change(run)
+    _, _, disc = junctions(run)
+    print(f"\n[{run.name}] discontinuity over {len(disc)} pairs: max {disc.max():.3g} (bound {bound:.3g})")
+    assert disc.max() <= bound, f"{int(np.sum(disc > bound))} of {len(disc)} pairs over"
+    assert run.report["checks"]["c1_ok"] is True
+
+
+def test_c1_original_clips_fail_the_first_difference_reading(run):
+    """Why C1 is judged by the discontinuity: read as a plain first difference (p₁ − p₀) − (pₙ − pₙ₋₁),
+    the bound also fails inside the unedited corpus clips — at every frame whose acceleration exceeds
+    the median, i.e. about half of them — so that reading cannot tell a smooth cut from a jump."""
+    bound = corpus_velocity_change(run)
+    acc = np.concatenate([np.linalg.norm(np.diff(c.positions[:, run.body], n=2, axis=0), axis=2).max(axis=1)
+                          for c in run.corpus.clips])
+    assert 0.4 <= np.mean(acc > bound) <= 0.6
+
+
+@pytest.mark.xfail(strict=True, reason="the first-difference reading of issue 6's C1 bound (Δv ≤ median at every "
+                                       "pair) fails wherever a hub's members accelerate faster than the median: "
+                                       "Δv is then the hub's own mean acceleration")
 def test_c1_every_pair_strict(run):
     bound = corpus_velocity_change(run)
     _, dv, _ = junctions(run)
@@ -295,9 +318,6 @@ def test_foot_skate(run):
         assert np.mean(after <= limit) >= 0.8, msg
 
 
-@pytest.mark.xfail(strict=True, reason="synthetic corpus: cleanup beats no cleanup on only ~65% of edges (and "
-                                       "about ties in total); its hubs' members land and lift their feet at "
-                                       "different frames, and corrections must ease out at the hub frames")
 def test_foot_skate_cleanup_helps_most_edges_synthetic(synthetic):
     rows = synthetic.report["edges"]
     before = np.array([r["foot_skate_before_cleanup"] for r in rows])
