@@ -287,9 +287,12 @@ def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
             for tt, src in ((a - k, a), (b + k, b)):
                 if 0 <= tt <= n and weight[tt] < w:
                     weight[tt], fa[tt], fb[tt], u[tt], edge[tt] = w, fa[src], fb[src], u[src], src
-    # corrections ease out towards the hub frames, which stay the common pose
+    # corrections ease out towards the hub frames, which stay the common pose; a foot that is not
+    # down yet (or any more) next to a hub frame is not pulled there at all: the edge has the common
+    # velocity there
     if last > first:
-        x = np.clip(np.minimum(np.arange(n + 1) - first, last - np.arange(n + 1)) / HUB_EASE_FRAMES, 0.0, 1.0)
+        dist = np.minimum(np.arange(n + 1) - first, last - np.arange(n + 1)) - (edge >= 0)
+        x = np.clip(dist / HUB_EASE_FRAMES, 0.0, 1.0)
         weight *= 0.5 * (1 - np.cos(np.pi * x))
     return fa, fb, u, weight, edge
 

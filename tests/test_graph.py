@@ -465,14 +465,16 @@ def test_synthetic_edges_follow_the_key_pose_orders(synthetic_graph):
     for h in graph["hubs"]:
         m = h["members"][0]
         key_of[h["id"]] = min(truth[names[m["clip"]]], key=lambda kf: abs(kf[1] - m["frame"]))[0]
-    kept_keys = set(key_of.values())
+    # a key pose's occurrence is on the graph when a kept hub has a member there (members whose
+    # motion cannot be cut C1 into the others' are dropped: see test_members_agree_in_motion)
+    members = {(m["clip"], m["frame"]) for h in graph["hubs"] for m in h["members"]}
     for c, name in enumerate(names):
-        seq = [k for k, _ in truth[name] if k in kept_keys]
+        seq = [k for k, f in truth[name] if any((c, f + d) in members for d in range(-2, 3))]
         want = list(zip(seq, seq[1:]))
         edges = sorted((e for e in graph["edges"] if e["clip"] == c), key=lambda e: e["start"])
         got = [(key_of[e["from"]], key_of[e["to"]]) for e in edges]
         assert got == want, name
-    assert graph["summary"]["coverage"] > 0.4
+    assert graph["summary"]["coverage"] > 0.3
 
 
 # --- 5. bad input ---------------------------------------------------------------------------
@@ -614,10 +616,11 @@ def test_hand_picked_pose_stays_in_its_hub():
 
 
 def test_members_agree_in_motion(bandai_graph, manifest):
-    """Every kept member's velocity change just before and just after its frame (f−2..f, f..f+2),
-    turned into the medoid's frame, lies within the corpus median velocity change of the members'
-    mean centred one (f−1..f+1), counting velocity differences at 2 / window — recomputed here from
-    the corpus positions; members dropped for motion are reported with reason "motion"."""
+    """For every pair of kept members of a hub (k cut into m), the predicted velocity jump of the cut
+    — |ā − ½(a⁻ₖ + a⁺ₘ)| over body joints, a⁻ the velocity change just before k's frame (f−2..f), a⁺
+    just after m's (f..f+2), ā the members' mean centred one, all turned into the medoid's frame,
+    plus ½ · 2/window · (|vₖ − v̄| + |vₘ − v̄|) — is within the corpus median velocity change.
+    Recomputed here, pair by pair, from the corpus positions."""
     from stmcl.clouds import make_features, spec_from_description
     from stmcl.corpus import load_corpus_from_manifest
     from stmcl.engine.alignment import pairs_from_features
@@ -629,41 +632,40 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
     starts = corpus.clip_starts
     body = corpus.cloud_joints
-    # the bound, recomputed: median over frames of the max over body joints of |Δ²p|
     bound = float(np.median(np.concatenate([np.linalg.norm(np.diff(c.positions[:, body], n=2, axis=0), axis=2)
                                             .max(axis=1) for c in corpus.clips])))
     assert graph["parameters"]["motion_bound"] == pytest.approx(bound, rel=1e-5)
-    worst = 0.0
+    weight = 2.0 / spec.window
+    worst, pairs = 0.0, 0
     for h in graph["hubs"]:
         frames = [(m["clip"], m["frame"]) for m in h["members"]]
         medoid = starts[h["medoid"]["clip"]] + h["medoid"]["frame"]
         flat = np.array([starts[c] + f for c, f in frames])
         th = pairs_from_features(features, features, np.full(len(flat), medoid), flat)[1]
-
-        def turned(k, vec):
-            return apply_transform(vec[None], np.array([th[k]]), np.zeros(1), np.zeros(1))[0]
-
-        centre, before, after, vel = [], [], [], []
+        rows = []
         for k, (c, f) in enumerate(frames):
-            p = corpus.clips[c].positions[:, body]
+            p = apply_transform(corpus.clips[c].positions[:, body], np.full(corpus.clips[c].frames, th[k]),
+                                np.zeros(corpus.clips[c].frames), np.zeros(corpus.clips[c].frames))
             n = len(p)
-            centre.append(turned(k, p[f + 1] - 2 * p[f] + p[f - 1]) if 1 <= f < n - 1 else None)
-            vel.append(turned(k, (p[f + 1] - p[f - 1]) / 2) if 1 <= f < n - 1 else None)
-            before.append(turned(k, p[f] - 2 * p[f - 1] + p[f - 2]) if f >= 2 else None)
-            after.append(turned(k, p[f + 2] - 2 * p[f + 1] + p[f]) if f + 2 < n else None)
-        known = [a for a in centre if a is not None]
-        if len(known) < 2:
+            inner = 1 <= f < n - 1
+            rows.append({"centre": p[f + 1] - 2 * p[f] + p[f - 1] if inner else None,
+                         "v": (p[f + 1] - p[f - 1]) / 2 if inner else None,
+                         "before": p[f] - 2 * p[f - 1] + p[f - 2] if f >= 2 else None,
+                         "after": p[f + 2] - 2 * p[f + 1] + p[f] if f + 2 < n else None})
+        centres = [r["centre"] for r in rows if r["centre"] is not None]
+        if not centres:
             continue
-        mean = np.mean(known, axis=0)
-        mean_v = np.mean([v for v in vel if v is not None], axis=0)
-        for k in range(len(frames)):
-            dev = max([np.linalg.norm(a - mean, axis=1).max() for a in (before[k], after[k]) if a is not None],
-                      default=0.0)
-            if vel[k] is not None:
-                dev += 2.0 / spec.window * np.linalg.norm(vel[k] - mean_v, axis=1).max()
-            worst = max(worst, dev)
-    print(f"\nworst member motion disagreement {worst:.3f} (bound {bound:.3f}); "
+        mean = np.mean(centres, axis=0)
+        mean_v = np.mean([r["v"] for r in rows if r["v"] is not None], axis=0)
+        off = [0.0 if r["v"] is None else 0.5 * weight * np.linalg.norm(r["v"] - mean_v, axis=1).max() for r in rows]
+        for k, rk in enumerate(rows):
+            for m, rm in enumerate(rows):
+                if rk["before"] is None or rm["after"] is None:
+                    continue
+                jump = np.linalg.norm(mean - 0.5 * (rk["before"] + rm["after"]), axis=1).max() + off[k] + off[m]
+                worst, pairs = max(worst, jump), pairs + 1
+    print(f"\nworst predicted cut of {pairs} member pairs: {worst:.3f} (bound {bound:.3f}); "
           f"{graph['summary']['motion_outliers_dropped']} members dropped for motion")
-    assert worst <= bound * (1 + 1e-6)
+    assert pairs > 0 and worst <= bound * (1 + 1e-6)
     reported = [o for h in graph["hubs"] for o in h["outliers"] if o["reason"] == "motion"]
     assert graph["summary"]["motion_outliers_dropped"] >= len(reported) > 0

@@ -236,13 +236,17 @@ def test_junctions_c0_c1_on_snap_output(snapped_run):
             moved = np.stack([c * q[:, 0] + s * q[:, 2] + x0, q[:, 1], -s * q[:, 0] + c * q[:, 2] + z0], -1)
             assert np.abs(moved - pos[j]).max() <= 1e-4 * g.height, f"junction {k}: C0"
         j += int(g.frames[e]) - 1
-    # C1: the velocity jump at each junction ≤ the corpus's median frame-to-frame velocity change
+    # C1: the velocity jump at each junction — the one-sided (second-order) velocities leaving the
+    # junction frame minus those arriving (a plain first difference would count the motion's own
+    # acceleration as a jump) — ≤ the corpus's median frame-to-frame velocity change
     corpus = load_corpus_from_manifest(read_manifest(snapped_run))
     changes = np.concatenate([np.linalg.norm(np.diff(c.positions[:, g.body], 2, axis=0), axis=-1).mean(axis=1)
                               for c in corpus.clips])
     limit = float(np.median(changes))
-    junctions = np.cumsum([int(g.frames[e]) - 1 for e in walk.edges])[:-1]
-    jumps = np.linalg.norm(pos[junctions + 1] - 2 * pos[junctions] + pos[junctions - 1], axis=-1).mean(axis=1)
+    j = np.cumsum([int(g.frames[e]) - 1 for e in walk.edges])[:-1]
+    v_out = (-3 * pos[j] + 4 * pos[j + 1] - pos[j + 2]) / 2
+    v_in = (3 * pos[j] - 4 * pos[j - 1] + pos[j - 2]) / 2
+    jumps = np.linalg.norm(v_out - v_in, axis=-1).mean(axis=1)
     assert jumps.max() <= limit, f"C1: velocity jumps {np.sort(jumps)[-5:]} vs limit {limit:.3g}"
 
 
