@@ -238,15 +238,18 @@ def test_junctions_c0_c1_on_snap_output(snapped_run):
         j += int(g.frames[e]) - 1
     # C1: the velocity jump at each junction — the one-sided (second-order) velocities leaving the
     # junction frame minus those arriving (a plain first difference would count the motion's own
-    # acceleration as a jump) — ≤ the corpus's median frame-to-frame velocity change
+    # acceleration as a jump) — ≤ the corpus's median frame-to-frame velocity change; both the
+    # largest over the corpus's point-cloud joints (end sites excluded), as `stmcl snap` checks it
     corpus = load_corpus_from_manifest(read_manifest(snapped_run))
-    changes = np.concatenate([np.linalg.norm(np.diff(c.positions[:, g.body], 2, axis=0), axis=-1).mean(axis=1)
+    cloud = corpus.cloud_joints
+    changes = np.concatenate([np.linalg.norm(np.diff(c.positions[:, cloud], 2, axis=0), axis=-1).max(axis=1)
                               for c in corpus.clips])
+    pos = forward_kinematics(motion.skeleton, motion.values, g.position_channels)[0][:, cloud]
     limit = float(np.median(changes))
     j = np.cumsum([int(g.frames[e]) - 1 for e in walk.edges])[:-1]
     v_out = (-3 * pos[j] + 4 * pos[j + 1] - pos[j + 2]) / 2
     v_in = (3 * pos[j] - 4 * pos[j - 1] + pos[j - 2]) / 2
-    jumps = np.linalg.norm(v_out - v_in, axis=-1).mean(axis=1)
+    jumps = np.linalg.norm(v_out - v_in, axis=-1).max(axis=1)
     assert jumps.max() <= limit, f"C1: velocity jumps {np.sort(jumps)[-5:]} vs limit {limit:.3g}"
 
 
