@@ -663,7 +663,8 @@ class PathPlanner:
 
 
 # tried in turn while the planned mean deviation exceeds plan_path's ``good``
-PATH_SETTINGS = ({}, {"heading_weight": 2.0, "cap_weight": 5.0}, {"heading_weight": 4.0, "lookahead": 2.5})
+PATH_SETTINGS = ({}, {"horizon": 1.5}, {"heading_weight": 2.0, "cap_weight": 5.0},
+                 {"heading_weight": 4.0, "lookahead": 2.5}, {"horizon": 1.5, "heading_weight": 2.0, "cap_weight": 5.0})
 
 
 def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
