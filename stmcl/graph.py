@@ -75,6 +75,9 @@ def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
     return best, d[best]
 
 
+VELOCITY_WEIGHT = 3.0  # × 1 / window: what a member's velocity difference costs a cut (MotionAgreement)
+
+
 class MotionAgreement:
     """Whether a hub's members can be cut into each other C1: the predicted velocity jump per cut.
 
@@ -85,11 +88,17 @@ class MotionAgreement:
     about |ā − ½(a⁻ₖ + a⁺ₘ)| — zero for members that move alike, even through a change of
     acceleration, and large where a member's own motion jumps (a foot strike) or moves unlike the
     others. Velocities count too: the displacement map takes a member's velocity to the common one
-    within about half an edge, a change of ~|v − v̄| / (window / 2) per frame there, so each side
-    adds ½ · ``velocity_weight`` · |v − v̄| (velocity_weight = 2 / window). Max over body joints.
+    within a fraction of an edge, and does so through joint rotations, which bend a fast limb's path;
+    each side adds ½ · ``velocity_weight`` · |v − v̄| (velocity_weight = VELOCITY_WEIGHT / window, 3
+    by measurement: bench/NOTES.md). Max over body joints. With ``contacts`` (per frame, which foot
+    joints are planted, as `stmcl snap` pins them), a member whose feet land or lift at other frames
+    around the hub (f−1, f, f+1) than the medoid's disagrees outright: the hub frames are shared by
+    every edge, so a foot that one member has down and another still moving cannot be kept still in
+    both edges.
     """
 
-    def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0):
+    def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0,
+                 contacts: np.ndarray | None = None):
         p = positions  # [N, J, 3] body joints
         n = len(p)
         clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
@@ -102,6 +111,11 @@ class MotionAgreement:
                 self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
         self.velocity_weight = velocity_weight
+        self.contacts = None  # per corpus frame: its planted feet, and its neighbours' in the clip
+        if contacts is not None:
+            prev = np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(contacts, 1), contacts)
+            nxt = np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip, np.roll(contacts, -1), contacts)
+            self.contacts = np.char.add(np.char.add(prev.astype(str), contacts.astype(str)), nxt.astype(str))
 
     def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
@@ -123,14 +137,32 @@ class MotionAgreement:
         return jump + off[:, None] + off[None, :]
 
     def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
-        """Per member: its worst cut, in or out, with any member (0 where it has none)."""
+        """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
+        member whose feet land or lift at other frames around the hub than the medoid's."""
         d = self.pairs(members, medoid)
+        if self.contacts is not None:
+            other = self.contacts[members] != self.contacts[medoid]
+            if np.any(other):
+                return np.where(other, np.inf, 0.0)
         if np.all(np.isnan(d)):
             return np.zeros(len(members))
         d = np.where(np.isnan(d), -np.inf, d)
         worst = np.maximum(d.max(axis=1), d.max(axis=0))
         # of a pair's two members, the one with more bad cuts goes first
         return np.maximum(worst, 0.0) + 1e-9 * np.maximum(d, 0).sum(axis=1) + 1e-9 * np.maximum(d, 0).sum(axis=0)
+
+
+def foot_plants(corpus, model) -> np.ndarray:
+    """Per corpus frame, which foot joints (ankle, toe of each leg) are planted, as `stmcl snap` pins them."""
+    from .snap import find_legs, planted_joints
+
+    legs = find_legs(corpus.skeleton, model.feet)
+    out = []
+    for clip in corpus.clips:
+        down = planted_joints(clip.positions, legs, model, corpus.fps)
+        masks = [m for side in sorted(down) for _, m in sorted(down[side].items())]
+        out.append(["".join("1" if m[f] else "0" for m in masks) for f in range(clip.frames)])
+    return np.array([s for clip in out for s in clip])
 
 
 def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
@@ -425,9 +457,15 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     by_hand = parse_hubs_file(hubs_file, names, [c.frames for c in corpus.clips], fps, starts) if hubs_file else []
     if hubs_only and not by_hand:
         raise GraphError(f"--hubs-only: {hubs_file} lists no poses")
+    cm = manifest.get("contacts")
+    contacts = plants = None
+    if cm:
+        model = ContactModel.from_description(cm, corpus.skeleton.names)
+        contacts = contact_states(corpus, model)
+        plants = foot_plants(corpus, model)
     agreement = MotionAgreement(corpus.cloud_positions(), starts,
                                 lambda rows, cols: pairs_from_features(features, features, rows, cols)[1],
-                                2.0 / spec.window)
+                                VELOCITY_WEIGHT / spec.window, plants)
     motion_bound = corpus.median_velocity_change()
     hubs = choose_hubs(sets, distance, threshold, gap, min_members, max_hubs, by_hand, hubs_only, keep_outliers,
                        agreement, motion_bound)
@@ -448,10 +486,6 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     covered = sum(e.end - e.start for e in kept_edges)
     lost = sum(e.end - e.start for e in lost_edges)
 
-    cm = manifest.get("contacts")
-    contacts = None
-    if cm:
-        contacts = contact_states(corpus, ContactModel.from_description(cm, corpus.skeleton.names))
 
     def hub_json(h, hid):
         c, fr = where(h.medoid)

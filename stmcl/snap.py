@@ -273,13 +273,17 @@ def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
     weight = np.zeros(n + 1)
     for a, b in plant_intervals(side_planted):
         t = np.arange(a, b + 1)
-        at_start, at_end = a <= first, b >= last
-        if at_start and at_end and last > first:
-            fa[t], fb[t] = first, last
-            x = np.clip((t - first) / (last - first), 0.0, 1.0)
+        # a contact reaching a hub frame is pinned where that frame has the foot; one starting (ending)
+        # within ``blend`` frames of a hub frame where it lands (lifts), so the correction is small
+        # next to the hub, where the cut needs the common velocity; one reaching towards both glides
+        lo = first if a <= first else (a if a - first <= blend else None)
+        hi = last if b >= last else (b if last - b <= blend else None)
+        if lo is not None and hi is not None and hi > lo:
+            fa[t], fb[t] = lo, hi
+            x = np.clip((t - lo) / (hi - lo), 0.0, 1.0)
             u[t] = x * x * (3 - 2 * x)
         else:
-            at = first if at_start else (last if at_end else (a + b) // 2)
+            at = lo if lo is not None else (hi if hi is not None else (a + b) // 2)
             fa[t], fb[t] = at, at
         weight[t] = 1.0
         for k in range(1, blend + 1):
@@ -450,7 +454,8 @@ RISE_FRACTION = 0.25  # a joint rising faster than this share of the speed limit
 
 def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict:
     """{side: {joint: bool[F]}}: the match stage's rule (low, slow horizontally), per foot joint, and
-    not rising — a heel lifting about planted toes is not planted, so it is not pinned down."""
+    not rising — a heel lifting about planted toes is not planted, so it is not pinned down; a
+    contact dropping out for a frame or two where the joint stays put is one contact."""
     out = {}
     n = positions.shape[0]
     for side, leg in legs.items():
@@ -463,8 +468,20 @@ def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict
                 up = np.diff(p[:, 1]) * fps
                 rise[:-1] = up
                 rise[-1] = up[-1]
-            out[side][j] = ((p[:, 1] - model.floor < model.height_limit) & (speed < model.speed_limit)
-                            & (rise < RISE_FRACTION * model.speed_limit))
+            down = ((p[:, 1] - model.floor < model.height_limit) & (speed < model.speed_limit)
+                    & (rise < RISE_FRACTION * model.speed_limit))
+            out[side][j] = _fill_flicker(down, p, model.speed_limit / fps)
+    return out
+
+
+def _fill_flicker(down: np.ndarray, p: np.ndarray, step: float, gap: int = BLEND_FRAMES - 1) -> np.ndarray:
+    """A contact that drops out for at most ``gap`` frames while the joint stays where it stood
+    (within the slow-speed limit per frame) is one contact: pinned as one, not as two."""
+    out = down.copy()
+    runs = plant_intervals(down)
+    for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
+        if a1 - b0 - 1 <= gap and np.linalg.norm((p[a1] - p[b0])[[0, 2]]) <= step * (a1 - b0):
+            out[b0 + 1:a1] = True
     return out
 
 
