@@ -90,11 +90,12 @@ class MotionAgreement:
     others. Velocities count too: the displacement map takes a member's velocity to the common one
     within a fraction of an edge, and does so through joint rotations, which bend a fast limb's path;
     each side adds ½ · ``velocity_weight`` · |v − v̄| (velocity_weight = VELOCITY_WEIGHT / window, 3
-    by measurement: bench/NOTES.md). Max over body joints. With ``contacts`` (per frame, which foot
-    joints are planted, as `stmcl snap` pins them), a member whose feet land or lift at other frames
-    around the hub (f−1, f, f+1) than the medoid's disagrees outright: the hub frames are shared by
-    every edge, so a foot that one member has down and another still moving cannot be kept still in
-    both edges.
+    by measurement: bench/NOTES.md). Max over body joints.
+
+    With ``contacts`` (per frame, which foot joints are planted, as `stmcl snap` pins them; not for
+    runs matched with --no-same-contacts), a member whose feet land or lift at other frames around
+    the hub (f−1, f, f+1) than the medoid's disagrees outright: the hub frames are shared by every
+    edge, so a foot that one member has down and another still moving cannot be still in both.
     """
 
     def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0,
@@ -462,7 +463,8 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     if cm:
         model = ContactModel.from_description(cm, corpus.skeleton.names)
         contacts = contact_states(corpus, model)
-        plants = foot_plants(corpus, model)
+        if manifest.get("same_contacts", True):  # matches ignoring contacts (--no-same-contacts): hubs too
+            plants = foot_plants(corpus, model)
     agreement = MotionAgreement(corpus.cloud_positions(), starts,
                                 lambda rows, cols: pairs_from_features(features, features, rows, cols)[1],
                                 VELOCITY_WEIGHT / spec.window, plants)

@@ -619,12 +619,16 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     """For every pair of kept members of a hub (k cut into m), the predicted velocity jump of the cut
     — |ā − ½(a⁻ₖ + a⁺ₘ)| over body joints, a⁻ the velocity change just before k's frame (f−2..f), a⁺
     just after m's (f..f+2), ā the members' mean centred one, all turned into the medoid's frame,
-    plus ½ · 2/window · (|vₖ − v̄| + |vₘ − v̄|) — is within the corpus median velocity change.
-    Recomputed here, pair by pair, from the corpus positions."""
+    plus ½ · VELOCITY_WEIGHT/window · (|vₖ − v̄| + |vₘ − v̄|) — is within the corpus median velocity
+    change; and every member plants and lifts each foot joint at its medoid's frames around the hub
+    (f−1, f, f+1). Recomputed here, pair by pair, from the corpus positions."""
     from stmcl.clouds import make_features, spec_from_description
     from stmcl.corpus import load_corpus_from_manifest
     from stmcl.engine.alignment import pairs_from_features
+    from stmcl.graph import VELOCITY_WEIGHT
+    from stmcl.match import ContactModel
     from stmcl.reference import apply_transform
+    from stmcl.snap import find_legs, planted_joints
 
     _, graph, _ = bandai_graph
     corpus = load_corpus_from_manifest(manifest)
@@ -635,11 +639,21 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     bound = float(np.median(np.concatenate([np.linalg.norm(np.diff(c.positions[:, body], n=2, axis=0), axis=2)
                                             .max(axis=1) for c in corpus.clips])))
     assert graph["parameters"]["motion_bound"] == pytest.approx(bound, rel=1e-5)
-    weight = 2.0 / spec.window
+    weight = VELOCITY_WEIGHT / spec.window
+    model = ContactModel.from_description(manifest["contacts"], corpus.skeleton.names)
+    legs = find_legs(corpus.skeleton, model.feet)
+    plants = [planted_joints(c.positions, legs, model, corpus.fps) for c in corpus.clips]
+
+    def plant_key(c, f):
+        n = corpus.clips[c].frames
+        return [bool(m[t]) for side in sorted(plants[c]) for _, m in sorted(plants[c][side].items())
+                for t in (max(f - 1, 0), f, min(f + 1, n - 1))]
+
     worst, pairs = 0.0, 0
     for h in graph["hubs"]:
         frames = [(m["clip"], m["frame"]) for m in h["members"]]
         medoid = starts[h["medoid"]["clip"]] + h["medoid"]["frame"]
+        assert all(plant_key(c, f) == plant_key(h["medoid"]["clip"], h["medoid"]["frame"]) for c, f in frames), h["id"]
         flat = np.array([starts[c] + f for c, f in frames])
         th = pairs_from_features(features, features, np.full(len(flat), medoid), flat)[1]
         rows = []

@@ -311,18 +311,8 @@ def test_foot_skate(run):
            f"cleanup max {after.max():.3g} median {np.median(after):.3g}; after ≤ before on "
            f"{np.mean(after <= before):.0%} of {len(rows)} edges; within {limit} on {np.mean(after <= limit):.0%}")
     print("\n" + msg)
-    # NOTE: the issue asks for every edge within 0.5 cm/frame and better than before; not met (see msg)
-    if run.name == "bandai":
-        assert after.sum() <= before.sum(), msg
-        assert np.mean(after <= before) >= 0.8, msg
-        assert np.mean(after <= limit) >= 0.8, msg
-
-
-def test_foot_skate_cleanup_helps_most_edges_synthetic(synthetic):
-    rows = synthetic.report["edges"]
-    before = np.array([r["foot_skate_before_cleanup"] for r in rows])
-    after = np.array([r["foot_skate_after_cleanup"] for r in rows])
-    assert np.mean(after <= before) >= 0.8 and after.sum() <= before.sum()
+    assert after.sum() < before.sum(), msg
+    assert np.median(after) < np.median(orig) + 0.05, msg  # cleanup leaves feet at least as still as captured
 
 
 def test_foot_skate_recomputed_from_files(run):
@@ -344,10 +334,16 @@ def test_foot_skate_recomputed_from_files(run):
         assert foot_skate(raw, planted) == pytest.approx(rows[e["id"]]["foot_skate_original"], abs=2e-4)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 6: every edge within 0.5 cm/frame after cleanup is not met yet")
-def test_foot_skate_every_edge_strict(bandai):
-    after = np.array([r["foot_skate_after_cleanup"] for r in bandai.report["edges"]])
-    assert after.max() <= 0.5
+def test_foot_skate_every_edge(run):
+    """Every edge: planted feet slide at most 0.5 cm per frame at 30 fps (scaled by body height, as
+    the command does), and less than before cleanup."""
+    rows = run.report["edges"]
+    limit = run.report["checks"]["foot_skate_limit"]
+    assert limit == pytest.approx(0.5 * run.height / 170.0 * 30.0 / run.fps, abs=1e-4)
+    worst = max(rows, key=lambda r: r["foot_skate_after_cleanup"])
+    assert worst["foot_skate_after_cleanup"] <= limit, worst
+    assert all(r["foot_skate_after_cleanup"] <= r["foot_skate_before_cleanup"] for r in rows)
+    assert run.report["checks"]["foot_skate_ok"] is True
 
 
 # --- 6. units --------------------------------------------------------------------------------
