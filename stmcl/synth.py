@@ -679,26 +679,30 @@ def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _track_deviation(g, path, walk):
-    """Mean deviation of the walk's predicted track, cut where synth cuts it (nearest the path's end)."""
+def _track_deviation(g, path, walk) -> tuple[float, float]:
+    """Mean and max deviation of the walk's predicted track, cut where synth cuts it (nearest the path's end)."""
     xz = predicted_track(g, walk)
     tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
     n = int(tail[int(np.argmin(np.hypot(*(xz[tail] - path.points[-1]).T)))]) + 1
-    return float(path.distance(xz[:n]).mean())
+    d = path.distance(xz[:n])
+    return float(d.mean()), float(d.max())
 
 
-def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.07):
-    """PathPlanner with its default settings; when the planned mean deviation exceeds ``good`` × height,
-    the other PATH_SETTINGS are tried and the best plan kept. Each try is bounded, so this is too."""
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.07,
+              good_max: float = 0.3):
+    """PathPlanner with its default settings; when the planned mean deviation exceeds ``good`` × height
+    or its largest ``good_max`` × height, the other PATH_SETTINGS are tried and the best plan (by mean
+    + max / 4) kept. Each try is bounded, so this is too."""
     best, n = None, 0
     for n, kw in enumerate(PATH_SETTINGS, 1):
         walk, info = PathPlanner(g, **kw).plan(path, start)
         if not walk.edges:
             continue
-        dev = _track_deviation(g, path, walk)
-        if best is None or dev < best[0]:
-            best = (dev, walk, dict(info, planned_mean_deviation=round(dev, 4)))
-        if dev <= good * g.height:
+        mean, worst = _track_deviation(g, path, walk)
+        score = mean + worst / 4
+        if best is None or score < best[0]:
+            best = (score, walk, dict(info, planned_mean_deviation=round(mean, 4), planned_max_deviation=round(worst, 4)))
+        if mean <= good * g.height and worst <= good_max * g.height:
             break
     if best is None:
         return Walk([], (0.0, 0.0, 0.0)), {"rounds": 0, "start_hub": None, "tries": n}
