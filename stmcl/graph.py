@@ -488,7 +488,6 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     covered = sum(e.end - e.start for e in kept_edges)
     lost = sum(e.end - e.start for e in lost_edges)
 
-
     def hub_json(h, hid):
         c, fr = where(h.medoid)
         members = []

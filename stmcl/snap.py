@@ -256,13 +256,17 @@ def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
     blend (1 − u)·pos[a] + u·pos[b] — the pin weight, and for eased frames their run's boundary.
 
     A contact is a run of frames where any joint of the foot is planted. A run reaching a hub frame
-    (0 or n, fixed to the hub's common pose) is pinned where that frame has the foot; a run reaching
-    both ends glides smoothly from one to the other (two common poses need not put the foot in
-    one place); otherwise it is pinned at its middle frame. Each foot joint takes the anchor
-    frames clipped to its own run of planted frames (see clean_feet). The weight is 1 over the run. Outside a
-    run, over ``blend`` frames on either side, the correction the pin made at the run's boundary
-    frame fades out (weight easing to 0; ``edge`` names that boundary frame, −1 inside runs), so a
-    foot leaving the floor keeps its own swing instead of being dragged back to the pin.
+    (0 or n, fixed to the hub's common pose) is pinned where that frame has the foot, and one that
+    starts (ends) within ``blend`` frames of a hub frame where it lands (lifts), so the correction is
+    small next to the hub; a run reaching (towards) both ends glides smoothly from one anchor to the
+    other (two common poses need not put the foot in one place); otherwise it is pinned at its
+    middle frame. Each foot joint takes the anchor frames clipped to its own run of planted frames
+    (see clean_feet). The weight is 1 over the run. Outside a run, over ``blend`` frames on either
+    side, the correction the pin made at the run's boundary frame fades out (weight easing to 0;
+    ``edge`` names that boundary frame, −1 inside runs), so a foot leaving the floor keeps its own
+    swing instead of being dragged back to the pin. Every weight eases to 0 over HUB_EASE_FRAMES
+    towards the hub frames, one frame sooner outside runs, so that next to a hub frame a foot not
+    yet (or no longer) down is not pulled at all: the cut keeps the common velocity.
     """
     n = len(side_planted) - 1
     first, last = 0, n

@@ -592,6 +592,36 @@ def test_contact_anchors():
     mask[:8] = True
     fa, fb, u, weight, edge = contact_anchors(mask)
     assert np.all(fa[:8] == 0) and np.all(fb[:8] == 0)
+    # a run landing just after the hub frame: pinned where it lands, not at its middle
+    mask = np.zeros(n + 1, bool)
+    mask[2:12] = True
+    fa, fb, u, weight, edge = contact_anchors(mask)
+    assert np.all(fa[2:12] == 2) and np.all(fb[2:12] == 2)
+    # ... and one landing just after the start and lasting to the end glides from there to frame n
+    mask = np.zeros(n + 1, bool)
+    mask[2:] = True
+    fa, fb, u, weight, edge = contact_anchors(mask)
+    assert np.all(fa[2:] == 2) and np.all(fb[2:] == n) and u[2] == 0.0 and u[n] == 1.0
+    # next to a hub frame, a foot not yet down is not pulled towards a contact starting later
+    mask = np.zeros(n + 1, bool)
+    mask[3:12] = True
+    fa, fb, u, weight, edge = contact_anchors(mask)
+    assert weight[0] == 0.0 and weight[1] == 0.0 and 0.0 < weight[2] < weight[3] <= 1.0
+
+
+def test_flickering_contact_is_one_contact():
+    from stmcl.snap import _fill_flicker
+
+    p = np.zeros((20, 3))
+    down = np.ones(20, bool)
+    down[8:10] = False  # drops out for two frames while the joint stays put
+    assert _fill_flicker(down, p, step=0.5).all()
+    moved = p.copy()
+    moved[10:, 0] = 5.0  # ... but it moved 5 units meanwhile: two contacts
+    assert not _fill_flicker(down, moved, step=0.5)[8:10].any()
+    longer = np.ones(20, bool)
+    longer[6:10] = False  # four frames off: two contacts
+    assert not _fill_flicker(longer, p, step=0.5)[6:10].any()
 
 
 # --- 7. bad input ----------------------------------------------------------------------------
