@@ -140,11 +140,11 @@ class MotionAgreement:
     def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
         member whose feet land or lift at other frames around the hub than the medoid's."""
-        d = self.pairs(members, medoid)
         if self.contacts is not None:
             other = self.contacts[members] != self.contacts[medoid]
             if np.any(other):
                 return np.where(other, np.inf, 0.0)
+        d = self.pairs(members, medoid)
         if np.all(np.isnan(d)):
             return np.zeros(len(members))
         d = np.where(np.isnan(d), -np.inf, d)
