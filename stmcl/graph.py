@@ -112,11 +112,11 @@ class MotionAgreement:
                 self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
         self.velocity_weight = velocity_weight
-        self.contacts = None  # per corpus frame: its planted feet, and its neighbours' in the clip
+        self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
         if contacts is not None:
             prev = np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(contacts, 1), contacts)
             nxt = np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip, np.roll(contacts, -1), contacts)
-            self.contacts = np.char.add(np.char.add(prev.astype(str), contacts.astype(str)), nxt.astype(str))
+            self.contacts = np.stack([prev, contacts, nxt], axis=1)
 
     def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
@@ -141,7 +141,7 @@ class MotionAgreement:
         """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
         member whose feet land or lift at other frames around the hub than the medoid's."""
         if self.contacts is not None:
-            other = self.contacts[members] != self.contacts[medoid]
+            other = np.any(self.contacts[members] != self.contacts[medoid], axis=1)
             if np.any(other):
                 return np.where(other, np.inf, 0.0)
         d = self.pairs(members, medoid)
@@ -154,7 +154,8 @@ class MotionAgreement:
 
 
 def foot_plants(corpus, model) -> np.ndarray:
-    """Per corpus frame, which foot joints (ankle, toe of each leg) are planted, as `stmcl snap` pins them."""
+    """Per corpus frame, which foot joints (ankle, toe of each leg) are planted, as `stmcl snap` pins
+    them: a bit per joint."""
     from .snap import find_legs, planted_joints
 
     legs = find_legs(corpus.skeleton, model.feet)
@@ -162,8 +163,9 @@ def foot_plants(corpus, model) -> np.ndarray:
     for clip in corpus.clips:
         down = planted_joints(clip.positions, legs, model, corpus.fps)
         masks = [m for side in sorted(down) for _, m in sorted(down[side].items())]
-        out.append(["".join("1" if m[f] else "0" for m in masks) for f in range(clip.frames)])
-    return np.array([s for clip in out for s in clip])
+        out.append(sum(m.astype(np.int64) << i for i, m in enumerate(masks)) if masks
+                   else np.zeros(clip.frames, np.int64))
+    return np.concatenate(out)
 
 
 def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
@@ -203,19 +205,24 @@ def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_membe
                 kept.append(int(f))
         m = np.array(sorted(kept), dtype=np.int64)
         outliers = []
+        def motion(m, medoid):
+            dev = disagreement(m, medoid) if disagreement is not None and len(m) > 1 else np.zeros(len(m))
+            dev[hand & (m == seed)] = 0.0
+            return dev
+
         while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
             mi, row = medoid_of(m, distance)
             far = (row > threshold) & ~(hand & (m == seed))
-            dev = disagreement(m, m[mi]) if disagreement is not None and len(m) > 1 else np.zeros(len(m))
-            dev[hand & (m == seed)] = 0.0
             if keep_outliers:
                 outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
-                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, dev) if x > motion_bound]
+                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi]))
+                             if x > motion_bound]
                 break
             if far.any():
                 outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
                 m = m[~far]
                 continue
+            dev = motion(m, m[mi])
             worst = int(np.argmax(dev))
             if dev[worst] <= motion_bound:
                 break

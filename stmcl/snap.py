@@ -483,7 +483,7 @@ def _fill_flicker(down: np.ndarray, p: np.ndarray, step: float, gap: int = BLEND
     (within the slow-speed limit per frame) is one contact: pinned as one, not as two."""
     out = down.copy()
     runs = plant_intervals(down)
-    for (a0, b0), (a1, b1) in zip(runs, runs[1:]):
+    for (_, b0), (a1, _) in zip(runs, runs[1:]):
         if a1 - b0 - 1 <= gap and np.linalg.norm((p[a1] - p[b0])[[0, 2]]) <= step * (a1 - b0):
             out[b0 + 1:a1] = True
     return out

@@ -662,7 +662,7 @@ class PathPlanner:
                                         "stop": stop}
 
 
-# tried in turn while the planned mean deviation exceeds plan_path's ``good``
+# tried in turn while the planned deviation exceeds plan_path's ``good`` (mean) or ``good_max`` (largest)
 PATH_SETTINGS = ({}, {"horizon": 1.5}, {"heading_weight": 2.0, "cap_weight": 5.0},
                  {"heading_weight": 4.0, "lookahead": 2.5}, {"horizon": 1.5, "heading_weight": 2.0, "cap_weight": 5.0})
 
