@@ -1,15 +1,17 @@
-"""Tiles as tasks: one distance tile's matches and image pieces, on this process or a Dask cluster.
+"""The distance stage of a run: every tile of the grid, reused, computed here, or on a Dask cluster.
 
-The unit of work is one core tile of the symmetric tile grid (with a one-frame halo, so the
-minimum tests near its edges need no other tile). :func:`tile_result` turns an engine Tile into a
-:class:`TileResult`: the matches found in its core (both views, as ``MinimaCollector`` finds
-them), its min-pooled overview pieces and the clip-pair image pieces it covers (core values
-only, never a whole matrix). The single-process path streams tiles from its own engine into the
-same function; a Dask worker (:func:`tile_task`) builds its engine once per process (OpenCL
-contexts do not pickle; workers spawn, never fork) and computes the tile itself. Results are
-merged by :class:`Merger` independently of the order they finish in (matches are concatenated
-in tile-grid order, image pieces are disjoint, the overview is a minimum), so outputs are
-byte-identical however the tiles were scheduled.
+:func:`compute_tiles` is the one call: it reuses the tiles a crashed run left in ``RUN/.tiles``,
+computes the missing ones (in this process, or on the cluster of an :class:`open_client`) and
+merges everything into a :class:`Merger`. The unit of work is one core tile of the symmetric
+grid (with a one-frame halo, so the minimum tests near its edges need no other tile); the
+engine's ``scan`` reduces it where it is computed (on the OpenCL device: only the candidates
+and the pooled overview come back) and :func:`tile_result` makes it a :class:`TileResult`: the
+tile's candidates (both views), its min-pooled overview pieces and, with images "all", its
+clip-pair image pieces (core values only, never a whole matrix). A Dask worker
+(:func:`tiles_task`) builds its engine once per process (OpenCL contexts do not pickle; workers
+spawn, never fork). Results are merged independently of the order they finish in (candidates are
+sorted, image pieces are disjoint, the overview is a minimum), so outputs are byte-identical
+however the tiles were scheduled.
 
 Resume: every finished tile is written to ``RUN/.tiles/<key>/`` (:class:`TileStore`), one file
 per tile with a SHA-256 of its payload, by an atomic rename; ``key`` hashes the corpus contents
@@ -39,16 +41,17 @@ from functools import lru_cache
 
 import numpy as np
 
+from .engine.base import tile_grid
+from .engine.minima import HALO, Matches, TileScan, clip_index, tile_views
 from .errors import RunError
-from .images import clip_pair_pieces, pool_view
+from .images import clip_pair_pieces
 
 log = logging.getLogger("stmcl")
 
-TILE_FORMAT = 1
+TILE_FORMAT = 2  # 2: int32 frames
 TILE_MAGIC = b"STMCL-TILE\x01\n"
 TILES_DIR = ".tiles"
 LOCK_NAME = ".lock"
-HALO = 1
 TEST_DELAY_ENV = "STMCL_TEST_TILE_DELAY"  # seconds slept per tile (tests: make runs slow enough to interrupt)
 
 
@@ -74,9 +77,13 @@ class TileJob:
     halo: int = HALO
 
     def cores(self) -> list[tuple[int, int, int, int]]:
-        from .engine.base import tile_grid
-
         return tile_grid(self.frames, self.frames, self.side, True)
+
+    def scan(self) -> TileScan:
+        """What each tile keeps: candidates; the pooled overview unless images are off; the whole tile
+        (for the clip-pair images) only with images "all"."""
+        return TileScan(self.clip_starts, self.threshold, self.min_gap, self.minima,
+                        self.overview_factor if self.images != "none" else 0, self.images == "all")
 
 
 @dataclass
@@ -91,8 +98,8 @@ class TileResult:
     blocks: list = field(default_factory=list)  # [(clip a, clip b, row0, col0 in the block, float32 values)]
 
     def to_bytes(self) -> bytes:
-        arrays = {"index": np.array([self.index], np.int64), "rows": self.rows.astype(np.int64),
-                  "cols": self.cols.astype(np.int64), "d": self.d.astype(np.float32)}
+        arrays = {"index": np.array([self.index], np.int64), "rows": self.rows.astype(np.int32),
+                  "cols": self.cols.astype(np.int32), "d": self.d.astype(np.float32)}
         for k, (gr, gc, v) in enumerate(self.overview):
             arrays[f"ov{k}_r"], arrays[f"ov{k}_c"], arrays[f"ov{k}_d"] = gr, gc, v
         for k, (a, b, r, c, v) in enumerate(self.blocks):
@@ -118,47 +125,67 @@ class TileResult:
         return out
 
 
-@lru_cache(maxsize=4)
-def _clip_of(starts: tuple) -> np.ndarray:
-    s = np.asarray(starts, dtype=np.int64)
-    return np.repeat(np.arange(len(s) - 1), np.diff(s))
-
-
-def tile_result(tile, job: TileJob, index: int) -> TileResult:
-    """The matches, overview pieces and clip-pair pieces of one engine Tile's core."""
-    from .match import MinimaCollector
-
+def tile_result(found, job: TileJob, index: int) -> TileResult:
+    """A TileResult from one tile's TileFindings: its candidates, overview minima and clip-pair pieces."""
     delay = float(os.environ.get(TEST_DELAY_ENV) or 0)
     if delay > 0:
         time.sleep(delay)
-    clip_of = _clip_of(job.clip_starts)
-    collector = MinimaCollector(clip_of, job.threshold, job.min_gap, job.minima)
-    collector(tile)
-    found = collector.result()
-    res = TileResult(index, found.rows.astype(np.int64), found.cols.astype(np.int64),
-                     found.distance.astype(np.float32))
-    if job.images != "none":
+    m = found.matches
+    res = TileResult(index, m.rows, m.cols, m.distance, list(found.pooled))
+    if found.tile is not None:
         starts = np.asarray(job.clip_starts, dtype=np.int64)
-        for d, r, c, rs, cs in collector.views(tile):
-            core, rows, cols = d[rs, cs], r[rs], c[cs]
-            res.overview.append(pool_view(core, rows, cols, job.overview_factor))
-            if job.images == "all":
-                res.blocks += clip_pair_pieces(core, rows, cols, clip_of, starts)
+        clip_of = clip_index(job.clip_starts)
+        for d, r, c, rs, cs in tile_views(found.tile):
+            res.blocks += clip_pair_pieces(d[rs, cs], r[rs], c[cs], clip_of, starts)
     return res
 
 
+def compute_tiles(engine, features, job: TileJob, store: "TileStore", merger: "Merger", cluster=None,
+                  progress=None, timings: dict | None = None) -> dict:
+    """Every tile of ``job`` into ``merger``: the valid ones saved in ``store`` reused, the others computed
+    on ``engine`` (this process) or on ``cluster`` (an entered :class:`open_client`), each saved as it comes.
+    Return {"reused", "computed", "cluster"} (the cluster's description, None here); ``timings`` gains
+    tiles_reused, cluster_engines and distances (seconds)."""
+    timings = {} if timings is None else timings
+    count = len(job.cores())
+    t = time.perf_counter()
+    missing = []
+    for index in range(count):
+        res = store.load(index)
+        if res is None:
+            missing.append(index)
+        else:
+            merger.add(res)
+    timings["tiles_reused"] = time.perf_counter() - t
+    if count - len(missing):
+        log.info("%d of %d tiles reused from %s, %d to compute", count - len(missing), count, store.folder,
+                 len(missing))
+    info = None
+    if cluster is not None and missing:
+        t = time.perf_counter()
+        info = dict(cluster.describe(), devices=sorted(set(warm_workers(cluster, job).values())))
+        timings["cluster_engines"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if cluster is not None:
+        results = compute_distributed(cluster, job, features, missing)
+    else:
+        results = (tile_result(found, job, index) for index, found in stream_tiles(engine, features, job, missing))
+    for res in (progress(results, len(missing)) if progress else results):
+        store.save(res)
+        merger.add(res)
+    timings["distances"] = time.perf_counter() - t
+    if merger.count != count:
+        raise RuntimeError(f"{count - merger.count} of {count} tiles missing after the distance stage")
+    return {"reused": count - len(missing), "computed": len(missing), "cluster": info}
+
+
 def stream_tiles(engine, features, job: TileJob, indices):
-    """(index, Tile) for the listed core indices of the grid, in the order given (all of them, or
-    the missing ones of a resumed run), from the engine's own stream."""
+    """(index, TileFindings) for the listed core indices of the grid, in the order given (all of them,
+    or the missing ones of a resumed run), from the engine's own scan."""
     indices = list(indices)
-    tiles = engine.tiles(features, tile=job.side, halo=job.halo,
-                         only=None if indices == list(range(len(job.cores()))) else indices)
-    yield from zip(indices, tiles)
-
-
-def engine_tile(engine, features, job: TileJob, index: int):
-    """One Tile (core ``index`` with its halo), computed on ``engine``."""
-    return next(stream_tiles(engine, features, job, [index]))[1]
+    found = engine.scan(features, job.scan(), tile=job.side,
+                        only=None if indices == list(range(len(job.cores()))) else indices)
+    yield from zip(indices, found)
 
 
 # --- workers: one engine per process, built lazily ----------------------------------------------
@@ -186,20 +213,12 @@ def warm_engine(settings: tuple) -> dict:
     return {"device": worker_engine(settings)[0].device, "malloc_trim": os.environ.get("MALLOC_TRIM_THRESHOLD_")}
 
 
-def tile_task(job: TileJob, features, index: int) -> TileResult:
-    """One tile, computed and reduced on this worker's engine. Pure: same inputs, same result."""
-    engine, lock = worker_engine(job.engine)
-    with lock:  # one engine's queue and buffers serve one tile at a time (workers may have threads)
-        tile = engine_tile(engine, features, job, index)
-    return tile_result(tile, job, index)
-
-
 def tiles_task(job: TileJob, features, indices: tuple) -> list[TileResult]:
     """The Dask task: a few tiles (one task per tile costs ~ms of scheduling each), each exactly as
     :func:`tile_task` computes it, pipelined on the device the way the single-process path is."""
     engine, lock = worker_engine(job.engine)
-    with lock:
-        return [tile_result(tile, job, index) for index, tile in stream_tiles(engine, features, job, indices)]
+    with lock:  # one engine's queue and buffers serve one batch at a time (workers may have threads)
+        return [tile_result(found, job, index) for index, found in stream_tiles(engine, features, job, indices)]
 
 
 def batch_size(tiles: int, threads: int, most: int = 16) -> int:
@@ -232,15 +251,9 @@ class Merger:
     def count(self) -> int:
         return len(self._matches)
 
-    def matches(self):
-        from .match import Matches
-
-        if not self._matches:
-            return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-        parts = [self._matches[k] for k in sorted(self._matches)]
-        rows, cols, d = (np.concatenate([p[i] for p in parts]) for i in range(3))
-        order = np.lexsort((cols, rows))
-        return Matches(rows[order], cols[order], d[order])
+    def matches(self) -> Matches:
+        """Every tile's candidates, sorted by (row, column)."""
+        return Matches.concatenate(Matches(*self._matches[k]) for k in sorted(self._matches))
 
 
 # --- persistence -------------------------------------------------------------------------------
@@ -490,6 +503,8 @@ class open_client:
             raise ClusterError(f"--workers must be at least 1, not {workers}")
         if timeout <= 0:
             raise ClusterError(f"--connect-timeout must be positive, not {timeout}")
+        if workers is not None or scheduler:
+            _import_dask()  # before any work: a missing extra is a clear error at once
         self.workers, self.scheduler, self.timeout = workers, scheduler, float(timeout)
         self.cluster = self.client = None
 

@@ -1,10 +1,10 @@
-"""Match frames, match sets and contact states, found tile by tile from the engine's stream.
+"""The match stage: match frames, match sets and contact states of a corpus, and its distance images.
 
-Match frames (the seed's definition): j in clip M_k is a match of i when D(i, j) < T and j is a
-local minimum of D(i, ·) over M_k — strictly below its left neighbour, not above its right
-one, neighbours inside M_k only — and, inside i's own clip, |i − j| ≥ min gap. ``minima="2d"``
-takes Kovar's 2-D local minima of each clip-pair block instead (8-neighbourhood, ties broken in
-raster order: strictly below earlier neighbours, not above later ones).
+Match frames are the engine's tile candidates (the definition, per row or 2-D, is in
+:mod:`stmcl.engine.minima`; on the OpenCL device only the candidates come back, never a whole
+tile, unless every clip pair's image is asked for) whose feet agree (``same_contacts``). The host
+handles O(matches) work only, vectorized: the contacts filter, the alignments (on the engine), and
+matches.csv formatted by numpy a chunk at a time (:mod:`stmcl.numfmt`).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .corpus import Corpus
+from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from .errors import RunError
 
-MINIMA = ("row", "2d")
 QUANTILES_REPORTED = (0.001, 0.01, 0.05, 0.1, 0.25, 0.5)
 
 
@@ -177,119 +177,51 @@ def contact_states(corpus: Corpus, model: ContactModel) -> np.ndarray:
     return np.array(out)
 
 
-# --- minima ---------------------------------------------------------------------------------
-
-def _shift(m: np.ndarray, dr: int, dc: int, fill) -> np.ndarray:
-    """m shifted so out[r, c] = m[r + dr, c + dc] (fill outside)."""
-    out = np.full_like(m, fill)
-    R, C = m.shape
-    rs, re_ = max(0, -dr), min(R, R - dr)
-    cs, ce = max(0, -dc), min(C, C - dc)
-    if rs < re_ and cs < ce:
-        out[rs:re_, cs:ce] = m[rs + dr:re_ + dr, cs + dc:ce + dc]
-    return out
-
-
-def local_minima(d: np.ndarray, row_frames: np.ndarray, col_frames: np.ndarray, clip_of: np.ndarray,
-                 threshold: float, min_gap: int, mode: str = "row") -> np.ndarray:
-    """Boolean mask of matches in the block d[rows, cols] (global frame indices given).
-
-    Neighbours outside d are unknown: callers pass d with a one-frame halo and keep the core.
-    """
-    rc, cc = clip_of[row_frames], clip_of[col_frames]
-    ok = d < threshold
-    same_c_left = np.concatenate([[False], cc[1:] == cc[:-1]])
-    same_c_right = np.concatenate([cc[:-1] == cc[1:], [False]])
-    if mode == "row":
-        ok &= ~same_c_left[None, :] | (d < _shift(d, 0, -1, np.inf))
-        ok &= ~same_c_right[None, :] | (d <= _shift(d, 0, 1, np.inf))
-    else:
-        same_r_up = np.concatenate([[False], rc[1:] == rc[:-1]])
-        same_r_down = np.concatenate([rc[:-1] == rc[1:], [False]])
-        rowsame = {-1: same_r_up, 0: np.ones_like(same_r_up), 1: same_r_down}
-        colsame = {-1: same_c_left, 0: np.ones_like(same_c_left), 1: same_c_right}
-        for dr in (-1, 0, 1):
-            for dc in (-1, 0, 1):
-                if dr == 0 and dc == 0:
-                    continue
-                valid = rowsame[dr][:, None] & colsame[dc][None, :]
-                nb = _shift(d, dr, dc, np.inf)
-                earlier = dr < 0 or (dr == 0 and dc < 0)
-                ok &= ~valid | ((d < nb) if earlier else (d <= nb))
-    same_clip = rc[:, None] == cc[None, :]
-    ok &= ~same_clip | (np.abs(row_frames[:, None] - col_frames[None, :]) >= max(min_gap, 1))
-    return ok
-
-
-@dataclass
-class Matches:
-    rows: np.ndarray  # corpus frame i
-    cols: np.ndarray  # corpus frame j
-    distance: np.ndarray  # float32 D(i, j)
-
-
-class MinimaCollector:
-    """Tile consumer: keeps only the matches (with one-frame halos, so results equal a whole-matrix scan)."""
-
-    def __init__(self, clip_of: np.ndarray, threshold: float, min_gap: int, mode: str = "row"):
-        if mode not in MINIMA:
-            raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {mode!r}")
-        self.clip_of, self.threshold, self.min_gap, self.mode = clip_of, threshold, min_gap, mode
-        self._rows, self._cols, self._d = [], [], []
-
-    def views(self, tile):
-        """(d, row frames, col frames, core slices) for the tile and, off the diagonal, its transpose."""
-        r = np.arange(tile.r0, tile.r1)
-        c = np.arange(tile.c0, tile.c1)
-        cr0, cr1, cc0, cc1 = tile.core
-        rs = slice(cr0 - tile.r0, cr1 - tile.r0)
-        cs = slice(cc0 - tile.c0, cc1 - tile.c0)
-        yield tile.d, r, c, rs, cs
-        if not tile.diagonal:
-            yield tile.d.T, c, r, cs, rs
-
-    def __call__(self, tile):
-        for d, r, c, rs, cs in self.views(tile):
-            mask = local_minima(d, r, c, self.clip_of, self.threshold, self.min_gap, self.mode)[rs, cs]
-            ii, jj = np.nonzero(mask)
-            if len(ii):
-                self._rows.append(r[rs][ii])
-                self._cols.append(c[cs][jj])
-                self._d.append(d[rs, cs][ii, jj].astype(np.float32))
-
-    def result(self) -> Matches:
-        if not self._rows:
-            return Matches(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
-        rows, cols, d = (np.concatenate(x) for x in (self._rows, self._cols, self._d))
-        order = np.lexsort((cols, rows))
-        return Matches(rows[order], cols[order], d[order])
-
-
-def matches_from_matrix(D: np.ndarray, clip_of: np.ndarray, threshold: float, min_gap: int, mode="row") -> Matches:
-    """The same definition on a whole matrix (tests, small corpora)."""
-    frames = np.arange(D.shape[0])
-    mask = local_minima(D, frames, frames, clip_of, threshold, min_gap, mode)
-    rows, cols = np.nonzero(mask)
-    return Matches(rows, cols, D[rows, cols].astype(np.float32))
-
+# --- matches.csv -------------------------------------------------------------------------------
 
 MATCH_HEADER = "clip_a,frame_a,clip_b,frame_b,distance,theta,x0,z0,contacts_a,contacts_b"
 
 
+CSV_CHUNK = 65_536  # rows formatted at a time: bounded memory, cache-sized temporaries
+
+
+def matches_csv(corpus: Corpus, m: Matches, theta, x0, z0, contacts, chunk: int = CSV_CHUNK):
+    """matches.csv as byte chunks, sorted by (clip_a, frame_a, clip_b, frame_b); fixed float formats
+    (byte-stable): D '.6g', θ (radians) '.6f', x0 and z0 '.4f'. Formatted by numpy, a chunk at a time."""
+    from . import numfmt
+
+    starts = np.asarray(corpus.clip_starts, dtype=np.int64)
+    words = np.frombuffer(np.asarray(contacts).astype("S2").tobytes(), dtype=np.uint8).reshape(-1, 2)
+    yield (MATCH_HEADER + "\n").encode()
+    for k in range(0, len(m), chunk):
+        rows, cols = m.rows[k:k + chunk].astype(np.int64), m.cols[k:k + chunk].astype(np.int64)
+        ca = np.searchsorted(starts, rows, side="right") - 1
+        cb = np.searchsorted(starts, cols, side="right") - 1
+        yield numfmt.join_lines([
+            numfmt.integers(ca), numfmt.integers(rows - starts[ca]), numfmt.integers(cb),
+            numfmt.integers(cols - starts[cb]), numfmt.general6(m.distance[k:k + chunk]),
+            numfmt.fixed(theta[k:k + chunk], 6), numfmt.fixed(x0[k:k + chunk], 4), numfmt.fixed(z0[k:k + chunk], 4),
+            numfmt.table(rows, words), numfmt.table(cols, words)])
+
+
 def format_matches(corpus: Corpus, m: Matches, theta, x0, z0, contacts) -> str:
-    """matches.csv text, sorted by (clip_a, frame_a, clip_b, frame_b); fixed float formats (byte-stable)."""
-    starts = corpus.clip_starts
-    ca = np.searchsorted(starts, m.rows, side="right") - 1
-    cb = np.searchsorted(starts, m.cols, side="right") - 1
-    lines = [MATCH_HEADER]
-    for n in range(len(m.rows)):
-        lines.append(f"{ca[n]},{m.rows[n] - starts[ca[n]]},{cb[n]},{m.cols[n] - starts[cb[n]]},"
-                     f"{float(m.distance[n]):.6g},{float(theta[n]):.6f},{float(x0[n]):.4f},{float(z0[n]):.4f},"
-                     f"{contacts[m.rows[n]]},{contacts[m.cols[n]]}")
-    return "\n".join(lines) + "\n"
+    """matches.csv as one string (tests, small runs): :func:`matches_csv` joined."""
+    return b"".join(matches_csv(corpus, m, theta, x0, z0, contacts)).decode()
 
 
 # --- the stage ------------------------------------------------------------------------------
+
+IMAGES = ("auto", "all", "overview", "none")
+IMAGES_ALL_UP_TO = 20_000  # --images auto: every clip pair's EXR up to this many frames, then the overview only
+
+
+def resolve_images(images: str, frames: int) -> str:
+    if images not in IMAGES:
+        raise MatchError(f"--images must be one of {', '.join(IMAGES)}, not {images!r}")
+    if images == "auto":
+        return "all" if frames <= IMAGES_ALL_UP_TO else "overview"
+    return images
+
 
 def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None, minima="row",
               same_contacts=True, feet=None, images="auto", force=False, seed=0, command="",
@@ -298,39 +230,31 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
     """The match stage: tiles → matches, images; write RUN atomically; return the manifest.
 
     Tiles run on ``engine`` in this process (default), on a LocalCluster of ``workers`` processes,
-    or on the Dask cluster at ``scheduler``; each finished tile is kept under ``RUN/.tiles/`` until
-    the run succeeds, so a rerun after a crash computes only the missing ones (``fresh``: none
-    reused). ``RUN/.lock`` keeps a second run off RUN meanwhile. ``engine_settings``
-    (name, device, host_budget) tells workers how to build their engines (default: ``engine``'s
-    kind on the default device).
+    or on the Dask cluster at ``scheduler`` (:func:`cluster.compute_tiles`); each finished tile is
+    kept under ``RUN/.tiles/`` until the run succeeds, so a rerun after a crash computes only the
+    missing ones (``fresh``: none reused). ``RUN/.lock`` keeps a second run off RUN meanwhile.
+    ``engine_settings`` (name, device, host_budget) tells workers how to build their engines
+    (default: ``engine``'s kind on the default device).
     """
     import contextlib
-    import logging
     import os
     import time
 
     from . import __version__
-    from .cluster import (Merger, RunLock, TileJob, TileStore, _import_dask, compute_distributed, open_client, run_key,
-                          stream_tiles, tile_result, warm_workers)
+    from .cluster import Merger, RunLock, TileJob, TileStore, compute_tiles, open_client, run_key
     from .clouds import make_features
-    from .images import BlockImages, Overview, write_preview_png
-    from .run import RunFolder, atomic_write_json, atomic_write_text
+    from .images import BlockImages, Overview
+    from .run import RunFolder, atomic_write_json
 
-    if images not in ("auto", "all", "overview", "none"):
-        raise MatchError(f"--images must be all, overview or none, not {images!r}")
-    if images == "auto":
-        images = "all" if corpus.frames <= 20_000 else "overview"
+    images = resolve_images(images, corpus.frames)
     gap = spec.window if min_gap is None else int(min_gap)
     if gap < 1:
         raise MatchError(f"--min-gap must be at least 1, not {gap}")
     if minima not in MINIMA:
         raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {minima!r}")
     parse_threshold(threshold)  # fail before any work
-    log = logging.getLogger("stmcl")
     distributed = workers is not None or bool(scheduler)
     cluster = open_client(workers, scheduler, connect_timeout) if distributed else None  # checks the options
-    if distributed:
-        _import_dask()
     RunFolder(run_path, force=force)  # a finished run without --force: refuse before taking the lock
     existed = os.path.isdir(run_path)
     lock = RunLock(run_path, command).acquire()
@@ -346,8 +270,7 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
             timings["cluster_start"] = time.perf_counter() - t
         t = time.perf_counter()
         features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
-        names = corpus.skeleton.names
-        model = contact_model(corpus, find_feet(names, feet))
+        model = contact_model(corpus, find_feet(corpus.skeleton.names, feet))
         contacts = contact_states(corpus, model)
         timings["features"] = time.perf_counter() - t
 
@@ -364,109 +287,41 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
                       overview_factor=overview.factor if overview is not None else 1)
         key, key_params = run_key(corpus, features, spec, engine.name, str(getattr(engine, "dtype", "")), job)
         store = TileStore(run_path, key, key_params, fresh=fresh)
-        count = len(job.cores())
 
         partial = folder.begin()
+        blocks = None
         try:
-            dist_dir = os.path.join(partial, "distances")
-            os.makedirs(dist_dir)
             provenance = {"stmcl_version": __version__, "fps": f"{corpus.fps:g}",
                           "window_half": str(spec.window_half), "weights": spec.describe(),
                           "units": "squared length units of the corpus"}
-            blocks = BlockImages(dist_dir, [c.name for c in corpus.clips], corpus.clip_starts, provenance,
-                                 enabled=images == "all")
+            if images != "none":
+                os.makedirs(os.path.join(partial, "distances"))
+            if images == "all":
+                blocks = BlockImages(os.path.join(partial, "distances"), [c.name for c in corpus.clips],
+                                     corpus.clip_starts, provenance)
             merger = Merger(job, blocks, overview)
-            t = time.perf_counter()
-            missing = []
-            for index in range(count):
-                res = store.load(index)
-                if res is None:
-                    missing.append(index)
-                else:
-                    merger.add(res)
-            reused = count - len(missing)
-            timings["tiles_reused"] = time.perf_counter() - t
-            if reused:
-                log.info("%d of %d tiles reused from %s, %d to compute", reused, count, store.folder, len(missing))
-
-            cluster_info = None
-            if handle is not None and missing:
-                t = time.perf_counter()
-                cluster_info = dict(handle.describe(), devices=sorted(set(warm_workers(handle, job).values())))
-                timings["cluster_engines"] = time.perf_counter() - t
-            t = time.perf_counter()
-            if handle is not None:
-                results = compute_distributed(handle, job, features, missing)
-                for res in (progress(results, len(missing)) if progress else results):
-                    store.save(res)
-                    merger.add(res)
-                stack.close()  # the cluster is done: stop it before the images are written
-            else:
-                stream = stream_tiles(engine, features, job, missing)
-                for index, tile in (progress(stream, len(missing)) if progress else stream):
-                    res = tile_result(tile, job, index)
-                    store.save(res)
-                    merger.add(res)
-            timings["distances"] = time.perf_counter() - t
-            if merger.count != count:
-                raise RuntimeError(f"{count - merger.count} of {count} tiles missing after the distance stage")
+            tiles = compute_tiles(engine, features, job, store, merger, handle, progress, timings)
+            stack.close()  # the cluster is done: stop it before the outputs are written
 
             t = time.perf_counter()
             found = merger.matches()
             if same_contacts:
-                keep = contacts[found.rows] == contacts[found.cols]
-                found = Matches(found.rows[keep], found.cols[keep], found.distance[keep])
+                found = found.select(contacts[found.rows] == contacts[found.cols])
             _, theta, x0, z0 = engine.pairs(features, None, found.rows, found.cols)
-            atomic_write_text(os.path.join(partial, "matches.csv"),
-                              format_matches(corpus, found, theta, x0, z0, contacts))
+            write_matches(os.path.join(partial, "matches.csv"), corpus, found, theta, x0, z0, contacts)
             timings["matches"] = time.perf_counter() - t
 
             t = time.perf_counter()
-            image_list = blocks.finish() if images == "all" else []
-            if overview is not None:
-                from .images import write_exr
-                write_exr(os.path.join(dist_dir, "overview.exr"), overview.d,
-                          dict(provenance, pool_factor=str(overview.factor), pooling="min"))
-                image_list.append({"file": "distances/overview.exr", "clip_a": None, "clip_b": None})
-                write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts,
-                                  found.rows, found.cols,
-                                  title=f"{corpus.frames} frames, {len(found.rows)} matches, "
-                                        f"T = {resolved['value']:.4g}")
+            image_list = write_images(partial, blocks, overview, corpus, found, resolved, provenance)
             timings["images"] = time.perf_counter() - t
 
-            match_sets = len(np.unique(found.rows))
-            manifest = {
-                "version": __version__,
-                "command": command,
-                "clips": [{"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps,
-                           "sha256": c.sha256, "native_fps": c.native_fps} for c in corpus.clips],
-                "joints": corpus.cloud_joint_names,
-                "fps": corpus.fps,
-                "window_half": spec.window_half,
-                "weights": spec.describe(),
-                "threshold": resolved,
-                "min_gap": gap,
-                "minima": minima,
-                "same_contacts": same_contacts,
-                "contacts": model.describe(names),
-                "position_channels": corpus.position_channels,
-                "device": engine.device,
-                "engine": engine.name,
-                "timings": {k: round(v, 4) for k, v in timings.items()},
-                "counts": {"clips": len(corpus.clips), "frames": corpus.frames, "pairs": corpus.frames ** 2,
-                           "matches": int(len(found.rows)), "match_sets": int(match_sets),
-                           "tiles": int(count), "images": len(image_list)},
-                "tiles": {"side": int(side), "count": int(count), "reused": int(reused),
-                          "computed": int(len(missing)), "key": key,
-                          "where": ("scheduler " + scheduler if scheduler else
-                                    f"{workers} local worker processes" if workers is not None else "this process"),
-                          "cluster": cluster_info},
-                "images": image_list,
-                "outputs": {"matches": "matches.csv", "preview": "overview.png" if overview is not None else None},
-            }
+            manifest = _manifest(corpus, spec, engine, command, resolved, gap, minima, same_contacts, model, timings,
+                                 found, job, tiles, image_list, key, workers, scheduler, overview is not None)
             atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
             folder.commit(["distances", "matches.csv", "overview.png", "manifest.json"])
         except BaseException:
+            if blocks is not None:
+                blocks.close()
             folder.abort()
             raise
         store.remove()  # finished: the tiles are in the outputs now
@@ -477,6 +332,68 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
         if not ok:
             _remove_if_unused(run_path, remove_folder=not existed)
     return manifest
+
+
+def write_matches(path, corpus: Corpus, found: Matches, theta, x0, z0, contacts) -> None:
+    """matches.csv, written a chunk at a time to a temporary name and renamed when complete."""
+    from .run import atomic_writer
+
+    with atomic_writer(path) as fh:
+        for part in matches_csv(corpus, found, theta, x0, z0, contacts):
+            fh.write(part)
+
+
+def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, resolved: dict, provenance: dict) -> list:
+    """Finish the clip-pair EXRs (written as their tiles arrived), write the overview EXR and its PNG;
+    return the manifest's image list."""
+    import os
+
+    from .images import write_exr, write_preview_png
+
+    image_list = blocks.finish() if blocks is not None else []
+    if overview is not None:
+        write_exr(os.path.join(partial, "distances", "overview.exr"), overview.d,
+                  dict(provenance, pool_factor=str(overview.factor), pooling="min"))
+        image_list.append({"file": "distances/overview.exr", "clip_a": None, "clip_b": None})
+        write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts, found.rows, found.cols,
+                          title=f"{corpus.frames} frames, {len(found)} matches, T = {resolved['value']:.4g}")
+    return image_list
+
+
+def _manifest(corpus, spec, engine, command, resolved, gap, minima, same_contacts, model, timings, found, job,
+              tiles, image_list, key, workers, scheduler, preview: bool) -> dict:
+    from . import __version__
+
+    match_sets = int(np.count_nonzero(np.diff(found.rows)) + 1) if len(found) else 0  # rows are sorted
+    return {
+        "version": __version__,
+        "command": command,
+        "clips": [{"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps,
+                   "sha256": c.sha256, "native_fps": c.native_fps} for c in corpus.clips],
+        "joints": corpus.cloud_joint_names,
+        "fps": corpus.fps,
+        "window_half": spec.window_half,
+        "weights": spec.describe(),
+        "threshold": resolved,
+        "min_gap": gap,
+        "minima": minima,
+        "same_contacts": same_contacts,
+        "contacts": model.describe(corpus.skeleton.names),
+        "position_channels": corpus.position_channels,
+        "device": engine.device,
+        "engine": engine.name,
+        "timings": {k: round(v, 4) for k, v in timings.items()},
+        "counts": {"clips": len(corpus.clips), "frames": corpus.frames, "pairs": corpus.frames ** 2,
+                   "matches": int(len(found)), "match_sets": match_sets,
+                   "tiles": len(job.cores()), "images": len(image_list)},
+        "tiles": {"side": int(job.side), "count": len(job.cores()), "reused": int(tiles["reused"]),
+                  "computed": int(tiles["computed"]), "key": key,
+                  "where": ("scheduler " + scheduler if scheduler else
+                            f"{workers} local worker processes" if workers is not None else "this process"),
+                  "cluster": tiles["cluster"]},
+        "images": image_list,
+        "outputs": {"matches": "matches.csv", "preview": "overview.png" if preview else None},
+    }
 
 
 def _remove_if_unused(run_path, remove_folder: bool) -> None:

@@ -530,32 +530,108 @@ def test_small_tiles_byte_identical_opencl(tmp_path, minima):
     assert (small / "matches.csv").read_bytes() == (big / "matches.csv").read_bytes()
 
 
-def test_collector_equals_whole_matrix_numpy():
-    """In-process: MinimaCollector over 64-frame tiles (float64 numpy) equals matches_from_matrix."""
+def _mini_features():
     if not MINI_DIR.is_dir():
-        pytest.skip("mini corpus absent")
+        pytest.skip("mini corpus absent (../shared/corpus/mini)")
     from stmcl.clouds import make_features, make_spec
     from stmcl.corpus import load_corpus
-    from stmcl.engine import NumpyEngine
-    from stmcl.match import MinimaCollector, matches_from_matrix
 
     corpus = load_corpus(str(MINI_DIR), fps=30)
     spec = make_spec(corpus.cloud_joint_names, 30)
-    f = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    return corpus, spec, make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+
+
+def test_scan_equals_whole_matrix_numpy():
+    """In-process: the host scan over 64-frame tiles (float64 numpy) equals matches_from_matrix."""
+    from stmcl.engine import NumpyEngine
+    from stmcl.engine.minima import Matches, TileScan
+    from stmcl.match import matches_from_matrix
+
+    corpus, spec, f = _mini_features()
     engine = NumpyEngine(np.float64, tile=64)
     D = engine.matrix(f)
     clip_of = np.repeat(np.arange(len(corpus.clips)), corpus.frame_counts)
     T = float(np.quantile(D, 0.05))
     for mode in ("row", "2d"):
-        col = MinimaCollector(clip_of, T, spec.window, mode)
-        for tile in engine.tiles(f, halo=1):
-            col(tile)
-        got = col.result()
+        scan = TileScan(tuple(int(x) for x in corpus.clip_starts), T, spec.window, mode)
+        got = Matches.concatenate(found.matches for found in engine.scan(f, scan))
         want = matches_from_matrix(D, clip_of, T, spec.window, mode)
         order = np.lexsort((want.cols, want.rows))
         assert len(got.rows) > 0
         np.testing.assert_array_equal(got.rows, want.rows[order])
         np.testing.assert_array_equal(got.cols, want.cols[order])
+
+
+def _scan_cases():
+    """(name, features, clip starts): the mini corpus and a seeded synthetic one with odd clip lengths."""
+    from stmcl.clouds import make_features, make_spec
+
+    cases = []
+    if MINI_DIR.is_dir():
+        corpus, _, f = _mini_features()
+        cases.append(("mini", f, tuple(int(x) for x in corpus.clip_starts)))
+    rng = np.random.default_rng(5)
+    lengths = [37, 1, 90, 53, 2, 61]
+    walk = np.cumsum(rng.normal(0, 1.0, (sum(lengths), 1, 3)), axis=0)
+    pos = walk + rng.normal(0, 10.0, (1, 9, 3)) + rng.normal(0, 0.8, (sum(lengths), 9, 3))
+    spec = make_spec([f"j{k}" for k in range(9)], 30, window_half=3)
+    cases.append(("synthetic", make_features(pos, lengths, spec), tuple(int(x) for x in np.cumsum([0] + lengths))))
+    return cases
+
+
+@pytest.mark.parametrize("tile", [64, 100])
+def test_device_scan_equals_host_scan(tile):
+    """OpenCL: the device's candidates (both minima modes), pooled overview (factors 1 and 3) and kept
+    tiles equal the host scan of the same tiles, outputs poisoned; and equal the whole-matrix scan."""
+    _opencl_or_skip()
+    from stmcl.engine.minima import Matches, TileScan, scan_tile
+    from stmcl.engine.opencl import OpenCLEngine
+    from stmcl.match import matches_from_matrix
+
+    engine = OpenCLEngine(poison=True)
+    for name, f, starts in _scan_cases():
+        D = engine.matrix(f)
+        clip_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
+        T = float(np.quantile(D, 0.08))
+        for mode in ("row", "2d"):
+            for factor in (1, 3):
+                scan = TileScan(starts, T, 7, mode, factor, keep_tile=True)
+                found = list(engine.scan(f, scan, tile=tile))
+                assert len(found) == engine.tile_count(f, tile=tile)
+                for dev in found:
+                    assert not np.isnan(dev.tile.d).any(), (name, dev.core)
+                    host = scan_tile(dev.tile, scan)
+                    for k in ("rows", "cols", "distance"):
+                        np.testing.assert_array_equal(getattr(dev.matches, k), getattr(host.matches, k))
+                    assert len(dev.pooled) == len(host.pooled)
+                    for pd, ph in zip(dev.pooled, host.pooled):
+                        for u, v in zip(pd, ph):
+                            np.testing.assert_array_equal(u, v)
+                got = Matches.concatenate(x.matches for x in found)
+                want = matches_from_matrix(D, clip_of, T, 7, mode)
+                order = np.lexsort((want.cols, want.rows))
+                assert len(got) > 0, (name, mode)
+                np.testing.assert_array_equal(got.rows, want.rows[order])
+                np.testing.assert_array_equal(got.cols, want.cols[order])
+                np.testing.assert_array_equal(got.distance, want.distance[order])
+
+
+def test_device_scan_grows_its_candidate_list():
+    """More candidates in a tile than the list holds: found again with room, none lost."""
+    _opencl_or_skip()
+    from stmcl.engine.minima import Matches, TileScan
+    from stmcl.engine.opencl import OpenCLEngine
+
+    engine = OpenCLEngine(poison=True)
+    engine.CANDIDATES = 4
+    name, f, starts = _scan_cases()[-1]
+    scan = TileScan(starts, 1e30, 1, "row")  # every row minimum is a candidate
+    small = Matches.concatenate(x.matches for x in engine.scan(f, scan, tile=64))
+    roomy = OpenCLEngine()
+    want = Matches.concatenate(x.matches for x in roomy.scan(f, scan, tile=64))
+    assert len(want) > 4 * 10 and engine._cand_capacity > 4
+    for k in ("rows", "cols", "distance"):
+        np.testing.assert_array_equal(getattr(small, k), getattr(want, k))
 
 
 # --- 10. contact states ------------------------------------------------------------------------

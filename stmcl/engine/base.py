@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..clouds import Features
+from .minima import HALO, scan_tile
 
 DEFAULT_HOST_BUDGET = 512 << 20  # bytes the engine may hold for one tile's buffers
 
@@ -122,6 +123,14 @@ class Engine:
             if symmetric:
                 _mirror_lower(d, r0, r1, c0, c1)
             yield Tile(r0, r1, c0, c1, d, core)
+
+    def scan(self, a: Features, scan, tile: int | None = None, only=None):
+        """Yield the TileFindings (minima.TileScan: candidates, pooled overview, the tile if kept) of every
+        tile of a's symmetric grid, with a one-frame halo, in grid order (or the order of ``only``).
+        Here on the host from tiles(); the OpenCL engine does it on the device."""
+        clip_of = scan.clip_of()
+        for t in self.tiles(a, None, tile=tile, halo=HALO, only=only):
+            yield scan_tile(t, scan, clip_of)
 
     def tile_count(self, a: Features, b: Features | None = None, tile: int | None = None) -> int:
         return len(self.grid(a, b, tile))

@@ -18,7 +18,8 @@ from importlib import resources
 import numpy as np
 
 from ..clouds import Features
-from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, Tile, _mirror_lower, check_features, tile_side
+from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, Tile, check_features, tile_side
+from .minima import HALO, Matches, TileFindings, TileScan
 
 log = logging.getLogger(__name__)
 
@@ -98,19 +99,66 @@ def _kernel_dir() -> str:
 
 
 class _Kernel:
-    """Build one kernel file once, keep the cl.Kernel, know its work-group size."""
+    """Build one kernel file once, keep the cl.Kernel, and choose its work-group shapes from the
+    device and kernel queries (the one place every kernel class takes its local size from).
+
+    CPU (and any non-GPU) device: (16, 1) for the 2-D kernels, 64 for the 1-D one: measured best on
+    PoCL (bench/NOTES.md v1, v2: 1, 2, 4 were slower; PoCL runs a group's items as SIMD loops).
+    GPU: a 2-D group of up to GPU_ITEMS items, dimension 0 one preferred multiple wide (a warp
+    or wavefront of consecutive float8 column blocks), within CL_KERNEL_WORK_GROUP_SIZE and the
+    device's per-dimension limits. ``shape`` ("cpu" / "gpu") may be overridden (tests run the
+    GPU shapes on PoCL).
+    """
 
     file = ""
     entry = ""
+    CPU_LOCAL = 16  # 2-D kernels' dimension 0 on a CPU (dimension 1: 1)
+    CPU_LOCAL_1D = 64
+    GPU_ITEMS = 256  # 2-D groups on a GPU
+    GPU_ITEMS_1D = 128
 
     def __init__(self, ctx, device, defines: dict | None = None):
         opts = ["-I", _kernel_dir(), "-cl-mad-enable"] + [f"-D{k}={v}" for k, v in (defines or {}).items()]
         program = cl.Program(ctx, kernel_source(self.file)).build(options=opts)
         self.kernel = getattr(program, self.entry)
-        self.max_group = self.kernel.get_work_group_info(cl.kernel_work_group_info.WORK_GROUP_SIZE, device)
+        info = cl.kernel_work_group_info
+        self.max_group = int(self.kernel.get_work_group_info(info.WORK_GROUP_SIZE, device))
+        try:
+            self.multiple = int(self.kernel.get_work_group_info(info.PREFERRED_WORK_GROUP_SIZE_MULTIPLE, device))
+        except Exception:  # pragma: no cover - OpenCL 1.0 devices
+            self.multiple = 1
+        self.max_items = tuple(int(x) for x in device.max_work_item_sizes)
+        self.shape = "gpu" if device.type & cl.device_type.GPU else "cpu"
 
-    def local_2d(self, preferred0: int) -> tuple[int, int]:
-        return (max(1, min(preferred0, self.max_group)), 1)
+    @staticmethod
+    def choose_local(shape: str, max_group: int, multiple: int, max_items, dims: int = 2, cpu0: int | None = None,
+                     items: int | None = None) -> tuple[int, ...]:
+        """The local size for a kernel with these queries (pure: tests call it with made-up devices).
+
+        Always: every dimension ≤ max_items[d] and the product ≤ max_group."""
+        max_group, multiple = max(1, int(max_group)), max(1, int(multiple))
+        if shape != "gpu":
+            width = _Kernel.CPU_LOCAL if dims == 2 else _Kernel.CPU_LOCAL_1D
+            x = max(1, min(cpu0 or width, max_group, max_items[0]))
+            return (x, 1) if dims == 2 else (x,)
+        limit = min(items or (_Kernel.GPU_ITEMS if dims == 2 else _Kernel.GPU_ITEMS_1D), max_group)
+        if dims == 1:
+            x = limit // multiple * multiple if limit >= multiple else limit
+            return (max(1, min(x, max_items[0])),)
+        x = min(max(multiple, 16), max_items[0])
+        while x > limit:  # a preferred multiple wider than the group limit: largest power of two that fits
+            x = 1 << (x.bit_length() - 1) if x & (x - 1) else x // 2
+        y = 1
+        while x * y * 2 <= limit and y * 2 <= max_items[1]:
+            y *= 2
+        return (x, y)
+
+    def local_2d(self, preferred0: int | None = None) -> tuple[int, int]:
+        """(preferred0 or 16, 1) on a CPU, the device's 2-D shape on a GPU (see the class comment)."""
+        return self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 2, cpu0=preferred0)
+
+    def local_1d(self) -> tuple[int]:
+        return self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 1)
 
 
 def _round_up(n: int, m: int) -> int:
@@ -118,16 +166,32 @@ def _round_up(n: int, m: int) -> int:
 
 
 class FrameProductsKernel(_Kernel):
-    """Each work-item: 8 consecutive columns (one float8) × ROWS rows."""
+    """The register path (CPU default): each work-item 8 consecutive columns (one float8) × ROWS rows.
+
+    ``FrameProductsKernel.for_device`` picks this or LocalFrameProductsKernel (the GPU default)."""
 
     file, entry = "frame_products.cl", "frame_products"
+    path = "register"
+    PATHS = ("auto", "register", "local")
     ROWS = 4
     COLS = 8
 
     def __init__(self, ctx, device):
         super().__init__(ctx, device, {"ROWS": self.ROWS})
 
-    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, poff, local0=16,
+    @staticmethod
+    def for_device(ctx, device, products: str | None = None):
+        """products: "register", "local" or "auto" (local on a GPU device, register otherwise: on a CPU
+        the register path is faster, bench/NOTES.md); None: $STMCL_PRODUCTS, else "auto"."""
+        choice = (products if products is not None else os.environ.get("STMCL_PRODUCTS") or "auto").strip().lower()
+        if choice not in FrameProductsKernel.PATHS:
+            raise EngineError(f"unknown frame_products path {choice!r} (products= or STMCL_PRODUCTS): "
+                              f"one of {', '.join(FrameProductsKernel.PATHS)}")
+        if choice == "auto":
+            choice = "local" if device.type & cl.device_type.GPU else "register"
+        return LocalFrameProductsKernel(ctx, device) if choice == "local" else FrameProductsKernel(ctx, device)
+
+    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, poff, local0=None,
                  upper=False):
         """rows/cols: (ux, uz, v, centroid height) per extended frame; cstride: the column arrays' joint stride
         (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8); P starts at out + poff.
@@ -139,6 +203,52 @@ class FrameProductsKernel(_Kernel):
         return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], rows[3], cols[0], cols[1], cols[2],
                            cols[3], np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
                            np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out, np.int32(poff))
+
+
+class LocalFrameProductsKernel(_Kernel):
+    """The local-memory tiled path (GPU default; frame_products_local.cl): a TX × TY work-group stages
+    KC joints of a BM × BN block's row and column features in __local memory per chunk, each item
+    accumulates RM × RN elements of P in registers. Same arguments and outputs as FrameProductsKernel.
+
+    The group shape is compiled in (reqd_work_group_size): the first of SHAPES that the device and
+    the built kernel allow (CL_KERNEL_WORK_GROUP_SIZE, max work-item sizes, local memory)."""
+
+    file, entry = "frame_products_local.cl", "frame_products_local"
+    path = "local"
+    KC = 8
+    SHAPES = ((16, 16, 4, 4), (16, 8, 4, 4), (8, 8, 4, 4), (4, 4, 4, 4), (1, 1, 4, 4))  # TX, TY, RM, RN
+
+    def __init__(self, ctx, device):
+        errors = []
+        for tx, ty, rm, rn in self.SHAPES:
+            items = device.max_work_item_sizes
+            local_bytes = 4 * 3 * self.KC * ((ty * rm + 4) + tx * rn)
+            if tx * ty > device.max_work_group_size or tx > items[0] or ty > items[1] \
+                    or local_bytes > device.local_mem_size:
+                continue
+            try:
+                super().__init__(ctx, device, {"TX": tx, "TY": ty, "RM": rm, "RN": rn, "KC": self.KC})
+            except cl.Error as exc:  # pragma: no cover - a device that rejects this shape
+                errors.append(f"{tx}x{ty}: {exc}")
+                continue
+            if tx * ty <= self.max_group:
+                self.group, self.block = (tx, ty), (ty * rm, tx * rn)  # block: (rows, columns) of P per group
+                return
+            errors.append(f"{tx}x{ty}: kernel work-group size {self.max_group}")
+        raise EngineError(f"frame_products_local: no work-group shape fits {device.name.strip()}: {errors}")
+
+    def local_2d(self, preferred0: int | None = None) -> tuple[int, int]:
+        return self.group
+
+    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, poff, local0=None,
+                 upper=False):
+        """As FrameProductsKernel.__call__ (local0 is ignored: the group shape is compiled in)."""
+        (tx, ty), (bm, bn) = self.group, self.block
+        gsize = (tx * ((_round_up(ng, 8) + bn - 1) // bn), ty * ((nf + bm - 1) // bm))
+        return self.kernel(queue, gsize, self.group, rows[0], rows[1], rows[2], rows[3], cols[0], cols[1],
+                           cols[2], cols[3], np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0),
+                           np.int32(ng), np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out,
+                           np.int32(poff))
 
 
 class WindowDistanceKernel(_Kernel):
@@ -195,6 +305,34 @@ class PairAlignmentKernel(_Kernel):
         local = (max(1, min(64, self.max_group)),)
         return self.kernel(queue, (_round_up(max(npairs, 1), local[0]),), local, *fa, *fb, wt, np.int32(T), wj,
                            np.int32(J), rows, cols, np.int32(npairs), out)
+
+
+class TileScanKernels:
+    """tile_minima.cl: mirror a symmetric tile's lower pairs, find a core's match candidates, pool it."""
+
+    file = "tile_minima.cl"
+
+    def __init__(self, ctx, device):
+        program = cl.Program(ctx, kernel_source(self.file)).build(options=["-I", _kernel_dir()])
+        self._mirror, self._minima, self._pool = program.mirror_lower, program.tile_minima, program.tile_pool
+
+    def mirror(self, queue, D, dpitch, ro, co, n):
+        return self._mirror(queue, (n, n), None, D, np.int32(dpitch), np.int32(ro), np.int32(co), np.int32(n))
+
+    def minima(self, queue, D, dpitch, r0, c0, view, clip, frames, threshold, min_gap, mode2d, out, capacity,
+               count):
+        """view = (first row, end row, first column, end column, transposed) in absolute frames."""
+        vr0, vr1, vc0, vc1, transpose = view
+        return self._minima(queue, (vc1 - vc0, vr1 - vr0), None, D, np.int32(dpitch), np.int32(r0), np.int32(c0),
+                            np.int32(vr0), np.int32(vr1), np.int32(vc0), np.int32(vc1), np.int32(transpose), clip,
+                            np.int32(frames), np.float32(threshold), np.int32(max(1, min_gap)),
+                            np.int32(bool(mode2d)), out, np.int32(capacity), count)
+
+    def pool(self, queue, D, dpitch, r0, c0, core, p, out, shape):
+        cr0, cr1, cc0, cc1 = core
+        return self._pool(queue, (shape[1], shape[0]), None, D, np.int32(dpitch), np.int32(r0), np.int32(c0),
+                          np.int32(cr0), np.int32(cr1), np.int32(cc0), np.int32(cc1), np.int32(p), out,
+                          np.int32(shape[1]))
 
 
 def _pad_cols(a: np.ndarray, width: int, dtype=np.float32) -> np.ndarray:
@@ -285,7 +423,7 @@ class OpenCLEngine(Engine):
     name = "opencl"
 
     def __init__(self, device: str | None = None, host_budget: int = DEFAULT_HOST_BUDGET, tile: int | None = None,
-                 poison: bool = False):
+                 poison: bool = False, products: str | None = None):
         """poison=True fills every output buffer with NaN before each kernel (tests: unwritten elements show)."""
         super().__init__(host_budget=host_budget, tile=tile)
         self.poison = poison
@@ -294,11 +432,12 @@ class OpenCLEngine(Engine):
         self.ctx = cl.Context([dev])
         self.queue = cl.CommandQueue(self.ctx)
         self.device = f"{dev.platform.name.strip()} / {dev.name.strip()}"
-        self.products = FrameProductsKernel(self.ctx, dev)
+        self.products = FrameProductsKernel.for_device(self.ctx, dev, products)  # "auto"/"register"/"local"
         self.window = WindowDistanceKernel(self.ctx, dev)
         self.slide = WindowSlideKernel(self.ctx, dev)
         self.use_slide = True  # uniform time weights: sliding diagonal sums (window_slide.cl)
         self.pair = PairAlignmentKernel(self.ctx, dev)
+        self.scan_kernels = TileScanKernels(self.ctx, dev)
         self._features = {}
 
     def tile_size(self, a: Features) -> int:
@@ -328,10 +467,15 @@ class OpenCLEngine(Engine):
         self._P = None
         self._D = [None] * self.DEPTH
         self._cap = [0] * (1 + self.DEPTH)
+        self._cand = [None] * self.DEPTH
+        self._pool = [None] * self.DEPTH
+        self._cand_capacity = self.CANDIDATES
 
     P_MARGIN = 64  # floats before and after P's 3 planes (window_slide.cl extrapolates out-of-tile lanes)
 
     DEPTH = 3  # tiles() keeps up to DEPTH (≥ 2) tiles enqueued, one D buffer each (bench/NOTES.md v12)
+
+    CANDIDATES = 16384  # first capacity of a tile's candidate list (grown when a tile has more)
 
     def _buffers(self, nf, pitch, nr, nc, slot=0):
         """P (shared: the in-order queue serializes tiles) and one of DEPTH D buffers (slot 0 … DEPTH − 1)."""
@@ -342,18 +486,20 @@ class OpenCLEngine(Engine):
             cl.enqueue_fill_buffer(self.queue, self._P, np.float32(0), 0, 4 * need_p)
             self._cap[0] = need_p
         if self._D[slot] is None or need_d > self._cap[1 + slot]:
-            self._D[slot] = cl.Buffer(self.ctx, cl.mem_flags.WRITE_ONLY, 4 * need_d)
+            self._D[slot] = cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * need_d)
             self._cap[1 + slot] = need_d
         return self._P, self._D[slot]
 
-    def _enqueue(self, a, b, r0, r1, c0, c1, slot=0, upper=False):
-        """Enqueue one tile's kernels and a non-blocking copy of D; return (event, host array).
+    def _enqueue(self, a, b, r0, r1, c0, c1, slot=0, symmetric=False):
+        """Enqueue one tile's kernels into D buffer ``slot``; return the buffer (the tile stays on the device).
 
-        upper: the tile is symmetric and the host mirrors its strictly-lower pairs (see tiles()),
-        so blocks entirely below the diagonal are not computed.
+        symmetric: the square [max(r0, c0), min(r1, c1)) holds every strictly-lower pair the tile has
+        (all of them on tile_grid's symmetric grid, halo or not); those pairs are not computed but
+        mirrored from the upper ones on the device, so every value is independent of the tiling.
         """
         da, db = self._da, self._db
         J, T = len(a.spec.joint_weights), a.spec.window
+        upper = symmetric and c0 >= r0 and c1 >= r1 and c0 < r1
         # extended-frame ranges of the tile's windows (starts increase with the window index);
         # window_slide also needs its pairs' anchors, up to R − 1 rows and columns before the tile
         ra, ca = self.slide.anchors(r0, c0) if self._uniform is not None else (r0, c0)
@@ -377,48 +523,144 @@ class OpenCLEngine(Engine):
         else:
             self.window(self.queue, P, poff, nf, pitch, da.win_rows, db.win_cols, self._wt, T,
                         r0, nr, F0, c0, nc, G0, db.win_stride, D, nc, upper=upper)
-        out = np.empty((nr, nc), dtype=np.float32)
-        event = cl.enqueue_copy(self.queue, out, D, is_blocking=False)
-        self.queue.flush()
-        return event, out
+        if symmetric:
+            lo, hi = max(r0, c0), min(r1, c1)
+            if lo + 1 < hi:
+                self.scan_kernels.mirror(self.queue, D, nc, lo - r0, lo - c0, hi - lo)
+        return D
 
-    def _tile(self, a, b, r0, r1, c0, c1):
-        event, out = self._enqueue(a, b, r0, r1, c0, c1)
-        event.wait()
-        return out
+    def _read(self, D, shape):
+        """A non-blocking copy of D's first shape[0] × shape[1] floats: (event, host array)."""
+        out = np.empty(shape, dtype=np.float32)
+        return cl.enqueue_copy(self.queue, out, D, is_blocking=False), out
+
+    def _pipelined(self, cores, halo, na, nb, start, finish):
+        """The loop of tiles() and scan(): start(n, extent, core) enqueues tile n's work (slot n mod DEPTH)
+        and returns a job; finish(job) waits for it. Tiles k + 1 … k + DEPTH − 1 are enqueued before tile k
+        is yielded, so the device works while the consumer handles tile k."""
+        pending = []
+        for n, core in enumerate(cores):
+            extent = (max(core[0] - halo, 0), min(core[1] + halo, na), max(core[2] - halo, 0), min(core[3] + halo, nb))
+            job = start(n, extent, core)
+            self.queue.flush()
+            if len(pending) == self.DEPTH - 1:
+                yield finish(pending.pop(0))
+            pending.append(job)
+        while pending:
+            yield finish(pending.pop(0))
 
     def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None):
-        """Engine.tiles, pipelined: tiles k + 1 … k + DEPTH − 1 have their kernels and copies enqueued
-        before tile k is yielded (DEPTH D buffers), so the device works while the consumer handles tile k.
-
-        Symmetric tiles whose square [max(r0, c0), min(r1, c1)) holds every strictly-lower pair
-        (all of them on tile_grid's symmetric grid, halo or not) skip computing those pairs:
-        _mirror_lower overwrites them with the upper values before the tile is yielded.
-        """
+        """Engine.tiles, pipelined (DEPTH D buffers); every tile's D comes back to the host."""
         check_features(a, b)
         symmetric = b is None
         other = a if symmetric else b
-        cores = self.grid(a, b, tile, only)
         self._prepare(a, other)
-        pending = []
-        for n, core in enumerate(cores):
-            r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
-            c0, c1 = max(core[2] - halo, 0), min(core[3] + halo, other.count)
-            upper = symmetric and c0 >= r0 and c1 >= r1 and c0 < r1
-            job = self._enqueue(a, other, r0, r1, c0, c1, slot=n % self.DEPTH, upper=upper) + ((r0, r1, c0, c1), core)
-            if len(pending) == self.DEPTH - 1:
-                yield self._finish(pending.pop(0), symmetric)
-            pending.append(job)
-        while pending:
-            yield self._finish(pending.pop(0), symmetric)
 
-    @staticmethod
-    def _finish(job, symmetric):
-        event, d, (r0, r1, c0, c1), core = job
-        event.wait()
-        if symmetric:
-            _mirror_lower(d, r0, r1, c0, c1)
-        return Tile(r0, r1, c0, c1, d, core)
+        def start(n, extent, core):
+            r0, r1, c0, c1 = extent
+            D = self._enqueue(a, other, *extent, slot=n % self.DEPTH, symmetric=symmetric)
+            return self._read(D, (r1 - r0, c1 - c0)) + (extent, core)
+
+        def finish(job):
+            event, d, extent, core = job
+            event.wait()
+            return Tile(*extent, d, core)
+
+        yield from self._pipelined(self.grid(a, b, tile, only), halo, a.count, other.count, start, finish)
+
+    def scan(self, a: Features, scan: TileScan, tile: int | None = None, only=None):
+        """Engine.scan on the device: per tile, the distances, the candidates (compacted at an atomic
+        counter), the pooled overview, and only those come back — the whole tile only for keep_tile."""
+        check_features(a, None)
+        self._prepare(a, a)
+        kernels = self.scan_kernels
+        clip = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=np.ascontiguousarray(scan.clip_of(), dtype=np.int32))
+        threshold, p, n_all = np.float32(scan.threshold), scan.pool_factor, a.count
+
+        def views(core):
+            cr0, cr1, cc0, cc1 = core
+            return [(cr0, cr1, cc0, cc1, 0)] + ([] if cr0 == cc0 else [(cc0, cc1, cr0, cr1, 1)])
+
+        def minima(D, extent, core, slot):
+            """Enqueue the candidates of every view, then non-blocking reads of the count and the list."""
+            r0, _, c0, c1 = extent
+            cand, count, capacity = self._candidates(slot)
+            cl.enqueue_fill_buffer(self.queue, count, np.int32(0), 0, 4)
+            if self.poison:
+                self._fill_nan(cand, 3 * capacity)
+            for v in views(core):
+                kernels.minima(self.queue, D, c1 - c0, r0, c0, v, clip, n_all, threshold, scan.min_gap,
+                               scan.minima == "2d", cand, capacity, count)
+            host_count = np.zeros(1, np.int32)
+            host_cand = np.empty((capacity, 3), np.int32)
+            return (cl.enqueue_copy(self.queue, host_count, count, is_blocking=False),
+                    cl.enqueue_copy(self.queue, host_cand, cand, is_blocking=False), host_count, host_cand)
+
+        def start(n, extent, core):
+            slot = n % self.DEPTH
+            r0, r1, c0, c1 = extent
+            D = self._enqueue(a, a, *extent, slot=slot, symmetric=True)
+            reads = [minima(D, extent, core, slot)]
+            if p:
+                cr0, cr1, cc0, cc1 = core
+                shape = ((cr1 - 1) // p - cr0 // p + 1, (cc1 - 1) // p - cc0 // p + 1)
+                pooled = self._pooled(slot, shape[0] * shape[1])
+                if self.poison:
+                    self._fill_nan(pooled, shape[0] * shape[1])
+                kernels.pool(self.queue, D, c1 - c0, r0, c0, core, p, pooled, shape)
+                reads.append(self._read(pooled, shape))
+            if scan.keep_tile:
+                reads.append(self._read(D, (r1 - r0, c1 - c0)))
+            return D, extent, core, slot, reads
+
+        def finish(job):
+            D, extent, core, slot, reads = job
+            count_event, cand_event, count, cand = reads[0]
+            count_event.wait()
+            if count[0] > len(cand):  # more candidates than room: grow, and find them again (rare)
+                cand_event.wait()
+                self._grow_candidates(slot, int(count[0]))
+                count_event, cand_event, count, cand = minima(D, extent, core, slot)
+                count_event.wait()
+            cand_event.wait()
+            found = cand[:count[0]]
+            matches = Matches.sorted(found[:, 0], found[:, 1], found[:, 2].view(np.float32))
+            pooled = []
+            if p:
+                event, values = reads[1]
+                event.wait()
+                cr0, _, cc0, _ = core
+                gr = np.arange(cr0 // p, cr0 // p + values.shape[0], dtype=np.int64)
+                gc = np.arange(cc0 // p, cc0 // p + values.shape[1], dtype=np.int64)
+                pooled.append((gr, gc, values))
+                if cr0 != cc0:
+                    pooled.append((gc, gr, np.ascontiguousarray(values.T)))
+            tile = None
+            if scan.keep_tile:
+                event, d = reads[-1]
+                event.wait()
+                tile = Tile(*extent, d, core)
+            return TileFindings(tuple(core), matches, pooled, tile)
+
+        yield from self._pipelined(self.grid(a, None, tile, only), HALO, n_all, n_all, start, finish)
+
+    def _candidates(self, slot):
+        """Slot's candidate list buffer (row, column, D bits per entry), its counter and capacity."""
+        if self._cand[slot] is None or self._cand[slot][2] < self._cand_capacity:
+            capacity = self._cand_capacity
+            self._cand[slot] = (cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 12 * capacity),
+                                cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4), capacity)
+        return self._cand[slot]
+
+    def _grow_candidates(self, slot, need):
+        """Room for ``need`` candidates in every slot from now on (a corpus with many matches per tile)."""
+        self._cand_capacity = max(self._cand_capacity, _round_up(need + need // 4, 1024))
+
+    def _pooled(self, slot, cells):
+        if self._pool[slot] is None or self._pool[slot][1] < cells:
+            self._pool[slot] = (cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4 * cells), cells)
+        return self._pool[slot][0]
 
     def _fill_nan(self, buffer, count):
         cl.enqueue_fill_buffer(self.queue, buffer, np.float32(np.nan), 0, 4 * count)
