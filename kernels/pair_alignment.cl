@@ -43,3 +43,62 @@ __kernel void pair_alignment(__global const float *aux, __global const float *au
     out[4 * n + 2] = axbar[i] - bxbar[j] * cs - bzbar[j] * sn;
     out[4 * n + 3] = azbar[i] + bxbar[j] * sn - bzbar[j] * cs;
 }
+/* 8 pairs per work-item (lane l: pair 8n + l), each lane the scalar kernel's operations in its order */
+#define GATHER8I(p, idx) ((int8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
+                                  (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
+#define GATHER8(p, idx) ((float8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
+                                  (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
+__kernel void pair_alignment8(__global const float *aux, __global const float *auz, __global const float *av,
+                             __global const int *aframe, __global const float *adx, __global const float *adz,
+                             __global const float *amy, __global const float *aself,
+                             __global const float *axbar, __global const float *azbar,
+                             __global const float *bux, __global const float *buz, __global const float *bv,
+                             __global const int *bframe, __global const float *bdx, __global const float *bdz,
+                             __global const float *bmy, __global const float *bself,
+                             __global const float *bxbar, __global const float *bzbar,
+                             __constant float *wt, const int T, __constant float *wj, const int J,
+                             __global const int *rows, __global const int *cols, const int npairs,
+                             __global float *out)
+{
+    const int n0 = get_global_id(0) * 8;
+    if (n0 >= npairs) return;
+    int8 i, j;
+    i.s0 = rows[min(n0 + 0, npairs - 1)]; i.s1 = rows[min(n0 + 1, npairs - 1)]; i.s2 = rows[min(n0 + 2, npairs - 1)];
+    i.s3 = rows[min(n0 + 3, npairs - 1)]; i.s4 = rows[min(n0 + 4, npairs - 1)]; i.s5 = rows[min(n0 + 5, npairs - 1)];
+    i.s6 = rows[min(n0 + 6, npairs - 1)]; i.s7 = rows[min(n0 + 7, npairs - 1)];
+    j.s0 = cols[min(n0 + 0, npairs - 1)]; j.s1 = cols[min(n0 + 1, npairs - 1)]; j.s2 = cols[min(n0 + 2, npairs - 1)];
+    j.s3 = cols[min(n0 + 3, npairs - 1)]; j.s4 = cols[min(n0 + 4, npairs - 1)]; j.s5 = cols[min(n0 + 5, npairs - 1)];
+    j.s6 = cols[min(n0 + 6, npairs - 1)]; j.s7 = cols[min(n0 + 7, npairs - 1)];
+    float8 a = (float8)(0.0f), b = (float8)(0.0f), c = (float8)(0.0f);
+    for (int t = 0; t < T; ++t) {
+        const int8 it = i * T + t, jt = j * T + t;
+        const int8 f = GATHER8I(aframe, it) * J, g = GATHER8I(bframe, jt) * J;
+        float8 pu = (float8)(0.0f), pv = (float8)(0.0f), py = (float8)(0.0f);
+        for (int k = 0; k < J; ++k) {
+            const int8 fk = f + k, gk = g + k;
+            const float8 fx = GATHER8(aux, fk), fz = GATHER8(auz, fk), fy = GATHER8(av, fk);
+            const float8 gx = GATHER8(bux, gk), gz = GATHER8(buz, gk), gy = GATHER8(bv, gk);
+            const float w = wj[k];
+            pu = fma((float8)(w), fma(fx, gx, fz * gz), pu);
+            pv = fma((float8)(w), fma(fx, gz, -fz * gx), pv);
+            py = fma((float8)(w), fy * gy, py);
+        }
+        const float8 dxi = GATHER8(adx, it), dzi = GATHER8(adz, it);
+        const float8 dxj = GATHER8(bdx, jt), dzj = GATHER8(bdz, jt);
+        const float8 dmy = GATHER8(amy, it) - GATHER8(bmy, jt);
+        const float8 w = (float8)(wt[t]);
+        a = fma(w, pu + fma(dxi, dxj, dzi * dzj), a);
+        b = fma(w, pv + fma(dxi, dzj, -dzi * dxj), b);
+        c = fma(w, py - 0.5f * dmy * dmy, c);
+    }
+    /* θ lane by lane: the vector atan2/cos/sin of PoCL's library round differently from the scalar ones */
+    float8 theta, cs, sn;
+#define TRIG(s) theta.s = atan2(b.s, a.s); cs.s = cos(theta.s); sn.s = sin(theta.s);
+    TRIG(s0) TRIG(s1) TRIG(s2) TRIG(s3) TRIG(s4) TRIG(s5) TRIG(s6) TRIG(s7)
+    const float8 d = fmax(GATHER8(aself, i) + GATHER8(bself, j) - 2.0f * c - 2.0f * sqrt(fma(a, a, b * b)), 0.0f);
+    const float8 x0 = GATHER8(axbar, i) - GATHER8(bxbar, j) * cs - GATHER8(bzbar, j) * sn;
+    const float8 z0 = GATHER8(azbar, i) + GATHER8(bxbar, j) * sn - GATHER8(bzbar, j) * cs;
+#define PUT(l, s) if (n0 + l < npairs) { out[4 * (n0 + l)] = d.s; out[4 * (n0 + l) + 1] = theta.s; \
+                                          out[4 * (n0 + l) + 2] = x0.s; out[4 * (n0 + l) + 3] = z0.s; }
+    PUT(0, s0) PUT(1, s1) PUT(2, s2) PUT(3, s3) PUT(4, s4) PUT(5, s5) PUT(6, s6) PUT(7, s7)
+}

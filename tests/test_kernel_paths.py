@@ -277,3 +277,29 @@ def test_gpu_shapes_run_on_this_device(engines, synth_data, multiple):
         check_mixed_bound(f"gpu shapes (multiple {multiple}), {w}", d, d64, q01)
         base = run_path(e, w, f, tile=100)
         assert float(np.max(np.abs(d - base))) <= 1e-5 * q01
+
+
+def test_pair_kernel_lanes_give_the_same_bits():
+    """The 8-lane pair kernel (the CPU default) and the one-pair kernel (the GPU default) give identical
+    D, θ, x0, z0 on every pair (poisoned outputs, pair counts that are not multiples of 8), and agree with
+    the float64 alignment of the features."""
+    from stmcl.engine.alignment import pairs_from_features
+
+    rng = np.random.default_rng(8)
+    pos, counts = random_corpus(rng, SYNTH_JOINTS, SYNTH_LENGTHS)
+    f = _spec_features(pos, counts, [f"j{k}" for k in range(SYNTH_JOINTS)], "hann", 3)
+    engines = {}
+    for lanes in (1, 8):
+        engines[lanes] = opencl.OpenCLEngine(device=_device(), poison=True)
+        engines[lanes].pair = opencl.PairAlignmentKernel(engines[lanes].ctx, engines[lanes].cl_device, lanes=lanes)
+    assert engines[8].pair.entry == "pair_alignment8" and engines[1].pair.entry == "pair_alignment"
+    for n in (1, 7, 9, 1001):
+        rows, cols = rng.integers(0, f.count, n), rng.integers(0, f.count, n)
+        one, eight = (engines[lanes].pairs(f, None, rows, cols) for lanes in (1, 8))
+        for a, b in zip(one, eight):
+            assert not np.isnan(a).any()
+            np.testing.assert_array_equal(a, b)
+        d, theta, _, _ = pairs_from_features(f, f, rows, cols)
+        assert np.max(np.abs(one[0] - d)) <= 1e-3 * max(float(np.median(d)), 1e-6)
+        close = d > 1e-3
+        assert np.max(np.abs(np.angle(np.exp(1j * (one[1][close] - theta[close])))), initial=0) < 1e-3

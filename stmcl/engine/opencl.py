@@ -98,6 +98,11 @@ def _kernel_dir() -> str:
     return str(resources.files("stmcl.kernels"))
 
 
+def build_program(ctx, file: str, defines: dict | None = None):
+    opts = ["-I", _kernel_dir(), "-cl-mad-enable"] + [f"-D{k}={v}" for k, v in (defines or {}).items()]
+    return cl.Program(ctx, kernel_source(file)).build(options=opts)
+
+
 class _Kernel:
     """Build one kernel file once, keep the cl.Kernel, and choose its work-group shapes from the
     device and kernel queries (the one place every kernel class takes its local size from).
@@ -117,9 +122,10 @@ class _Kernel:
     GPU_ITEMS = 256  # 2-D groups on a GPU
     GPU_ITEMS_1D = 128
 
-    def __init__(self, ctx, device, defines: dict | None = None):
-        opts = ["-I", _kernel_dir(), "-cl-mad-enable"] + [f"-D{k}={v}" for k, v in (defines or {}).items()]
-        program = cl.Program(ctx, kernel_source(self.file)).build(options=opts)
+    def __init__(self, ctx, device, defines: dict | None = None, program=None):
+        """program: this file's program, already built (several entries of one file share one build)."""
+        if program is None:
+            program = build_program(ctx, self.file, defines)
         self.kernel = getattr(program, self.entry)
         info = cl.kernel_work_group_info
         self.max_group = int(self.kernel.get_work_group_info(info.WORK_GROUP_SIZE, device))
@@ -299,40 +305,68 @@ class WindowSlideKernel(_Kernel):
 
 
 class PairAlignmentKernel(_Kernel):
-    file, entry = "pair_alignment.cl", "pair_alignment"
+    """D, θ, x0, z0 for a list of pairs (pair_alignment.cl). On a CPU each work-item takes 8 pairs, one
+    per float8 lane (1.7× faster on PoCL, bench/NOTES.md), with every lane's operations those of the
+    one-pair kernel (the GPU's), so both give the same bits. ``lanes`` (or $STMCL_PAIR_LANES) forces one."""
+
+    file = "pair_alignment.cl"
+    ENTRIES = {1: "pair_alignment", 8: "pair_alignment8"}
+
+    def __init__(self, ctx, device, lanes: int | None = None):
+        lanes = lanes or int(os.environ.get("STMCL_PAIR_LANES") or (1 if device.type & cl.device_type.GPU else 8))
+        if lanes not in self.ENTRIES:
+            raise EngineError(f"pair kernel lanes must be one of {sorted(self.ENTRIES)}, not {lanes}")
+        self.lanes, self.entry = lanes, self.ENTRIES[lanes]
+        super().__init__(ctx, device)
 
     def __call__(self, queue, fa, fb, wt, T, wj, J, rows, cols, npairs, out):
-        local = (max(1, min(64, self.max_group)),)
-        return self.kernel(queue, (_round_up(max(npairs, 1), local[0]),), local, *fa, *fb, wt, np.int32(T), wj,
+        local = self.local_1d()
+        items = -(-max(npairs, 1) // self.lanes)
+        return self.kernel(queue, (_round_up(items, local[0]),), local, *fa, *fb, wt, np.int32(T), wj,
                            np.int32(J), rows, cols, np.int32(npairs), out)
 
 
 class TileScanKernels:
-    """tile_minima.cl: mirror a symmetric tile's lower pairs, find a core's match candidates, pool it."""
+    """tile_minima.cl: mirror a symmetric tile's lower pairs, find a core's match candidates, pool it
+    (one build, three kernels, each with its work-group shape from _Kernel)."""
 
     file = "tile_minima.cl"
 
     def __init__(self, ctx, device):
-        program = cl.Program(ctx, kernel_source(self.file)).build(options=["-I", _kernel_dir()])
-        self._mirror, self._minima, self._pool = program.mirror_lower, program.tile_minima, program.tile_pool
+        program = build_program(ctx, self.file)
+        self._mirror, self._minima, self._pool = (_Entry(ctx, device, program, name)
+                                                 for name in ("mirror_lower", "tile_minima", "tile_pool"))
 
     def mirror(self, queue, D, dpitch, ro, co, n):
-        return self._mirror(queue, (n, n), None, D, np.int32(dpitch), np.int32(ro), np.int32(co), np.int32(n))
+        return self._mirror.launch(queue, (n, n), D, np.int32(dpitch), np.int32(ro), np.int32(co), np.int32(n))
 
     def minima(self, queue, D, dpitch, r0, c0, view, clip, frames, threshold, min_gap, mode2d, out, capacity,
                count):
         """view = (first row, end row, first column, end column, transposed) in absolute frames."""
         vr0, vr1, vc0, vc1, transpose = view
-        return self._minima(queue, (vc1 - vc0, vr1 - vr0), None, D, np.int32(dpitch), np.int32(r0), np.int32(c0),
-                            np.int32(vr0), np.int32(vr1), np.int32(vc0), np.int32(vc1), np.int32(transpose), clip,
-                            np.int32(frames), np.float32(threshold), np.int32(max(1, min_gap)),
-                            np.int32(bool(mode2d)), out, np.int32(capacity), count)
+        return self._minima.launch(queue, (vc1 - vc0, vr1 - vr0), D, np.int32(dpitch), np.int32(r0), np.int32(c0),
+                                   np.int32(vr0), np.int32(vr1), np.int32(vc0), np.int32(vc1), np.int32(transpose),
+                                   clip, np.int32(frames), np.float32(threshold), np.int32(max(1, min_gap)),
+                                   np.int32(bool(mode2d)), out, np.int32(capacity), count)
 
     def pool(self, queue, D, dpitch, r0, c0, core, p, out, shape):
         cr0, cr1, cc0, cc1 = core
-        return self._pool(queue, (shape[1], shape[0]), None, D, np.int32(dpitch), np.int32(r0), np.int32(c0),
-                          np.int32(cr0), np.int32(cr1), np.int32(cc0), np.int32(cc1), np.int32(p), out,
-                          np.int32(shape[1]))
+        return self._pool.launch(queue, (shape[1], shape[0]), D, np.int32(dpitch), np.int32(r0), np.int32(c0),
+                                 np.int32(cr0), np.int32(cr1), np.int32(cc0), np.int32(cc1), np.int32(p), out,
+                                 np.int32(shape[1]))
+
+
+class _Entry(_Kernel):
+    """One entry of a shared program, launched over a 2-D range rounded up to its work-group shape
+    (the kernels return early outside the range)."""
+
+    def __init__(self, ctx, device, program, entry):
+        self.entry = entry
+        super().__init__(ctx, device, program=program)
+
+    def launch(self, queue, size, *args):
+        local = self.local_2d()
+        return self.kernel(queue, (_round_up(size[0], local[0]), _round_up(size[1], local[1])), local, *args)
 
 
 def _pad_cols(a: np.ndarray, width: int, dtype=np.float32) -> np.ndarray:
