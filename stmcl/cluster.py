@@ -27,7 +27,6 @@ Dask is optional (the ``cluster`` extra) and only imported by :func:`open_client
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import logging
 import os
@@ -48,7 +47,7 @@ from .images import clip_pair_pieces
 
 log = logging.getLogger("stmcl")
 
-TILE_FORMAT = 2  # 2: int32 frames
+TILE_FORMAT = 2  # 2: int32 frames, raw arrays behind a JSON header
 TILE_MAGIC = b"STMCL-TILE\x01\n"
 TILES_DIR = ".tiles"
 LOCK_NAME = ".lock"
@@ -98,30 +97,34 @@ class TileResult:
     blocks: list = field(default_factory=list)  # [(clip a, clip b, row0, col0 in the block, float32 values)]
 
     def to_bytes(self) -> bytes:
-        arrays = {"index": np.array([self.index], np.int64), "rows": self.rows.astype(np.int32),
-                  "cols": self.cols.astype(np.int32), "d": self.d.astype(np.float32)}
-        for k, (gr, gc, v) in enumerate(self.overview):
-            arrays[f"ov{k}_r"], arrays[f"ov{k}_c"], arrays[f"ov{k}_d"] = gr, gc, v
-        for k, (a, b, r, c, v) in enumerate(self.blocks):
-            arrays[f"bk{k}_at"], arrays[f"bk{k}_d"] = np.array([a, b, r, c], np.int64), v
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        return buf.getvalue()
+        """A JSON header (index, block positions, every array's dtype and shape) and the arrays' raw bytes
+        (no compression, no per-array CRC: the store's SHA-256 covers them)."""
+        arrays = [self.rows.astype(np.int32), self.cols.astype(np.int32), self.d.astype(np.float32)]
+        for gr, gc, v in self.overview:
+            arrays += [np.asarray(gr, np.int64), np.asarray(gc, np.int64), np.asarray(v, np.float32)]
+        arrays += [np.asarray(v, np.float32) for *_, v in self.blocks]
+        header = json.dumps({"index": int(self.index), "overview": len(self.overview),
+                             "blocks": [[int(x) for x in at] for *at, _ in self.blocks],
+                             "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}).encode()
+        return b"".join([len(header).to_bytes(8, "little"), header] + [np.ascontiguousarray(a).tobytes() for a in arrays])
 
     @classmethod
     def from_bytes(cls, data: bytes) -> "TileResult":
-        with np.load(io.BytesIO(data), allow_pickle=False) as z:
-            files = set(z.files)
-            out = cls(int(z["index"][0]), z["rows"], z["cols"], z["d"])
-            k = 0
-            while f"ov{k}_d" in files:
-                out.overview.append((z[f"ov{k}_r"], z[f"ov{k}_c"], z[f"ov{k}_d"]))
-                k += 1
-            k = 0
-            while f"bk{k}_d" in files:
-                a, b, r, c = (int(x) for x in z[f"bk{k}_at"])
-                out.blocks.append((a, b, r, c, z[f"bk{k}_d"]))
-                k += 1
+        size = int.from_bytes(data[:8], "little")
+        head = json.loads(data[8:8 + size])
+        arrays, at = [], 8 + size
+        for dtype, shape in head["arrays"]:
+            n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+            if at + n > len(data):
+                raise ValueError("tile data shorter than its header says")
+            arrays.append(np.frombuffer(data, dtype=dtype, count=int(np.prod(shape)), offset=at).reshape(shape))
+            at += n
+        if at != len(data):
+            raise ValueError("tile data longer than its header says")
+        k = 3 + 3 * head["overview"]
+        out = cls(int(head["index"]), *arrays[:3])
+        out.overview = [tuple(arrays[3 + 3 * i:6 + 3 * i]) for i in range(head["overview"])]
+        out.blocks = [(*at_, v) for at_, v in zip(head["blocks"], arrays[k:])]
         return out
 
 

@@ -243,7 +243,7 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
     from . import __version__
     from .cluster import Merger, RunLock, TileJob, TileStore, compute_tiles, open_client, run_key
     from .clouds import make_features
-    from .images import BlockImages, Overview
+    from .images import BlockImages, Overview, preload_matplotlib
     from .run import RunFolder, atomic_write_json
 
     images = resolve_images(images, corpus.frames)
@@ -299,6 +299,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
             if images == "all":
                 blocks = BlockImages(os.path.join(partial, "distances"), [c.name for c in corpus.clips],
                                      corpus.clip_starts, provenance)
+            if overview is not None:
+                preload_matplotlib()  # for the preview, while the tiles run
             merger = Merger(job, blocks, overview)
             tiles = compute_tiles(engine, features, job, store, merger, handle, progress, timings)
             stack.close()  # the cluster is done: stop it before the outputs are written
