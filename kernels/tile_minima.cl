@@ -1,5 +1,5 @@
 /* What the match stage keeps of one distance tile, computed where the tile is
- * (host: stmcl/engine/opencl.py:TileMinimaKernels; definitions: stmcl/engine/minima.py, the host
+ * (host: stmcl/engine/opencl.py:TileScanKernels; definitions: stmcl/engine/minima.py, the host
  * version these kernels are tested against).
  *
  * D is the tile's buffer: rows r0 … r0 + nr − 1, columns c0 … c0 + nc − 1 (absolute corpus frames),
@@ -8,8 +8,8 @@
  *
  * mirror_lower: in a symmetric tile, copy each pair (i, j) with i < j that the tile holds both ways
  *   onto (j, i) — the value a consumer sees does not depend on the tiling (Engine._mirror_lower).
- * tile_minima: the match candidates of the core, in the view D (transpose = 0: view row = tile row)
- *   or Dᵀ (transpose = 1: the lower triangle's rows, read from the upper tile); appended as
+ * tile_minima: the match candidates of the core, in the view D (view row = tile row) and, off the
+ *   diagonal, in Dᵀ (the lower triangle's rows, read from the upper tile); appended as
  *   (row, column, D bits) triples at an atomic counter (order not defined: the host sorts).
  *   row mode ("row"): D < T, strictly below the left neighbour, not above the right one
  *   (neighbours in the same clip of the column only); 2d mode: Kovar's 8-neighbourhood inside
@@ -19,8 +19,9 @@
  *   (gr − cr0 / p, gc − cc0 / p) of out (row pitch opitch).
  */
 
-/* the view's value at (i, j), absolute frames */
-#define AT(i, j) (transpose ? D[((j) - r0) * dpitch + ((i) - c0)] : D[((i) - r0) * dpitch + ((j) - c0)])
+#ifndef ROWS
+#define ROWS 16
+#endif
 
 __kernel void mirror_lower(__global float *D, const int dpitch, const int ro, const int co, const int n)
 {
@@ -29,38 +30,77 @@ __kernel void mirror_lower(__global float *D, const int dpitch, const int ro, co
     D[(ro + y) * dpitch + co + x] = D[(ro + x) * dpitch + co + y];
 }
 
-__kernel void tile_minima(__global const float *D, const int dpitch, const int r0, const int c0,
-                          const int vr0, const int vr1, const int vc0, const int vc1, const int transpose,
-                          __global const int *clip, const int frames, const float threshold, const int min_gap,
-                          const int mode2d, __global int *out, const int capacity, __global int *count)
+/* the view's value at (i, j), absolute frames: D itself, or (transpose) Dᵀ */
+#define AT(i, j) (transpose ? D[((j) - r0) * dpitch + ((i) - c0)] : D[((i) - r0) * dpitch + ((j) - c0)])
+
+/* Is view element (i, j), of value v < T, a candidate? (the rules of the file comment) */
+static int candidate(__global const float *D, const int dpitch, const int r0, const int c0, const int transpose,
+                     const int i, const int j, const float v, __global const int *clip, const int frames,
+                     const int min_gap, const int mode2d)
 {
-    const int j = vc0 + (int)get_global_id(0), i = vr0 + (int)get_global_id(1);
-    if (j >= vc1 || i >= vr1) return;
-    const float v = AT(i, j);
-    if (!(v < threshold)) return;
     const int ci = clip[i], cj = clip[j];
-    if (ci == cj && abs(i - j) < min_gap) return;
+    if (ci == cj && abs(i - j) < min_gap) return 0;
     const int left = j > 0 && clip[j - 1] == cj, right = j + 1 < frames && clip[j + 1] == cj;
-    if (left && !(v < AT(i, j - 1))) return;
-    if (right && !(v <= AT(i, j + 1))) return;
+    if (left && !(v < AT(i, j - 1))) return 0;
+    if (right && !(v <= AT(i, j + 1))) return 0;
     if (mode2d) {
         const int up = i > 0 && clip[i - 1] == ci, down = i + 1 < frames && clip[i + 1] == ci;
         if (up) {
-            if (!(v < AT(i - 1, j))) return;
-            if (left && !(v < AT(i - 1, j - 1))) return;
-            if (right && !(v < AT(i - 1, j + 1))) return;
+            if (!(v < AT(i - 1, j))) return 0;
+            if (left && !(v < AT(i - 1, j - 1))) return 0;
+            if (right && !(v < AT(i - 1, j + 1))) return 0;
         }
         if (down) {
-            if (!(v <= AT(i + 1, j))) return;
-            if (left && !(v <= AT(i + 1, j - 1))) return;
-            if (right && !(v <= AT(i + 1, j + 1))) return;
+            if (!(v <= AT(i + 1, j))) return 0;
+            if (left && !(v <= AT(i + 1, j - 1))) return 0;
+            if (right && !(v <= AT(i + 1, j + 1))) return 0;
         }
     }
+    return 1;
+}
+
+static void append(__global int *out, const int capacity, __global int *count, const int i, const int j,
+                   const float v)
+{
     const int at = atomic_inc(count);
     if (at < capacity) {
         out[3 * at] = i;
         out[3 * at + 1] = j;
         out[3 * at + 2] = as_int(v);
+    }
+}
+
+/* Each work-item: 8 consecutive core columns j0 … j0 + 7 × ROWS core rows. Most elements are not below
+ * T: one float8 compare per row finds the few lanes to test. Every element is tested in the view D (as
+ * row i, column j) and, off the diagonal (both ≠ 0), in Dᵀ (as row j, column i). */
+__kernel void tile_minima(__global const float *D, const int dpitch, const int r0, const int c0,
+                          const int cr0, const int cr1, const int cc0, const int cc1, const int both,
+                          __global const int *clip, const int frames, const float threshold, const int min_gap,
+                          const int mode2d, __global int *out, const int capacity, __global int *count)
+{
+    const int j0 = cc0 + 8 * (int)get_global_id(0), ia = cr0 + ROWS * (int)get_global_id(1);
+    if (j0 >= cc1 || ia >= cr1) return;
+    const int ib = min(ia + ROWS, cr1), lanes = min(8, cc1 - j0);
+    const int8 bit = (int8)(1, 2, 4, 8, 16, 32, 64, 128);
+    for (int i = ia; i < ib; ++i) {
+        __global const float *row = D + (i - r0) * dpitch + (j0 - c0);
+        int hits = 0;
+        if (lanes == 8) {
+            const float8 v = (float8)(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7]);
+            const int8 m = (v < threshold) & bit;
+            hits = m.s0 | m.s1 | m.s2 | m.s3 | m.s4 | m.s5 | m.s6 | m.s7;
+        } else {
+            for (int l = 0; l < lanes; ++l) hits |= row[l] < threshold ? 1 << l : 0;
+        }
+        for (int l = 0; hits; ++l, hits >>= 1) {
+            if (!(hits & 1)) continue;
+            const float v = row[l];
+            const int j = j0 + l;
+            if (candidate(D, dpitch, r0, c0, 0, i, j, v, clip, frames, min_gap, mode2d))
+                append(out, capacity, count, i, j, v);
+            if (both && candidate(D, dpitch, r0, c0, 1, j, i, v, clip, frames, min_gap, mode2d))
+                append(out, capacity, count, j, i, v);
+        }
     }
 }
 

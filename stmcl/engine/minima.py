@@ -37,7 +37,7 @@ class Matches:
     @classmethod
     def sorted(cls, rows, cols, distance) -> "Matches":
         rows, cols = np.asarray(rows, np.int32), np.asarray(cols, np.int32)
-        order = np.lexsort((cols, rows))
+        order = np.argsort((rows.astype(np.int64) << 32) | cols.astype(np.int64))  # one key: faster than lexsort
         return cls(rows[order], cols[order], np.asarray(distance, np.float32)[order])
 
     @classmethod

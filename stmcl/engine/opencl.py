@@ -328,26 +328,30 @@ class PairAlignmentKernel(_Kernel):
 
 class TileScanKernels:
     """tile_minima.cl: mirror a symmetric tile's lower pairs, find a core's match candidates, pool it
-    (one build, three kernels, each with its work-group shape from _Kernel)."""
+    (one build, three kernels, each with its work-group shape from _Kernel). A tile_minima work-item
+    scans ROWS rows × 8 columns: 16 rows on a CPU (few items, each a float8 compare per row), 1 on a
+    GPU (many items)."""
 
     file = "tile_minima.cl"
 
     def __init__(self, ctx, device):
-        program = build_program(ctx, self.file)
+        self.rows = 1 if device.type & cl.device_type.GPU else 16
+        program = build_program(ctx, self.file, {"ROWS": self.rows})
         self._mirror, self._minima, self._pool = (_Entry(ctx, device, program, name)
                                                  for name in ("mirror_lower", "tile_minima", "tile_pool"))
 
     def mirror(self, queue, D, dpitch, ro, co, n):
         return self._mirror.launch(queue, (n, n), D, np.int32(dpitch), np.int32(ro), np.int32(co), np.int32(n))
 
-    def minima(self, queue, D, dpitch, r0, c0, view, clip, frames, threshold, min_gap, mode2d, out, capacity,
+    def minima(self, queue, D, dpitch, r0, c0, core, clip, frames, threshold, min_gap, mode2d, out, capacity,
                count):
-        """view = (first row, end row, first column, end column, transposed) in absolute frames."""
-        vr0, vr1, vc0, vc1, transpose = view
-        return self._minima.launch(queue, (vc1 - vc0, vr1 - vr0), D, np.int32(dpitch), np.int32(r0), np.int32(c0),
-                                   np.int32(vr0), np.int32(vr1), np.int32(vc0), np.int32(vc1), np.int32(transpose),
-                                   clip, np.int32(frames), np.float32(threshold), np.int32(max(1, min_gap)),
-                                   np.int32(bool(mode2d)), out, np.int32(capacity), count)
+        """Candidates of the core (cr0, cr1, cc0, cc1), in D and, off the diagonal, in Dᵀ."""
+        cr0, cr1, cc0, cc1 = core
+        size = (-(-(cc1 - cc0) // 8), -(-(cr1 - cr0) // self.rows))
+        return self._minima.launch(queue, size, D, np.int32(dpitch), np.int32(r0), np.int32(c0),
+                                   np.int32(cr0), np.int32(cr1), np.int32(cc0), np.int32(cc1),
+                                   np.int32(cr0 != cc0), clip, np.int32(frames), np.float32(threshold),
+                                   np.int32(max(1, min_gap)), np.int32(bool(mode2d)), out, np.int32(capacity), count)
 
     def pool(self, queue, D, dpitch, r0, c0, core, p, out, shape):
         cr0, cr1, cc0, cc1 = core
@@ -612,20 +616,15 @@ class OpenCLEngine(Engine):
                          hostbuf=np.ascontiguousarray(scan.clip_of(), dtype=np.int32))
         threshold, p, n_all = np.float32(scan.threshold), scan.pool_factor, a.count
 
-        def views(core):
-            cr0, cr1, cc0, cc1 = core
-            return [(cr0, cr1, cc0, cc1, 0)] + ([] if cr0 == cc0 else [(cc0, cc1, cr0, cr1, 1)])
-
         def minima(D, extent, core, slot):
-            """Enqueue the candidates of every view, then non-blocking reads of the count and the list."""
+            """Enqueue the search for the candidates, then non-blocking reads of the count and the list."""
             r0, _, c0, c1 = extent
             cand, count, capacity = self._candidates(slot)
             cl.enqueue_fill_buffer(self.queue, count, np.int32(0), 0, 4)
             if self.poison:
                 self._fill_nan(cand, 3 * capacity)
-            for v in views(core):
-                kernels.minima(self.queue, D, c1 - c0, r0, c0, v, clip, n_all, threshold, scan.min_gap,
-                               scan.minima == "2d", cand, capacity, count)
+            kernels.minima(self.queue, D, c1 - c0, r0, c0, core, clip, n_all, threshold, scan.min_gap,
+                           scan.minima == "2d", cand, capacity, count)
             host_count = np.zeros(1, np.int32)
             host_cand = np.empty((capacity, 3), np.int32)
             return (cl.enqueue_copy(self.queue, host_count, count, is_blocking=False),
