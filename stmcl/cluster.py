@@ -255,8 +255,11 @@ class Merger:
         return len(self._matches)
 
     def matches(self) -> Matches:
-        """Every tile's candidates, sorted by (row, column)."""
-        return Matches.concatenate(Matches(*self._matches[k]) for k in sorted(self._matches))
+        """Every tile's candidates, sorted by (row, column); once (the tiles' own arrays are released)."""
+        parts = [Matches(*self._matches[k]) for k in sorted(self._matches)]
+        for k in self._matches:  # the merged copy is all that is kept: the tiles' arrays go (count stays)
+            self._matches[k] = ()
+        return Matches.concatenate(parts)
 
 
 # --- persistence -------------------------------------------------------------------------------

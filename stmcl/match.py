@@ -308,7 +308,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
             t = time.perf_counter()
             found = merger.matches()
             if same_contacts:
-                found = found.select(contacts[found.rows] == contacts[found.cols])
+                codes = np.unique(contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
+                found = found.select(codes[found.rows] == codes[found.cols])
             _, theta, x0, z0 = engine.pairs(features, None, found.rows, found.cols)
             write_matches(os.path.join(partial, "matches.csv"), corpus, found, theta, x0, z0, contacts)
             timings["matches"] = time.perf_counter() - t

@@ -333,6 +333,7 @@ def test_rerun_is_byte_identical(bandai_run, tmp_path):
     other = tmp_path / "RUN2"
     run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", other, "--images", "none")
     assert (other / "matches.csv").read_bytes() == (run / "matches.csv").read_bytes()
+    assert sorted(os.listdir(other)) == ["manifest.json", "matches.csv"]  # --images none: no empty distances/
 
 
 # --- 6. SIGKILL leaves nothing that looks finished --------------------------------------------
@@ -343,8 +344,9 @@ def test_sigkill_then_rerun(bandai_run, tmp_path):
     if not STMCL.exists():
         pytest.skip(f"console script {STMCL} not installed")
     run = tmp_path / "RUN"
+    slow = dict(os.environ, STMCL_TEST_TILE_DELAY="0.05")  # 78 tiles: ≥ 4 s in the distance stage on any machine
     proc = subprocess.Popen([str(STMCL), "match", str(BANDAI_DIR), "--threshold", "q0.01", "-o", str(run)],
-                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=slow)
     try:
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and proc.poll() is None:
@@ -352,7 +354,7 @@ def test_sigkill_then_rerun(bandai_run, tmp_path):
                 break
             time.sleep(0.02)
         assert proc.poll() is None, "the run ended before it could be killed"
-        time.sleep(1.0)  # well inside the distance stage (~5 s here)
+        time.sleep(1.0)  # well inside the distance stage
         assert proc.poll() is None, "the run ended before it could be killed"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=30)

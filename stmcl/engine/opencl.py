@@ -698,25 +698,31 @@ class OpenCLEngine(Engine):
     def _fill_nan(self, buffer, count):
         cl.enqueue_fill_buffer(self.queue, buffer, np.float32(np.nan), 0, 4 * count)
 
+    PAIR_CHUNK = 1 << 20  # pairs per pair-kernel launch: device and host buffers stay bounded (16 B per pair)
+
     def pairs(self, a: Features, b: Features | None, rows, cols):
-        """D, θ, x0, z0 for listed pairs, computed on the device (float32)."""
+        """D, θ, x0, z0 for listed pairs, computed on the device (float32), PAIR_CHUNK pairs at a time."""
         b = a if b is None else b
         rows = np.ascontiguousarray(rows, dtype=np.int32)
         cols = np.ascontiguousarray(cols, dtype=np.int32)
         n = len(rows)
+        host = np.empty((n, 4), dtype=np.float32)
         if n == 0:
-            return tuple(np.zeros(0, np.float32) for _ in range(4))
+            return host[:, 0], host[:, 1], host[:, 2], host[:, 3]
         da, db = self._on_device(a), self._on_device(b)
         mf = cl.mem_flags
         wt = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a.spec.time_weights.astype(np.float32))
         wj = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=a.spec.joint_weights.astype(np.float32))
-        rb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=rows)
-        cb = cl.Buffer(self.ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=cols)
-        out = cl.Buffer(self.ctx, mf.WRITE_ONLY, 16 * n)
-        if self.poison:
-            self._fill_nan(out, 4 * n)
-        self.pair(self.queue, da.pair_frames + da.pair_windows, db.pair_frames + db.pair_windows, wt,
-                  a.spec.window, wj, len(a.spec.joint_weights), rb, cb, n, out)
-        host = np.empty((n, 4), dtype=np.float32)
-        cl.enqueue_copy(self.queue, host, out)
+        chunk = min(n, self.PAIR_CHUNK)
+        rb, cb = (cl.Buffer(self.ctx, mf.READ_ONLY, 4 * chunk) for _ in range(2))
+        out = cl.Buffer(self.ctx, mf.WRITE_ONLY, 16 * chunk)
+        for k in range(0, n, chunk):
+            m = min(chunk, n - k)
+            cl.enqueue_copy(self.queue, rb, rows[k:k + m])
+            cl.enqueue_copy(self.queue, cb, cols[k:k + m])
+            if self.poison:
+                self._fill_nan(out, 4 * m)
+            self.pair(self.queue, da.pair_frames + da.pair_windows, db.pair_frames + db.pair_windows, wt,
+                      a.spec.window, wj, len(a.spec.joint_weights), rb, cb, m, out)
+            cl.enqueue_copy(self.queue, host[k:k + m], out)
         return host[:, 0], host[:, 1], host[:, 2], host[:, 3]
