@@ -241,9 +241,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
     import time
 
     from . import __version__
-    from .cluster import Merger, RunLock, TileJob, TileStore, compute_tiles, open_client, run_key
-    from .clouds import make_features
-    from .images import BlockImages, Overview, preload_matplotlib
+    from .cluster import Merger, RunLock, TileStore, compute_tiles, open_client, run_key
+    from .images import BlockImages, preload_matplotlib
     from .run import RunFolder, atomic_write_json
 
     images = resolve_images(images, corpus.frames)
@@ -268,23 +267,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
             t = time.perf_counter()
             handle = stack.enter_context(cluster)
             timings["cluster_start"] = time.perf_counter() - t
-        t = time.perf_counter()
-        features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
-        model = contact_model(corpus, find_feet(corpus.skeleton.names, feet))
-        contacts = contact_states(corpus, model)
-        timings["features"] = time.perf_counter() - t
-
-        t = time.perf_counter()
-        resolved = resolve_threshold(threshold, sample_distances(engine, features, seed=seed))
-        timings["threshold"] = time.perf_counter() - t
-
-        side = engine.fixed_tile or engine.tile_size(features)
-        settings = tuple(engine_settings) if engine_settings else (engine.name, None, engine.host_budget)
-        overview = Overview(corpus.frames) if images != "none" else None
-        job = TileJob(engine=settings, side=int(side), frames=corpus.frames,
-                      clip_starts=tuple(int(x) for x in corpus.clip_starts), threshold=float(resolved["value"]),
-                      min_gap=gap, minima=minima, images=images,
-                      overview_factor=overview.factor if overview is not None else 1)
+        features, model, contacts, resolved, job, overview = _prepare(
+            corpus, spec, engine, threshold, feet, seed, gap, minima, images, engine_settings, timings)
         key, key_params = run_key(corpus, features, spec, engine.name, str(getattr(engine, "dtype", "")), job)
         store = TileStore(run_path, key, key_params, fresh=fresh)
 
@@ -310,8 +294,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
             if same_contacts:
                 codes = np.unique(contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
                 found = found.select(codes[found.rows] == codes[found.cols])
-            _, theta, x0, z0 = engine.pairs(features, None, found.rows, found.cols)
-            write_matches(os.path.join(partial, "matches.csv"), corpus, found, theta, x0, z0, contacts)
+            write_matches(os.path.join(partial, "matches.csv"), corpus, found,
+                          *engine.pairs(features, None, found.rows, found.cols)[1:], contacts)
             timings["matches"] = time.perf_counter() - t
 
             t = time.perf_counter()
@@ -335,6 +319,34 @@ def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None
         if not ok:
             _remove_if_unused(run_path, remove_folder=not existed)
     return manifest
+
+
+def _prepare(corpus: Corpus, spec, engine, threshold, feet, seed, gap, minima, images, engine_settings, timings):
+    """Features, contact model and states, the resolved threshold, the TileJob and the Overview (or None)."""
+    import time
+
+    from .cluster import TileJob
+    from .clouds import make_features
+    from .images import Overview
+
+    t = time.perf_counter()
+    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
+    model = contact_model(corpus, find_feet(corpus.skeleton.names, feet))
+    contacts = contact_states(corpus, model)
+    timings["features"] = time.perf_counter() - t
+
+    t = time.perf_counter()
+    resolved = resolve_threshold(threshold, sample_distances(engine, features, seed=seed))
+    timings["threshold"] = time.perf_counter() - t
+
+    side = engine.fixed_tile or engine.tile_size(features)
+    settings = tuple(engine_settings) if engine_settings else (engine.name, None, engine.host_budget)
+    overview = Overview(corpus.frames) if images != "none" else None
+    job = TileJob(engine=settings, side=int(side), frames=corpus.frames,
+                  clip_starts=tuple(int(x) for x in corpus.clip_starts), threshold=float(resolved["value"]),
+                  min_gap=gap, minima=minima, images=images,
+                  overview_factor=overview.factor if overview is not None else 1)
+    return features, model, contacts, resolved, job, overview
 
 
 def write_matches(path, corpus: Corpus, found: Matches, theta, x0, z0, contacts) -> None:
