@@ -61,8 +61,10 @@ def sample_distances(engine, features, count: int = 200_000, seed: int = 0) -> n
 
 def resolve_threshold(given, sample: np.ndarray) -> dict:
     kind, value = parse_threshold(given)
-    quantiles = {f"q{q:g}": float(np.quantile(sample, q)) for q in QUANTILES_REPORTED}
-    resolved = float(np.quantile(sample, value)) if kind == "quantile" else value
+    qs = list(QUANTILES_REPORTED) + ([value] if kind == "quantile" else [])
+    values = np.quantile(sample, qs)  # one partition for all of them
+    quantiles = {f"q{q:g}": float(v) for q, v in zip(QUANTILES_REPORTED, values)}
+    resolved = float(values[-1]) if kind == "quantile" else value
     if kind == "quantile" and resolved <= 0:
         raise MatchError(f"--threshold {given}: that quantile of the sampled distances is 0; choose a larger one")
     return {"given": str(given), "value": resolved, "kind": kind, "quantiles": quantiles,
