@@ -1,13 +1,14 @@
 /* Distance and alignment (θ, x0, z0) for a list of pairs, straight from per-frame features
  * (host: stmcl/engine/opencl.py:PairAlignmentKernel). One work-item per pair; the same
  * formulas as window_distance.cl, with the per-frame products summed here over joints.
- * Features are frame-major: ux[f*J + k]; window data window-major: frame[i*T + t].
+ * Frame features are frame-major, one float4 (ux, uz, v, 0) per joint: q[f*J + k] (one load for the
+ * three); window data window-major: frame[i*T + t].
  */
-__kernel void pair_alignment(__global const float *aux, __global const float *auz, __global const float *av,
+__kernel void pair_alignment(__global const float4 *aq,
                              __global const int *aframe, __global const float *adx, __global const float *adz,
                              __global const float *amy, __global const float *aself,
                              __global const float *axbar, __global const float *azbar,
-                             __global const float *bux, __global const float *buz, __global const float *bv,
+                             __global const float4 *bq,
                              __global const int *bframe, __global const float *bdx, __global const float *bdz,
                              __global const float *bmy, __global const float *bself,
                              __global const float *bxbar, __global const float *bzbar,
@@ -23,8 +24,8 @@ __kernel void pair_alignment(__global const float *aux, __global const float *au
         const int f = aframe[i * T + t], g = bframe[j * T + t];
         float pu = 0.0f, pv = 0.0f, py = 0.0f;
         for (int k = 0; k < J; ++k) {
-            const float fx = aux[f * J + k], fz = auz[f * J + k], fy = av[f * J + k];
-            const float gx = bux[g * J + k], gz = buz[g * J + k], gy = bv[g * J + k];
+            const float4 p = aq[f * J + k], q = bq[g * J + k];
+            const float fx = p.x, fz = p.y, fy = p.z, gx = q.x, gz = q.y, gy = q.z;
             pu = fma(wj[k], fma(fx, gx, fz * gz), pu);
             pv = fma(wj[k], fma(fx, gz, -fz * gx), pv);
             py = fma(wj[k], fy * gy, py);
@@ -48,11 +49,11 @@ __kernel void pair_alignment(__global const float *aux, __global const float *au
                                   (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
 #define GATHER8(p, idx) ((float8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
                                   (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
-__kernel void pair_alignment8(__global const float *aux, __global const float *auz, __global const float *av,
+__kernel void pair_alignment8(__global const float4 *aq,
                              __global const int *aframe, __global const float *adx, __global const float *adz,
                              __global const float *amy, __global const float *aself,
                              __global const float *axbar, __global const float *azbar,
-                             __global const float *bux, __global const float *buz, __global const float *bv,
+                             __global const float4 *bq,
                              __global const int *bframe, __global const float *bdx, __global const float *bdz,
                              __global const float *bmy, __global const float *bself,
                              __global const float *bxbar, __global const float *bzbar,
@@ -76,8 +77,16 @@ __kernel void pair_alignment8(__global const float *aux, __global const float *a
         float8 pu = (float8)(0.0f), pv = (float8)(0.0f), py = (float8)(0.0f);
         for (int k = 0; k < J; ++k) {
             const int8 fk = f + k, gk = g + k;
-            const float8 fx = GATHER8(aux, fk), fz = GATHER8(auz, fk), fy = GATHER8(av, fk);
-            const float8 gx = GATHER8(bux, gk), gz = GATHER8(buz, gk), gy = GATHER8(bv, gk);
+            const float4 f0 = aq[fk.s0], f1 = aq[fk.s1], f2 = aq[fk.s2], f3 = aq[fk.s3];
+            const float4 f4 = aq[fk.s4], f5 = aq[fk.s5], f6 = aq[fk.s6], f7 = aq[fk.s7];
+            const float4 g0 = bq[gk.s0], g1 = bq[gk.s1], g2 = bq[gk.s2], g3 = bq[gk.s3];
+            const float4 g4 = bq[gk.s4], g5 = bq[gk.s5], g6 = bq[gk.s6], g7 = bq[gk.s7];
+            const float8 fx = (float8)(f0.x, f1.x, f2.x, f3.x, f4.x, f5.x, f6.x, f7.x);
+            const float8 fz = (float8)(f0.y, f1.y, f2.y, f3.y, f4.y, f5.y, f6.y, f7.y);
+            const float8 fy = (float8)(f0.z, f1.z, f2.z, f3.z, f4.z, f5.z, f6.z, f7.z);
+            const float8 gx = (float8)(g0.x, g1.x, g2.x, g3.x, g4.x, g5.x, g6.x, g7.x);
+            const float8 gz = (float8)(g0.y, g1.y, g2.y, g3.y, g4.y, g5.y, g6.y, g7.y);
+            const float8 gy = (float8)(g0.z, g1.z, g2.z, g3.z, g4.z, g5.z, g6.z, g7.z);
             const float w = wj[k];
             pu = fma((float8)(w), fma(fx, gx, fz * gz), pu);
             pv = fma((float8)(w), fma(fx, gz, -fz * gx), pv);

@@ -415,7 +415,9 @@ class _DeviceFeatures:
         # frame-major, weighted, extended (rows of frame_products); frame-major unweighted (pair_alignment)
         height = f.centroid[:, 1]
         self.row_frames = tuple(buf((x * wj)[ext]) for x in (f.ux, f.uz, f.v)) + (buf(height[ext]),)
-        self.pair_frames = tuple(buf(x) for x in (f.ux, f.uz, f.v))
+        quad = np.zeros(f.ux.shape + (4,), dtype=np.float32)  # (ux, uz, v, 0) per frame and joint: one load
+        quad[..., 0], quad[..., 1], quad[..., 2] = f.ux, f.uz, f.v
+        self.pair_frames = (buf(quad),)
         # joint-major, extended (columns of frame_products), each joint padded so float8 loads stay inside
         self.col_stride = _round_up(len(ext), 8) + 8
         self.col_frames = (tuple(buf(_pad_cols(x[ext].T, self.col_stride)) for x in (f.ux, f.uz, f.v))
