@@ -2,19 +2,18 @@
  * (host: stmcl/engine/opencl.py:PairAlignmentKernel). One work-item per pair; the same
  * formulas as window_distance.cl, with the per-frame products summed here over joints.
  * Frame features are frame-major, one float4 (ux, uz, v, 0) per joint: q[f*J + k] (one load for the
- * three); window data window-major: frame[i*T + t].
+ * three); window data window-major: frame[i*T + t]. pair_alignment8 (the CPU kernel) takes 8 pairs per
+ * work-item, one per float8 lane, with every lane's operations those of pair_alignment (the GPU kernel).
  */
-__kernel void pair_alignment(__global const float4 *aq,
-                             __global const int *aframe, __global const float *adx, __global const float *adz,
-                             __global const float *amy, __global const float *aself,
-                             __global const float *axbar, __global const float *azbar,
-                             __global const float4 *bq,
-                             __global const int *bframe, __global const float *bdx, __global const float *bdz,
-                             __global const float *bmy, __global const float *bself,
-                             __global const float *bxbar, __global const float *bzbar,
-                             __constant float *wt, const int T, __constant float *wj, const int J,
-                             __global const int *rows, __global const int *cols, const int npairs,
-                             __global float *out)
+#define PAIR_PARAMS \
+    __global const float4 *aq, __global const int *aframe, __global const float *adx, __global const float *adz, \
+    __global const float *amy, __global const float *aself, __global const float *axbar, __global const float *azbar, \
+    __global const float4 *bq, __global const int *bframe, __global const float *bdx, __global const float *bdz, \
+    __global const float *bmy, __global const float *bself, __global const float *bxbar, __global const float *bzbar, \
+    __constant float *wt, const int T, __constant float *wj, const int J, \
+    __global const int *rows, __global const int *cols, const int npairs, __global float *out
+
+__kernel void pair_alignment(PAIR_PARAMS)
 {
     const int n = get_global_id(0);
     if (n >= npairs) return;
@@ -44,22 +43,12 @@ __kernel void pair_alignment(__global const float4 *aq,
     out[4 * n + 2] = axbar[i] - bxbar[j] * cs - bzbar[j] * sn;
     out[4 * n + 3] = azbar[i] + bxbar[j] * sn - bzbar[j] * cs;
 }
-/* 8 pairs per work-item (lane l: pair 8n + l), each lane the scalar kernel's operations in its order */
+/* 8 pairs per work-item (lane l: pair 8n + l), each lane pair_alignment's operations in its order */
 #define GATHER8I(p, idx) ((int8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
                                   (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
 #define GATHER8(p, idx) ((float8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
                                   (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
-__kernel void pair_alignment8(__global const float4 *aq,
-                             __global const int *aframe, __global const float *adx, __global const float *adz,
-                             __global const float *amy, __global const float *aself,
-                             __global const float *axbar, __global const float *azbar,
-                             __global const float4 *bq,
-                             __global const int *bframe, __global const float *bdx, __global const float *bdz,
-                             __global const float *bmy, __global const float *bself,
-                             __global const float *bxbar, __global const float *bzbar,
-                             __constant float *wt, const int T, __constant float *wj, const int J,
-                             __global const int *rows, __global const int *cols, const int npairs,
-                             __global float *out)
+__kernel void pair_alignment8(PAIR_PARAMS)
 {
     const int n0 = get_global_id(0) * 8;
     if (n0 >= npairs) return;
