@@ -616,7 +616,9 @@ class OpenCLEngine(Engine):
         kernels = self.scan_kernels
         clip = cl.Buffer(self.ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                          hostbuf=np.ascontiguousarray(scan.clip_of(), dtype=np.int32))
-        threshold, p, n_all = np.float32(scan.threshold), scan.pool_factor, a.count
+        # the host compares float32 D with T cast to float32 (numpy's rule); a T beyond float32 is "every D"
+        threshold = np.float32(min(scan.threshold, float(np.finfo(np.float32).max)))
+        p, n_all = scan.pool_factor, a.count
 
         def minima(D, extent, core, slot):
             """Enqueue the search for the candidates, then non-blocking reads of the count and the list."""
