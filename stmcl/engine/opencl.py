@@ -657,7 +657,7 @@ class OpenCLEngine(Engine):
             count_event.wait()
             if count[0] > len(cand):  # more candidates than room: grow, and find them again (rare)
                 cand_event.wait()
-                self._grow_candidates(slot, int(count[0]))
+                self._grow_candidates(int(count[0]))
                 count_event, cand_event, count, cand = minima(D, extent, core, slot)
                 count_event.wait()
             cand_event.wait()
@@ -690,7 +690,7 @@ class OpenCLEngine(Engine):
                                 cl.Buffer(self.ctx, cl.mem_flags.READ_WRITE, 4), capacity)
         return self._cand[slot]
 
-    def _grow_candidates(self, slot, need):
+    def _grow_candidates(self, need):
         """Room for ``need`` candidates in every slot from now on (a corpus with many matches per tile)."""
         self._cand_capacity = max(self._cand_capacity, _round_up(need + need // 4, 1024))
 
