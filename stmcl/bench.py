@@ -54,12 +54,14 @@ def _peak_rss_mib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sample_rows: int) -> dict:
-    """One (corpus, engine) measurement; run in a child process."""
+def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sample_rows: int,
+                loaded=None) -> dict:
+    """One (corpus, engine) measurement; run in a child process. ``loaded``: (corpus, spec, features)
+    to measure instead of the ``kind`` corpus (bench/match.py's corpora)."""
     from .engine import get_engine
     from .reference import Reference
 
-    corpus, spec, f = _corpus(kind, frames)
+    corpus, spec, f = loaded if loaded is not None else _corpus(kind, frames)
     n = f.count
     k = spec.window * len(spec.joint_weights)
     pairs = n * (n + 1) // 2

@@ -209,8 +209,7 @@ def measure_child(args: dict) -> dict:
                 "seconds": float(np.median(times)), "window_half": spec.window_half}
     from . import bench
 
-    bench._corpus = lambda kind, frames: (corpus, spec, features)  # measure_one's loader → this corpus
-    r = bench.measure_one("given", None, args["what"], args["repeat"], 0)
+    r = bench.measure_one("given", None, args["what"], args["repeat"], 0, loaded=(corpus, spec, features))
     return {"what": f"{r['engine']} engine", "device": r["device"], "frames": r["frames"],
             "seconds": r["seconds"], "window_half": spec.window_half}
 
