@@ -618,6 +618,36 @@ def test_device_scan_equals_host_scan(tile):
                 np.testing.assert_array_equal(got.distance, want.distance[order])
 
 
+def test_device_scan_gpu_shapes_on_this_device():
+    """The scan kernels as a GPU runs them (one row per tile_minima item, GPU work-group shapes) and the
+    one-pair kernel with its GPU shape give, here too, what the host scan and the CPU kernels give."""
+    _opencl_or_skip()
+    from stmcl.engine.minima import Matches, TileScan
+    from stmcl.engine.opencl import OpenCLEngine, PairAlignmentKernel, TileScanKernels
+
+    cpu, gpu = OpenCLEngine(), OpenCLEngine(poison=True)
+    gpu.scan_kernels = TileScanKernels(gpu.ctx, gpu.cl_device, rows=1)
+    for entry in (gpu.scan_kernels._mirror, gpu.scan_kernels._minima, gpu.scan_kernels._pool):
+        entry.shape = "gpu"
+    gpu.pair = PairAlignmentKernel(gpu.ctx, gpu.cl_device, lanes=1)
+    gpu.pair.shape = "gpu"
+    for name, f, starts in _scan_cases():
+        T = float(np.quantile(cpu.matrix(f), 0.08))
+        for mode in ("row", "2d"):
+            scan = TileScan(starts, T, 7, mode, 3)
+            want = list(cpu.scan(f, scan, tile=64))
+            got = list(gpu.scan(f, scan, tile=64))
+            for a, b in zip(got, want):
+                for k in ("rows", "cols", "distance"):
+                    np.testing.assert_array_equal(getattr(a.matches, k), getattr(b.matches, k))
+                for pa, pb in zip(a.pooled, b.pooled):
+                    np.testing.assert_array_equal(pa[2], pb[2])
+            m = Matches.concatenate(x.matches for x in got)
+            assert len(m) > 0
+            for x, y in zip(gpu.pairs(f, None, m.rows, m.cols), cpu.pairs(f, None, m.rows, m.cols)):
+                np.testing.assert_array_equal(x, y)
+
+
 def test_device_scan_grows_its_candidate_list():
     """More candidates in a tile than the list holds: found again with room, none lost."""
     _opencl_or_skip()

@@ -334,8 +334,9 @@ class TileScanKernels:
 
     file = "tile_minima.cl"
 
-    def __init__(self, ctx, device):
-        self.rows = 1 if device.type & cl.device_type.GPU else 16
+    def __init__(self, ctx, device, rows: int | None = None):
+        """rows: tile_minima's rows per work-item (default by device type; tests force the GPU's on PoCL)."""
+        self.rows = rows or (1 if device.type & cl.device_type.GPU else 16)
         program = build_program(ctx, self.file, {"ROWS": self.rows})
         self._mirror, self._minima, self._pool = (_Entry(ctx, device, program, name)
                                                  for name in ("mirror_lower", "tile_minima", "tile_pool"))
