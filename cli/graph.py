@@ -17,10 +17,14 @@ from stmcl.graph import run_graph
               help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": s}.')
 @click.option("--hubs-only", is_flag=True, help="Use only the hand-picked hubs.")
 @click.option("--keep-outliers", is_flag=True, help="Keep members farther than T from their hub's medoid, and those whose motion disagrees.")
+@click.option("--max-edge-seconds", type=float, default=2.0, show_default=True, metavar="SECONDS",
+              help="Responsive graphs: an edge longer than this gets extra hubs inside it (at its best-matching "
+                   "frames), or is dropped and reported; 'inf' for no limit.")
 @click.option("--suggest", "suggest_count", type=int, default=None,
               help="Print the N best candidate hubs and exit without building.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
-def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, suggest_count, as_json):
+def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, suggest_count,
+            as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
     if min_members < 1:
         raise click.BadParameter("must be at least 1", param_hint="--min-members")
@@ -28,10 +32,12 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, sug
         raise click.BadParameter("must be at least 1", param_hint="--max-hubs")
     if hubs_only and not hubs_file:
         raise click.UsageError("--hubs-only needs --hubs FILE.json")
+    if not max_edge_seconds > 0:
+        raise click.BadParameter("must be positive (inf: no limit)", param_hint="--max-edge-seconds")
     if suggest_count is not None and suggest_count < 1:
         raise click.BadParameter("must be at least 1", param_hint="--suggest")
     result = run_graph(run, min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                       keep_outliers=keep_outliers, suggest_count=suggest_count,
+                       keep_outliers=keep_outliers, suggest_count=suggest_count, max_edge_seconds=max_edge_seconds,
                        command=" ".join(["stmcl"] + sys.argv[1:]))
     if "suggestions" in result:
         if as_json:
@@ -52,5 +58,6 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, sug
         e = s["edge_seconds"]
         click.echo(f"{s['hubs']} hubs, {s['edges']} edges ({s['self_loops']} self-loops), coverage "
                    f"{s['coverage']:.1%}; edges {e['min']:.2f}/{e['median']:.2f}/{e['max']:.2f} s (min/median/max); "
-                   f"pruned {len(result['pruned']['hubs'])} hubs, {len(result['pruned']['edges'])} edges, "
+                   f"{s['hubs_added_for_long_edges']} hubs added inside long edges, {s['long_edges_dropped']} long "
+                   f"edges dropped; pruned {len(result['pruned']['hubs'])} hubs, {len(result['pruned']['edges'])} edges, "
                    f"{result['pruned']['frames_lost']} frames; wrote {run}/graph.json", err=True)

@@ -60,6 +60,7 @@ class Hub:
     distance_to_medoid: np.ndarray
     outliers: list = field(default_factory=list)  # [(frame, distance to the medoid, reason)] dropped
     by_hand: bool = False
+    splits_long_edge: bool = False  # added inside an edge that was too long (two members suffice)
 
 
 def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
@@ -178,21 +179,26 @@ def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarra
     return np.concatenate(out) if out else np.zeros(0, np.int64)
 
 
-def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
-                max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
-                keep_outliers: bool = False, disagreement=None, motion_bound: float = float("inf")) -> list[Hub]:
-    """Greedy hubs: hand-picked first, then the best remaining match set (distinct clips, then members).
+class HubChooser:
+    """Greedy hubs: hand-picked first, then the best remaining match set (distinct clips, then members);
+    then, for responsive graphs, extra hubs inside edges that are too long (:meth:`split_long_edges`).
 
     A member already taken (or within the min gap of a taken member in its clip) is not
     available; members farther than T from the set's medoid are dropped unless keep_outliers, and
     so, one at a time, is the member whose motion disagrees most with the others
     (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
     """
-    n = len(sets.members)
-    available = np.ones(n, dtype=bool)
-    hubs: list[Hub] = []
 
-    def make(seed, hand):
+    def __init__(self, sets: MatchSets, distance, threshold: float, gap: int, keep_outliers: bool = False,
+                 disagreement=None, motion_bound: float = float("inf")):
+        self.sets, self.distance, self.threshold, self.gap = sets, distance, threshold, gap
+        self.keep_outliers, self.disagreement, self.motion_bound = keep_outliers, disagreement, motion_bound
+        self.available = np.ones(len(sets.members), dtype=bool)
+        self.hubs: list[Hub] = []
+
+    def make(self, seed: int, hand: bool, min_members: int) -> Hub | None:
+        """The hub of seed's match set (available members only), or None when too few members stay."""
+        sets, gap, available, distance = self.sets, self.gap, self.available, self.distance
         m = sets.members[seed]
         m = m[available[m]]
         if not available[seed]:
@@ -205,18 +211,19 @@ def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_membe
                 kept.append(int(f))
         m = np.array(sorted(kept), dtype=np.int64)
         outliers = []
+
         def motion(m, medoid):
-            dev = disagreement(m, medoid) if disagreement is not None and len(m) > 1 else np.zeros(len(m))
+            dev = self.disagreement(m, medoid) if self.disagreement is not None and len(m) > 1 else np.zeros(len(m))
             dev[hand & (m == seed)] = 0.0
             return dev
 
         while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
             mi, row = medoid_of(m, distance)
-            far = (row > threshold) & ~(hand & (m == seed))
-            if keep_outliers:
+            far = (row > self.threshold) & ~(hand & (m == seed))
+            if self.keep_outliers:
                 outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
                 outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi]))
-                             if x > motion_bound]
+                             if x > self.motion_bound]
                 break
             if far.any():
                 outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
@@ -224,48 +231,93 @@ def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_membe
                 continue
             dev = motion(m, m[mi])
             worst = int(np.argmax(dev))
-            if dev[worst] <= motion_bound:
+            if dev[worst] <= self.motion_bound:
                 break
             outliers.append((int(m[worst]), float(row[worst]), "motion"))
             m = np.delete(m, worst)
         if len(m) < (1 if hand else min_members):
             return None
-        return Hub(len(hubs), int(seed), m, int(m[mi]), row, outliers, hand)
+        return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
 
-    def take(hub):
-        hubs.append(hub)
-        available[hub.members] = False
-        available[block_frames(hub.members, sets.clip_of, sets.clip_starts, gap)] = False
+    def take(self, hub: Hub) -> None:
+        self.hubs.append(hub)
+        self.available[hub.members] = False
+        self.available[block_frames(hub.members, self.sets.clip_of, self.sets.clip_starts, self.gap)] = False
 
-    for seed in by_hand or []:
-        if not available[seed]:
-            raise GraphError(f"hand-picked hub at corpus frame {seed} lies within the min gap of an earlier hub's "
-                             "member; pick poses farther apart")
-        hub = make(seed, True)
-        take(hub)
-    if hubs_only:
-        return hubs
-    heap = []
-    for f in range(n):
-        clips, count = sets.score(f)
-        if count >= min_members:
-            heap.append((-clips, -count, f))
-    heapq.heapify(heap)
-    while heap and (max_hubs is None or len(hubs) < max_hubs):
-        neg_clips, neg_count, f = heapq.heappop(heap)
-        if not available[f]:
-            continue
-        clips, count = sets.score(f, available)
-        if (clips, count) != (-neg_clips, -neg_count):  # stale score: requeue with the current one
+    def choose(self, min_members: int = 3, max_hubs: int | None = None, by_hand: list[int] | None = None,
+               hubs_only: bool = False) -> list[Hub]:
+        """Hand-picked hubs, then (unless hubs_only) greedy ones until no set of min_members is left."""
+        sets, available = self.sets, self.available
+        for seed in by_hand or []:
+            if not available[seed]:
+                raise GraphError(f"hand-picked hub at corpus frame {seed} lies within the min gap of an earlier "
+                                 "hub's member; pick poses farther apart")
+            self.take(self.make(seed, True, min_members))
+        if hubs_only:
+            return self.hubs
+        heap = []
+        for f in range(len(sets.members)):
+            clips, count = sets.score(f)
             if count >= min_members:
-                heapq.heappush(heap, (-clips, -count, f))
-            continue
-        hub = make(f, False)
-        if hub is None:
-            available[f] = False
-            continue
-        take(hub)
-    return hubs
+                heap.append((-clips, -count, f))
+        heapq.heapify(heap)
+        while heap and (max_hubs is None or len(self.hubs) < max_hubs):
+            neg_clips, neg_count, f = heapq.heappop(heap)
+            if not available[f]:
+                continue
+            clips, count = sets.score(f, available)
+            if (clips, count) != (-neg_clips, -neg_count):  # stale score: requeue with the current one
+                if count >= min_members:
+                    heapq.heappush(heap, (-clips, -count, f))
+                continue
+            hub = self.make(f, False, min_members)
+            if hub is None:
+                available[f] = False
+                continue
+            self.take(hub)
+        return self.hubs
+
+    def split_long_edges(self, max_frames: int, max_hubs: int | None = None, min_members: int = 2) -> int:
+        """Extra hubs inside edges longer than max_frames, longest edge first: at the frame of the edge whose
+        available match set is best (distinct clips, then members; then nearest the middle), at least the
+        min gap from the edge's ends. Two members suffice (``--min-members`` is for the greedy hubs): such a
+        hub joins its clip to another one, so the character can leave the long clip there. Returns how many."""
+        sets, gap = self.sets, max(self.gap, 1)
+        added, tried = 0, np.zeros(len(sets.members), dtype=bool)
+        while max_hubs is None or len(self.hubs) < max_hubs:
+            edges = build_edges(self.hubs, sets.clip_of, sets.clip_starts)
+            long = sorted((e for e in edges if e.end - e.start > max_frames), key=lambda e: (e.start - e.end, e.clip))
+            hub = None
+            for e in long:
+                c0 = int(sets.clip_starts[e.clip])
+                inside = np.arange(c0 + e.start + gap, c0 + e.end - gap + 1)
+                inside = inside[self.available[inside] & ~tried[inside]]
+                middle = c0 + (e.start + e.end) / 2
+                scored = sorted(((*(-x for x in sets.score(int(f), self.available)), abs(f - middle), int(f))
+                                 for f in inside), key=lambda t: t)
+                for neg_clips, neg_count, _, f in scored:
+                    if -neg_count < min_members:
+                        break
+                    tried[f] = True
+                    hub = self.make(f, False, min_members)
+                    if hub is not None:
+                        break
+                if hub is not None:
+                    break
+            if hub is None:
+                return added
+            hub.splits_long_edge = True
+            self.take(hub)
+            added += 1
+        return added
+
+
+def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
+                max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
+                keep_outliers: bool = False, disagreement=None, motion_bound: float = float("inf")) -> list[Hub]:
+    """:meth:`HubChooser.choose` in one call (no long-edge splitting)."""
+    chooser = HubChooser(sets, distance, threshold, gap, keep_outliers, disagreement, motion_bound)
+    return chooser.choose(min_members, max_hubs, by_hand, hubs_only)
 
 
 def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list[int]:
@@ -420,9 +472,15 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
 
 # --- the stage ------------------------------------------------------------------------------
 
+MAX_EDGE_SECONDS = 2.0  # the paper's clips are short: a character is never locked in one clip for long
+
+
 def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_only=False, keep_outliers=False,
-              suggest_count=None, command="") -> dict:
-    """Read a match run, choose hubs, build and prune the graph; write graph.json and graph.png atomically."""
+              suggest_count=None, command="", max_edge_seconds=MAX_EDGE_SECONDS) -> dict:
+    """Read a match run, choose hubs, build and prune the graph; write graph.json and graph.png atomically.
+
+    Edges longer than ``max_edge_seconds`` get extra hubs inside them (:meth:`HubChooser.split_long_edges`);
+    those that stay too long are dropped (listed among the pruned edges, reason "too long")."""
     import os
     import time
 
@@ -476,22 +534,27 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
                                 lambda rows, cols: pairs_from_features(features, features, rows, cols)[1],
                                 VELOCITY_WEIGHT / spec.window, plants)
     motion_bound = corpus.median_velocity_change()
-    hubs = choose_hubs(sets, distance, threshold, gap, min_members, max_hubs, by_hand, hubs_only, keep_outliers,
-                       agreement, motion_bound)
+    if not max_edge_seconds > 0:
+        raise GraphError(f"--max-edge-seconds must be positive, not {max_edge_seconds}")
+    chooser = HubChooser(sets, distance, threshold, gap, keep_outliers, agreement, motion_bound)
+    hubs = chooser.choose(min_members, max_hubs, by_hand, hubs_only)
+    max_frames = int(np.floor(max_edge_seconds * fps + 1e-9)) if np.isfinite(max_edge_seconds) else None
+    split = chooser.split_long_edges(max_frames, max_hubs) if hubs and max_frames is not None and not hubs_only else 0
     if not hubs:
         best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)
         raise GraphError(f"no hub found at threshold {threshold:.4g} with --min-members {min_members} (the largest "
                          f"match set has {best} members): rerun `stmcl match` with a higher threshold, or lower "
                          "--min-members")
     edges = build_edges(hubs, sets.clip_of, starts)
-    keep = largest_strong_component(len(hubs), edges)
+    too_long = {e.id for e in edges if max_frames is not None and e.end - e.start > max_frames}
+    keep = largest_strong_component(len(hubs), [e for e in edges if e.id not in too_long])
     if not keep:
         raise GraphError(f"the graph of {len(hubs)} hubs and {len(edges)} edges has no cycle, so it prunes to nothing:"
                          " use a higher match threshold or fewer --min-members so that hubs recur within clips")
     kept_hubs = [h for h in hubs if h.id in keep]
     new_id = {h.id: n for n, h in enumerate(kept_hubs)}
-    kept_edges = [e for e in edges if e.source in keep and e.target in keep]
-    lost_edges = [e for e in edges if not (e.source in keep and e.target in keep)]
+    kept_edges = [e for e in edges if e.source in keep and e.target in keep and e.id not in too_long]
+    lost_edges = [e for e in edges if not (e.source in keep and e.target in keep) or e.id in too_long]
     covered = sum(e.end - e.start for e in kept_edges)
     lost = sum(e.end - e.start for e in lost_edges)
 
@@ -504,7 +567,7 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
                             "contacts": str(contacts[f]) if contacts is not None else None})
         sc, sf = where(h.seed)
         return {"id": hid, "medoid": {"clip": c, "frame": fr}, "seed": {"clip": sc, "frame": sf},
-                "by_hand": h.by_hand, "members": members,
+                "by_hand": h.by_hand, "splits_long_edge": h.splits_long_edge, "members": members,
                 "outliers": [{"clip": where(f)[0], "frame": where(f)[1], "distance_to_medoid": round(d, 6),
                               "reason": why, "kept": keep_outliers} for f, d, why in h.outliers]}
 
@@ -520,19 +583,25 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
                "self_loops": sum(1 for e in kept_edges if e.source == e.target),
                "outliers_dropped": 0 if keep_outliers else sum(len(h.outliers) for h in hubs),
                "motion_outliers_dropped": 0 if keep_outliers else
-               sum(1 for h in hubs for o in h.outliers if o[2] == "motion")}
+               sum(1 for h in hubs for o in h.outliers if o[2] == "motion"),
+               "hubs_added_for_long_edges": split,
+               "long_edges_dropped": len(too_long),
+               "longest_edge": max(({"seconds": round((e.end - e.start) / fps, 4), "clip": e.clip, "start": e.start,
+                                     "end": e.end} for e in kept_edges), key=lambda d: d["seconds"])}
     graph = {
         "version": __version__,
         "command": command,
         "parameters": {"min_members": min_members, "max_hubs": max_hubs, "hubs_file": hubs_file,
                        "hubs_only": hubs_only, "keep_outliers": keep_outliers, "threshold": threshold,
-                       "min_gap": gap, "fps": fps, "motion_bound": round(motion_bound, 6)},
+                       "min_gap": gap, "fps": fps, "motion_bound": round(motion_bound, 6),
+                       "max_edge_seconds": max_edge_seconds if np.isfinite(max_edge_seconds) else None},
         "summary": summary,
         "hubs": [hub_json(h, new_id[h.id]) for h in kept_hubs],
         "edges": [edge_json(e, n) for n, e in enumerate(kept_edges)],
         "pruned": {"hubs": [dict(hub_json(h, None), id=None, original_id=h.id) for h in hubs if h.id not in keep],
                    "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip, "start": e.start,
-                              "end": e.end} for e in lost_edges],
+                              "end": e.end, "reason": "too long" if e.id in too_long else "not in the core"}
+                             for e in lost_edges],
                    "frames_lost": int(lost)},
     }
     labels = {}

@@ -255,7 +255,8 @@ def test_hub_frames_are_disjoint_and_respect_the_min_gap(bandai_graph, manifest)
         for c, fs in per_clip.items():
             fs.sort()
             assert all(b - a >= gap for a, b in zip(fs, fs[1:])), (h["original_id"], c, fs)
-        assert len(frames) >= graph["parameters"]["min_members"]
+        # --min-members holds for the greedy hubs; a hub added inside a too-long edge joins two clips
+        assert len(frames) >= (2 if h["splits_long_edge"] else graph["parameters"]["min_members"])
         for m in h["members"]:
             assert m["contacts"] in ("LR", "L-", "-R", "--"), m
     twice = [k for k, n in seen.items() if n > 1]
@@ -431,8 +432,38 @@ def synthetic_graph(tmp_path_factory):
     # window (5 frames) well inside the 24-30 frame transitions; no images needed
     run_ok("match", base / "clips", "--threshold", SYN_THRESHOLD, "-o", run, "--no-same-contacts",
            "--window-half", "2", "--images", "none")
-    run_ok("graph", run, "--min-members", "3")
+    # the greedy hubs alone (--max-edge-seconds inf); test_long_edges_split_at_key_poses adds the splitting
+    run_ok("graph", run, "--min-members", "3", "--max-edge-seconds", "inf")
     return run, truth, read_graph(run), json.loads((run / "manifest.json").read_text())
+
+
+def test_long_edges_split_at_key_poses(synthetic_graph, tmp_path):
+    """--max-edge-seconds 2 (the default): the greedy hubs stay; edges longer than 2 s get hubs inside them at
+    key poses (E, with two occurrences, joins its two clips), or are dropped; every kept edge is ≤ 2 s."""
+    run, truth, greedy, manifest = synthetic_graph
+    names = [c["name"] for c in manifest["clips"]]
+    fps = manifest["fps"]
+    assert max(e["end"] - e["start"] for e in greedy["edges"] + greedy["pruned"]["edges"]) / fps > 2, \
+        "the synthetic corpus should have edges over 2 s to split"
+    other = copy_run(run, tmp_path / "RUN")
+    run_ok("graph", other, "--min-members", "3")
+    g = read_graph(other)
+    s = g["summary"]
+    assert s["hubs_added_for_long_edges"] > 0
+    assert max(e["seconds"] for e in g["edges"]) <= 2.0 + 1e-9
+    assert s["longest_edge"]["seconds"] == pytest.approx(max(e["seconds"] for e in g["edges"]), abs=1e-4)
+    assert s["long_edges_dropped"] == sum(1 for e in g["pruned"]["edges"] if e["reason"] == "too long")
+    assert all((e["end"] - e["start"]) / fps > 2 for e in g["pruned"]["edges"] if e["reason"] == "too long")
+    hubs = all_hubs(g)
+    assert sum(h["splits_long_edge"] for h in hubs) == s["hubs_added_for_long_edges"]
+    before = {h["original_id"]: member_set(h) for h in all_hubs(greedy)}
+    for h in hubs:
+        if not h["splits_long_edge"]:
+            assert member_set(h) == before[h["original_id"]]
+            continue
+        keys = {k for m in h["members"] for k, f in truth[names[m["clip"]]] if abs(m["frame"] - f) <= 2}
+        assert len(keys) == 1 and len(h["members"]) >= 2, h
+    assert g["summary"]["coverage"] >= greedy["summary"]["coverage"] - 1e-9
 
 
 def test_synthetic_hubs_are_the_key_poses(synthetic_graph):
