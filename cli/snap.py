@@ -5,7 +5,7 @@ import sys
 
 import click
 
-from stmcl.snap import run_snap
+from stmcl.snap import failed_checks, run_snap
 
 from .options import progress_bar
 
@@ -13,8 +13,9 @@ from .options import progress_bar
 @click.command("snap")
 @click.argument("run", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
+@click.option("--strict", is_flag=True, help="Exit with code 3 when a check (C0, C1, foot skate) fails.")
 @click.pass_context
-def command(ctx, run, as_json):
+def command(ctx, run, as_json, strict):
     """Snap every edge of RUN's graph so any in-edge can be followed by any out-edge with a plain cut."""
     quiet = ctx.obj.get("quiet", False) if ctx.obj else False
     with progress_bar(None, "snapping edges", quiet) as wrap:
@@ -37,3 +38,11 @@ def command(ctx, run, as_json):
                    f"cleanup, {c['foot_skate_max_after']:.3g} after, median edge {c['foot_skate_median_after']:.3g}; "
                    f"{c['edges_within_skate_limit']:.0%} of edges within {c['foot_skate_limit']:.3g} "
                    f"{'ok' if c['foot_skate_ok'] else 'FAILED'}", err=True)
+        if c["edges_cleanup_fallback"]:
+            click.echo(f"foot cleanup: {c['edges_cleanup_fallback']} edges kept as displaced (the cleanup would have "
+                       "made their skate worse)", err=True)
+    failed = failed_checks(c)
+    if failed:  # always on stderr, --json and -q too: a failed check is never silent
+        click.echo(f"stmcl: warning: snap checks FAILED: {failed}", err=True)
+        if strict:
+            ctx.exit(3)

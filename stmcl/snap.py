@@ -574,6 +574,7 @@ def junction_checks(clips: dict, edges: list, height: float, corpus_change: floa
     for e in edges:
         by_from.setdefault(e["from"], []).append(e["id"])
     worst_c0 = worst_jump = worst_disc = 0.0
+    worst_cut = None
     jumps, discs, pairs = [], [], 0
     for e in edges:
         p_in = clips[e["id"]][3:]  # frames n−2, n−1, n
@@ -587,6 +588,8 @@ def junction_checks(clips: dict, edges: list, height: float, corpus_change: floa
             acc_after = p_out[2] - 2 * p_out[1] + p_out[0]
             jump = float(np.linalg.norm(dv, axis=1).max())
             disc = float(np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=1).max())
+            if worst_cut is None or disc > worst_disc:
+                worst_cut = {"hub": e["to"], "in_edge": e["id"], "out_edge": o, "discontinuity": round(disc, 4)}
             worst_jump, worst_disc = max(worst_jump, jump), max(worst_disc, disc)
             jumps.append(jump)
             discs.append(disc)
@@ -597,7 +600,7 @@ def junction_checks(clips: dict, edges: list, height: float, corpus_change: floa
             "c1_median_jump": float(np.median(jumps)) if jumps else 0.0,
             "c1_pairs_over_limit": int(np.sum(np.array(jumps) > limit)),
             "c1_pairs_discontinuity_over_limit": int(np.sum(np.array(discs) > limit)),
-            "c1_max_discontinuity": worst_disc, "c1_ok": worst_disc <= limit}
+            "c1_max_discontinuity": worst_disc, "c1_ok": worst_disc <= limit, "c1_worst_cut": worst_cut}
 
 
 def run_snap(run_path, command="", progress=None) -> dict:
@@ -681,13 +684,18 @@ def run_snap(run_path, command="", progress=None) -> dict:
             cleaned = clean_feet(codec, snapped, legs, planted, protect=(0, t - s))
             values = codec.encode(cleaned)
             after = forward_kinematics(sk, values, codec.mode)[0]
+            skate_before, skate_after = foot_skate(before, planted), foot_skate(after, planted)
+            fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
+            if fallback:
+                values, skate_after = codec.encode(snapped), skate_before
             name = f"{e['id']}.bvh"
             write_bvh(os.path.join(tmp_dir, name), Motion(sk, 1.0 / fps, values))
             written.append({"id": e["id"], "file": f"clips/{name}", "frames": int(t - s + 1)})
             edge_report.append({"edge": e["id"], "frames": int(t - s + 1),
                                 "foot_skate_original": round(foot_skate(raw_pos, planted), 4),
-                                "foot_skate_before_cleanup": round(foot_skate(before, planted), 4),
-                                "foot_skate_after_cleanup": round(foot_skate(after, planted), 4)})
+                                "foot_skate_before_cleanup": round(skate_before, 4),
+                                "foot_skate_after_cleanup": round(skate_after, 4),
+                                "cleanup": "fallback: as displaced" if fallback else "applied"})
         # checks on what was written: read the files back
         for e in edges:
             m = read_bvh(os.path.join(tmp_dir, f"{e['id']}.bvh"))
@@ -704,7 +712,14 @@ def run_snap(run_path, command="", progress=None) -> dict:
                        "edges_within_skate_limit": round(float(np.mean(per_edge <= skate_limit)), 4)
                        if len(per_edge) else 1.0,
                        "foot_skate_limit": round(skate_limit, 4), "foot_skate_ok": after <= skate_limit,
-                       "foot_skate_improved": after <= before})
+                       "foot_skate_improved": after <= before,
+                       "edges_over_skate_limit": int(np.sum(per_edge > skate_limit)),
+                       "foot_skate_worst_edge": max(({"edge": r["edge"], "after": r["foot_skate_after_cleanup"],
+                                                      "before": r["foot_skate_before_cleanup"]} for r in edge_report),
+                                                    key=lambda r: r["after"], default=None),
+                       "edges_cleanup_fallback": sum(r["cleanup"] != "applied" for r in edge_report)})
+        checks["ok"] = bool(checks["c0_ok"] and checks["c1_ok"] and checks["foot_skate_ok"]
+                            and checks["foot_skate_improved"])
         final = os.path.join(run_path, "clips")
         if os.path.isdir(final):
             shutil.rmtree(final)
@@ -721,6 +736,23 @@ def run_snap(run_path, command="", progress=None) -> dict:
     atomic_write_json(os.path.join(run_path, "graph.json"), graph)
     return {"hubs": hub_report, "edges": edge_report, "checks": checks, "clips": len(written),
             "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def failed_checks(checks: dict) -> str | None:
+    """One line naming every failed check, its count and worst place; None when all pass."""
+    parts = []
+    if not checks["c0_ok"]:
+        parts.append(f"C0 off by up to {checks['c0_max']:.3g} (limit {checks['c0_limit']:.3g})")
+    if not checks["c1_ok"]:
+        w = checks["c1_worst_cut"]
+        parts.append(f"C1 over its limit at {checks['c1_pairs_discontinuity_over_limit']} of {checks['pairs']} cuts "
+                     f"(worst: edge {w['in_edge']} into edge {w['out_edge']} at hub {w['hub']}, "
+                     f"{w['discontinuity']:.3g} against {checks['c1_limit']:.3g})")
+    if not checks["foot_skate_ok"] or not checks["foot_skate_improved"]:
+        w = checks["foot_skate_worst_edge"]
+        parts.append(f"foot skate over {checks['foot_skate_limit']:.3g} per frame on {checks['edges_over_skate_limit']} "
+                     f"edges (worst: edge {w['edge']}, {w['after']:.3g} after cleanup, {w['before']:.3g} before)")
+    return "; ".join(parts) or None
 
 
 def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:

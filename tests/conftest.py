@@ -17,6 +17,7 @@ os.environ.setdefault("PYOPENCL_COMPILER_OUTPUT", "0")
 CORPUS_DIR = Path(__file__).resolve().parents[2] / "shared" / "corpus"
 MINI_DIR = CORPUS_DIR / "mini"
 BANDAI_DIR = CORPUS_DIR / "bandai-namco"
+VARIED_DIR = CORPUS_DIR / "bandai-namco-varied"  # not locomotion: a dance, sword slashes, calls, bows
 
 _MISSING = (f"real BVH corpus not found at {CORPUS_DIR} "
             "(expected ../shared/corpus/{mini,bandai-namco} next to the checkout)")

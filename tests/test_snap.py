@@ -761,3 +761,52 @@ def test_bad_graph_edge_id_path(synthetic, tmp_path):
         assert_user_error(run, "graph.json")
     finally:
         assert not (run / "escape.bvh").exists(), "a clip was written outside RUN/clips"
+
+
+# --- varied motion (bandai-namco + bandai-namco-varied): checks that fail are never silent ----------
+
+@pytest.fixture(scope="module")
+def varied_snap(tmp_path_factory):
+    """match (q0.01), graph (edges ≤ 2 s), snap --strict --json on the shared corpus with its varied folder."""
+    from conftest import VARIED_DIR, run_ok, stmcl
+
+    if not (BANDAI_DIR.is_dir() and VARIED_DIR.is_dir()):
+        pytest.skip(f"{BANDAI_DIR} or {VARIED_DIR} absent")
+    run = tmp_path_factory.mktemp("varied") / "RUN"
+    run_ok("match", BANDAI_DIR, VARIED_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
+    run_ok("graph", run)
+    p = stmcl("snap", run, "--strict", "--json")
+    return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())
+
+
+def test_varied_cleanup_never_makes_a_clip_worse(varied_snap):
+    _, _, report, graph = varied_snap
+    rows = report["edges"]
+    assert len(rows) == len(graph["edges"]) > 0
+    assert all(r["foot_skate_after_cleanup"] <= r["foot_skate_before_cleanup"] for r in rows)
+    fallback = [r for r in rows if r["cleanup"] != "applied"]
+    assert report["checks"]["edges_cleanup_fallback"] == len(fallback)
+    assert all(r["foot_skate_after_cleanup"] == r["foot_skate_before_cleanup"] for r in fallback)
+    assert report["checks"]["foot_skate_improved"] is True
+    assert max(e["seconds"] for e in graph["edges"]) <= 2.0 + 1e-9
+
+
+def test_varied_failed_checks_are_loud(varied_snap):
+    """A failed check: one warning line on stderr naming its count and worst place, and exit 3 with --strict;
+    all checks passing: exit 0 and no warning."""
+    _, p, report, _ = varied_snap
+    c = report["checks"]
+    assert c["ok"] == (c["c0_ok"] and c["c1_ok"] and c["foot_skate_ok"] and c["foot_skate_improved"])
+    if c["ok"]:
+        assert p.returncode == 0 and "FAILED" not in p.stderr, p.stderr
+        return
+    assert p.returncode == 3, p.stderr
+    warning = [line for line in p.stderr.splitlines() if "snap checks FAILED" in line]
+    assert len(warning) == 1, p.stderr
+    if not c["c1_ok"]:
+        w = c["c1_worst_cut"]
+        assert f"at {c['c1_pairs_discontinuity_over_limit']} of {c['pairs']} cuts" in warning[0]
+        assert f"edge {w['in_edge']} into edge {w['out_edge']} at hub {w['hub']}" in warning[0]
+    if not c["foot_skate_ok"]:
+        assert f"on {c['edges_over_skate_limit']} edges (worst: edge {c['foot_skate_worst_edge']['edge']}" in warning[0]
+    print(f"\nvaried corpus: {warning[0]}")
