@@ -28,9 +28,13 @@ from stmcl.synth import SynthError, synth
 @click.option("--preview", type=click.Path(dir_okay=False), default=None,
               help="PNG: top-down root trajectory and a filmstrip of poses.")
 @click.option("--gif", type=click.Path(dir_okay=False), default=None, help="Animated stick figure (needs pillow).")
+@click.option("--clips", default=None, metavar="GLOB[,GLOB]",
+              help="Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; the graph is "
+                   "pruned again to a strongly connected core).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
-def command(run, walk_seconds, seed, path_file, target, commands_file, duration, start, tolerance,
-            heading_tolerance, output, preview, gif, as_json):
+@click.pass_context
+def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, duration, start, tolerance,
+            heading_tolerance, output, preview, gif, clips, as_json):
     """Plan a motion on the snapped graph of RUN (`stmcl snap RUN` first) and write it as one BVH."""
     chosen = [m for m, v in (("walk", walk_seconds), ("path", path_file), ("target", target),
                              ("commands", commands_file)) if v is not None]
@@ -44,10 +48,21 @@ def command(run, walk_seconds, seed, path_file, target, commands_file, duration,
         raise SynthError(f"--walk: duration must be a positive number of seconds, not {walk_seconds}")
     s = synth(run, mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
               commands_file=commands_file, duration=duration, start=start, output=output, preview=preview, gif=gif,
-              tolerance=tolerance, heading_tolerance=heading_tolerance)
+              tolerance=tolerance, heading_tolerance=heading_tolerance, clips=clips)
+    m = s["metrics"]
     if as_json:
         click.echo(json.dumps(s, indent=2))
-        return
+    else:
+        _print_summary(s, mode, output)
+    if not s["ok"]:  # never silent: on stderr with --json too, and exit 3
+        what = (f"the motion ends {m['distance_left']:.1f} units of path short of the end ({m['path_length']:.1f} long; "
+                f"end error {m['end_error']:.1f})" if mode == "path" else
+                f"the target was not reached (final error {m['final_error']:.1f}, tolerance {m['tolerance']:.1f})")
+        click.echo(f"stmcl: error: {what}{'; wrote ' + output + ' anyway' if output else ''}", err=True)
+        ctx.exit(3)
+
+
+def _print_summary(s: dict, mode: str, output) -> None:
     m = s["metrics"]
     line = (f"{mode}: {s['duration']:.2f} s, {s['frames']} frames, {s['edge_count']} edges from hub {s['start_hub']}; "
             f"planning {s['timings']['planning'] * 1000:.1f} ms")

@@ -118,8 +118,33 @@ def _not_snapped(run, why):
     return SynthError(f"{run}: not snapped ({why}); run `stmcl snap {run}` first")
 
 
-def load_graph(run) -> SnappedGraph:
-    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh."""
+def restrict_edges(edges: dict, clip_names: list[str], globs: str, where: str) -> dict:
+    """The edges from clips whose names match one of the comma-separated shell patterns ``globs``,
+    pruned again to their largest strongly connected part (hubs stay shared)."""
+    import fnmatch
+
+    from .graph import Edge, largest_strong_component
+
+    patterns = [g.strip() for g in globs.split(",") if g.strip()]
+    if not patterns:
+        raise SynthError(f"--clips {globs!r}: give one or more patterns, e.g. '*walk*,*run*'")
+    chosen = {eid: e for eid, e in edges.items()
+              if any(fnmatch.fnmatchcase(clip_names[e["clip"]], g) for g in patterns)}
+    if not chosen:
+        raise SynthError(f"--clips {globs}: no edge of {where} comes from a clip of that name")
+    hub_count = 1 + max(max(e["from"], e["to"]) for e in edges.values())
+    core = largest_strong_component(hub_count, [Edge(eid, e["from"], e["to"], e["clip"], e["start"], e["end"])
+                                                for eid, e in chosen.items()])
+    kept = {eid: e for eid, e in chosen.items() if e["from"] in core and e["to"] in core}
+    if not kept:
+        raise SynthError(f"--clips {globs}: the {len(chosen)} edges from those clips form no cycle in {where}, so "
+                         "a motion on them would get stuck; add clips")
+    return kept
+
+
+def load_graph(run, clips: str | None = None) -> SnappedGraph:
+    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh; ``clips`` (comma-
+    separated shell patterns of clip names) keeps only the edges from those clips (see restrict_edges)."""
     from .corpus import find_motion_root
     from .reference import align
     from .run import read_graph, read_manifest
@@ -137,6 +162,8 @@ def load_graph(run) -> SnappedGraph:
     files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
     if not edges:
         raise SynthError(f"{gfile}: the graph has no edges")
+    if clips is not None:
+        edges = restrict_edges(edges, [c["name"] for c in manifest["clips"]], clips, gfile)
     skeleton, values, positions, rots = None, [], [], []
     ids = sorted(edges)
     for eid in ids:
@@ -950,8 +977,10 @@ def _round(x, n=4):
 
 def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, commands_file=None,
           duration=None, start=None, output=None, preview=None, gif=None, tolerance=None,
-          heading_tolerance=15.0) -> dict:
-    """Plan a walk in the snapped graph of RUN, write it as one BVH, return the summary."""
+          heading_tolerance=15.0, clips=None) -> dict:
+    """Plan a walk in the snapped graph of RUN, write it as one BVH, return the summary. ``clips``: only
+    edges from clips matching these comma-separated patterns (e.g. '*walk*,*run*': locomotion only).
+    The summary's ``ok`` is false when a path's end or a target was not reached."""
     if mode not in MODES:
         raise SynthError(f"unknown mode {mode!r}")
     if gif:
@@ -975,7 +1004,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         raise SynthError(f"--tolerance must be a positive length, not {tolerance!r}")
 
     t_load = time.perf_counter()
-    g = load_graph(run)
+    g = load_graph(run, clips)
     t_load = time.perf_counter() - t_load
     t_plan = time.perf_counter()
     info: dict = {}
@@ -1008,9 +1037,19 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
     metrics: dict = {}
     if mode == "path":
         dev = fpath.distance(xz)
+        # the whole path: how far each of its points is from the motion (a part not walked counts in full)
+        from scipy.spatial import cKDTree
+
+        cover = cKDTree(xz).query(fpath.q)[0]
+        near = 0.5 * g.height  # a path point is walked when the motion passes within half a body height
+        missed = np.nonzero(cover > near)[0]
+        left = fpath.length - fpath.s[missed[0]] if len(missed) else 0.0  # from the first point not walked
+        end_error = float(np.hypot(*(xz[-1] - fpath.points[-1])))
         metrics = {"mean_deviation": _round(dev.mean()), "max_deviation": _round(dev.max()),
-                   "path_length": _round(fpath.length), "end_error": _round(np.hypot(*(xz[-1] - fpath.points[-1]))),
-                   "reached_end": bool(np.hypot(*(xz[-1] - fpath.points[-1])) <= 0.5 * g.height),
+                   "path_mean_deviation": _round(cover.mean()), "path_max_deviation": _round(cover.max()),
+                   "path_length": _round(fpath.length), "end_error": _round(end_error),
+                   "reached_end": bool(end_error <= near and left == 0.0),
+                   "distance_left": _round(left),
                    "rounds": info["rounds"], "planner_tries": info.get("tries", 1)}
     elif mode == "target":
         err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
@@ -1031,6 +1070,8 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         "fps": g.fps, "edges": [g.edge_ids[e] for e in walk.edges], "edge_count": len(walk.edges),
         "hubs_visited": [int(g.src[walk.edges[0]])] + [int(g.dst[e]) for e in walk.edges],
         "start_hub": info.get("start_hub"), "metrics": metrics,
+        "ok": bool(metrics.get("reached_end", True) and metrics.get("reached", True)),
+        "clips": clips, "graph_edges_used": len(g.edge_ids),
         "timings": {"load": _round(t_load), "planning": _round(t_plan, 5), "synthesis": _round(t_syn)},
         "output": os.fspath(output) if output else None,
     }

@@ -265,6 +265,7 @@ def test_path_following(fake_run, tmp_path, name, points):
     s = summary("synth", fake_run, "--path", path, "-o", tmp_path / "p.bvh", "--preview", tmp_path / "p.png")
     m = s["metrics"]
     assert m["mean_deviation"] < 30 and m["reached_end"], m
+    assert s["ok"] and m["distance_left"] == 0 and m["path_max_deviation"] >= m["path_mean_deviation"], m
     assert m["max_deviation"] >= m["mean_deviation"]
     assert (tmp_path / "p.png").stat().st_size > 10_000
 
@@ -314,11 +315,18 @@ def test_impossible_circle_on_walk_only_corpus(tmp_path):
     circle = write(tmp_path / "circle.csv", "".join(f"{300 * math.sin(t):.3f},{300 - 300 * math.cos(t):.3f}\n"
                                                      for t in a))
     t = time.perf_counter()
-    s = summary("synth", run, "--path", circle, "-o", tmp_path / "c.bvh")
+    r = cli("synth", run, "--path", circle, "-o", tmp_path / "c.bvh", "--json")
     assert time.perf_counter() - t < 30
+    # the end not reached is never silent: exit 3, the distance left on stderr and in the summary
+    assert r.exit_code == 3, r.output
+    s = json.loads(r.stdout)
     m = s["metrics"]
     assert m["mean_deviation"] > 0 and math.isfinite(m["max_deviation"]) and s["frames"] > 1
     assert s["timings"]["planning"] < 10
+    assert not s["ok"] and not m["reached_end"] and 0 < m["distance_left"] <= m["path_length"], m
+    assert m["path_max_deviation"] > m["max_deviation"] / 2  # the whole path counts: a part not walked too
+    assert f"{m['distance_left']:.1f} units of path short of the end" in r.stderr
+    assert (tmp_path / "c.bvh").is_file()  # the best walk is still written
 
 
 # --- bad input --------------------------------------------------------------------------------
@@ -386,3 +394,24 @@ def test_graph_without_edges_or_exits(fake_run, tmp_path):
         r = cli("synth", broken, "--walk", 2)
         assert r.exit_code == 2, r.output
         assert "graph.json" in r.output and "Traceback" not in r.output, r.output
+
+
+def test_clips_restrict_the_edges(fake_run, tmp_path):
+    """--clips: every edge used comes from a matching clip; a pattern that matches nothing is exit 2."""
+    manifest = json.loads((fake_run / "manifest.json").read_text())
+    graph = json.loads((fake_run / "graph.json").read_text())
+    names = [c["name"] for c in manifest["clips"]]
+    clip_of = {e["id"]: names[e["clip"]] for e in graph["edges"]}
+    turns = sorted({n for n in clip_of.values() if "turn" in n})
+    if not turns:
+        pytest.skip("no turning clip on this graph")
+    r = cli("synth", fake_run, "--walk", "20", "--clips", "*turn*", "--json")
+    if r.exit_code == 2:  # the turning clips alone form no cycle here: the message says so
+        assert "no cycle" in r.output, r.output
+    else:
+        assert r.exit_code == 0, r.output
+        s = json.loads(r.stdout)
+        assert s["clips"] == "*turn*" and 0 < s["graph_edges_used"] < len(graph["edges"])
+        assert all("turn" in clip_of[e] for e in s["edges"]), s["edges"]
+    r = cli("synth", fake_run, "--walk", "5", "--clips", "*no-such-clip*")
+    assert r.exit_code == 2 and "no edge" in r.output, r.output
