@@ -1,6 +1,7 @@
 """Planning speed of `stmcl synth`: a 60-second path on the shared corpus's graph, one core.
 
     python bench/synth.py [RUN]
+    python bench/synth.py --shapes RUN [RUN …] [--clips GLOBS]   # issue 13's circle, zigzag, spiral, eight, U-turn
 
 Without RUN: matches ../shared/corpus/bandai-namco (q0.01), builds its graph into a temporary run and,
 when `stmcl snap` is not available, fakes the snap stage by cutting each edge's frames from the
@@ -87,6 +88,43 @@ def paths(speed: float, seconds: float) -> dict:
             "s-curves": wave}
 
 
+def shapes(height: float) -> dict:
+    """Issue 13's test paths, scaled with the body (a 1.7 m body: a circle of 3 m radius, a zigzag with 90°
+    corners every 3 m, a spiral out to 6 m, a figure eight 6 m wide, a U-turn of 1.5 m radius)."""
+    u = height / 170.0
+    t = np.linspace(0, 2 * np.pi, 121)
+    spiral = np.linspace(0, 4 * np.pi, 250)
+    arc = np.linspace(0, np.pi, 41)
+    return {"circle 3 m": np.stack([300 * np.sin(t), 300 - 300 * np.cos(t)], -1) * u,
+            "zigzag 90°": np.array([[0, 0], [0, 300], [300, 300], [300, 600], [0, 600], [0, 900]], float) * u,
+            "spiral": np.stack([(100 + 40 * spiral) * np.sin(spiral), (100 + 40 * spiral) * np.cos(spiral)], -1) * u,
+            "figure eight": np.stack([300 * np.sin(t), 300 * np.sin(t) * np.cos(t)], -1) * u,
+            "U-turn": np.concatenate([[[0, 0], [0, 500]], np.stack([150 - 150 * np.cos(arc), 500 + 150 * np.sin(arc)],
+                                                                    -1), [[300, 0]]]) * u}
+
+
+def shape_table(run, clips=None) -> None:
+    """Every shape through `synth()` as the CLI runs it: reached, distance left, deviations in % of the body
+    height (issue 13's bounds: mean ≤ 6 %, max ≤ 25 %), planning seconds per 10 s of motion."""
+    from stmcl.synth import load_graph, synth
+
+    g = load_graph(run, clips)
+    print(f"\n{run}{' --clips ' + clips if clips else ''}: {len(g.hubs)} hubs, {len(g.edge_ids)} edges, body "
+          f"height {g.height:.1f}")
+    print(f"{'path':<14} {'length':>7} {'reached':>8} {'left':>6} {'mean %':>7} {'max %':>6} {'path max %':>10} "
+          f"{'motion s':>8} {'plan s/10 s':>11}")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name, pts in shapes(g.height).items():
+            csv = Path(tmp) / "p.csv"
+            csv.write_text("x,z\n" + "".join(f"{x:.3f},{z:.3f}\n" for x, z in pts))
+            s = synth(run, "path", path_file=csv, clips=clips)
+            m = s["metrics"]
+            print(f"{name:<14} {m['path_length']:>7.0f} {str(m['reached_end']):>8} {m['distance_left']:>6.0f} "
+                  f"{100 * m['mean_deviation'] / g.height:>7.1f} {100 * m['max_deviation'] / g.height:>6.1f} "
+                  f"{100 * m['path_max_deviation'] / g.height:>10.1f} {s['duration']:>8.1f} "
+                  f"{10 * s['timings']['planning'] / max(s['duration'], 1e-9):>11.3f}")
+
+
 def _cut_at_end(g, walk, fp):
     """Frames to keep: up to the last clip's frame nearest the path's end, as `stmcl synth --path` does."""
     from stmcl.synth import root_track, synthesize
@@ -138,4 +176,13 @@ def main(argv):
 
 if __name__ == "__main__":
     sys.path.insert(0, str(ROOT))
-    main(sys.argv[1:])
+    args = sys.argv[1:]
+    if args and args[0] == "--shapes":  # python bench/synth.py --shapes RUN [RUN …] [--clips GLOBS]
+        runs, clips = args[1:], None
+        if "--clips" in runs:
+            k = runs.index("--clips")
+            runs, clips = runs[:k] + runs[k + 2:], runs[k + 1]
+        for run in runs:
+            shape_table(run, clips)
+    else:
+        main(args)

@@ -706,30 +706,46 @@ def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
     return np.concatenate(out)
 
 
-def _track_deviation(g, path, walk) -> tuple[float, float]:
-    """Mean and max deviation of the walk's predicted track, cut where synth cuts it (nearest the path's end)."""
+def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:
+    """How much of ``path`` a root track ``xz`` walked: each path point's distance to the track (``cover``),
+    the length left from the first point the track did not pass within half a body height, the end
+    error, and ``reached`` (end within half a body height, nothing left)."""
+    from scipy.spatial import cKDTree
+
+    cover = cKDTree(xz).query(path.q)[0]
+    near = 0.5 * height
+    missed = np.nonzero(cover > near)[0]
+    left = float(path.length - path.s[missed[0]]) if len(missed) else 0.0
+    end_error = float(np.hypot(*(xz[-1] - path.points[-1])))
+    return {"cover": cover, "left": left, "end_error": end_error, "reached": end_error <= near and left == 0.0}
+
+
+def _track_deviation(g, path, walk) -> tuple[float, float, bool]:
+    """Mean and max deviation of the walk's predicted track, cut where synth cuts it (nearest the path's end),
+    and whether it walks the whole path (path_progress)."""
     xz = predicted_track(g, walk)
     tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
     n = int(tail[int(np.argmin(np.hypot(*(xz[tail] - path.points[-1]).T)))]) + 1
     d = path.distance(xz[:n])
-    return float(d.mean()), float(d.max())
+    return float(d.mean()), float(d.max()), path_progress(xz[:n], path, g.height)["reached"]
 
 
 def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.07,
               good_max: float = 0.3):
-    """PathPlanner with its default settings; when the planned mean deviation exceeds ``good`` × height
-    or its largest ``good_max`` × height, the other PATH_SETTINGS are tried and the best plan (by mean
-    + max / 4) kept. Each try is bounded, so this is too."""
+    """PathPlanner with its default settings; when the plan stops short of the path's end, or its mean
+    deviation exceeds ``good`` × height or its largest ``good_max`` × height, the other PATH_SETTINGS are
+    tried and the best plan kept: one that reaches the end first, then by mean + max / 4. Each try is
+    bounded, so this is too."""
     best, n = None, 0
     for n, kw in enumerate(PATH_SETTINGS, 1):
         walk, info = PathPlanner(g, **kw).plan(path, start)
         if not walk.edges:
             continue
-        mean, worst = _track_deviation(g, path, walk)
-        score = mean + worst / 4
+        mean, worst, reached = _track_deviation(g, path, walk)
+        score = (not reached, mean + worst / 4)  # a plan that walks the whole path beats any that does not
         if best is None or score < best[0]:
             best = (score, walk, dict(info, planned_mean_deviation=round(mean, 4), planned_max_deviation=round(worst, 4)))
-        if mean <= good * g.height and worst <= good_max * g.height:
+        if reached and mean <= good * g.height and worst <= good_max * g.height:
             break
     if best is None:
         return Walk([], (0.0, 0.0, 0.0)), {"rounds": 0, "start_hub": None, "tries": n}
@@ -1038,17 +1054,12 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
     if mode == "path":
         dev = fpath.distance(xz)
         # the whole path: how far each of its points is from the motion (a part not walked counts in full)
-        from scipy.spatial import cKDTree
-
-        cover = cKDTree(xz).query(fpath.q)[0]
-        near = 0.5 * g.height  # a path point is walked when the motion passes within half a body height
-        missed = np.nonzero(cover > near)[0]
-        left = fpath.length - fpath.s[missed[0]] if len(missed) else 0.0  # from the first point not walked
-        end_error = float(np.hypot(*(xz[-1] - fpath.points[-1])))
+        walked = path_progress(xz, fpath, g.height)
+        cover, left, end_error = walked["cover"], walked["left"], walked["end_error"]
         metrics = {"mean_deviation": _round(dev.mean()), "max_deviation": _round(dev.max()),
                    "path_mean_deviation": _round(cover.mean()), "path_max_deviation": _round(cover.max()),
                    "path_length": _round(fpath.length), "end_error": _round(end_error),
-                   "reached_end": bool(end_error <= near and left == 0.0),
+                   "reached_end": bool(walked["reached"]),
                    "distance_left": _round(left),
                    "rounds": info["rounds"], "planner_tries": info.get("tries", 1)}
     elif mode == "target":
