@@ -591,7 +591,11 @@ class PathPlanner:
                                                            of the graph before a bend)
 
     and commits the best sequence's first edge (the whole of it, up to the path's end, once it gets
-    there). Stops at the path's end, after ``max_seconds`` (default twice the path at typical speed
+    there). ``local``: deviation and progress are measured against the stretch of the path around the
+    progress (from a little behind it to two horizons at typical speed ahead) instead of the whole path, so
+    a walk cannot take a shortcut to the next winding of a spiral or the far side of a loop; and the end
+    counts as reached only when it lies in that stretch (a closed path's end is also its start).
+    Stops at the path's end, after ``max_seconds`` (default twice the path at typical speed
     plus 10 s), or after 10 s without progress: time is bounded, and the walk so far is the result.
     """
 
@@ -604,8 +608,11 @@ class PathPlanner:
     lookahead: float = 0.7
     cap_weight: float = 2.0
     max_seconds: float | None = None
+    local: bool = False  # deviation from the path's stretch around the progress (spirals, crossings)
 
     def plan(self, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
+        from scipy.spatial import cKDTree
+
         g = self.g
         bank = sequence_bank(g, self.horizon, self.stride)
         hgt = g.height
@@ -615,6 +622,9 @@ class PathPlanner:
             path.build_field(0.04 * hgt, 3 * hgt)
         back = max(2, int(0.5 * hgt / path.spacing))
         ahead = int(math.ceil((self.horizon * g.max_speed + hgt) / path.spacing))
+        # the local stretch: as far as a typical sequence gets, plus a body height (short enough that the
+        # next winding of a spiral or the other branch of a crossing is not in it)
+        ahead_local = int(math.ceil((self.horizon * 2 * g.typical_speed + hgt) / path.spacing))
         la = max(1, int(round(self.lookahead * hgt / path.spacing)))
         nq = len(path.q)
         max_t = self.max_seconds or (2.0 * L / max(g.typical_speed, 1e-9) + 10.0)
@@ -634,12 +644,19 @@ class PathPlanner:
                 b = bank.hubs[h]
                 Wi = Wf[b["first"]]
                 xz = _apply((Wi[:, 0], Wi[:, 1], Wi[:, 2]), b["P"])  # [N, K, 2]
-                d = path.field_distance(xz) / hgt
-                endp = xz[:, -1]
-                idx = np.rint(path.field_arc(endp) / path.spacing).astype(np.int64)
-                far = (idx < sidx - back) | (idx > sidx + ahead)  # another stretch of the path: search locally
-                if np.any(far):
-                    idx[far] = path.nearest(endp[far], np.full(int(far.sum()), sidx), back, ahead)[1]
+                if self.local:  # deviation from the stretch of the path around the progress, not the whole path
+                    lo, hi = max(0, sidx - back), min(nq, sidx + ahead_local + 1)
+                    dk, ik = cKDTree(path.q[lo:hi]).query(xz.reshape(-1, 2))
+                    d = dk.reshape(xz.shape[:2]) / hgt
+                    idx = lo + ik.reshape(xz.shape[:2])[:, -1]
+                    endp = xz[:, -1]
+                else:
+                    d = path.field_distance(xz) / hgt
+                    endp = xz[:, -1]
+                    idx = np.rint(path.field_arc(endp) / path.spacing).astype(np.int64)
+                    far = (idx < sidx - back) | (idx > sidx + ahead)  # another stretch of the path: search locally
+                    if np.any(far):
+                        idx[far] = path.nearest(endp[far], np.full(int(far.sum()), sidx), back, ahead)[1]
                 idx = np.clip(idx, sidx, nq - 1)
                 v = path.q[np.minimum(idx + la, nq - 1)] - endp
                 dist = np.hypot(v[:, 0], v[:, 1])
@@ -660,7 +677,9 @@ class PathPlanner:
             b = bank.hubs[h]
             seq, T0 = b["edges"][k], b["T0"][k]
             n, finish = 1, False
-            if path.s[sidx] > L - (self.horizon * g.max_speed + hgt):  # does it reach the path's end?
+            near_end = (sidx + ahead_local >= nq - 1) if self.local else \
+                path.s[sidx] > L - (self.horizon * g.max_speed + hgt)  # the end within reach (not a crossing)
+            if near_end:  # does it reach the path's end?
                 xz = _apply(tuple(np.array([v]) for v in Wf[b["first"][k]]), b["P"][k][None])[0]
                 near = np.nonzero(np.hypot(*(xz - path.q[-1]).T) <= end_tol)[0]
                 if len(near):
@@ -676,7 +695,7 @@ class PathPlanner:
                 edges.append(e)
                 t += float(g.seconds[e])
                 endp = _apply(tuple(np.array([v]) for v in Wl), g.local_xz[e][-1][None, None])[0]
-                sidx = max(sidx, int(path.nearest(endp, np.array([sidx]), back, ahead)[1][0]))
+                sidx = max(sidx, int(path.nearest(endp, np.array([sidx]), back, ahead_local if self.local else ahead)[1][0]))
             if finish or path.s[sidx] >= L - end_tol:
                 stop = "end"
                 break
@@ -691,7 +710,8 @@ class PathPlanner:
 
 # tried in turn while the planned deviation exceeds plan_path's ``good`` (mean) or ``good_max`` (largest)
 PATH_SETTINGS = ({}, {"horizon": 1.5}, {"heading_weight": 2.0, "cap_weight": 5.0},
-                 {"heading_weight": 4.0, "lookahead": 2.5}, {"horizon": 1.5, "heading_weight": 2.0, "cap_weight": 5.0})
+                 {"heading_weight": 4.0, "lookahead": 2.5}, {"horizon": 1.5, "heading_weight": 2.0, "cap_weight": 5.0},
+                 {"local": True}, {"local": True, "horizon": 1.5})
 
 
 def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
