@@ -216,8 +216,8 @@ def warm_engine(settings: tuple) -> dict:
 
 
 def tiles_task(job: TileJob, features, indices: tuple) -> list[TileResult]:
-    """The Dask task: a few tiles (one task per tile costs ~ms of scheduling each), each exactly as
-    :func:`tile_task` computes it, pipelined on the device the way the single-process path is."""
+    """The Dask task: a few tiles (one task per tile costs ~ms of scheduling each), each computed and
+    reduced by :func:`stream_tiles` and :func:`tile_result` as in the single-process path (pipelined)."""
     engine, lock = worker_engine(job.engine)
     with lock:  # one engine's queue and buffers serve one batch at a time (workers may have threads)
         return [tile_result(found, job, index) for index, found in stream_tiles(engine, features, job, indices)]

@@ -293,11 +293,11 @@ class HubChooser:
                 inside = np.arange(c0 + e.start + gap, c0 + e.end - gap + 1)
                 inside = inside[self.available[inside] & ~tried[inside]]
                 middle = c0 + (e.start + e.end) / 2
-                scored = sorted(((*(-x for x in sets.score(int(f), self.available)), abs(f - middle), int(f))
-                                 for f in inside), key=lambda t: t)
+                scored = sorted((*(-x for x in sets.score(int(f), self.available)), abs(f - middle), int(f))
+                                for f in inside)
                 for neg_clips, neg_count, _, f in scored:
                     if -neg_count < min_members:
-                        break
+                        continue  # sorted by clips first: a later frame may still have members enough
                     tried[f] = True
                     hub = self.make(f, False, min_members)
                     if hub is not None:

@@ -90,7 +90,8 @@ def check_features(a: Features, b: Features | None):
 
 
 class Engine:
-    """Common driver: subclasses implement _tile(a, b, r0, r1, c0, c1) and pairs()."""
+    """Common driver: subclasses implement _tile(a, b, r0, r1, c0, c1) and pairs(), or override tiles()
+    and scan() altogether (the OpenCL engine, which keeps tiles on the device)."""
 
     name = "engine"
     device = "cpu"
