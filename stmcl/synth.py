@@ -359,7 +359,6 @@ class FloorPath:
         self.q = np.stack([np.interp(self.s, self.cum, self.points[:, 0]),
                            np.interp(self.s, self.cum, self.points[:, 1])], -1)
         self.spacing = self.length / (n - 1)
-        self.field = None
         seg_heading = np.arctan2(seg[:, 0], seg[:, 1])
         idx = np.clip(np.searchsorted(self.cum, self.s, side="right") - 1, 0, len(seg) - 1)
         self.tangent = seg_heading[idx]
@@ -376,51 +375,6 @@ class FloorPath:
             d = np.hypot(*(ap - u[..., None] * ab[None, sl]).transpose(2, 0, 1))
             out = np.minimum(out, d.min(axis=1))
         return out
-
-    def nearest(self, xz: np.ndarray, start: np.ndarray, back: int, ahead: int):
-        """Nearest dense point of points xz [N, 2] within [start − back, start + ahead] of each row."""
-        offs = np.arange(-back, ahead + 1)
-        idx = np.clip(start[:, None] + offs[None], 0, len(self.q) - 1)  # [N, W]
-        d2 = np.sum((xz[:, None, :] - self.q[idx]) ** 2, -1)  # [N, W]
-        k = np.argmin(d2, axis=-1)
-        rows = np.arange(len(xz))
-        return np.sqrt(d2[rows, k]), idx[rows, k]
-
-    def build_field(self, cell: float, margin: float, max_cells: int = 4_000_000):
-        """A distance field over the path's bounding box plus ``margin`` (scipy's exact EDT of the
-        rasterized dense path): :meth:`field_distance` is then one lookup per point."""
-        from scipy.ndimage import distance_transform_edt
-
-        lo = self.q.min(axis=0) - margin
-        hi = self.q.max(axis=0) + margin
-        cell = max(cell, math.sqrt(np.prod(hi - lo) / max_cells))
-        shape = np.maximum(np.ceil((hi - lo) / cell).astype(int) + 1, 2)
-        fine = max(2, int(math.ceil(self.length / (0.5 * cell))) + 1)
-        s = np.linspace(0.0, self.length, fine)
-        pts = np.stack([np.interp(s, self.cum, self.points[:, 0]), np.interp(s, self.cum, self.points[:, 1])], -1)
-        ij = np.round((pts - lo) / cell).astype(int)
-        occ = np.ones(tuple(shape), dtype=bool)
-        occ[ij[:, 0], ij[:, 1]] = False
-        arc = np.zeros(tuple(shape), dtype=np.float32)
-        arc[ij[:, 0], ij[:, 1]] = s  # where the path passes a cell twice, the later arc length
-        dist, (ii, jj) = distance_transform_edt(occ, return_indices=True)
-        self.field = (dist * cell).astype(np.float32)
-        self.arc_field = arc[ii, jj]  # arc length of the nearest path cell (the progress a point stands for)
-        self.field_lo, self.field_cell, self.field_shape = lo, cell, shape
-
-    def field_distance(self, xz: np.ndarray) -> np.ndarray:
-        """Distance to the path from the field (outside it: the border's value plus the way there)."""
-        u = (xz - self.field_lo) / self.field_cell
-        c = np.clip(np.round(u), 0, self.field_shape - 1)
-        out = np.hypot(*np.moveaxis((u - c) * self.field_cell, -1, 0))
-        c = c.astype(np.int64)
-        return self.field[c[..., 0], c[..., 1]] + np.where(out > 0.5 * self.field_cell, out, 0.0)
-
-    def field_arc(self, xz: np.ndarray) -> np.ndarray:
-        """Arc length of the path point nearest to each point (from the field; clamped at its border)."""
-        c = np.clip(np.round((xz - self.field_lo) / self.field_cell), 0, self.field_shape - 1).astype(np.int64)
-        return self.arc_field[c[..., 0], c[..., 1]]
-
 
 def read_points_csv(path, columns: int, what: str):
     """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
@@ -473,245 +427,151 @@ def read_path_csv(path) -> np.ndarray:
     return pts
 
 
-# --- mode 2: path following (receding horizon over precomputed edge sequences) -------------
-
-def _compose(A, B):
-    """compose_floor on [N, 3] arrays (θ, x, z)."""
-    return np.stack(compose_floor(tuple(np.asarray(A).T), tuple(np.asarray(B).T)), -1)
-
-
-class SequenceBank:
-    """Every way to spend ``horizon`` seconds from each hub, precomputed once per graph.
-
-    Per hub: the edge sequences leaving it that last ``horizon`` seconds (the last edge cut there),
-    deduplicated by where they end (hub, floor position to ``quant`` × height, heading to
-    ``quant_deg``, time to 2 frames), with the root track sampled every ``stride`` frames in the start
-    frame of the sequence's first edge (junctions inside a sequence use the exact M(e, e')). A planning
-    round places them all at once with one floor transform per first edge.
-    Also per hub: the heading change range its sequences reach within the horizon (``cap_lo``,
-    ``cap_hi``), the cost-to-go term's measure of how well a hub can turn.
-    """
-
-    def __init__(self, g: SnappedGraph, horizon: float = 1.0, stride: int = 3, quant: float = 0.05,
-                 quant_deg: float = 5.0):
-        self.horizon, self.stride = horizon, stride
-        Hf = max(stride, int(round(horizon * g.fps / stride)) * stride)  # horizon in frames
-        self.Hf, self.K, self.dt = Hf, Hf // stride, stride / g.fps
-        E, Fmax = len(g.edge_ids), int(g.frames.max())
-        LXZ, LH = np.zeros((E, Fmax, 2)), np.zeros((E, Fmax))
-        for e in range(E):
-            f = g.frames[e]
-            LXZ[e, :f], LXZ[e, f:] = g.local_xz[e], g.local_xz[e][-1]
-            LH[e, :f], LH[e, f:] = g.local_heading[e], g.local_heading[e][-1]
-        q, qa = quant * g.height, math.radians(quant_deg)
-        steps = (g.frames - 1).astype(np.int64)
-        taus = np.arange(1, self.K + 1) * stride  # sample times, frames after the sequence's start
-        big = np.iinfo(np.int64).max // 4
-        self.hubs: dict[int, dict] = {}
-        for h in g.hubs:
-            cand = g.out_edges[h]
-            n = len(cand)
-            # partial sequences: edges [n, d], their start frames [n, d, 3] and start times [n, d]
-            Es, Ws, Ts = cand[:, None], np.zeros((n, 1, 3)), np.zeros((n, 1), dtype=np.int64)
-            tend = steps[cand]
-            done = []
-            while True:
-                fin = tend >= Hf
-                if np.any(fin):
-                    done.append((Es[fin], Ws[fin], Ts[fin]))
-                live = np.nonzero(~fin)[0]
-                if not len(live):
-                    break
-                Es, Ws, Ts, tend = Es[live], Ws[live], Ts[live], tend[live]
-                last = Es[:, -1]
-                par = np.concatenate([np.full(len(g.succ[l]), i) for i, l in enumerate(last)])
-                ne = np.concatenate([g.succ[l] for l in last])
-                Wn = _compose(Ws[par, -1], np.concatenate([g.succ_M[l] for l in last]))
-                We = _compose(Wn, g.disp[ne])
-                te = tend[par] + steps[ne]
-                key = np.stack([g.dst[ne], np.round(We[:, 1] / q), np.round(We[:, 2] / q),
-                                np.round(_wrap(We[:, 0]) / qa), np.minimum(te, Hf) // 2], -1)
-                _, keep = np.unique(key, axis=0, return_index=True)
-                par, ne, Wn, te = par[keep], ne[keep], Wn[keep], te[keep]
-                Es = np.concatenate([Es[par], ne[:, None]], 1)
-                Ws = np.concatenate([Ws[par], Wn[:, None]], 1)
-                Ts = np.concatenate([Ts[par], tend[par][:, None]], 1)
-                tend = te
-            D, N = max(a.shape[1] for a, _, _ in done), sum(len(a) for a, _, _ in done)
-            edges = np.full((N, D), -1, dtype=np.int64)
-            Wst = np.zeros((N, D, 3))
-            T0 = np.full((N, D), big, dtype=np.int64)
-            r = 0
-            for a, b, c in done:
-                k, d = a.shape
-                edges[r:r + k, :d], Wst[r:r + k, :d], T0[r:r + k, :d] = a, b, c
-                r += k
-            slot = np.sum(T0[:, None, :] < taus[None, :, None], axis=-1) - 1  # [N, K] edge covering each sample
-            rows = np.arange(N)[:, None]
-            e = edges[rows, slot]
-            f = np.minimum(taus[None] - T0[rows, slot], steps[e])
-            Wk = Wst[rows, slot]
-            P = _apply((Wk[..., 0], Wk[..., 1], Wk[..., 2]), LXZ[e, f][..., None, :])[..., 0, :]
-            psi = Wk[:, -1, 0] + LH[e[:, -1], f[:, -1]]
-            self.hubs[h] = {"edges": edges, "T0": T0, "P": P, "psi": psi, "cand": cand,
-                            "first": np.searchsorted(cand, edges[:, 0]), "end_hub": g.dst[e[:, -1]]}
-        self.cap_hi = np.zeros(max(g.hubs) + 1)
-        self.cap_lo = np.zeros(max(g.hubs) + 1)
-        for h, b in self.hubs.items():
-            self.cap_hi[h], self.cap_lo[h] = b["psi"].max(), b["psi"].min()
-        self.size = {h: len(b["edges"]) for h, b in self.hubs.items()}
-
-
-def sequence_bank(g: SnappedGraph, horizon: float = 1.0, stride: int = 3) -> SequenceBank:
-    """The graph's SequenceBank for (horizon, stride), built on first use and kept on the graph."""
-    cache = g.__dict__.setdefault("_banks", {})
-    key = (round(horizon, 6), int(stride))
-    if key not in cache:
-        cache[key] = SequenceBank(g, horizon, stride)
-    return cache[key]
-
+# --- mode 2: follow a path -------------------------------------------------------------------
 
 @dataclass
-class PathPlanner:
-    """Receding-horizon path following over a :class:`SequenceBank` (Kovar et al.'s path synthesis,
-    with the horizon's search replaced by an exhaustive, vectorized sweep of precomputed sequences).
+class PathSearch:
+    """Beam search over edge sequences for a floor path (Kovar et al.'s path synthesis, searched
+    level by level instead of greedily). A state is (last edge, its start frame W, progress: an index
+    into the path resampled every ``spacing`` heights, time, cost). Each level expands every state by
+    every edge leaving its hub, places each child's root track (sampled every ``sample_seconds``) and
+    keeps the ``beam`` best children by
 
-    State: (hub, last edge, its start frame W, progress s along the path). Each round places every
-    ``horizon``-second sequence from the current hub (its first edge aligned to the last one's end by
-    the exact M) and scores it, lengths in skeleton heights:
+        rank = cost + time_weight · (t + remaining path length / typical speed)
+        cost = Σ deviation² dt + Σ over path points passed over (distance to the track)² · spacing / speed
 
-        ∫ deviation² dt                                   (distance field of the path)
-        − progress_weight · (s at the horizon − s now)    (arc length of the nearest path point, windowed)
-        + heading_weight · (1 − cos(ψ − bearing))         (ψ: heading at the horizon; bearing: towards the
-                                                           path point ``lookahead`` heights further on)
-        + end_weight · deviation at the horizon²
-        + cap_weight · shortfall²                         (how much of that bearing change the hub the
-                                                           sequence ends at cannot turn within a horizon:
-                                                           keeps the walk out of straight-only corners
-                                                           of the graph before a bend)
-
-    and commits the best sequence's first edge (the whole of it, up to the path's end, once it gets
-    there). ``local``: deviation and progress are measured against the stretch of the path around the
-    progress (from a little behind it to two horizons at typical speed ahead) instead of the whole path, so
-    a walk cannot take a shortcut to the next winding of a spiral or the far side of a loop; and the end
-    counts as reached only when it lies in that stretch (a closed path's end is also its start).
-    Stops at the path's end, after ``max_seconds`` (default twice the path at typical speed
-    plus 10 s), or after 10 s without progress: time is bounded, and the walk so far is the result.
-    """
+    (lengths in body heights), one per (hub, floor cell, heading, stretch of progress), at most
+    ``per_bin`` per stretch ahead of the others (so a beam stuck at a corner does not crowd out those
+    past it, and those past it do not drop it). Progress is contiguous and means walked: see
+    :meth:`_progress`, the same rule as :func:`path_progress`'s (every path point within half a body
+    height of the motion). A child whose progress reaches the end with a sample within ``end_tol``
+    heights of it is a goal; the search goes on while a live child ranks below the best goal, then
+    returns the best goal, or, without one, the walk that got furthest. Time is bounded
+    (``max_seconds``, by default twice the path at typical speed plus 10 s)."""
 
     g: SnappedGraph
-    horizon: float = 1.0
-    stride: int = 3
-    progress_weight: float = 0.05
-    heading_weight: float = 1.0
-    end_weight: float = 1.0
-    lookahead: float = 0.7
-    cap_weight: float = 2.0
+    beam: int = 96
+    sample_seconds: float = 1 / 6
+    window: float = 0.5  # heights of path behind the progress compared with (four times that ahead)
+    spacing: float = 0.1  # heights between the path points the search compares with
+    time_weight: float = 0.01
+    end_tol: float = 0.25
+    per_bin: int = 8  # states kept per quarter height of progress
     max_seconds: float | None = None
-    local: bool = False  # deviation from the path's stretch around the progress (spirals, crossings)
+
+    def __post_init__(self):
+        g = self.g
+        st = max(1, int(round(self.sample_seconds * g.fps)))  # frames between samples
+        Fmax = int(g.frames.max())
+        K = (Fmax - 1 + st - 1) // st + 1
+        fk = np.minimum(np.arange(K)[None] * st, g.frames[:, None] - 1)  # [E, K] sample frames
+        self.valid = np.concatenate([np.zeros((len(fk), 1), bool), fk[:, 1:] > fk[:, :-1]], 1)
+        self.dt = np.diff(fk, axis=1, prepend=0) / g.fps
+        self.xz = np.stack([g.local_xz[e][fk[e]] for e in range(len(fk))])  # [E, K, 2]
+        self.sample_t = fk / g.fps
+
+    def _progress(self, xz, e, s0, cost0, q, offs):
+        """Progress index and cost so far [N, K] at each sample of the children's edges ``e`` placed at
+        ``xz`` [N, K, 2] (sample 0: the previous edge's end), from progress ``s0`` and cost ``cost0``.
+
+        A sample is compared with the path points from a window behind the progress to four windows
+        ahead of it. It moves the progress on to the nearest of them when that lies within half a body
+        height and so does every path point passed over, measured to the segment from the previous
+        sample (the path counts as walked there). Those points' squared distances
+        are paid as deviation too, at typical speed: a corner cut costs what it skips. Progress cannot
+        jump to another winding, another branch of a crossing or a closed path's end."""
+        hgt, nq = self.g.height, len(q)
+        N, K = xz.shape[:2]
+        valid, dt = self.valid[e], self.dt[e]
+        prog, cost = s0.copy(), cost0.copy()
+        prog_k, cost_k = np.empty((N, K), dtype=np.int64), np.empty((N, K))
+        prog_k[:, 0], cost_k[:, 0] = prog, cost
+        near, rows = (0.5 * hgt) ** 2, np.arange(N)
+        per_point = self.step / max(self.g.typical_speed, 1e-9) / hgt ** 2  # seconds per path point
+        qx, qz = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
+        cols = np.arange(len(offs))
+        for k in range(1, K):
+            (x, z), (ax, az) = xz[:, k].T, xz[:, k - 1].T
+            J = np.clip(prog[:, None] + offs, 0, nq - 1)
+            Qx, Qz = qx[J], qz[J]
+            dx, dz = Qx - x[:, None], Qz - z[:, None]
+            d2 = dx * dx + dz * dz
+            bx, bz = (x - ax)[:, None], (z - az)[:, None]
+            px, pz = Qx - ax[:, None], Qz - az[:, None]
+            u = np.clip((px * bx + pz * bz) / np.maximum(bx * bx + bz * bz, 1e-12), 0.0, 1.0)
+            ex, ez = px - u * bx, pz - u * bz
+            c2 = ex * ex + ez * ez  # to the segment from the previous sample
+            ahead = J > prog[:, None]
+            bad = ahead & (c2 > near)
+            first = np.where(bad.any(1), np.argmax(bad, 1), len(offs))  # no progress past a point not covered
+            i = np.argmin(np.where(cols[None] >= first[:, None], np.inf, d2), -1)
+            dk2, jk = d2[rows, i], J[rows, i]
+            on = valid[:, k] & (dk2 <= near) & (jk > prog)
+            passed = ahead & (J < jk[:, None]) & on[:, None]
+            cost = cost + np.where(valid[:, k], np.minimum(dk2, 4 * near) / hgt ** 2 * dt[:, k], 0.0) \
+                + np.sum(np.where(passed, c2, 0.0), 1) * per_point
+            prog = np.where(on, jk, prog)
+            prog_k[:, k], cost_k[:, k] = prog, cost
+        return prog_k, cost_k
 
     def plan(self, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
-        from scipy.spatial import cKDTree
-
-        g = self.g
-        bank = sequence_bank(g, self.horizon, self.stride)
-        hgt = g.height
-        end_tol = 0.1 * hgt
+        g, hgt = self.g, self.g.height
+        path = FloorPath(path.points, self.spacing * hgt)  # the search's own resampling of the path
+        q, sp, nq = path.q, path.spacing, len(path.q)
         L = path.length
-        if getattr(path, "field", None) is None:
-            path.build_field(0.04 * hgt, 3 * hgt)
-        back = max(2, int(0.5 * hgt / path.spacing))
-        ahead = int(math.ceil((self.horizon * g.max_speed + hgt) / path.spacing))
-        # the local stretch: as far as a typical sequence gets, plus a body height (short enough that the
-        # next winding of a spiral or the other branch of a crossing is not in it)
-        ahead_local = int(math.ceil((self.horizon * 2 * g.typical_speed + hgt) / path.spacing))
-        la = max(1, int(round(self.lookahead * hgt / path.spacing)))
-        nq = len(path.q)
-        max_t = self.max_seconds or (2.0 * L / max(g.typical_speed, 1e-9) + 10.0)
-        W0 = np.array([float(path.tangent[0]), float(path.q[0, 0]), float(path.q[0, 1])])
+        half = max(1, int(round(self.window * hgt / sp)))
+        offs = np.arange(-half, 4 * half + 1)
+        self.step = sp
+        v = max(g.typical_speed, 1e-9)
+        max_t = self.max_seconds or (2.0 * L / v + 10.0)
+        W0 = np.array([float(path.tangent[0]), float(q[0, 0]), float(q[0, 1])])
         hubs = [_start_hub(g, start)] if start is not None else list(g.hubs)
-        last, Wl, sidx, t = -1, W0, 0, 0.0
-        edges: list[int] = []
-        rounds, first_hub, best_s, stall_t, stop = 0, None, 0.0, 0.0, "time cap"
-        while t < max_t:
-            rounds += 1
-            if last < 0:
-                parts = [(h, np.tile(W0, (len(bank.hubs[h]["cand"]), 1))) for h in hubs]
-            else:
-                parts = [(int(g.dst[last]), _compose(np.broadcast_to(Wl, (len(g.succ[last]), 3)), g.succ_M[last]))]
-            best = None
-            for h, Wf in parts:
-                b = bank.hubs[h]
-                Wi = Wf[b["first"]]
-                xz = _apply((Wi[:, 0], Wi[:, 1], Wi[:, 2]), b["P"])  # [N, K, 2]
-                if self.local:  # deviation from the stretch of the path around the progress, not the whole path
-                    lo, hi = max(0, sidx - back), min(nq, sidx + ahead_local + 1)
-                    dk, ik = cKDTree(path.q[lo:hi]).query(xz.reshape(-1, 2))
-                    d = dk.reshape(xz.shape[:2]) / hgt
-                    idx = lo + ik.reshape(xz.shape[:2])[:, -1]
-                    endp = xz[:, -1]
-                else:
-                    d = path.field_distance(xz) / hgt
-                    endp = xz[:, -1]
-                    idx = np.rint(path.field_arc(endp) / path.spacing).astype(np.int64)
-                    far = (idx < sidx - back) | (idx > sidx + ahead)  # another stretch of the path: search locally
-                    if np.any(far):
-                        idx[far] = path.nearest(endp[far], np.full(int(far.sum()), sidx), back, ahead)[1]
-                idx = np.clip(idx, sidx, nq - 1)
-                v = path.q[np.minimum(idx + la, nq - 1)] - endp
-                dist = np.hypot(v[:, 0], v[:, 1])
-                bearing = np.where(dist > 1e-6 * hgt, np.arctan2(v[:, 0], v[:, 1]), path.tangent[idx])
-                psi = Wi[:, 0] + b["psi"]
-                wgt = np.minimum(1.0, dist / (self.lookahead * hgt))
-                need = _wrap(bearing - psi)
-                eh = b["end_hub"]
-                short = np.maximum(0, need - bank.cap_hi[eh]) + np.maximum(0, bank.cap_lo[eh] - need)
-                score = (np.sum(d * d, axis=1) * bank.dt
-                         - self.progress_weight * (path.s[idx] - path.s[sidx]) / hgt
-                         + (self.heading_weight * (1 - np.cos(need)) + self.cap_weight * short ** 2) * wgt
-                         + self.end_weight * d[:, -1] ** 2)
-                k = int(np.argmin(score))
-                if best is None or score[k] < best[0]:
-                    best = (score[k], h, k, Wf)
-            _, h, k, Wf = best
-            b = bank.hubs[h]
-            seq, T0 = b["edges"][k], b["T0"][k]
-            n, finish = 1, False
-            near_end = (sidx + ahead_local >= nq - 1) if self.local else \
-                path.s[sidx] > L - (self.horizon * g.max_speed + hgt)  # the end within reach (not a crossing)
-            if near_end:  # does it reach the path's end?
-                xz = _apply(tuple(np.array([v]) for v in Wf[b["first"][k]]), b["P"][k][None])[0]
-                near = np.nonzero(np.hypot(*(xz - path.q[-1]).T) <= end_tol)[0]
-                if len(near):
-                    n = max(1, int(np.sum((T0 < (near[0] + 1) * bank.stride) & (seq >= 0))))
-                    finish = True
-            if first_hub is None:
-                first_hub = h
-            for e in seq[:n]:
-                e = int(e)
-                if last >= 0:
-                    Wl = _compose(Wl[None], g.succ_M[last][np.searchsorted(g.succ[last], e)][None])[0]
-                last = e
-                edges.append(e)
-                t += float(g.seconds[e])
-                endp = _apply(tuple(np.array([v]) for v in Wl), g.local_xz[e][-1][None, None])[0]
-                sidx = max(sidx, int(path.nearest(endp, np.array([sidx]), back, ahead_local if self.local else ahead)[1][0]))
-            if finish or path.s[sidx] >= L - end_tol:
-                stop = "end"
+        n0 = len(hubs)
+        frontier = {"last": np.full(n0, -1), "W": np.tile(W0, (n0, 1)), "t": np.zeros(n0), "hub": np.array(hubs),
+                    "parent": np.full(n0, -1), "sidx": np.zeros(n0, dtype=np.int64), "cost": np.zeros(n0)}
+        frontiers = [frontier]
+        goal, far = None, None  # (cost, edges); (progress, -cost, edges)
+        cq, ca = 0.1 * hgt, math.radians(10)
+        sbin = max(1, int(round(0.25 * hgt / sp)))
+        levels = 0
+        while len(frontier["t"]):
+            levels += 1
+            p, e, M = _expand_all(g, frontier)
+            W = np.stack(compose_floor(tuple(frontier["W"][p].T), tuple(M.T)), -1)
+            xz = _apply(tuple(W.T), self.xz[e])  # [N, K, 2]
+            prog, run_cost = self._progress(xz, e, frontier["sidx"][p], frontier["cost"][p], q, offs)
+            ok = self.valid[e]
+            t_s = frontier["t"][p][:, None] + self.sample_t[e]
+            dend = np.hypot(*(xz - q[-1]).transpose(2, 0, 1)) / hgt
+            at_end = ok & (prog >= nq - 1 - half) & (dend <= self.end_tol) & (t_s <= max_t)
+            if np.any(at_end):
+                gc = np.where(at_end, run_cost + self.time_weight * t_s, np.inf)
+                r, c = np.unravel_index(int(np.argmin(gc)), gc.shape)
+                if goal is None or gc[r, c] < goal[0]:
+                    goal = (float(gc[r, c]), _backtrack(frontiers, int(p[r]), int(e[r]))[0])
+            sidx, cost = prog[:, -1], run_cost[:, -1]
+            t = frontier["t"][p] + g.seconds[e]
+            r = int(np.lexsort((cost, -sidx))[0])
+            if far is None or (sidx[r], -cost[r]) > far[:2]:
+                far = (int(sidx[r]), -float(cost[r]), _backtrack(frontiers, int(p[r]), int(e[r]))[0])
+            rank = cost + self.time_weight * (t + (L - path.s[sidx]) / v)
+            live = np.nonzero((t < max_t) & (sidx < nq - 1) & (rank < (np.inf if goal is None else goal[0])))[0]
+            if not len(live):
                 break
-            if path.s[sidx] > best_s + 0.05 * hgt:
-                best_s, stall_t = path.s[sidx], t
-            elif t - stall_t > 10.0:
-                stop = "no progress"
-                break
-        return Walk(edges, tuple(W0)), {"rounds": rounds, "start_hub": first_hub, "time_cap": round(max_t, 3),
-                                        "stop": stop}
-
-
-# tried in turn while the planned deviation exceeds plan_path's ``good`` (mean) or ``good_max`` (largest)
-PATH_SETTINGS = ({}, {"horizon": 1.5}, {"heading_weight": 2.0, "cap_weight": 5.0},
-                 {"heading_weight": 4.0, "lookahead": 2.5}, {"horizon": 1.5, "heading_weight": 2.0, "cap_weight": 5.0},
-                 {"local": True}, {"local": True, "horizon": 1.5})
+            Wend = np.stack(compose_floor(tuple(W[live].T), tuple(g.disp[e[live]].T)), -1)
+            key = np.stack([g.dst[e[live]], np.round(Wend[:, 1] / cq), np.round(Wend[:, 2] / cq),
+                            np.round(_wrap(Wend[:, 0]) / ca), sidx[live] // sbin], -1)
+            live = live[_dedup(key, rank[live], len(live))]  # best first, one per key
+            crowd = _nth_in_group(sidx[live] // sbin) >= self.per_bin  # a stretch of the path already has its share
+            live = live[np.argsort(crowd, kind="stable")]  # those first, then the best of the rest
+            keep = live[:self.beam]
+            frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.dst[e[keep]], "parent": p[keep],
+                        "sidx": sidx[keep], "cost": cost[keep]}
+            frontiers.append(frontier)
+        edges = goal[1] if goal is not None else (far[2] if far is not None else [])
+        return Walk(edges, tuple(W0)), {"levels": levels, "reached_in_search": goal is not None,
+                                        "start_hub": int(g.src[edges[0]]) if edges else None,
+                                        "time_cap": round(max_t, 3), "beam": self.beam}
 
 
 def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
@@ -740,41 +600,9 @@ def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:
     return {"cover": cover, "left": left, "end_error": end_error, "reached": end_error <= near and left == 0.0}
 
 
-def _track_deviation(g, path, walk) -> tuple[float, float, bool]:
-    """Mean and max deviation of the walk's predicted track, cut where synth cuts it (nearest the path's end),
-    and whether it walks the whole path (path_progress)."""
-    xz = predicted_track(g, walk)
-    tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
-    n = int(tail[int(np.argmin(np.hypot(*(xz[tail] - path.points[-1]).T)))]) + 1
-    d = path.distance(xz[:n])
-    return float(d.mean()), float(d.max()), path_progress(xz[:n], path, g.height)["reached"]
-
-
-def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, good: float = 0.07,
-              good_max: float = 0.3):
-    """PathPlanner with its default settings; when the plan stops short of the path's end, or its mean
-    deviation exceeds ``good`` × height or its largest ``good_max`` × height, the other PATH_SETTINGS are
-    tried and the best plan kept: one that reaches the end first, then by mean + max / 4. Each try is
-    bounded, so this is too."""
-    best, n = None, 0
-    for n, kw in enumerate(PATH_SETTINGS, 1):
-        walk, info = PathPlanner(g, **kw).plan(path, start)
-        if not walk.edges:
-            continue
-        mean, worst, reached = _track_deviation(g, path, walk)
-        score = (not reached, mean + worst / 4)  # a plan that walks the whole path beats any that does not
-        if best is None or score < best[0]:
-            best = (score, walk, dict(info, planned_mean_deviation=round(mean, 4), planned_max_deviation=round(worst, 4)))
-        if reached and mean <= good * g.height and worst <= good_max * g.height:
-            break
-    if best is None:
-        return Walk([], (0.0, 0.0, 0.0)), {"rounds": 0, "start_hub": None, "tries": n}
-    best[2]["tries"] = n
-    return best[1], best[2]
-
-
-def _take(st, idx):
-    return {k: v[idx] for k, v in st.items()}
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
+    """The walk :class:`PathSearch` finds for ``path`` (from hub ``start``, or from any hub)."""
+    return PathSearch(g).plan(path, start)
 
 
 def _backtrack(frontiers, parent, edge):
@@ -803,6 +631,17 @@ def _expand_all(g, frontier):
         ee.append(cand)
         mm.append(M)
     return np.concatenate(pp), np.concatenate(ee), np.concatenate(mm)
+
+
+def _nth_in_group(groups):
+    """For each element, how many earlier elements share its group (0 for the first)."""
+    order = np.argsort(groups, kind="stable")
+    g = groups[order]
+    start = np.concatenate([[0], np.nonzero(g[1:] != g[:-1])[0] + 1]) if len(g) else np.zeros(0, np.int64)
+    first = np.repeat(start, np.diff(np.concatenate([start, [len(g)]])))
+    out = np.empty(len(g), dtype=np.int64)
+    out[order] = np.arange(len(g)) - first
+    return out
 
 
 def _dedup(key, score, limit):
@@ -1081,7 +920,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
                    "path_length": _round(fpath.length), "end_error": _round(end_error),
                    "reached_end": bool(walked["reached"]),
                    "distance_left": _round(left),
-                   "rounds": info["rounds"], "planner_tries": info.get("tries", 1)}
+                   "search_levels": info["levels"], "search_reached_end": info["reached_in_search"]}
     elif mode == "target":
         err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
         metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),

@@ -101,3 +101,17 @@ def run_ok(*args, **kw) -> subprocess.CompletedProcess:
     p = stmcl(*args, **kw)
     assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"
     return p
+
+
+@pytest.fixture(scope="session")
+def varied_snap(tmp_path_factory):
+    """match (q0.01), graph (edges ≤ 2 s), snap --strict --json on the shared corpus with its varied folder."""
+    import json
+
+    if not (BANDAI_DIR.is_dir() and VARIED_DIR.is_dir()):
+        pytest.skip(f"{BANDAI_DIR} or {VARIED_DIR} absent")
+    run = tmp_path_factory.mktemp("varied") / "RUN"
+    run_ok("match", BANDAI_DIR, VARIED_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
+    run_ok("graph", run)
+    p = stmcl("snap", run, "--strict", "--json")
+    return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())

@@ -765,20 +765,6 @@ def test_bad_graph_edge_id_path(synthetic, tmp_path):
 
 # --- varied motion (bandai-namco + bandai-namco-varied): checks that fail are never silent ----------
 
-@pytest.fixture(scope="module")
-def varied_snap(tmp_path_factory):
-    """match (q0.01), graph (edges ≤ 2 s), snap --strict --json on the shared corpus with its varied folder."""
-    from conftest import VARIED_DIR, run_ok, stmcl
-
-    if not (BANDAI_DIR.is_dir() and VARIED_DIR.is_dir()):
-        pytest.skip(f"{BANDAI_DIR} or {VARIED_DIR} absent")
-    run = tmp_path_factory.mktemp("varied") / "RUN"
-    run_ok("match", BANDAI_DIR, VARIED_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
-    run_ok("graph", run)
-    p = stmcl("snap", run, "--strict", "--json")
-    return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())
-
-
 def test_varied_cleanup_never_makes_a_clip_worse(varied_snap):
     _, _, report, graph = varied_snap
     rows = report["edges"]

@@ -415,3 +415,49 @@ def test_clips_restrict_the_edges(fake_run, tmp_path):
         assert all("turn" in clip_of[e] for e in s["edges"]), s["edges"]
     r = cli("synth", fake_run, "--walk", "5", "--clips", "*no-such-clip*")
     assert r.exit_code == 2 and "no edge" in r.output, r.output
+
+
+# --- issue 13's paths on real and synthetic graphs ---------------------------------------------
+
+@pytest.fixture(scope="module")
+def example_run(tmp_path_factory):
+    """The synthetic example corpus as the README runs it (q0.05), graph and snap."""
+    run = tmp_path_factory.mktemp("example") / "RUN"
+    corpus = run.parent / "corpus"
+    ok("-q", "example-corpus", corpus)
+    ok("-q", "match", corpus, "--threshold", "q0.05", "-o", run, "--images", "none")
+    ok("-q", "graph", run)
+    ok("-q", "snap", run)
+    return run
+
+
+# (graph, path) pairs the search does not walk to the end yet; the closing notes of issue 13 say why
+_NOT_YET = {("example", "zigzag 90°"), ("example", "figure eight")}
+
+
+@pytest.mark.parametrize("graph", ["shared", "shared+varied", "example"])
+@pytest.mark.parametrize("shape", ["circle 3 m", "zigzag 90°", "spiral", "figure eight", "U-turn"])
+def test_issue13_paths(graph, shape, request, tmp_path):
+    """Each of issue 13's paths (bench/synth.py's shapes, scaled to the body) through `synth()` as the CLI
+    runs it: the end reached with nothing of the path left, deviations within a loose guard (the bench
+    table has the numbers against the issue's 6 % / 25 %), planning within 1 s per 10 s of motion plus
+    the search's start-up."""
+    from stmcl.synth import synth
+
+    run = {"shared": lambda: request.getfixturevalue("snapped_run"),
+           "shared+varied": lambda: request.getfixturevalue("varied_snap")[0],
+           "example": lambda: request.getfixturevalue("example_run")}[graph]()
+    if (graph, shape) in _NOT_YET:
+        request.applymarker(pytest.mark.xfail(strict=True, reason="the search does not get past a bend this "
+                                              "graph's motions do not turn within half a body height of"))
+    from stmcl.synth import load_graph
+
+    h = load_graph(run).height
+    pts = _bench().shapes(h)[shape]
+    csv = write(tmp_path / "p.csv", "x,z\n" + "".join(f"{x:.3f},{z:.3f}\n" for x, z in pts))
+    s = synth(run, "path", path_file=csv)
+    m = s["metrics"]
+    assert m["reached_end"] and m["distance_left"] == 0 and s["ok"], m
+    assert m["path_max_deviation"] <= 0.5 * h + 1e-9  # what reached_end means: every path point walked
+    assert m["mean_deviation"] <= 0.2 * h and m["max_deviation"] <= 0.6 * h, m
+    assert s["timings"]["planning"] <= 0.1 * s["duration"] + 2.0, s["timings"]
