@@ -56,7 +56,10 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
                                            "frames_lost": result["pruned"]["frames_lost"]}), indent=2))
     else:
         e = s["edge_seconds"]
-        click.echo(f"{s['hubs']} hubs, {s['edges']} edges ({s['self_loops']} self-loops), coverage "
+        c = s["choices_per_hub"]
+        click.echo(f"{s['hubs']} hubs, {s['edges']} edges ({s['self_loops']} self-loops, "
+                   f"{s['self_loops_shorter_than_a_step']} shorter than a step of {s['step_seconds']:.2f} s, not counted "
+                   f"as choices; choices per hub {c['min']}/{c['median']:g}/{c['max']}), coverage "
                    f"{s['coverage']:.1%}; edges {e['min']:.2f}/{e['median']:.2f}/{e['max']:.2f} s (min/median/max); "
                    f"{s['hubs_added_for_long_edges']} hubs added inside long edges, {s['long_edges_dropped']} long "
                    f"edges dropped; pruned {len(result['pruned']['hubs'])} hubs, {len(result['pruned']['edges'])} edges, "

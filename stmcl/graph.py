@@ -169,6 +169,29 @@ def foot_plants(corpus, model) -> np.ndarray:
     return np.concatenate(out)
 
 
+DEFAULT_STEP_SECONDS = 0.5  # a walking step, where the feet say nothing (no feet found, too few strikes)
+
+
+def step_seconds(contacts: np.ndarray | None, clip_starts: np.ndarray, fps: float) -> tuple[float, str]:
+    """The corpus's typical step: the median time between successive foot strikes (a foot planted that
+    was not the frame before, either foot) within a clip, from per-frame contact states ('L-', 'LR' …);
+    and where that number came from. Fewer than 8 strike intervals: DEFAULT_STEP_SECONDS."""
+    if contacts is None:
+        return DEFAULT_STEP_SECONDS, "default (no foot contacts)"
+    gaps = []
+    bounds = list(clip_starts) + [len(contacts)]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        states = contacts[a:b]
+        strikes = [f for f in range(1, len(states)) for side, now, was in zip("LR", states[f], states[f - 1])
+                   if now == side and was != side]
+        gaps.extend(np.diff(sorted(strikes)))
+    gaps = np.asarray(gaps, dtype=np.float64)
+    gaps = gaps[gaps > 0]
+    if len(gaps) < 8:
+        return DEFAULT_STEP_SECONDS, f"default (only {len(gaps)} foot-strike intervals)"
+    return float(np.median(gaps)) / fps, "median time between foot strikes"
+
+
 def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
     """Every frame within the min gap of one of ``frames`` in the same clip."""
     out = []
@@ -576,11 +599,20 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
                 "end": e.end, "seconds": round((e.end - e.start) / fps, 6)}
 
     seconds = np.array([(e.end - e.start) / fps for e in kept_edges])
+    step, step_source = step_seconds(contacts, starts, fps)
+    # a self-loop shorter than a step repeats the same moment: not a choice a controller can use
+    short_loop = [e.source == e.target and (e.end - e.start) / fps < step for e in kept_edges]
+    choices = np.array([sum(1 for e, short in zip(kept_edges, short_loop) if e.source == h.id and not short)
+                        for h in kept_hubs])
     summary = {"hubs": len(kept_hubs), "edges": len(kept_edges),
                "coverage": round(covered / corpus.frames, 6),
                "edge_seconds": {"min": round(float(seconds.min()), 4), "median": round(float(np.median(seconds)), 4),
                                 "max": round(float(seconds.max()), 4)},
                "self_loops": sum(1 for e in kept_edges if e.source == e.target),
+               "step_seconds": round(step, 4), "step_seconds_from": step_source,
+               "self_loops_shorter_than_a_step": int(sum(short_loop)),
+               "choices_per_hub": {"min": int(choices.min()), "median": float(np.median(choices)),
+                                   "max": int(choices.max()), "hubs_without_choice": int(np.sum(choices <= 1))},
                "outliers_dropped": 0 if keep_outliers else sum(len(h.outliers) for h in hubs),
                "motion_outliers_dropped": 0 if keep_outliers else
                sum(1 for h in hubs for o in h.outliers if o[2] == "motion"),

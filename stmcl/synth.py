@@ -118,33 +118,89 @@ def _not_snapped(run, why):
     return SynthError(f"{run}: not snapped ({why}); run `stmcl snap {run}` first")
 
 
-def restrict_edges(edges: dict, clip_names: list[str], globs: str, where: str) -> dict:
-    """The edges from clips whose names match one of the comma-separated shell patterns ``globs``,
-    pruned again to their largest strongly connected part (hubs stay shared)."""
+def clips_by_pattern(clip_names: list[str], globs: str) -> set[str]:
+    """Names of the clips matching one of the comma-separated shell patterns ``globs`` (``--clips``)."""
     import fnmatch
-
-    from .graph import Edge, largest_strong_component
 
     patterns = [g.strip() for g in globs.split(",") if g.strip()]
     if not patterns:
         raise SynthError(f"--clips {globs!r}: give one or more patterns, e.g. '*walk*,*run*'")
-    chosen = {eid: e for eid, e in edges.items()
-              if any(fnmatch.fnmatchcase(clip_names[e["clip"]], g) for g in patterns)}
+    return {c for c in clip_names if any(fnmatch.fnmatchcase(c, g) for g in patterns)}
+
+
+def read_labels_csv(path) -> dict[str, str]:
+    """clip → label from a CSV of (clip, label) rows, header ``clip,label`` optional; clip names as in the
+    run's manifest (``stmcl match``'s names: the file name without .bvh). A clip listed twice with
+    different labels is an error."""
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            rows = list(csv.reader(fh))
+    except OSError as exc:
+        raise SynthError(f"--labels {path}: cannot read ({exc.strerror or exc})") from None
+    except UnicodeDecodeError:
+        raise SynthError(f"--labels {path}: not a UTF-8 text CSV file") from None
+    out: dict[str, str] = {}
+    for n, row in enumerate(rows, 1):
+        cells = [c.strip() for c in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        if n == 1 and [c.lower() for c in cells] == ["clip", "label"]:
+            continue
+        if len(cells) != 2 or not all(cells):
+            raise SynthError(f"--labels {path}, line {n}: expected two values, clip,label (found {','.join(cells)!r})")
+        clip, label = cells
+        if out.get(clip, label) != label:
+            raise SynthError(f"--labels {path}, line {n}: clip {clip!r} is labelled both {out[clip]!r} and {label!r}")
+        out[clip] = label
+    if not out:
+        raise SynthError(f"--labels {path}: no clip,label rows")
+    return out
+
+
+def clips_by_label(clip_names: list[str], labels_file, wanted: str | None) -> tuple[set[str], dict]:
+    """Names of the run's clips that ``labels_file`` gives one of the comma-separated labels ``wanted``
+    (every labelled clip without ``wanted``), and a report: labels, clips kept, names the run lacks."""
+    labels = read_labels_csv(labels_file)
+    want = None if wanted is None else {w.strip() for w in wanted.split(",") if w.strip()}
+    if want is not None:
+        if not want:
+            raise SynthError(f"--label {wanted!r}: give one or more labels")
+        missing = sorted(want - set(labels.values()))
+        if missing:
+            raise SynthError(f"--label {', '.join(missing)}: no clip in {labels_file} has that label; its labels "
+                             f"are {', '.join(sorted(set(labels.values())))}")
+    names = set(clip_names)
+    unknown = sorted(c for c in labels if c not in names)
+    chosen = {c for c, lab in labels.items() if c in names and (want is None or lab in want)}
     if not chosen:
-        raise SynthError(f"--clips {globs}: no edge of {where} comes from a clip of that name")
+        raise SynthError(f"--labels {labels_file}: none of its clips{' with label ' + wanted if wanted else ''} is "
+                         f"in this run (its clips are named like {sorted(names)[0]!r})")
+    return chosen, {"file": os.fspath(labels_file), "labels": sorted(want or set(labels.values())),
+                    "clips": len(chosen), "unknown_clips": unknown}
+
+
+def restrict_edges(edges: dict, clip_names: list[str], chosen: set[str], what: str, where: str) -> dict:
+    """The edges from the clips named in ``chosen`` (selected by ``what``, for messages), pruned again to
+    their largest strongly connected part (hubs stay shared)."""
+    from .graph import Edge, largest_strong_component
+
+    picked = {eid: e for eid, e in edges.items() if clip_names[e["clip"]] in chosen}
+    if not picked:
+        raise SynthError(f"{what}: no edge of {where} comes from those clips")
     hub_count = 1 + max(max(e["from"], e["to"]) for e in edges.values())
     core = largest_strong_component(hub_count, [Edge(eid, e["from"], e["to"], e["clip"], e["start"], e["end"])
-                                                for eid, e in chosen.items()])
-    kept = {eid: e for eid, e in chosen.items() if e["from"] in core and e["to"] in core}
+                                                for eid, e in picked.items()])
+    kept = {eid: e for eid, e in picked.items() if e["from"] in core and e["to"] in core}
     if not kept:
-        raise SynthError(f"--clips {globs}: the {len(chosen)} edges from those clips form no cycle in {where}, so "
+        raise SynthError(f"{what}: the {len(picked)} edges from those clips form no cycle in {where}, so "
                          "a motion on them would get stuck; add clips")
     return kept
 
 
-def load_graph(run, clips: str | None = None) -> SnappedGraph:
-    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh; ``clips`` (comma-
-    separated shell patterns of clip names) keeps only the edges from those clips (see restrict_edges)."""
+def load_graph(run, clips: str | None = None, labels=None, label: str | None = None) -> SnappedGraph:
+    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh. ``clips`` (comma-
+    separated shell patterns of clip names) or ``labels`` (a clip,label CSV, with ``label``: the labels to
+    keep) keeps only the edges from those clips (see restrict_edges); the graph's ``selection`` says how."""
     from .corpus import find_motion_root
     from .reference import align
     from .run import read_graph, read_manifest
@@ -162,8 +218,19 @@ def load_graph(run, clips: str | None = None) -> SnappedGraph:
     files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
     if not edges:
         raise SynthError(f"{gfile}: the graph has no edges")
+    names = [c["name"] for c in manifest["clips"]]
+    selection = None
+    if clips is not None and labels is not None:
+        raise SynthError("give --clips or --labels, not both")
+    if label is not None and labels is None:
+        raise SynthError("--label goes with --labels FILE.csv")
     if clips is not None:
-        edges = restrict_edges(edges, [c["name"] for c in manifest["clips"]], clips, gfile)
+        chosen = clips_by_pattern(names, clips)
+        selection = {"clips": clips, "clips_matched": len(chosen)}
+        edges = restrict_edges(edges, names, chosen, f"--clips {clips}", gfile)
+    elif labels is not None:
+        chosen, selection = clips_by_label(names, labels, label)
+        edges = restrict_edges(edges, names, chosen, f"--labels {labels}", gfile)
     skeleton, values, positions, rots = None, [], [], []
     ids = sorted(edges)
     for eid in ids:
@@ -241,9 +308,11 @@ def load_graph(run, clips: str | None = None) -> SnappedGraph:
         succ.append(nxt)
         succ_A.append(np.stack(A, -1))
         succ_M.append(np.stack(M, -1))
-    return SnappedGraph(run, fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
-                        np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
-                        succ, succ_M, succ_A, positions)
+    g = SnappedGraph(run, fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
+                     np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
+                     succ, succ_M, succ_A, positions)
+    g.selection = selection
+    return g
 
 
 # --- walks and their synthesis -------------------------------------------------------------
@@ -852,9 +921,10 @@ def _round(x, n=4):
 
 def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, commands_file=None,
           duration=None, start=None, output=None, preview=None, gif=None, tolerance=None,
-          heading_tolerance=15.0, clips=None) -> dict:
+          heading_tolerance=15.0, clips=None, labels=None, label=None) -> dict:
     """Plan a walk in the snapped graph of RUN, write it as one BVH, return the summary. ``clips``: only
-    edges from clips matching these comma-separated patterns (e.g. '*walk*,*run*': locomotion only).
+    edges from clips matching these comma-separated patterns (e.g. '*walk*,*run*': locomotion only);
+    ``labels``: only edges from the clips a clip,label CSV lists (with ``label``: those with these labels).
     The summary's ``ok`` is false when a path's end or a target was not reached."""
     if mode not in MODES:
         raise SynthError(f"unknown mode {mode!r}")
@@ -879,7 +949,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         raise SynthError(f"--tolerance must be a positive length, not {tolerance!r}")
 
     t_load = time.perf_counter()
-    g = load_graph(run, clips)
+    g = load_graph(run, clips, labels, label)
     t_load = time.perf_counter() - t_load
     t_plan = time.perf_counter()
     info: dict = {}
@@ -941,7 +1011,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         "hubs_visited": [int(g.src[walk.edges[0]])] + [int(g.dst[e]) for e in walk.edges],
         "start_hub": info.get("start_hub"), "metrics": metrics,
         "ok": bool(metrics.get("reached_end", True) and metrics.get("reached", True)),
-        "clips": clips, "graph_edges_used": len(g.edge_ids),
+        "clips": clips, "selection": g.selection, "graph_edges_used": len(g.edge_ids),
         "timings": {"load": _round(t_load), "planning": _round(t_plan, 5), "synthesis": _round(t_syn)},
         "output": os.fspath(output) if output else None,
     }

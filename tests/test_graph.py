@@ -315,6 +315,14 @@ def test_summary_and_coverage(bandai_graph, manifest):
     assert s["edge_seconds"]["median"] == pytest.approx(np.median(secs), abs=1e-4)
     assert s["edge_seconds"]["max"] == pytest.approx(secs.max(), abs=1e-4)
     assert s["self_loops"] == sum(1 for e in edges if e["from"] == e["to"])
+    # a self-loop shorter than a step is not a choice (issue 13): the step from the feet, 0.4–0.7 s for gaits
+    assert 0.4 <= s["step_seconds"] <= 0.7 and s["step_seconds_from"] == "median time between foot strikes", s
+    short = [e for e in edges if e["from"] == e["to"] and e["seconds"] < s["step_seconds"]]
+    assert s["self_loops_shorter_than_a_step"] == len(short)
+    choices = [sum(1 for e in edges if e["from"] == h["id"] and e not in short) for h in graph["hubs"]]
+    c = s["choices_per_hub"]
+    assert (c["min"], c["median"], c["max"]) == (min(choices), float(np.median(choices)), max(choices))
+    assert c["hubs_without_choice"] == sum(1 for n in choices if n <= 1)
     assert graph["pruned"]["frames_lost"] == sum(e["end"] - e["start"] for e in graph["pruned"]["edges"])
     for key in ("hubs", "edges", "coverage", "edge_seconds"):
         assert printed[key] == s[key]
@@ -714,3 +722,15 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     assert pairs > 0 and worst <= bound * (1 + 1e-6)
     reported = [o for h in graph["hubs"] for o in h["outliers"] if o["reason"] == "motion"]
     assert graph["summary"]["motion_outliers_dropped"] >= len(reported) > 0
+
+
+def test_step_seconds_from_foot_strikes():
+    """Strikes of either foot, within clips only; too few strikes or no feet: the default, said so."""
+    from stmcl.graph import DEFAULT_STEP_SECONDS, step_seconds
+
+    gait = np.array((["L-"] * 5 + ["LR"] * 2 + ["-R"] * 5 + ["LR"] * 2) * 6)  # a strike every 7 frames
+    assert step_seconds(gait, np.array([0]), 30.0) == (pytest.approx(7 / 30), "median time between foot strikes")
+    two = np.concatenate([gait, gait[3:]])  # a second clip: no strike counted across the boundary
+    assert step_seconds(two, np.array([0, len(gait)]), 30.0)[0] == pytest.approx(7 / 30)
+    assert step_seconds(np.array(["LR"] * 50), np.array([0]), 30.0)[0] == DEFAULT_STEP_SECONDS
+    assert step_seconds(None, np.array([0]), 30.0) == (DEFAULT_STEP_SECONDS, "default (no foot contacts)")

@@ -417,6 +417,46 @@ def test_clips_restrict_the_edges(fake_run, tmp_path):
     assert r.exit_code == 2 and "no edge" in r.output, r.output
 
 
+def test_labels_restrict_the_edges(fake_run, tmp_path):
+    """--labels FILE.csv [--label NAME]: only edges from the clips with those labels; names the run lacks
+    are a warning (a library's labels file on a part of it), bad files and options are exit 2."""
+    manifest = json.loads((fake_run / "manifest.json").read_text())
+    graph = json.loads((fake_run / "graph.json").read_text())
+    names = [c["name"] for c in manifest["clips"]]
+    clip_of = {e["id"]: names[e["clip"]] for e in graph["edges"]}
+    turns = {n for n in names if "turn" in n}  # the same selection as --clips '*turn*'
+    if not turns & set(clip_of.values()):
+        pytest.skip("no turning clip on this graph")
+    rows = "".join(f"{n},{'turning' if n in turns else 'other'}\n" for n in names)
+    labels = write(tmp_path / "labels.csv", "clip,label\n" + rows + "not-in-this-run,turning\n")
+    r = cli("synth", fake_run, "--walk", "20", "--labels", labels, "--label", "turning", "--json")
+    via_clips = cli("synth", fake_run, "--walk", "20", "--clips", "*turn*", "--json")
+    assert r.exit_code == via_clips.exit_code, (r.output, via_clips.output)
+    if r.exit_code == 2:
+        assert "no cycle" in r.output, r.output
+    else:
+        assert r.exit_code == 0, r.output
+        s = json.loads(r.stdout)
+        assert all(clip_of[e] in turns for e in s["edges"]) and 0 < s["graph_edges_used"] < len(graph["edges"])
+        assert s["edges"] == json.loads(via_clips.stdout)["edges"]
+        sel = s["selection"]
+        assert sel["labels"] == ["turning"] and sel["clips"] == len(turns) and sel["unknown_clips"] == ["not-in-this-run"]
+    r = cli("synth", fake_run, "--walk", "5", "--labels", labels, "--json")  # no --label: every labelled clip
+    assert r.exit_code == 0 and json.loads(r.stdout)["graph_edges_used"] == len(graph["edges"]), r.output
+    assert "1 clip of" in r.stderr and "not-in-this-run" in r.stderr
+    for args, needle in [(["--label", "sport"], "no clip in"), (["--label", "locomotion", "--clips", "*"], "not both")]:
+        r = cli("synth", fake_run, "--walk", "5", "--labels", labels, *args)
+        assert r.exit_code == 2 and needle in r.output, r.output
+    r = cli("synth", fake_run, "--walk", "5", "--label", "x")
+    assert r.exit_code == 2 and "goes with --labels" in r.output, r.output
+    for text, needle in [("a,b,c\n", "expected two values"), ("a,x\na,y\n", "labelled both"),
+                         ("clip,label\n", "no clip,label rows"), ("nope,x\n", "none of its clips")]:
+        r = cli("synth", fake_run, "--walk", "5", "--labels", write(tmp_path / "bad.csv", text))
+        assert r.exit_code == 2 and needle in r.output, (text, r.output)
+    r = cli("synth", fake_run, "--walk", "5", "--labels", tmp_path / "absent.csv")
+    assert r.exit_code == 2 and "cannot read" in r.output, r.output
+
+
 # --- issue 13's paths on real and synthetic graphs ---------------------------------------------
 
 @pytest.fixture(scope="module")
