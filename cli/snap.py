@@ -14,12 +14,16 @@ from .options import progress_bar
 @click.argument("run", type=click.Path())
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @click.option("--strict", is_flag=True, help="Exit with code 3 when a check (C0, C1, foot skate) fails.")
+@click.option("--keep-failing-cuts", is_flag=True,
+              help="Keep edges whose cuts stay over the C1 bound (by default they are dropped from the graph, and "
+                   "the graph pruned again to its strongly connected core).")
 @click.pass_context
-def command(ctx, run, as_json, strict):
+def command(ctx, run, as_json, strict, keep_failing_cuts):
     """Snap every edge of RUN's graph so any in-edge can be followed by any out-edge with a plain cut."""
     quiet = ctx.obj.get("quiet", False) if ctx.obj else False
     with progress_bar(None, "snapping edges", quiet) as wrap:
-        report = run_snap(run, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap)
+        report = run_snap(run, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap,
+                          keep_failing_cuts=keep_failing_cuts)
     c = report["checks"]
     if as_json:
         click.echo(json.dumps(report, indent=2))
@@ -41,6 +45,13 @@ def command(ctx, run, as_json, strict):
         if c["edges_cleanup_fallback"]:
             click.echo(f"foot cleanup: {c['edges_cleanup_fallback']} edges kept as displaced (the cleanup would have "
                        "made their skate worse)", err=True)
+    dropped = report["dropped_edges"]
+    if dropped:  # the graph changed: on stderr with --json and -q too
+        n = c["edges_dropped_for_c1"]
+        click.echo(f"stmcl: warning: dropped {n} edge{'s' if n != 1 else ''} whose cuts stay over the C1 bound "
+                   f"({dropped[0]['reason']}){' and ' + str(len(dropped) - n) + ' left off the core' if len(dropped) > n else ''}"
+                   f"; the graph now has {report['graph']['hubs']} hubs, {report['graph']['edges']} edges, coverage "
+                   f"{report['graph']['coverage']:.1%}", err=True)
     failed = failed_checks(c)
     if failed:  # always on stderr, --json and -q too: a failed check is never silent
         click.echo(f"stmcl: warning: snap checks FAILED: {failed}", err=True)

@@ -558,53 +558,89 @@ def check_graph(graph: dict, clip_frames: list[int]):
             raise SnapError(f"graph.json edge {eid}: it ends at (clip {c}, frame {t}), not a member of hub {b}")
 
 
-def junction_checks(clips: dict, edges: list, height: float, corpus_change: float) -> dict:
-    """For every hub and every (in-edge, out-edge): C0 and C1 at the cut, on body joints.
-
-    ``clips[id]`` holds an edge clip's first three and last three frames of joint positions.
-    C0: the out-edge, rigidly aligned to continue from the in-edge, starts where it ended.
-    C1: the velocity change across the cut, Δv = (p₁ − p₀) − (pₙ − pₙ₋₁), max over joints. A
-    sampled smooth motion changes velocity by its acceleration every frame, so the cut is also
-    measured by its discontinuity: Δv minus the mean of the accelerations on either side of it.
-    Both are compared with the median frame-to-frame velocity change inside the corpus clips.
-    """
+def junction_cuts(clips: dict, edges: list) -> list[dict]:
+    """Every hub's (in-edge, out-edge) cut, on body joints: C0 (the out-edge, rigidly aligned to continue
+    from the in-edge, starts where it ended), the velocity change across it Δv = (p₁ − p₀) − (pₙ − pₙ₋₁),
+    and its discontinuity: Δv minus the mean of the accelerations on either side (a sampled smooth motion
+    changes velocity by its acceleration every frame). Max over joints. ``clips[id]`` holds an edge
+    clip's first three and last three frames of joint positions."""
     from .reference import apply_transform
 
     by_from = {}
     for e in edges:
         by_from.setdefault(e["from"], []).append(e["id"])
-    worst_c0 = worst_jump = worst_disc = 0.0
-    worst_cut = None
-    jumps, discs, pairs = [], [], 0
+    cuts = []
     for e in edges:
         p_in = clips[e["id"]][3:]  # frames n−2, n−1, n
         for o in by_from.get(e["to"], []):
             th, x0, z0 = align_frames(p_in[-1], clips[o][0])
-            k = 3
-            p_out = apply_transform(clips[o][:k], np.full(k, th), np.full(k, x0), np.full(k, z0))
-            worst_c0 = max(worst_c0, float(np.linalg.norm(p_out[0] - p_in[-1], axis=1).max()))
+            p_out = apply_transform(clips[o][:3], np.full(3, th), np.full(3, x0), np.full(3, z0))
             dv = (p_out[1] - p_out[0]) - (p_in[2] - p_in[1])
             acc_before = p_in[2] - 2 * p_in[1] + p_in[0]
             acc_after = p_out[2] - 2 * p_out[1] + p_out[0]
-            jump = float(np.linalg.norm(dv, axis=1).max())
-            disc = float(np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=1).max())
-            if worst_cut is None or disc > worst_disc:
-                worst_cut = {"hub": e["to"], "in_edge": e["id"], "out_edge": o, "discontinuity": round(disc, 4)}
-            worst_jump, worst_disc = max(worst_jump, jump), max(worst_disc, disc)
-            jumps.append(jump)
-            discs.append(disc)
-            pairs += 1
+            cuts.append({"hub": e["to"], "in_edge": e["id"], "out_edge": o,
+                         "c0": float(np.linalg.norm(p_out[0] - p_in[-1], axis=1).max()),
+                         "jump": float(np.linalg.norm(dv, axis=1).max()),
+                         "discontinuity": float(np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=1).max())})
+    return cuts
+
+
+def junction_checks(cuts: list[dict], height: float, corpus_change: float) -> dict:
+    """C0 and C1 over the cuts (junction_cuts), both against bounds: C0 within 1e-4 of the body height,
+    C1 (the discontinuity) within the median frame-to-frame velocity change inside the corpus clips."""
+    jumps = np.array([c["jump"] for c in cuts])
+    discs = np.array([c["discontinuity"] for c in cuts])
+    worst_c0 = max((c["c0"] for c in cuts), default=0.0)
+    worst = max(cuts, key=lambda c: c["discontinuity"], default=None)
+    worst_disc = worst["discontinuity"] if worst else 0.0
     limit = corpus_change
-    return {"pairs": pairs, "c0_max": worst_c0, "c0_limit": 1e-4 * height, "c0_ok": worst_c0 <= 1e-4 * height,
-            "c1_limit": limit, "c1_max_jump": worst_jump,
-            "c1_median_jump": float(np.median(jumps)) if jumps else 0.0,
-            "c1_pairs_over_limit": int(np.sum(np.array(jumps) > limit)),
-            "c1_pairs_discontinuity_over_limit": int(np.sum(np.array(discs) > limit)),
-            "c1_max_discontinuity": worst_disc, "c1_ok": worst_disc <= limit, "c1_worst_cut": worst_cut}
+    return {"pairs": len(cuts), "c0_max": worst_c0, "c0_limit": 1e-4 * height, "c0_ok": worst_c0 <= 1e-4 * height,
+            "c1_limit": limit, "c1_max_jump": float(jumps.max()) if len(cuts) else 0.0,
+            "c1_median_jump": float(np.median(jumps)) if len(cuts) else 0.0,
+            "c1_pairs_over_limit": int(np.sum(jumps > limit)),
+            "c1_pairs_discontinuity_over_limit": int(np.sum(discs > limit)),
+            "c1_max_discontinuity": worst_disc, "c1_ok": worst_disc <= limit,
+            "c1_worst_cut": None if worst is None else {"hub": worst["hub"], "in_edge": worst["in_edge"],
+                                                        "out_edge": worst["out_edge"],
+                                                        "discontinuity": round(worst_disc, 4)}}
 
 
-def run_snap(run_path, command="", progress=None) -> dict:
-    """Snap every kept edge of RUN's graph; write RUN/clips/<id>.bvh and extend graph.json atomically."""
+def edges_failing_c1(cuts: list[dict], edges: list, limit: float) -> dict[int, str]:
+    """Edges to drop so that every remaining cut is C1 within ``limit``, and why: greedily the edge in
+    the most failing cuts (then the largest excess), until none fails; then those no longer on a cycle
+    (the graph is pruned again to its largest strongly connected part). A hub's every in-edge meets its
+    every out-edge, so a member whose end cannot be cut C1 into the others goes with its edge."""
+    from .graph import Edge, largest_strong_component
+
+    failing = [c for c in cuts if c["discontinuity"] > limit]
+    dropped: dict[int, str] = {}
+    while failing:
+        count, excess = {}, {}
+        for c in failing:
+            for eid in {c["in_edge"], c["out_edge"]}:
+                count[eid] = count.get(eid, 0) + 1
+                excess[eid] = excess.get(eid, 0.0) + c["discontinuity"] - limit
+        worst = max(count, key=lambda eid: (count[eid], excess[eid], -eid))
+        w = max((c for c in failing if worst in (c["in_edge"], c["out_edge"])), key=lambda c: c["discontinuity"])
+        dropped[worst] = (f"C1: cut edge {w['in_edge']} into edge {w['out_edge']} at hub {w['hub']}, "
+                          f"{w['discontinuity']:.3g} against {limit:.3g}")
+        failing = [c for c in failing if worst not in (c["in_edge"], c["out_edge"])]
+    if dropped:
+        left = [e for e in edges if e["id"] not in dropped]
+        hub_count = 1 + max(max(e["from"], e["to"]) for e in edges)
+        core = largest_strong_component(hub_count, [Edge(e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"])
+                                                    for e in left])
+        for e in left:
+            if e["from"] not in core or e["to"] not in core:
+                dropped[e["id"]] = "not in the strongly connected core once the edges failing C1 were dropped"
+    return dropped
+
+
+def run_snap(run_path, command="", progress=None, keep_failing_cuts=False) -> dict:
+    """Snap every kept edge of RUN's graph; write RUN/clips/<id>.bvh and extend graph.json atomically.
+
+    Edges in cuts that stay over the C1 bound are dropped from the graph (edges_failing_c1), unless
+    ``keep_failing_cuts``: then the check fails, loudly."""
     import shutil
     import tempfile
     import time
@@ -702,7 +738,22 @@ def run_snap(run_path, command="", progress=None) -> dict:
             # body joints only: static helpers above the motion root do not move with the body
             junction_positions[e["id"]] = forward_kinematics(sk, m.values, codec.mode)[0][
                 [0, 1, 2, -3, -2, -1]][:, corpus.cloud_joints]
-        checks = junction_checks(junction_positions, edges, height, corpus.median_velocity_change())
+        limit = corpus.median_velocity_change()
+        cuts = junction_cuts(junction_positions, edges)
+        dropped = {} if keep_failing_cuts else edges_failing_c1(cuts, edges, limit)
+        if dropped and len(dropped) == len(edges):
+            raise SnapError(f"no edge of {run_path}/graph.json can be cut C1 into the others (the first: "
+                            f"{next(iter(dropped.values()))}); rerun with --keep-failing-cuts to keep them")
+        if dropped:  # the graph loses those edges (and hubs left without any): listed among the pruned
+            edges = [e for e in edges if e["id"] not in dropped]
+            cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
+            written = [w for w in written if w["id"] not in dropped]
+            edge_report = [r for r in edge_report if r["edge"] not in dropped]
+            for eid in dropped:
+                os.remove(os.path.join(tmp_dir, f"{eid}.bvh"))
+        checks = junction_checks(cuts, height, limit)
+        checks["edges_dropped_for_c1"] = sum(1 for why in dropped.values() if why.startswith("C1"))
+        checks["edges_dropped_off_the_core"] = len(dropped) - checks["edges_dropped_for_c1"]
         skate_limit = 0.5 * (height / 170.0) * (30.0 / fps)  # 0.5 cm/frame at 30 fps for a 1.7 m body
         after = max((r["foot_skate_after_cleanup"] for r in edge_report), default=0.0)
         before = max((r["foot_skate_before_cleanup"] for r in edge_report), default=0.0)
@@ -727,14 +778,33 @@ def run_snap(run_path, command="", progress=None) -> dict:
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
+    if dropped:
+        kept_hubs = {e["from"] for e in edges} | {e["to"] for e in edges}
+        lost = [e for e in graph["edges"] if e["id"] in dropped]
+        graph["pruned"].setdefault("edges", []).extend(
+            {"from_original": e["from"], "to_original": e["to"], "clip": e["clip"], "start": e["start"],
+             "end": e["end"], "reason": dropped[e["id"]], "by": "snap"} for e in lost)
+        graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + sum(e["end"] - e["start"] for e in lost)
+        graph["hubs"] = [h for h in graph["hubs"] if h["id"] in kept_hubs]
+        graph["edges"] = edges
+        summary = graph.setdefault("summary", {})
+        summary.update({"hubs": len(graph["hubs"]), "edges": len(edges),
+                        "coverage": round(sum(e["end"] - e["start"] for e in edges) / corpus.frames, 6),
+                        "self_loops": sum(1 for e in edges if e["from"] == e["to"]),
+                        "edges_dropped_by_snap": len(dropped)})
     names = sk.names
     for hub in graph["hubs"]:
         hub["common_pose"] = common[hub["id"]].to_json(names)
         hub["common_velocity"] = common[hub["id"]].velocity_json(names)
     graph["snap"] = {"clips": "clips", "edges": written, "command": command, "checks": checks,
+                     "dropped_edges": [{"edge": eid, "reason": why} for eid, why in dropped.items()],
                      "fade_seconds": FADE_SECONDS, "blend_frames": BLEND_FRAMES}
     atomic_write_json(os.path.join(run_path, "graph.json"), graph)
-    return {"hubs": hub_report, "edges": edge_report, "checks": checks, "clips": len(written),
+    return {"hubs": [h for h in hub_report if h["hub"] in {g["id"] for g in graph["hubs"]}], "edges": edge_report,
+            "checks": checks, "clips": len(written),
+            "dropped_edges": [{"edge": eid, "reason": why} for eid, why in dropped.items()],
+            "graph": {"hubs": len(graph["hubs"]), "edges": len(graph["edges"]),
+                      "coverage": graph.get("summary", {}).get("coverage")},
             "seconds": round(time.perf_counter() - t0, 3)}
 
 

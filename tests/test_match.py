@@ -506,23 +506,21 @@ def _opencl_or_skip():
         pytest.skip("no OpenCL platform available")
 
 
+@pytest.mark.parametrize("engine", ["default", "numpy"])
 @pytest.mark.parametrize("minima", ["row", "2d"])
-def test_small_tiles_equal_default(tmp_path, minima):
-    """Default engine: the same matches (keys, alignments, contacts) with 64-frame tiles as with one tile;
-    the float32 distance column may differ within the engine's accuracy bound."""
-    small, big, ms = _tile_runs(tmp_path, minima)
+def test_small_tiles_equal(tmp_path, minima, engine):
+    """The same matches (keys, alignments, contacts) with 64-frame tiles as with one tile; the float32
+    distance column may differ within the engine's accuracy bound. (The numpy engine not byte for byte:
+    OpenBLAS's float32 GEMM rounds by matrix shape and thread split on some CPUs, seen on a 2-core AMD
+    EPYC with OpenBLAS 0.3.31: 72 of 262 distances 2e-5 apart, relative. The OpenCL engine's values do
+    not depend on the tile: its test below is byte for byte.)"""
+    small, big, ms = _tile_runs(tmp_path, minima, *(() if engine == "default" else ("--engine", engine)))
     rs, rb = read_csv_rows(small / "matches.csv"), read_csv_rows(big / "matches.csv")
-    assert len(rs) == len(rb)
+    assert len(rs) == len(rb) > 0
     bound = 1e-3 * ms["threshold"]["quantiles"]["q0.01"]
     for a, b in zip(rs, rb):
         assert {k: v for k, v in a.items() if k != "distance"} == {k: v for k, v in b.items() if k != "distance"}
         assert abs(float(a["distance"]) - float(b["distance"])) <= bound
-
-
-@pytest.mark.parametrize("minima", ["row", "2d"])
-def test_small_tiles_byte_identical_numpy(tmp_path, minima):
-    small, big, _ = _tile_runs(tmp_path, minima, "--engine", "numpy")
-    assert (small / "matches.csv").read_bytes() == (big / "matches.csv").read_bytes()
 
 
 @pytest.mark.parametrize("minima", ["row", "2d"])

@@ -777,12 +777,45 @@ def test_varied_cleanup_never_makes_a_clip_worse(varied_snap):
     assert max(e["seconds"] for e in graph["edges"]) <= 2.0 + 1e-9
 
 
-def test_varied_failed_checks_are_loud(varied_snap):
-    """A failed check: one warning line on stderr naming its count and worst place, and exit 3 with --strict;
-    all checks passing: exit 0 and no warning."""
-    _, p, report, _ = varied_snap
+def test_varied_every_cut_is_c1_or_its_edge_is_dropped(varied_snap):
+    """Issue 13: C1 within its bound at every cut on bandai-namco + bandai-namco-varied, or the edges whose
+    cuts cannot be are dropped from the graph, listed among the pruned (by snap) and said on stderr."""
+    run, p, report, graph = varied_snap
+    c = report["checks"]
+    assert c["c1_ok"] and c["c1_pairs_discontinuity_over_limit"] == 0 and c["c1_max_discontinuity"] <= c["c1_limit"]
+    dropped = {d["edge"] for d in report["dropped_edges"]}
+    assert c["edges_dropped_for_c1"] + c["edges_dropped_off_the_core"] == len(dropped)
+    assert not dropped & {e["id"] for e in graph["edges"]}
+    assert graph["summary"]["edges"] == len(graph["edges"]) == report["graph"]["edges"]
+    by_snap = [e for e in graph["pruned"]["edges"] if e.get("by") == "snap"]
+    assert len(by_snap) == len(dropped) and all(e["reason"] for e in by_snap)
+    assert sorted(f.name for f in (run / "clips").iterdir()) == sorted(f"{e['id']}.bvh" for e in graph["edges"])
+    if dropped:
+        assert f"dropped {c['edges_dropped_for_c1']} edge" in p.stderr, p.stderr
+    assert p.returncode == 0, p.stderr
+
+
+@pytest.fixture(scope="module")
+def varied_kept(varied_snap, tmp_path_factory):
+    """The same graph snapped with --keep-failing-cuts: nothing dropped, the C1 check as measured."""
+    from conftest import run_ok, stmcl
+
+    run = tmp_path_factory.mktemp("kept") / "RUN"
+    shutil.copytree(varied_snap[0], run)
+    run_ok("graph", run)
+    p = stmcl("snap", run, "--strict", "--json", "--keep-failing-cuts")
+    return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())
+
+
+def test_varied_failed_checks_are_loud(varied_snap, varied_kept):
+    """A failed check (here: cuts over the C1 bound kept with --keep-failing-cuts): one warning line on
+    stderr naming its count and worst place, and exit 3 with --strict; all checks passing: exit 0 and no
+    warning."""
+    _, p, report, _ = varied_kept
+    assert report["dropped_edges"] == [] and report["graph"]["edges"] == len(varied_kept[3]["edges"])
     c = report["checks"]
     assert c["ok"] == (c["c0_ok"] and c["c1_ok"] and c["foot_skate_ok"] and c["foot_skate_improved"])
+    assert c["c1_ok"] == (varied_snap[2]["checks"]["edges_dropped_for_c1"] == 0)
     if c["ok"]:
         assert p.returncode == 0 and "FAILED" not in p.stderr, p.stderr
         return

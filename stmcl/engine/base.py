@@ -71,7 +71,9 @@ def _mirror_lower(d: np.ndarray, r0: int, r1: int, c0: int, c1: int) -> None:
     """Where a tile holds both D(i, j) and D(j, i), keep the one computed with i < j for both.
 
     float32 kernels give D(i, j) and D(j, i) a few ulps apart; mirroring makes every value a
-    consumer sees independent of the tiling (byte-identical outputs for any tile size).
+    consumer sees independent of the tiling (byte-identical outputs for any tile size) wherever the
+    engine computes each value independently of the tile's shape, as the OpenCL kernels do. A BLAS
+    may not: OpenBLAS's float32 GEMM rounds by matrix shape and thread split on some CPUs.
     """
     lo, hi = max(r0, c0), min(r1, c1)
     if lo + 1 < hi:
