@@ -50,9 +50,9 @@ def main(ctx, verbose, quiet):
 
 
 def _register():
-    from . import bench, devices, example_corpus, graph, match, snap, synth  # noqa: F401
+    from . import bench, devices, example_corpus, graph, match, snap, synth, view  # noqa: F401
 
-    for module in (example_corpus, devices, match, graph, snap, synth, bench):
+    for module in (example_corpus, devices, match, graph, snap, synth, view, bench):
         main.add_command(module.command)
 
 

@@ -8,6 +8,13 @@ import os
 import tempfile
 
 
+def _umask() -> int:
+    """The process's umask (reading it means setting it: set back at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_writer(path):
     """A binary file to write in parts; it appears at ``path`` (fsynced) only when the block ends
@@ -16,6 +23,7 @@ def atomic_writer(path):
     folder = os.path.dirname(os.path.abspath(path))
     fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix="-" + os.path.basename(path), dir=folder)
     try:
+        os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide outputs from the user's group
         with os.fdopen(fd, "wb") as fh:
             yield fh
             fh.flush()

@@ -1,0 +1,197 @@
+"""``stmcl view RUN``: one self-contained HTML page that plays the snapped graph and lets a person steer.
+
+The page carries everything inline (script, style, data; no network, no server): the skeleton, every
+edge's snapped clip as global joint positions in its native place (float32, base64), each junction's
+alignment A(e, e') exactly as :func:`stmcl.synth.placements` composes them, hub members aligned to
+their medoid with the common pose, the distance overview (when the run has one) and any BVH motions
+given with ``--motion``. The player in ``stmcl/viewer/viewer.js`` plays edges with plain cuts, as
+``stmcl synth`` does: same clips, same alignment, so what a person steers is what synth writes.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import os
+from importlib import resources
+
+import numpy as np
+
+from .errors import RunError
+
+
+class ViewError(RunError):
+    """Bad view input: a run that is not snapped, an unreadable motion file, an unwritable output."""
+
+
+def _b64(a: np.ndarray) -> str:
+    """float32 little-endian bytes of ``a``, base64 (the page decodes them into a Float32Array)."""
+    return base64.b64encode(np.ascontiguousarray(a, dtype="<f4").tobytes()).decode("ascii")
+
+
+def _bones(parents) -> list[int]:
+    return [int(p) for p in parents]
+
+
+def _hub_members(run, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
+    """Per hub: the common pose (the snapped first frame of an edge leaving it, or arriving at it) and
+    each member's original pose from the corpus, all rigidly aligned (about y, on the floor) onto the
+    medoid; [rows, J, 3] and per hub its slice and member labels."""
+    from .corpus import load_corpus_from_manifest
+    from .pose import align_frames
+    from .reference import apply_transform
+    from .run import read_manifest
+
+    corpus = load_corpus_from_manifest(read_manifest(run))
+    names = [c.name for c in corpus.clips]
+    rows, out = [], []
+    start = 0
+    for h in graph["hubs"]:
+        med = corpus.clips[h["medoid"]["clip"]].positions[h["medoid"]["frame"]]
+        leaving = [n for n in range(len(g.edge_ids)) if g.src[n] == h["id"]]
+        arriving = [n for n in range(len(g.edge_ids)) if g.dst[n] == h["id"]]
+        if not leaving and not arriving:
+            continue
+        common = g.positions[leaving[0]][0] if leaving else g.positions[arriving[0]][-1]
+        poses = [common] + [corpus.clips[m["clip"]].positions[m["frame"]] for m in h["members"]]
+        for p in poses:
+            th, x0, z0 = align_frames(med[g.body], p[g.body])
+            rows.append(apply_transform(p[None], np.array([th]), np.array([x0]), np.array([z0]))[0])
+        out.append({"hub": h["id"], "offset": start, "count": len(poses),
+                    "members": [f"{names[m['clip']]} @ {m['frame']}" for m in h["members"]]})
+        start += len(poses)
+    return np.array(rows, dtype=np.float32), out
+
+
+def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
+    """The run's distance overview (RUN/distances/overview.exr) as a PNG (√D, magma, min-pooled to at
+    most ``limit`` pixels a side), with the frames each pixel stands for and the clips' first frames."""
+    import io
+
+    from .images import min_pool, read_exr
+
+    path = os.path.join(run, "distances", "overview.exr")
+    if not os.path.isfile(path):
+        return None
+    try:
+        d, header = read_exr(path)
+    except Exception as exc:  # a damaged image must not cost the page: said in the panel instead
+        return {"error": f"{path}: unreadable ({exc})"}
+    factor = int(str(header.get("pool_factor", "1")).strip("b'\"") or 1)
+    q = max(1, -(-d.shape[0] // limit))
+    d = min_pool(d, q)
+    img = np.sqrt(np.where(np.isfinite(d), d, np.nan))
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    finite = img[np.isfinite(img)]
+    vmax = float(np.quantile(finite, 0.98)) if finite.size else 1.0
+    plt.imsave(buf, np.nan_to_num(img, nan=vmax), cmap="magma", vmin=0.0, vmax=vmax, format="png")
+    starts = np.concatenate([[0], np.cumsum([c["frames"] for c in manifest["clips"]])]).tolist()
+    return {"png": base64.b64encode(buf.getvalue()).decode("ascii"), "pixels": int(d.shape[0]),
+            "frames_per_pixel": factor * q, "clip_starts": starts, "max_sqrt_distance": vmax}
+
+
+def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.ndarray]:
+    """A BVH file's joint positions [F, J, 3] and what the page needs to draw it (its own skeleton)."""
+    from .bvh import read_bvh
+    from .skeleton import forward_kinematics
+
+    try:
+        m = read_bvh(path)
+    except OSError as exc:
+        raise ViewError(f"--motion {path}: cannot read ({exc.strerror or exc})") from None
+    p = forward_kinematics(m.skeleton, m.values, position_channels)[0]
+    if not np.all(np.isfinite(p)):
+        raise ViewError(f"--motion {path}: joint positions are not finite")
+    return {"name": os.path.basename(os.fspath(path)), "fps": 1.0 / m.frame_time if m.frame_time > 0 else fps_hint,
+            "frames": int(m.frames), "joints": list(m.skeleton.names), "parents": _bones(m.skeleton.parents)}, p
+
+
+def view_data(run, motions=()) -> tuple[dict, dict]:
+    """The page's data: a JSON-able description and the float32 arrays it refers to (by name)."""
+    from .run import read_graph, read_manifest
+    from .synth import load_graph
+
+    run = os.fspath(run)
+    g = load_graph(run)
+    manifest = read_manifest(run)
+    graph = read_graph(run)
+    names = [c["name"] for c in manifest["clips"]]
+    by_id = {e["id"]: e for e in graph["edges"]}
+    offsets = np.concatenate([[0], np.cumsum(g.frames)]).astype(int)
+    edges = []
+    for n, eid in enumerate(g.edge_ids):
+        e = by_id[eid]
+        edges.append({"id": int(eid), "from": int(g.src[n]), "to": int(g.dst[n]), "clip": names[e["clip"]],
+                      "start": int(e["start"]), "end": int(e["end"]), "frames": int(g.frames[n]),
+                      "offset": int(offsets[n]), "seconds": round(float(g.seconds[n]), 6),
+                      "speed": round(float(g.speed[n]), 4),
+                      "succ": [int(k) for k in g.succ[n]], "A": np.round(g.succ_A[n], 7).tolist()})
+    heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edge_ids))])
+    positions = np.concatenate(g.positions)
+    members, hubs = _hub_members(run, g, graph)
+    clip_edges = {}
+    for n, e in enumerate(edges):
+        clip_edges.setdefault(e["clip"], []).append(n)
+    clips = [{"name": c["name"], "frames": int(c["frames"]), "seconds": round((c["frames"] - 1) / g.fps, 3),
+              "edges": clip_edges.get(c["name"], [])} for c in manifest["clips"]]
+    arrays = {"positions": positions, "heading": heading, "members": members}
+    moving = [m for m in motions]
+    motion_meta = []
+    for k, path in enumerate(moving):
+        meta, p = _motion(path, g.fps, g.position_channels)
+        same = meta["joints"] == list(g.skeleton.names)  # the graph's skeleton: its motion root and body
+        meta["root"] = int(g.motion_root) if same else 0
+        meta["body"] = [int(j) for j in g.body] if same else list(range(len(meta["joints"])))
+        meta["array"] = f"motion{k}"
+        arrays[meta["array"]] = p
+        motion_meta.append(meta)
+    floor_y = float(min([positions[..., 1].min()] + [arrays[m["array"]][..., 1].min() for m in motion_meta]))
+    data = {
+        "run": os.path.basename(os.path.abspath(run)), "fps": g.fps, "height": g.height,
+        "joints": list(g.skeleton.names), "parents": _bones(g.skeleton.parents), "root": int(g.motion_root),
+        "body": [int(j) for j in g.body],  # joints a floor transform moves (static helpers above the root are not drawn)
+        "floor_y": floor_y, "edges": edges, "hubs": hubs, "clips": clips,
+        "typical_speed": round(g.typical_speed, 4), "motions": motion_meta,
+        "overview": _overview(run, manifest),
+        "summary": {k: graph.get("summary", {}).get(k) for k in ("hubs", "edges", "coverage")},
+        "shapes": {name: list(a.shape) for name, a in arrays.items()},
+    }
+    return data, arrays
+
+
+def render_page(data: dict, arrays: dict) -> str:
+    """The HTML text: the template with style, script and data inlined."""
+    folder = resources.files("stmcl") / "viewer"
+    html = (folder / "viewer.html").read_text(encoding="utf-8")
+    css = (folder / "viewer.css").read_text(encoding="utf-8")
+    js = (folder / "viewer.js").read_text(encoding="utf-8")
+    blob = json.dumps({"data": data, "arrays": {k: _b64(v) for k, v in arrays.items()}}, separators=(",", ":"))
+    blob = blob.replace("</", "<\\/")  # never ends the script element early
+    title = f"stmcl view: {data['run']}"
+    return (html.replace("{{TITLE}}", title.replace("&", "&amp;").replace("<", "&lt;"))
+            .replace("/*{{CSS}}*/", css).replace("/*{{DATA}}*/", blob).replace("/*{{JS}}*/", js))
+
+
+def write_view(run, output=None, motions=()) -> dict:
+    """Write RUN's page (default RUN/view.html) atomically; a summary of what it holds."""
+    from .run import atomic_write_text
+
+    run = os.fspath(run)
+    output = os.fspath(output) if output else os.path.join(run, "view.html")
+    folder = os.path.dirname(os.path.abspath(output))
+    if not os.path.isdir(folder):
+        raise ViewError(f"-o {output}: folder {folder} does not exist")
+    data, arrays = view_data(run, motions)
+    page = render_page(data, arrays)
+    try:
+        atomic_write_text(output, page)
+    except OSError as exc:
+        raise ViewError(f"-o {output}: cannot write ({exc.strerror or exc})") from None
+    return {"output": output, "bytes": len(page.encode("utf-8")), "edges": len(data["edges"]),
+            "hubs": len(data["hubs"]), "frames": int(arrays["positions"].shape[0]),
+            "motions": [m["name"] for m in data["motions"]], "overview": data["overview"] is not None}
