@@ -115,3 +115,15 @@ def varied_snap(tmp_path_factory):
     run_ok("graph", run)
     p = stmcl("snap", run, "--strict", "--json")
     return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())
+
+
+@pytest.fixture(scope="session")
+def example_run(tmp_path_factory):
+    """The synthetic example corpus as the README runs it (q0.05), graph and snap."""
+    run = tmp_path_factory.mktemp("example") / "RUN"
+    corpus = run.parent / "corpus"
+    run_ok("-q", "example-corpus", corpus)
+    run_ok("-q", "match", corpus, "--threshold", "q0.05", "-o", run)  # with the distance images
+    run_ok("-q", "graph", run)
+    run_ok("-q", "snap", run)
+    return run

@@ -459,18 +459,6 @@ def test_labels_restrict_the_edges(fake_run, tmp_path):
 
 # --- issue 13's paths on real and synthetic graphs ---------------------------------------------
 
-@pytest.fixture(scope="module")
-def example_run(tmp_path_factory):
-    """The synthetic example corpus as the README runs it (q0.05), graph and snap."""
-    run = tmp_path_factory.mktemp("example") / "RUN"
-    corpus = run.parent / "corpus"
-    ok("-q", "example-corpus", corpus)
-    ok("-q", "match", corpus, "--threshold", "q0.05", "-o", run, "--images", "none")
-    ok("-q", "graph", run)
-    ok("-q", "snap", run)
-    return run
-
-
 # (graph, path) pairs the search does not walk to the end yet; the closing notes of issue 13 say why
 _NOT_YET = {("example", "zigzag 90°"), ("example", "figure eight")}
 

@@ -1,0 +1,211 @@
+"""`stmcl view RUN`: one self-contained page, checked as a file and in a real browser (headless Chromium
+driven by Selenium: Debian's chromium and chromium-driver, which .ci/run installs). Screenshots go to
+test-artifacts/view/ in the checkout for a person to look at."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import run_ok, stmcl
+
+ROOT = Path(__file__).resolve().parents[1]
+SHOTS = ROOT / "test-artifacts" / "view"
+CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
+
+
+def page(run, tmp_path, *extra) -> Path:
+    out = tmp_path / "view.html"
+    run_ok("view", run, "-o", out, *extra)
+    return out
+
+
+def test_page_is_self_contained(example_run, tmp_path):
+    """Script, style and data inline: nothing fetched (no src/href to anything but inline data), one file,
+    written with the umask's permissions, and the summary says what it holds."""
+    walk = tmp_path / "walk.bvh"
+    run_ok("synth", example_run, "--walk", "5", "-o", walk)
+    out = tmp_path / "v.html"
+    p = run_ok("view", example_run, "-o", out, "--motion", walk, "--json")
+    s = json.loads(p.stdout)
+    html = out.read_text(encoding="utf-8")
+    assert s["output"] == str(out) and s["bytes"] == len(html.encode()) and s["motions"] == ["walk.bvh"]
+    assert s["overview"] and s["edges"] > 0 and s["hubs"] > 0
+    refs = re.findall(r"""(?:src|href)\s*=\s*["']([^"']*)""", html)
+    assert all(r.startswith("data:") for r in refs), refs
+    assert "<script src" not in html and "<link" not in html and "@import" not in html
+    assert not re.search(r"\bfetch\(|XMLHttpRequest|new WebSocket", html)
+    assert oct(out.stat().st_mode & 0o777) == oct(0o666 & ~_umask())
+    blob = json.loads(re.search(r'<script type="application/json" id="stmcl-data">(.*?)</script>', html, re.S)
+                      .group(1).replace("<\\/", "</"))
+    data = blob["data"]
+    assert len(data["edges"]) == s["edges"] and data["shapes"]["positions"][0] == sum(e["frames"] for e in data["edges"])
+    assert s["bytes"] < 4e6  # compact: float32 base64
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def test_bad_input(example_run, graph_only_run, tmp_path):
+    """Exit 2 with a message, and no page: a run not snapped, a missing folder, a missing or broken motion."""
+    for args, needle in [((graph_only_run,), "not snapped"),
+                         ((example_run, "-o", tmp_path / "no" / "v.html"), "does not exist"),
+                         ((example_run, "--motion", tmp_path / "absent.bvh"), "cannot read"),
+                         ((example_run, "--motion", _write(tmp_path / "bad.bvh", "HIERARCHY\nnonsense\n")), "bad.bvh")]:
+        p = stmcl("view", *args, "-o", tmp_path / "v.html") if "-o" not in args else stmcl("view", *args)
+        assert p.returncode == 2 and needle in p.stderr and "Traceback" not in p.stderr, (args, p.stderr)
+    assert not (tmp_path / "v.html").exists() and not list(tmp_path.glob(".tmp-*"))
+
+
+def _write(path, text):
+    path.write_text(text)
+    return path
+
+
+@pytest.fixture(scope="module")
+def graph_only_run(example_run, tmp_path_factory):
+    run = tmp_path_factory.mktemp("unsnapped") / "RUN"
+    shutil.copytree(example_run, run)
+    run_ok("-q", "graph", run)  # a fresh graph.json: no snap section
+    return run
+
+
+# --- in a real browser ----------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def browser():
+    missing = [n for n, p in (("chromium", CHROMIUM), ("chromedriver", DRIVER)) if not p]
+    try:
+        from selenium import webdriver
+        from selenium.webdriver.chrome.options import Options
+        from selenium.webdriver.chrome.service import Service
+    except ImportError:
+        missing.append("selenium (pip install -e .[test])")
+    if missing:
+        why = f"{', '.join(missing)} not installed (Debian: apt-get install chromium chromium-driver)"
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must run the browser tests: {why}")
+        pytest.skip(why)
+    opts = Options()
+    for a in ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage", "--window-size=1400,900"):
+        opts.add_argument(a)
+    opts.binary_location = CHROMIUM
+    opts.set_capability("goog:loggingPrefs", {"browser": "ALL"})
+    driver = webdriver.Chrome(service=Service(DRIVER), options=opts)
+    driver.set_page_load_timeout(60)
+    yield driver
+    driver.quit()
+
+
+def _open(browser, path):
+    browser.get(path.as_uri())
+    for _ in range(100):
+        if browser.execute_script("return !!(window.stmclViewer && window.stmclViewer.ready)"):
+            return
+        time.sleep(0.1)
+    raise AssertionError(f"the page never became ready; console: {browser.get_log('browser')}")
+
+
+def _canvas_pixels(browser) -> np.ndarray:
+    """The 3-D view's pixels (RGB) from the browser's own screenshot of the canvas element."""
+    import io
+
+    from PIL import Image
+
+    el = browser.find_element("id", "view")
+    return np.asarray(Image.open(io.BytesIO(el.screenshot_as_png)).convert("RGB"), dtype=np.float64)
+
+
+def _shot(browser, name):
+    SHOTS.mkdir(parents=True, exist_ok=True)
+    browser.save_screenshot(str(SHOTS / f"{name}.png"))
+
+
+def _errors(browser):
+    return [e for e in browser.get_log("browser") if e["level"] in ("SEVERE", "ERROR")]
+
+
+def _steer_and_watch(browser, turn=120.0, seconds=10.0):
+    """Steer ``turn`` degrees away from the current heading; the heading error over ``seconds`` of wall time."""
+    s0 = browser.execute_script("return window.stmclViewer.state()")
+    target = s0["heading"] + turn
+    browser.execute_script("window.stmclViewer.steer(arguments[0])", target)
+    errors, t_start = [], time.time()
+    while time.time() - t_start < seconds:
+        s = browser.execute_script("return window.stmclViewer.state()")
+        errors.append((s["time"], abs((s["heading"] - target + 180) % 360 - 180)))
+        time.sleep(0.1)
+    return s0, errors
+
+
+def test_page_plays_and_steers_on_the_example_graph(browser, example_run, tmp_path):
+    """No console errors; a picture that is not blank and changes; time advancing at the data's rate
+    against wall time; steer() turns the character 120° within 10 s."""
+    _open(browser, page(example_run, tmp_path))
+    time.sleep(1.0)
+    a = _canvas_pixels(browser)
+    t0, w0 = browser.execute_script("return window.stmclViewer.state().time"), time.time()
+    time.sleep(1.5)
+    b = _canvas_pixels(browser)
+    t1, w1 = browser.execute_script("return window.stmclViewer.state().time"), time.time()
+    _shot(browser, "example-playing")
+    assert a.std() > 5 and b.std() > 5, "a blank canvas"
+    assert np.abs(a - b).mean() > 0.1, "the picture did not change over 1.5 s"
+    assert 0.6 * (w1 - w0) <= t1 - t0 <= 1.4 * (w1 - w0) + 0.1, (t0, t1, w1 - w0)  # no drift against wall time
+    s0, errors = _steer_and_watch(browser)
+    _shot(browser, "example-steered-120")
+    reached = [t for t, err in errors if err <= 20.0]
+    assert reached, f"the heading never came within 20° of the command: {errors[-5:]}"
+    assert not _errors(browser), _errors(browser)
+
+
+def test_page_panels(browser, example_run, tmp_path):
+    """Clicking a hub shows its members, an edge plays it, a clip row plays its first edge; --motion plays."""
+    walk = tmp_path / "walk.bvh"
+    run_ok("synth", example_run, "--walk", "4", "-o", walk)
+    _open(browser, page(example_run, tmp_path, "--motion", walk))
+    browser.find_elements("css selector", "#graph .hub")[0].click()
+    time.sleep(0.5)
+    s = browser.execute_script("return window.stmclViewer.state()")
+    assert s["mode"] == "hub" and s["hub"] is not None
+    assert "members" in browser.find_element("id", "graph-info").text
+    _shot(browser, "example-hub")
+    edge = browser.find_elements("css selector", "#graph .edge")[0]  # a thin curve: clicked where it runs
+    browser.execute_script("arguments[0].dispatchEvent(new MouseEvent('click', {bubbles: true}))", edge)
+    time.sleep(0.3)
+    s = browser.execute_script("return window.stmclViewer.state()")
+    assert s["mode"] == "edge" and s["edge"] is not None
+    browser.find_element("xpath", "//summary[text()='Clips']").click()  # the clips panel starts folded
+    browser.find_element("css selector", "#clips tbody tr:not(.unused)").click()
+    time.sleep(0.3)
+    assert browser.execute_script("return window.stmclViewer.state().mode") == "edge"
+    browser.execute_script("window.stmclViewer.setMode('motion:0')")
+    time.sleep(1.0)
+    s = browser.execute_script("return window.stmclViewer.state()")
+    assert s["mode"] == "motion" and s["time"] > 0.3
+    _shot(browser, "example-motion")
+    assert browser.find_elements("css selector", "#overview img"), "no distance overview on the page"
+    assert not _errors(browser), _errors(browser)
+
+
+def test_page_steers_on_the_shared_graph(browser, varied_snap, tmp_path):
+    """The shared corpus with its varied folder: the page plays and steer() turns the character 120°."""
+    _open(browser, page(varied_snap[0], tmp_path))
+    time.sleep(0.5)
+    s0, errors = _steer_and_watch(browser)
+    _shot(browser, "shared-varied-steered-120")
+    assert any(err <= 20.0 for _, err in errors), errors[-5:]
+    assert errors[-1][0] > s0["time"] + 5
+    assert not _errors(browser), _errors(browser)
+    assert math.isfinite(errors[-1][1])
