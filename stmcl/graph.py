@@ -407,6 +407,18 @@ def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
     return best or set()
 
 
+def _wrap_name(name: str, width: int) -> str:
+    """A clip name on lines of about ``width`` characters, broken after '_' or '-' (never inside a word)."""
+    import re
+
+    lines = [""]
+    for part in re.split(r"(?<=[_-])", name):
+        if lines[-1] and len(lines[-1]) + len(part) > width:
+            lines.append("")
+        lines[-1] += part
+    return "\n".join(lines)
+
+
 def draw_graph(path, hubs, edges, labels, title=""):
     """Hubs on a circle, edges as arrows whose width grows with their count; self-loops as rings."""
     import os
@@ -434,13 +446,28 @@ def draw_graph(path, hubs, edges, labels, title=""):
         ax.add_patch(FancyArrowPatch(pos[s], pos[t], arrowstyle="-|>", mutation_scale=10 + 4 * width,
                                      connectionstyle="arc3,rad=0.15", lw=width, color="tab:blue", alpha=0.55,
                                      shrinkA=14, shrinkB=14))
+    def area(members):  # marker area grows with the hub's member count
+        return 120 + 14 * members
+
     for h in hubs:
         x, y = pos[h.id]
-        ax.scatter([x], [y], s=260, c="tab:orange", zorder=3, edgecolors="k")
+        ax.scatter([x], [y], s=area(len(h.members)), c="tab:orange", zorder=3, edgecolors="k")
         ax.text(x, y, str(h.id), ha="center", va="center", fontsize=8, zorder=4)
-        ax.text(x * 1.28, y * 1.28, labels[h.id], ha="center", va="center", fontsize=6.5)
-    ax.set_xlim(-1.6, 1.6)
-    ax.set_ylim(-1.6, 1.6)
+        name = _wrap_name(labels[h.id].split("\n")[0], 26)
+        ax.text(x * 1.3, y * 1.3, name + "\n" + "\n".join(labels[h.id].split("\n")[1:]) +
+                f"\n{len(h.members)} members", ha="center", va="center", fontsize=6)
+    from matplotlib.lines import Line2D
+
+    sizes = sorted({1, max(1, top // 2), top})
+    handles = [Line2D([], [], color="tab:blue", alpha=0.55, lw=0.6 + 3.5 * k / top, label=f"{k} edge{'s' if k > 1 else ''}")
+               for k in sizes]
+    members = sorted({min(len(h.members) for h in hubs), max(len(h.members) for h in hubs)}) if hubs else []
+    handles += [ax.scatter([], [], s=area(m), c="tab:orange", edgecolors="k", label=f"hub of {m} members")
+                for m in members]
+    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.98, 1.0), fontsize=7, frameon=False,
+              labelspacing=1.6, borderpad=1.0, title="edges between two hubs (width) · hubs (size)", title_fontsize=7)
+    ax.set_xlim(-1.75, 1.75)
+    ax.set_ylim(-1.75, 1.75)
     ax.set_aspect("equal")
     ax.axis("off")
     ax.set_title(title, fontsize=9)
@@ -639,11 +666,12 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     labels = {}
     for h in kept_hubs:
         c, fr = where(h.medoid)
-        labels[new_id[h.id]] = f"{names[c][:28]}\n@{fr / fps:.2f}s ({len(h.members)})"
+        labels[new_id[h.id]] = f"{names[c]}\nat {fr / fps:.2f} s"
     draw = [Hub(new_id[h.id], h.seed, h.members, h.medoid, h.distance_to_medoid) for h in kept_hubs]
     redges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end) for n, e in enumerate(kept_edges)]
     draw_graph(os.path.join(run_path, "graph.png"), draw, redges, labels,
-               title=f"{len(kept_hubs)} hubs, {len(kept_edges)} edges, coverage {summary['coverage']:.0%}")
+               title=f"The motion graph: {len(kept_hubs)} hubs and {len(kept_edges)} edges, which cover "
+                     f"{summary['coverage']:.0%} of the corpus's frames (each label: the medoid's clip and time)")
     atomic_write_json(os.path.join(run_path, "graph.json"), graph)
     summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph

@@ -314,9 +314,11 @@ def min_pool(d: np.ndarray, q: int) -> np.ndarray:
     return out
 
 
-def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, match_cols=None, title=""):
+def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, match_cols=None, title="",
+                      clip_names=None):
     """A picture of the overview (√D, so the small distances show; min-pooled to PREVIEW_MAX pixels, so
-    none is lost) with clip borders and a mark on every pixel that holds a match; axes in frames."""
+    none is lost) with clip borders, the clips' names along both axes and a mark on every pixel that
+    holds a match; axes in frames, the pooling said in words."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -343,10 +345,22 @@ def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, ma
         ax.legend(loc="upper right", fontsize=7, markerscale=6)
     ax.set_xlim(0, frames)
     ax.set_ylim(frames, 0)
-    ax.set_title(title or "frame distances", fontsize=9)
-    ax.set_xlabel(f"frame ({pixel} per pixel)" if pixel > 1 else "frame")
-    ax.set_ylabel("frame")
+    ax.set_title(title or "Distances between all frames", fontsize=9)
+    pooled = (f"each pixel is the smallest distance among {pixel} × {pixel} frame pairs" if pixel > 1
+              else "one pixel per frame pair")
+    starts = np.asarray(clip_starts)
+    if clip_names is not None and len(clip_names) == len(starts) - 1:
+        mids = (starts[:-1] + starts[1:]) / 2
+        keep = np.arange(len(mids))[::max(1, -(-len(mids) // 60))]  # at most 60 names a side
+        size = max(3.0, min(7.0, 420.0 / max(len(keep), 1)))
+        ax.set_xticks(mids[keep], [clip_names[k] for k in keep], rotation=90, fontsize=size)
+        ax.set_yticks(mids[keep], [clip_names[k] for k in keep], fontsize=size)
+        ax.set_xlabel(f"clips in frame order ({pooled})", fontsize=8)
+        ax.set_ylabel("clips in frame order", fontsize=8)
+    else:
+        ax.set_xlabel(f"frame ({pooled})")
+        ax.set_ylabel("frame")
     tmp = os.fspath(path) + ".tmp.png"
-    fig.savefig(tmp, format="png")
+    fig.savefig(tmp, format="png", bbox_inches="tight")
     plt.close(fig)
     os.replace(tmp, path)

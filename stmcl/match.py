@@ -373,7 +373,9 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, reso
                   dict(provenance, pool_factor=str(overview.factor), pooling="min"))
         image_list.append({"file": "distances/overview.exr", "clip_a": None, "clip_b": None})
         write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts, found.rows, found.cols,
-                          title=f"{corpus.frames} frames, {len(found)} matches, T = {resolved['value']:.4g}")
+                          title=f"Distances between all {corpus.frames} frames of {len(corpus.clips)} clips (√D); "
+                                f"{len(found)} matches under the threshold {resolved['value']:.4g}",
+                          clip_names=[c.name for c in corpus.clips])
     return image_list
 
 

@@ -928,7 +928,11 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
     The summary's ``ok`` is false when a path's end or a target was not reached."""
     if mode not in MODES:
         raise SynthError(f"unknown mode {mode!r}")
+    if preview:
+        image_format(preview, "--preview")
     if gif:
+        if os.path.splitext(os.fspath(gif))[1].lower() != ".gif":
+            raise SynthError(f"--gif {gif}: write a .gif file")
         try:
             import PIL  # noqa: F401
         except ImportError:
@@ -1021,8 +1025,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         draw_preview(preview, g, positions, xz, junctions, fpath, target, summary)
         summary["preview"] = os.fspath(preview)
     if gif:
-        draw_gif(gif, g, positions, xz)
-        summary["gif"] = os.fspath(gif)
+        summary["gif"] = dict(draw_gif(gif, g, positions, xz), file=os.fspath(gif))
     return summary
 
 
@@ -1108,45 +1111,102 @@ def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, ta
     ax.set_xlabel("x")
     ax.set_ylabel("z")
     ax.legend(loc="best", fontsize=8)
+    ax.set_xlabel("x (corpus units)")
+    ax.set_ylabel("z (corpus units)")
     if summary:
-        m = summary.get("metrics", {})
-        extra = ", ".join(f"{k} {v}" for k, v in m.items() if isinstance(v, (int, float)) and not isinstance(v, bool))
-        ax.set_title(f"{summary['mode']}: {summary['duration']} s, {summary['edge_count']} edges" +
-                     (f"; {extra}" if extra else ""), fontsize=10)
+        ax.set_title(preview_title(summary), fontsize=10)
     bones = _bones(g.skeleton, g.body)
     lo = positions[:, g.body, 1].min()
     hi = positions[:, g.body, 1].max()
+    half = max(2, int(round(0.25 * g.fps)))
     for n, f in enumerate(shown):
         a = fig.add_subplot(grid[1, n])
-        p = positions[f] - np.array([xz[f, 0], 0, xz[f, 1]])
-        for u, v in bones:  # side view: the floor axis across the screen is x
-            a.plot([p[u, 0], p[v, 0]], [p[u, 1], p[v, 1]], "-", color="k", lw=1)
+        step = xz[min(f + half, len(xz) - 1)] - xz[max(f - half, 0)]  # the way it travels here
+        ang = math.atan2(step[0], step[1]) if np.hypot(*step) > 0.02 * g.height else 0.0
+        d = np.array([math.sin(ang), math.cos(ang)])  # travel direction on the floor
+        p = positions[f]
+        across = (p[:, 0] - xz[f, 0]) * d[0] + (p[:, 2] - xz[f, 1]) * d[1]  # seen from its left side
+        a.axhline(lo, color="0.5", lw=0.8)  # the floor
+        for u, v in bones:
+            a.plot([across[u], across[v]], [p[u, 1], p[v, 1]], "-", color="k", lw=1)
         a.set_xlim(-0.5 * (hi - lo), 0.5 * (hi - lo))
         a.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
         a.set_aspect("equal")
-        a.set_xticks([])
-        a.set_yticks([])
+        a.tick_params(labelsize=6)
+        if n:
+            a.set_yticklabels([])
+        else:
+            a.set_ylabel("height (corpus units)", fontsize=7)
+        a.set_xlabel("along travel", fontsize=7)
         a.set_title(f"{n + 1}: {f / g.fps:.1f} s", fontsize=8)
     fig.tight_layout()
     from .run import atomic_write_bytes
     import io
 
     buf = io.BytesIO()
-    fig.savefig(buf, format="png")
+    fig.savefig(buf, format=image_format(path, "--preview"))
     plt.close(fig)
     atomic_write_bytes(path, buf.getvalue())
 
 
-def draw_gif(path, g: SnappedGraph, positions, xz, fps: float = 15.0, max_frames: int = 450):
-    """An animated stick figure (oblique view following the root), matplotlib.animation + PillowWriter."""
+IMAGE_FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg"}
+
+
+def image_format(path, option: str) -> str:
+    """The picture format a file name asks for (PNG or JPEG); SynthError for any other."""
+    ext = os.path.splitext(os.fspath(path))[1].lower()
+    if ext not in IMAGE_FORMATS:
+        raise SynthError(f"{option} {path}: write a .png, .jpg or .jpeg file (not {ext or 'no extension'!r})")
+    return IMAGE_FORMATS[ext]
+
+
+def preview_title(summary: dict) -> str:
+    """The preview's title as a sentence with units."""
+    m = summary.get("metrics", {})
+    head = {"walk": "Random walk", "path": "Path following", "target": "Reaching a target",
+            "commands": "Steering by commands"}[summary["mode"]]
+    text = f"{head}: {summary['duration']:.1f} s of motion on {summary['edge_count']} edges"
+    if summary["mode"] == "path":
+        text += (f"; the root stays {m['mean_deviation']:.1f} units from the path on average "
+                 f"({m['max_deviation']:.1f} at most); " +
+                 ("the end was reached." if m["reached_end"] else f"{m['distance_left']:.0f} units of path were left."))
+    elif summary["mode"] == "target":
+        text += ("; the target was reached" if m["reached"] else "; the target was not reached") + \
+            f", {m['final_error']:.1f} units away at the end."
+    elif summary["mode"] == "walk":
+        text += f", {m['distinct_edges']} of them distinct (seed {m['seed']})."
+    else:
+        text += "."
+    return text
+
+
+def gif_timing(frames: int, fps: float, want_fps: float = 15.0, max_frames: int = 600):
+    """Which motion frames a GIF shows and for how long: the whole motion, at ``want_fps`` or slower so
+    that it stays within ``max_frames``; GIF delays are whole centiseconds, so each delay is rounded
+    from the cumulative time (no drift: the GIF ends when the motion does). (indices, delays in ms, fps)."""
+    duration = (frames - 1) / fps
+    rate = max(1.0, min(want_fps, (max_frames - 1) / duration)) if duration > 0 else want_fps
+    times = np.arange(0.0, duration + 1e-9, 1.0 / rate)
+    if times[-1] < duration - 1e-9:
+        times = np.append(times, duration)  # the last frame too: the GIF ends where the motion does
+    idx = np.minimum(np.rint(times * fps).astype(int), frames - 1)
+    ends = np.append(times[1:], times[-1] + 1.0 / rate)
+    stamps = np.rint(np.concatenate([[0.0], ends]) * 100).astype(int)  # centiseconds
+    return idx, np.maximum(np.diff(stamps), 1) * 10, rate
+
+
+def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
+    """An animated stick figure (oblique view following the root) of the whole motion, drawn with
+    matplotlib and written with Pillow; returns the frames shown and their rate."""
+    import io
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.animation import FuncAnimation, PillowWriter
+    from PIL import Image
 
-    step = max(1, int(round(g.fps / fps)))
-    frames = np.arange(0, len(positions), step)[:max_frames]
+    idx, delays, rate = gif_timing(len(positions), g.fps)
     bones = _bones(g.skeleton, g.body)
     az, el = math.radians(35), math.radians(20)
 
@@ -1166,23 +1226,24 @@ def draw_gif(path, g: SnappedGraph, positions, xz, fps: float = 15.0, max_frames
     ax.set_xticks([])
     ax.set_yticks([])
     label = ax.set_title("")
-
-    def update(f):
+    images = []
+    total = (len(positions) - 1) / g.fps
+    for f in idx:
         c = scr[f, g.motion_root]
         for ln, (a, b) in zip(lines, bones):
             ln.set_data([scr[f, a, 0], scr[f, b, 0]], [scr[f, a, 1], scr[f, b, 1]])
         tr.set_data(trail[: f + 1, 0], trail[: f + 1, 1])
         ax.set_xlim(c[0] - 0.9 * h, c[0] + 0.9 * h)
         ax.set_ylim(c[1] - 1.0 * h, c[1] + 0.8 * h)
-        label.set_text(f"{f / g.fps:.2f} s")
-        return lines + [tr, label]
+        label.set_text(f"{f / g.fps:.2f} s of {total:.2f} s")
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        images.append(Image.open(buf).convert("RGB").quantize(16))
+    plt.close(fig)
+    out = io.BytesIO()
+    images[0].save(out, format="GIF", save_all=True, append_images=images[1:], duration=[int(d) for d in delays],
+                   loop=0)
+    from .run import atomic_write_bytes
 
-    anim = FuncAnimation(fig, update, frames=frames, blit=False)
-    tmp = os.path.join(os.path.dirname(os.path.abspath(path)), f".tmp-{os.getpid()}-{os.path.basename(path)}")
-    try:
-        anim.save(tmp, writer=PillowWriter(fps=g.fps / step))
-        os.replace(tmp, path)
-    finally:
-        plt.close(fig)
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    atomic_write_bytes(path, out.getvalue())
+    return {"frames": len(idx), "fps": round(rate, 4), "seconds": round(float(np.sum(delays)) / 1000, 3)}

@@ -292,10 +292,37 @@ def test_commands_latency(fake_run, tmp_path):
 
 
 def test_gif_and_preview(fake_run, tmp_path):
-    s = summary("synth", fake_run, "--walk", 2, "--gif", tmp_path / "w.gif", "--preview", tmp_path / "w.png")
-    assert (tmp_path / "w.gif").read_bytes()[:3] == b"GIF"
-    assert (tmp_path / "w.png").read_bytes()[:4] == b"\x89PNG"
-    assert s["gif"] and s["preview"]
+    """The GIF covers the whole motion at its own pace (GIF delays are centiseconds: rounded from the
+    cumulative time, so no drift); the preview is a PNG or a JPEG by its name, any other name is exit 2."""
+    from PIL import Image
+
+    s = summary("synth", fake_run, "--walk", 12, "--gif", tmp_path / "w.gif", "--preview", tmp_path / "w.png")
+    assert (tmp_path / "w.png").read_bytes()[:4] == b"\x89PNG" and s["preview"]
+    with Image.open(tmp_path / "w.gif") as im:
+        delays = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            delays.append(im.info["duration"])
+    assert s["gif"]["frames"] == len(delays) and s["gif"]["fps"] == 15
+    assert abs(sum(delays) / 1000 - (s["duration"] + 1 / 15)) <= 0.011, (sum(delays), s["duration"])
+    s = summary("synth", fake_run, "--walk", 2, "--preview", tmp_path / "w.jpg")
+    assert (tmp_path / "w.jpg").read_bytes()[:3] == b"\xff\xd8\xff"
+    for bad in ("w.bmp", "w"):
+        r = cli("synth", fake_run, "--walk", 2, "--preview", tmp_path / bad)
+        assert r.exit_code == 2 and ".png, .jpg or .jpeg" in r.output and not (tmp_path / bad).exists(), r.output
+    r = cli("synth", fake_run, "--walk", 2, "--gif", tmp_path / "w.png")
+    assert r.exit_code == 2 and "a .gif file" in r.output
+
+
+def test_gif_timing_long_motions():
+    """A long motion is shown whole at a lower rate, not cut: the delays add up to its duration."""
+    from stmcl.synth import gif_timing
+
+    for frames, fps in [(3001, 30.0), (601, 30.0), (2, 30.0), (12001, 120.0)]:
+        idx, delays, rate = gif_timing(frames, fps)
+        duration = (frames - 1) / fps
+        assert len(idx) <= 600 and idx[0] == 0 and idx[-1] >= frames - 1 - fps / rate
+        assert abs(delays.sum() / 1000 - (duration + 1 / rate)) <= 0.011 and np.all(delays % 10 == 0)
 
 
 # --- an impossible path: bounded time, best walk with its error -----------------------------
