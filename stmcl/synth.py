@@ -132,13 +132,7 @@ def read_labels_csv(path) -> dict[str, str]:
     """clip → label from a CSV of (clip, label) rows, header ``clip,label`` optional; clip names as in the
     run's manifest (``stmcl match``'s names: the file name without .bvh). A clip listed twice with
     different labels is an error."""
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as fh:
-            rows = list(csv.reader(fh))
-    except OSError as exc:
-        raise SynthError(f"--labels {path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise SynthError(f"--labels {path}: not a UTF-8 text CSV file") from None
+    rows = _csv_rows(path, "--labels")
     out: dict[str, str] = {}
     for n, row in enumerate(rows, 1):
         cells = [c.strip() for c in row]
@@ -445,15 +439,21 @@ class FloorPath:
             out = np.minimum(out, d.min(axis=1))
         return out
 
-def read_points_csv(path, columns: int, what: str):
-    """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
+
+def _csv_rows(path, what: str) -> list[list[str]]:
+    """The rows of a UTF-8 CSV file given with option ``what``; SynthError when it cannot be read."""
     try:
         with open(path, encoding="utf-8-sig", newline="") as fh:
-            rows = list(csv.reader(fh))
+            return list(csv.reader(fh))
     except OSError as exc:
         raise SynthError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
     except UnicodeDecodeError:
         raise SynthError(f"{what} {path}: not a UTF-8 text CSV file") from None
+
+
+def read_points_csv(path, columns: int, what: str):
+    """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
+    rows = _csv_rows(path, what)
     out, header = [], None
     for n, row in enumerate(rows, 1):
         cells = [c.strip() for c in row]
