@@ -154,19 +154,6 @@ class MotionAgreement:
         return np.maximum(worst, 0.0) + 1e-9 * np.maximum(d, 0).sum(axis=1) + 1e-9 * np.maximum(d, 0).sum(axis=0)
 
 
-def foot_plants(corpus, model) -> np.ndarray:
-    """Per corpus frame, which foot joints (ankle, toe of each leg) are planted, as `stmcl snap` pins
-    them: a bit per joint."""
-    from .snap import find_legs, planted_joints
-
-    legs = find_legs(corpus.skeleton, model.feet)
-    out = []
-    for clip in corpus.clips:
-        down = planted_joints(clip.positions, legs, model, corpus.fps)
-        masks = [m for side in sorted(down) for _, m in sorted(down[side].items())]
-        out.append(sum(m.astype(np.int64) << i for i, m in enumerate(masks)) if masks
-                   else np.zeros(clip.frames, np.int64))
-    return np.concatenate(out)
 
 
 DEFAULT_STEP_SECONDS = 0.5  # a walking step, where the feet say nothing (no feet found, too few strikes)
@@ -538,7 +525,7 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     from .clouds import make_features, spec_from_description
     from .corpus import load_corpus_from_manifest
     from .engine.alignment import pairs_from_features
-    from .match import ContactModel, contact_states
+    from .contacts import ContactModel, contact_states, foot_plants
     from .run import atomic_write_json, read_manifest, read_matches
 
     t0 = time.perf_counter()

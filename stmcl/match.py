@@ -9,11 +9,10 @@ matches.csv formatted by numpy a chunk at a time (:mod:`stmcl.numfmt`).
 
 from __future__ import annotations
 
-import re
-from dataclasses import dataclass
 
 import numpy as np
 
+from .contacts import contact_model, contact_states, find_feet
 from .corpus import Corpus
 from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from .errors import RunError
@@ -69,114 +68,6 @@ def resolve_threshold(given, sample: np.ndarray) -> dict:
         raise MatchError(f"--threshold {given}: that quantile of the sampled distances is 0; choose a larger one")
     return {"given": str(given), "value": resolved, "kind": kind, "quantiles": quantiles,
             "sample_pairs": int(len(sample))}
-
-
-# --- contacts -------------------------------------------------------------------------------
-
-FOOT_PATTERN = re.compile(r"(foot|toe|ankle)", re.IGNORECASE)
-
-
-def _side(name: str) -> str | None:
-    """'L', 'R' or None from a joint name: Left/Right anywhere, or an L/R word (Foot_L, LFoot, l_toe)."""
-    low = name.lower()
-    if "left" in low:
-        return "L"
-    if "right" in low:
-        return "R"
-    words = [w.lower() for w in re.split(r"[^A-Za-z]+|(?<=[a-z])(?=[A-Z])|(?<=[A-Z])(?=[A-Z][a-z])", name) if w]
-    if "l" in words:
-        return "L"
-    if "r" in words:
-        return "R"
-    return None
-
-
-def find_feet(names: list[str], given: str | None = None) -> dict[str, list[int]]:
-    """{'L': [joint indices], 'R': [...]}: by --feet 'L=a,b;R=c,d' / 'a,b,c,d', or by name."""
-    index = {n: i for i, n in enumerate(names)}
-    feet = {"L": [], "R": []}
-    if given:
-        for part in [p for p in re.split(r"[;,]", given) if p.strip()]:
-            part = part.strip()
-            side = None
-            if "=" in part:
-                side, part = (x.strip() for x in part.split("=", 1))
-                side = side.upper()[:1]
-            if part not in index:
-                raise MatchError(f"--feet: unknown joint {part!r}")
-            side = side or _side(part)
-            if side not in feet:
-                raise MatchError(f"--feet: cannot tell the side of {part!r}; write L=NAME or R=NAME")
-            feet[side].append(index[part])
-    else:
-        for n, name in enumerate(names):
-            if FOOT_PATTERN.search(name) and not name.endswith("_End"):
-                side = _side(name)
-                if side:
-                    feet[side].append(n)
-    if not feet["L"] or not feet["R"]:
-        raise MatchError("cannot find the feet by name (Foot/Toe/Ankle with Left/Right or L/R); "
-                         "give them with --feet L=LeftFoot,LeftToe;R=RightFoot,RightToe")
-    return feet
-
-
-@dataclass
-class ContactModel:
-    feet: dict
-    floor: float
-    height_limit: float
-    speed_limit: float  # length units per second
-    body_height: float
-
-    def describe(self, names) -> dict:
-        return {"feet": {s: [names[i] for i in v] for s, v in self.feet.items()}, "floor": self.floor,
-                "height_limit": self.height_limit, "speed_limit": self.speed_limit,
-                "body_height": self.body_height}
-
-    @classmethod
-    def from_description(cls, d: dict, names) -> "ContactModel":
-        """The model a run recorded with describe() (the manifest's "contacts")."""
-        index = {n: i for i, n in enumerate(names)}
-        return cls({s: [index[j] for j in v] for s, v in d["feet"].items()}, d["floor"], d["height_limit"],
-                   d["speed_limit"], d["body_height"])
-
-
-def horizontal_speed(positions: np.ndarray, fps: float) -> np.ndarray:
-    """Per-frame floor-plane speed of points [F, ..., 3]: the slower of the steps on either side of a
-    frame (robust at the ends of a plant), one-sided at a clip's ends; zero for a one-frame clip."""
-    speed = np.zeros(positions.shape[:-1])
-    if positions.shape[0] > 1:
-        step = np.linalg.norm(np.diff(positions[..., [0, 2]], axis=0), axis=-1) * fps
-        speed[0], speed[-1] = step[0], step[-1]
-        speed[1:-1] = np.minimum(step[:-1], step[1:])
-    return speed
-
-
-def contact_model(corpus: Corpus, feet: dict, height_fraction=0.06, speed_fraction=0.15) -> ContactModel:
-    """Floor = 1% quantile of foot heights over the corpus (an exporter's vertical offset is harmless);
-    thresholds scale with body height (98% quantile of the highest joint above that floor):
-    planted = height < 6% of body height (≈10 cm) and horizontal speed < 15% of it per second (≈25 cm/s)."""
-    pos = corpus.positions
-    foot_joints = feet["L"] + feet["R"]
-    floor = float(np.quantile(pos[:, foot_joints, 1], 0.01))
-    body = float(np.quantile(pos[:, :, 1].max(axis=1), 0.98) - floor)
-    body = body if body > 0 else 1.0
-    return ContactModel(feet, floor, height_fraction * body, speed_fraction * body, body)
-
-
-def contact_states(corpus: Corpus, model: ContactModel) -> np.ndarray:
-    """Per corpus frame a string 'LR', 'L-', '-R' or '--' (planted feet)."""
-    out = []
-    for clip in corpus.clips:
-        pos = clip.positions
-        vel = horizontal_speed(pos, corpus.fps)
-        planted = {}
-        for side, joints in model.feet.items():
-            low = pos[:, joints, 1] - model.floor < model.height_limit
-            slow = vel[:, joints] < model.speed_limit
-            planted[side] = np.any(low & slow, axis=1)
-        out += [("L" if a else "-") + ("R" if b else "-") for a, b in zip(planted["L"], planted["R"])]
-    return np.array(out)
 
 
 # --- matches.csv -------------------------------------------------------------------------------

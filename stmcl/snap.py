@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import RunError
-from .match import ContactModel, horizontal_speed
+from .contacts import ContactModel, Leg, find_legs, plant_intervals, planted_joints
 from .pose import (PoseCodec, PoseParts, apply_floor_transform, align_frames, invert_floor, quat_average, quat_conj,
                    quat_exp, quat_log, quat_mul)
 from .skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
@@ -207,48 +207,10 @@ def _min_rotation(u, v):
     return matrix_from_quat(quat_exp(rv))
 
 
-@dataclass
-class Leg:
-    hip: int
-    knee: int
-    ankle: int
-    toe: int | None
 
 
-def find_legs(skeleton, feet: dict) -> dict[str, Leg]:
-    """Per side, the ankle (the foot joint highest in the hierarchy), its knee and hip, and a toe below it."""
-    depth = {}
-    for n, j in enumerate(skeleton.joints):
-        depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
-    legs = {}
-    for side, joints in feet.items():
-        joints = [j for j in joints if not skeleton.joints[j].end_site]
-        if not joints:
-            continue
-        ankle = min(joints, key=lambda j: (depth[j], j))
-        knee = skeleton.joints[ankle].parent
-        hip = skeleton.joints[knee].parent if knee >= 0 else -1
-        if knee < 0 or hip < 0:
-            log.warning("no two-bone chain above %s: foot plants of side %s are not cleaned",
-                        skeleton.joints[ankle].name, side)
-            continue
-        toes = [j for j in joints if j != ankle and skeleton.joints[j].parent == ankle]
-        legs[side] = Leg(hip, knee, ankle, toes[0] if toes else None)
-    return legs
 
 
-def plant_intervals(mask: np.ndarray) -> list[tuple[int, int]]:
-    """[(a, b)] inclusive runs of True."""
-    out, start = [], None
-    for t, m in enumerate(mask):
-        if m and start is None:
-            start = t
-        if not m and start is not None:
-            out.append((start, t - 1))
-            start = None
-    if start is not None:
-        out.append((start, len(mask) - 1))
-    return out
 
 
 def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
@@ -453,40 +415,10 @@ def plant_shift(codec: PoseCodec, placed: PoseParts, original_positions: np.ndar
     return np.array([d[0], d[2]])
 
 
-RISE_FRACTION = 0.25  # a joint rising faster than this share of the speed limit is lifting off
 
 
-def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict:
-    """{side: {joint: bool[F]}}: the match stage's rule (low, slow horizontally), per foot joint, and
-    not rising — a heel lifting about planted toes is not planted, so it is not pinned down; a
-    contact dropping out for a frame or two where the joint stays put is one contact."""
-    out = {}
-    n = positions.shape[0]
-    for side, leg in legs.items():
-        out[side] = {}
-        for j in [leg.ankle] + ([leg.toe] if leg.toe is not None else []):
-            p = positions[:, j]
-            speed = horizontal_speed(p, fps)
-            rise = np.zeros(n)
-            if n > 1:
-                up = np.diff(p[:, 1]) * fps
-                rise[:-1] = up
-                rise[-1] = up[-1]
-            down = ((p[:, 1] - model.floor < model.height_limit) & (speed < model.speed_limit)
-                    & (rise < RISE_FRACTION * model.speed_limit))
-            out[side][j] = _fill_flicker(down, p, model.speed_limit / fps)
-    return out
 
 
-def _fill_flicker(down: np.ndarray, p: np.ndarray, step: float, gap: int = BLEND_FRAMES - 1) -> np.ndarray:
-    """A contact that drops out for at most ``gap`` frames while the joint stays where it stood
-    (within the slow-speed limit per frame) is one contact: pinned as one, not as two."""
-    out = down.copy()
-    runs = plant_intervals(down)
-    for (_, b0), (a1, _) in zip(runs, runs[1:]):
-        if a1 - b0 - 1 <= gap and np.linalg.norm((p[a1] - p[b0])[[0, 2]]) <= step * (a1 - b0):
-            out[b0 + 1:a1] = True
-    return out
 
 
 def foot_skate(positions: np.ndarray, planted: dict) -> float:

@@ -665,9 +665,9 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     from stmcl.corpus import load_corpus_from_manifest
     from stmcl.engine.alignment import pairs_from_features
     from stmcl.graph import VELOCITY_WEIGHT
-    from stmcl.match import ContactModel
+    from stmcl.contacts import ContactModel
     from stmcl.reference import apply_transform
-    from stmcl.snap import find_legs, planted_joints
+    from stmcl.contacts import find_legs, planted_joints
 
     _, graph, _ = bandai_graph
     corpus = load_corpus_from_manifest(manifest)

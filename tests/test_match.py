@@ -67,7 +67,7 @@ def oracle():
     from stmcl.clouds import make_features, make_spec
     from stmcl.corpus import load_corpus
     from stmcl.engine import NumpyEngine
-    from stmcl.match import contact_model, contact_states, find_feet
+    from stmcl.contacts import contact_model, contact_states, find_feet
 
     corpus = load_corpus(str(BANDAI_DIR), fps=30)
     spec = make_spec(corpus.cloud_joint_names, 30)

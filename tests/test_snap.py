@@ -317,8 +317,8 @@ def test_foot_skate(run):
 
 def test_foot_skate_recomputed_from_files(run):
     """The report's after-cleanup skate equals the skate of the written files (original plant masks)."""
-    from stmcl.match import ContactModel
-    from stmcl.snap import find_legs, foot_skate, planted_joints
+    from stmcl.contacts import ContactModel, find_legs, planted_joints
+    from stmcl.snap import foot_skate
 
     sk = run.skeleton
     model = ContactModel.from_description(run.manifest["contacts"], sk.names)
@@ -501,7 +501,8 @@ def walking_clip():
 
 def test_clean_feet_pins_ankle_and_protects_hub_frames():
     from stmcl.pose import PoseCodec
-    from stmcl.snap import BLEND_FRAMES, clean_feet, find_legs
+    from stmcl.contacts import find_legs
+    from stmcl.snap import BLEND_FRAMES, clean_feet
 
     f, m, pos, root = walking_clip()
     sk = m.skeleton
@@ -542,7 +543,8 @@ def test_clean_feet_pins_ankle_and_protects_hub_frames():
 def test_clean_feet_protects_planted_hub_frames():
     """A plant reaching a hub frame: the hub frames stay bit for bit, the run is pinned where the hub has it."""
     from stmcl.pose import PoseCodec
-    from stmcl.snap import clean_feet, find_legs
+    from stmcl.contacts import find_legs
+    from stmcl.snap import clean_feet
 
     f, m, pos, root = walking_clip()
     sk = m.skeleton
@@ -610,7 +612,7 @@ def test_contact_anchors():
 
 
 def test_flickering_contact_is_one_contact():
-    from stmcl.snap import _fill_flicker
+    from stmcl.contacts import _fill_flicker
 
     p = np.zeros((20, 3))
     down = np.ones(20, bool)

@@ -5,7 +5,7 @@ import pytest
 
 from stmcl.bvh import read_bvh
 from stmcl.corpus import load_corpus
-from stmcl.match import contact_model, contact_states, find_feet
+from stmcl.contacts import contact_model, contact_states, find_feet
 from stmcl.skeleton import forward_kinematics
 from stmcl.synthetic import (FOOT_JOINTS, example_clips, gait_frequency, humanoid_skeleton,
                              make_example_corpus, synthetic_motions)
