@@ -31,6 +31,8 @@ from stmcl.synth import SynthError, synth
 @click.option("--clips", default=None, metavar="GLOB[,GLOB]",
               help="Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; the graph is "
                    "pruned again to a strongly connected core).")
+@click.option("--beam", type=click.IntRange(1, 100_000), default=192, show_default=True,
+              help="--path: states the search keeps per step (wider: closer to the path, slower).")
 @click.option("--labels", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Only edges from the clips this clip,label CSV lists (clip names as in the run's manifest).")
 @click.option("--label", default=None, metavar="NAME[,NAME]",
@@ -38,7 +40,7 @@ from stmcl.synth import SynthError, synth
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.pass_context
 def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, duration, start, tolerance,
-            heading_tolerance, output, preview, gif, clips, labels, label, as_json):
+            heading_tolerance, output, preview, gif, clips, beam, labels, label, as_json):
     """Plan a motion on the snapped graph of RUN (`stmcl snap RUN` first) and write it as one BVH."""
     chosen = [m for m, v in (("walk", walk_seconds), ("path", path_file), ("target", target),
                              ("commands", commands_file)) if v is not None]
@@ -53,7 +55,7 @@ def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, dura
     s = synth(run, mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
               commands_file=commands_file, duration=duration, start=start, output=output, preview=preview, gif=gif,
               tolerance=tolerance, heading_tolerance=heading_tolerance, clips=clips, labels=labels,
-              label=label)
+              label=label, beam=beam)
     m = s["metrics"]
     unknown = (s.get("selection") or {}).get("unknown_clips")
     if unknown:  # a labels file for a larger library is normal, but a typo must not pass unseen

@@ -519,17 +519,20 @@ class PathSearch:
     (``max_seconds``, by default twice the path at typical speed plus 10 s)."""
 
     g: SnappedGraph
-    beam: int = 96
+    beam: int = 192
     sample_seconds: float = 1 / 6
     window: float = 0.5  # heights of path behind the progress compared with (four times that ahead)
     spacing: float = 0.1  # heights between the path points the search compares with
     time_weight: float = 0.01
     end_tol: float = 0.25
-    per_bin: int = 8  # states kept per quarter height of progress
+    per_bin: int | None = None  # states kept per quarter height of progress (default beam / 12)
     max_seconds: float | None = None
 
     def __post_init__(self):
         g = self.g
+        if not (isinstance(self.beam, int) and self.beam >= 1):
+            raise SynthError(f"--beam must be a positive whole number, not {self.beam!r}")
+        self.per_bin = self.per_bin or max(2, self.beam // 12)
         st = max(1, int(round(self.sample_seconds * g.fps)))  # frames between samples
         Fmax = int(g.frames.max())
         K = (Fmax - 1 + st - 1) // st + 1
@@ -555,13 +558,19 @@ class PathSearch:
         prog, cost = s0.copy(), cost0.copy()
         prog_k, cost_k = np.empty((N, K), dtype=np.int64), np.empty((N, K))
         prog_k[:, 0], cost_k[:, 0] = prog, cost
-        near, rows = (0.5 * hgt) ** 2, np.arange(N)
+        near = (0.5 * hgt) ** 2
         per_point = self.step / max(self.g.typical_speed, 1e-9) / hgt ** 2  # seconds per path point
         qx, qz = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
         cols = np.arange(len(offs))
         for k in range(1, K):
-            (x, z), (ax, az) = xz[:, k].T, xz[:, k - 1].T
-            J = np.clip(prog[:, None] + offs, 0, nq - 1)
+            act = np.nonzero(valid[:, k])[0]  # the children whose edge still runs at sample k
+            if len(act) < N:
+                if not len(act):
+                    prog_k[:, k:], cost_k[:, k:] = prog[:, None], cost[:, None]
+                    break
+            (x, z), (ax, az) = xz[act, k].T, xz[act, k - 1].T
+            p0 = prog[act]
+            J = np.clip(p0[:, None] + offs, 0, nq - 1)
             Qx, Qz = qx[J], qz[J]
             dx, dz = Qx - x[:, None], Qz - z[:, None]
             d2 = dx * dx + dz * dz
@@ -570,16 +579,17 @@ class PathSearch:
             u = np.clip((px * bx + pz * bz) / np.maximum(bx * bx + bz * bz, 1e-12), 0.0, 1.0)
             ex, ez = px - u * bx, pz - u * bz
             c2 = ex * ex + ez * ez  # to the segment from the previous sample
-            ahead = J > prog[:, None]
+            ahead = J > p0[:, None]
             bad = ahead & (c2 > near)
             first = np.where(bad.any(1), np.argmax(bad, 1), len(offs))  # no progress past a point not covered
             i = np.argmin(np.where(cols[None] >= first[:, None], np.inf, d2), -1)
+            rows = np.arange(len(act))
             dk2, jk = d2[rows, i], J[rows, i]
-            on = valid[:, k] & (dk2 <= near) & (jk > prog)
+            on = (dk2 <= near) & (jk > p0)
             passed = ahead & (J < jk[:, None]) & on[:, None]
-            cost = cost + np.where(valid[:, k], np.minimum(dk2, 4 * near) / hgt ** 2 * dt[:, k], 0.0) \
+            cost[act] += np.minimum(dk2, 4 * near) / hgt ** 2 * dt[act, k] \
                 + np.sum(np.where(passed, c2, 0.0), 1) * per_point
-            prog = np.where(on, jk, prog)
+            prog[act] = np.where(on, jk, p0)
             prog_k[:, k], cost_k[:, k] = prog, cost
         return prog_k, cost_k
 
@@ -669,9 +679,10 @@ def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:
     return {"cover": cover, "left": left, "end_error": end_error, "reached": end_error <= near and left == 0.0}
 
 
-def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None) -> tuple[Walk, dict]:
-    """The walk :class:`PathSearch` finds for ``path`` (from hub ``start``, or from any hub)."""
-    return PathSearch(g).plan(path, start)
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, beam: int = 192) -> tuple[Walk, dict]:
+    """The walk :class:`PathSearch` finds for ``path`` (from hub ``start``, or from any hub) with a beam of
+    ``beam`` states (wider: closer to the path, slower; planning time grows about linearly)."""
+    return PathSearch(g, beam=beam).plan(path, start)
 
 
 def _backtrack(frontiers, parent, edge):
@@ -921,7 +932,7 @@ def _round(x, n=4):
 
 def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, commands_file=None,
           duration=None, start=None, output=None, preview=None, gif=None, tolerance=None,
-          heading_tolerance=15.0, clips=None, labels=None, label=None) -> dict:
+          heading_tolerance=15.0, clips=None, labels=None, label=None, beam=192) -> dict:
     """Plan a walk in the snapped graph of RUN, write it as one BVH, return the summary. ``clips``: only
     edges from clips matching these comma-separated patterns (e.g. '*walk*,*run*': locomotion only);
     ``labels``: only edges from the clips a clip,label CSV lists (with ``label``: those with these labels).
@@ -963,7 +974,7 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
         info["start_hub"] = int(g.src[walk.edges[0]])
     elif mode == "path":
         fpath = FloorPath(inputs["path"], 0.04 * g.height)
-        walk, info = plan_path(g, fpath, start)
+        walk, info = plan_path(g, fpath, start, beam)
         if not walk.edges:
             raise SynthError("the planner found no walk")
     elif mode == "target":
@@ -994,7 +1005,8 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
                    "path_length": _round(fpath.length), "end_error": _round(end_error),
                    "reached_end": bool(walked["reached"]),
                    "distance_left": _round(left),
-                   "search_levels": info["levels"], "search_reached_end": info["reached_in_search"]}
+                   "search_levels": info["levels"], "search_beam": info["beam"],
+                   "search_reached_end": info["reached_in_search"]}
     elif mode == "target":
         err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
         metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),

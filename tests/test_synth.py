@@ -339,7 +339,8 @@ def test_impossible_circle_on_walk_only_corpus(tmp_path):
     ok("-q", "graph", run)
     _bench().fake_snap(run)
     a = np.linspace(0, 2 * np.pi, 73)
-    circle = write(tmp_path / "circle.csv", "".join(f"{300 * math.sin(t):.3f},{300 - 300 * math.cos(t):.3f}\n"
+    # a circle of 1.5 m radius: walks alone turn too wide for it (the search walks the 3 m one, 27 % off at most)
+    circle = write(tmp_path / "circle.csv", "".join(f"{150 * math.sin(t):.3f},{150 - 150 * math.cos(t):.3f}\n"
                                                      for t in a))
     t = time.perf_counter()
     r = cli("synth", run, "--path", circle, "-o", tmp_path / "c.bvh", "--json")
