@@ -13,7 +13,8 @@ log = logging.getLogger("stmcl")
 
 
 class StmclGroup(click.Group):
-    """Maps library errors to exit codes: bad input 2 (a message, no traceback), bugs 1."""
+    """Maps library errors to exit codes: bad input and the environment's errors (OSError: a path that
+    cannot be made, permissions, a full disk) 2, with a message and no traceback; bugs 1."""
 
     def invoke(self, ctx):
         try:
@@ -23,6 +24,12 @@ class StmclGroup(click.Group):
             ctx.exit(2)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
+        except OSError as exc:  # the user's environment (a path, permissions, a full disk), not a bug
+            where = " -> ".join(repr(f) for f in (exc.filename, exc.filename2) if f is not None)
+            click.echo(f"stmcl: error: {where + ': ' if where else ''}{exc.strerror or exc}", err=True)
+            if log.isEnabledFor(logging.DEBUG):
+                log.exception("environment error")
+            ctx.exit(2)
         except KeyboardInterrupt:
             click.echo("stmcl: interrupted", err=True)
             ctx.exit(130)

@@ -13,13 +13,14 @@ import os
 from dataclasses import dataclass, field
 
 import numpy as np
+from .errors import StmclError
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
 ALL_CHANNELS = POSITION_CHANNELS + ROTATION_CHANNELS
 
 
-class BvhError(ValueError):
+class BvhError(StmclError):
     """A malformed BVH file: the message names the file, the line and what was expected."""
 
     def __init__(self, path, line, message):

@@ -26,11 +26,12 @@ import json
 from dataclasses import dataclass
 
 import numpy as np
+from .errors import StmclError
 
 TAPERS = ("none", "linear", "hann")
 
 
-class CloudError(ValueError):
+class CloudError(StmclError):
     """Bad cloud parameters (weights, window): a user error."""
 
 

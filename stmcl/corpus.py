@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bvh import BvhError, Motion, Skeleton, read_bvh
+from .errors import StmclError
 from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, matrix_from_quat,
                        quat_from_matrix, quat_slerp, rotation_order)
 
@@ -21,7 +22,7 @@ log = logging.getLogger(__name__)
 DEFAULT_FPS = 30.0
 
 
-class CorpusError(ValueError):
+class CorpusError(StmclError):
     """Bad corpus input (no files, mismatched skeletons, bad options): a user error."""
 
 

@@ -1,14 +1,13 @@
-"""User errors of every stage, in one tuple the CLI maps to exit code 2."""
-
-from .bvh import BvhError
-from .clouds import CloudError
-from .corpus import CorpusError
-from .engine.base import EngineError
-from .pose import PoseError
+"""The project's user errors: every stage's error class derives from StmclError, which the CLI maps to exit
+code 2 (a message, no traceback). A leaf module: it imports nothing of the project, so any module can."""
 
 
-class RunError(ValueError):
+class StmclError(ValueError):
+    """Bad input or a bad environment for some stage: the user can fix it, no traceback is due."""
+
+
+class RunError(StmclError):
     """A run folder or stage input that cannot be used (missing stage, finished run, lock)."""
 
 
-USER_ERRORS = (BvhError, CorpusError, CloudError, EngineError, RunError, PoseError)
+USER_ERRORS = (StmclError,)

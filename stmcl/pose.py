@@ -19,11 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bvh import Skeleton
+from .errors import StmclError
 from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, local_rotations,
                        local_translations, matrix_from_quat, quat_from_matrix, rotation_order)
 
 
-class PoseError(ValueError):
+class PoseError(StmclError):
     """A skeleton whose channels cannot carry an edit (e.g. a modified joint with < 3 rotation channels)."""
 
 

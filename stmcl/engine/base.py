@@ -12,12 +12,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..clouds import Features
+from ..errors import StmclError
 from .minima import HALO, scan_tile
 
 DEFAULT_HOST_BUDGET = 512 << 20  # bytes the engine may hold for one tile's buffers
 
 
-class EngineError(ValueError):
+class EngineError(StmclError):
     """Bad engine input or configuration (device, budget): a user error."""
 
 
