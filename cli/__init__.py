@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import logging
+import signal
 import sys
+import threading
 
 import click
 
 from stmcl.errors import USER_ERRORS
 
 log = logging.getLogger("stmcl")
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (what batch schedulers send at wall time), raised where the process is, so that every
+    stage cleans up as it does for Ctrl-C: partial folders removed, the run lock released."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
 
 
 class StmclGroup(click.Group):
@@ -30,6 +41,9 @@ class StmclGroup(click.Group):
             if log.isEnabledFor(logging.DEBUG):
                 log.exception("environment error")
             ctx.exit(2)
+        except Terminated:
+            click.echo("stmcl: terminated (SIGTERM); cleaned up as for Ctrl-C", err=True)
+            ctx.exit(143)
         except KeyboardInterrupt:
             click.echo("stmcl: interrupted", err=True)
             ctx.exit(130)
@@ -54,6 +68,8 @@ def main(ctx, verbose, quiet):
                         format="stmcl: %(levelname)s: %(message)s")
     logging.getLogger("stmcl").setLevel(level)
     ctx.obj = {"quiet": quiet > 0, "verbose": verbose}
+    if threading.current_thread() is threading.main_thread():  # signal handlers live on the main thread
+        signal.signal(signal.SIGTERM, _on_sigterm)
 
 
 def _register():

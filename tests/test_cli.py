@@ -21,3 +21,35 @@ def test_unwritable_output_is_exit_2(tmp_path, where):
     assert len(lines) == 1 and lines[0].startswith("stmcl: error: ") and "internal error" not in p.stderr, p.stderr
     assert repr(str(out)) in lines[0]
     assert afile.read_text() == "" and sorted(x.name for x in tmp_path.iterdir()) == ["afile"]
+
+
+def test_sigterm_cleans_up_like_ctrl_c(tmp_path):
+    """SIGTERM (a batch scheduler's wall time) mid-match: exit 143, no run lock and no partial folder left
+    (saved tiles stay for the rerun to resume)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from conftest import BANDAI_DIR
+
+    if not BANDAI_DIR.is_dir():
+        pytest.skip(f"{BANDAI_DIR} absent")
+    run = tmp_path / "RUN"
+    exe = os.path.join(os.path.dirname(sys.executable), "stmcl")
+    p = subprocess.Popen([exe, "-q", "match", str(BANDAI_DIR), "--threshold", "q0.01", "-o", str(run), "--engine",
+                          "numpy", "--tile", "128", "--images", "all"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
+    t0 = time.time()
+    while time.time() - t0 < 60 and p.poll() is None and not list(run.glob(".partial-*")):
+        time.sleep(0.05)
+    if p.poll() is not None:
+        pytest.skip("the match finished before it could be interrupted")
+    time.sleep(0.5)
+    p.send_signal(signal.SIGTERM)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == 143, err
+    assert "terminated (SIGTERM)" in err and "Traceback" not in err, err
+    left = sorted(x.name for x in run.iterdir()) if run.exists() else []
+    assert not [n for n in left if n == ".lock" or n.startswith(".partial-")], left
