@@ -1,25 +1,16 @@
-"""Planning speed of `stmcl synth`: a 60-second path on the shared corpus's graph, one core.
+"""Planning speed and path deviation of `stmcl synth`, one core.
 
-    python bench/synth.py [RUN]
-    python bench/synth.py --shapes RUN [RUN …] [--clips GLOBS]   # issue 13's circle, zigzag, spiral, eight, U-turn
+    python bench/synth.py [RUN]                                   # 60-second paths, a walk, a target
+    python bench/synth.py --shapes RUN [RUN …] [--clips GLOBS]    # the circle, zigzag, spiral, eight, U-turn
 
-Without RUN: matches ../shared/corpus/bandai-namco (q0.01), builds its graph into a temporary run and,
-when `stmcl snap` is not available, fakes the snap stage by cutting each edge's frames from the
-corpus (``fake_snap``). Prints a table: mode, planned seconds, edges, planning time (cold: the first
-call, which also builds the graph's sequence bank and the path's distance field; warm: best of 3 with
-the bank kept on the graph), mean/max deviation of the synthesized root track from the path.
-
-Measured on /tmp/run_synth (a real `stmcl snap` of the shared corpus, 13 hubs, 171 edges), one core:
-
-    case                   planned s  edges  cold s  warm s  mean dev  max dev
-    path straight               54.5     98   0.089   0.072       3.5     13.0
-    path L-shape                54.4     98   0.143   0.084       4.1     30.1
-    path s-curves               57.0    103   0.112   0.093       4.4     14.9
+Without RUN: matches ../shared/corpus/bandai-namco (q0.01), builds and snaps its graph in a temporary
+run. Prints a table: mode, planned seconds, edges, planning time (cold: the first call; warm: best of 3),
+mean/max deviation of the synthesized root track from the path. Latest numbers: README (synth section)
+and bench/NOTES.md ("Path following as a search").
 """
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import subprocess
@@ -39,31 +30,6 @@ BANDAI = ROOT.parent / "shared" / "corpus" / "bandai-namco"
 STMCL = Path(sys.executable).parent / "stmcl"
 
 
-def fake_snap(run) -> None:
-    """Stand-in for `stmcl snap RUN`: RUN/clips/<id>.bvh cut from the corpus (frames start..end), and a
-    "snap" section in graph.json. The cuts are plain (C0 only up to the match distance)."""
-    from stmcl.bvh import Motion, write_bvh
-    from stmcl.corpus import load_corpus_from_manifest
-    from stmcl.run import atomic_write_json, read_manifest
-
-    run = Path(run)
-    corpus = load_corpus_from_manifest(read_manifest(run))
-    graph = json.loads((run / "graph.json").read_text())
-    (run / "clips").mkdir(exist_ok=True)
-    entries = []
-    for e in graph["edges"]:
-        clip = corpus.clips[e["clip"]].motion
-        values = clip.values[e["start"]:e["end"] + 1]
-        write_bvh(run / "clips" / f"{e['id']}.bvh", Motion(clip.skeleton, 1.0 / corpus.fps, values))
-        entries.append({"id": e["id"], "file": f"clips/{e['id']}.bvh", "frames": len(values)})
-    graph["snap"] = {"clips": "clips", "edges": entries, "fake": True}
-    atomic_write_json(run / "graph.json", graph)
-
-
-def snap_available() -> bool:
-    from stmcl.cli import main
-
-    return "snap" in main.commands
 
 
 def make_run(folder: Path) -> Path:
@@ -71,10 +37,7 @@ def make_run(folder: Path) -> Path:
     for args in (["match", str(BANDAI), "--threshold", "q0.01", "-o", str(run), "--images", "none"],
                  ["graph", str(run)]):
         subprocess.run([str(STMCL), "-q", *args], check=True, capture_output=True)
-    if snap_available():
-        subprocess.run([str(STMCL), "-q", "snap", str(run)], check=True, capture_output=True)
-    else:
-        fake_snap(run)
+    subprocess.run([str(STMCL), "-q", "snap", str(run)], check=True, capture_output=True)
     return run
 
 
@@ -88,25 +51,11 @@ def paths(speed: float, seconds: float) -> dict:
             "s-curves": wave}
 
 
-def shapes(height: float) -> dict:
-    """Issue 13's test paths, scaled with the body (a 1.7 m body: a circle of 3 m radius, a zigzag with 90°
-    corners every 3 m, a spiral out to 6 m, a figure eight 6 m wide, a U-turn of 1.5 m radius)."""
-    u = height / 170.0
-    t = np.linspace(0, 2 * np.pi, 121)
-    spiral = np.linspace(0, 4 * np.pi, 250)
-    arc = np.linspace(0, np.pi, 41)
-    return {"circle 3 m": np.stack([300 * np.sin(t), 300 - 300 * np.cos(t)], -1) * u,
-            "zigzag 90°": np.array([[0, 0], [0, 300], [300, 300], [300, 600], [0, 600], [0, 900]], float) * u,
-            "spiral": np.stack([(100 + 40 * spiral) * np.sin(spiral), (100 + 40 * spiral) * np.cos(spiral)], -1) * u,
-            "figure eight": np.stack([300 * np.sin(t), 300 * np.sin(t) * np.cos(t)], -1) * u,
-            "U-turn": np.concatenate([[[0, 0], [0, 500]], np.stack([150 - 150 * np.cos(arc), 500 + 150 * np.sin(arc)],
-                                                                    -1), [[300, 0]]]) * u}
-
 
 def shape_table(run, clips=None) -> None:
     """Every shape through `synth()` as the CLI runs it: reached, distance left, deviations in % of the body
     height (issue 13's bounds: mean ≤ 6 %, max ≤ 25 %), planning seconds per 10 s of motion."""
-    from stmcl.synth import load_graph, synth
+    from stmcl.synth import load_graph, shape_paths, synth
 
     g = load_graph(run, clips)
     print(f"\n{run}{' --clips ' + clips if clips else ''}: {len(g.hubs)} hubs, {len(g.edge_ids)} edges, body "
@@ -114,7 +63,7 @@ def shape_table(run, clips=None) -> None:
     print(f"{'path':<14} {'length':>7} {'reached':>8} {'left':>6} {'mean %':>7} {'max %':>6} {'path max %':>10} "
           f"{'motion s':>8} {'plan s/10 s':>11}")
     with tempfile.TemporaryDirectory() as tmp:
-        for name, pts in shapes(g.height).items():
+        for name, pts in shape_paths(g.height).items():
             csv = Path(tmp) / "p.csv"
             csv.write_text("x,z\n" + "".join(f"{x:.3f},{z:.3f}\n" for x, z in pts))
             s = synth(run, "path", path_file=csv, clips=clips)
@@ -145,7 +94,7 @@ def main(argv):
         load = time.perf_counter() - t
         print(f"graph: {len(g.hubs)} hubs, {len(g.edge_ids)} edges; typical speed {g.typical_speed:.1f} units/s; "
               f"load {load:.2f} s")
-        import scipy.ndimage  # noqa: F401  (an import, not planning)
+        import scipy.spatial  # noqa: F401  (an import, not planning: path_progress uses its KD-tree)
 
         print(f"{'case':<22} {'planned s':>9} {'edges':>6} {'cold s':>7} {'warm s':>7} {'mean dev':>9} {'max dev':>8}")
         for name, pts in paths(g.typical_speed, 60.0).items():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -127,3 +128,24 @@ def example_run(tmp_path_factory):
     run_ok("-q", "graph", run)
     run_ok("-q", "snap", run)
     return run
+
+
+def fake_snap(run) -> None:
+    """Stand-in for `stmcl snap RUN`: RUN/clips/<id>.bvh cut from the corpus (frames start..end), and a
+    "snap" section in graph.json. The cuts are plain (C0 only up to the match distance)."""
+    from stmcl.bvh import Motion, write_bvh
+    from stmcl.corpus import load_corpus_from_manifest
+    from stmcl.run import atomic_write_json, read_manifest
+
+    run = Path(run)
+    corpus = load_corpus_from_manifest(read_manifest(run))
+    graph = json.loads((run / "graph.json").read_text())
+    (run / "clips").mkdir(exist_ok=True)
+    entries = []
+    for e in graph["edges"]:
+        clip = corpus.clips[e["clip"]].motion
+        values = clip.values[e["start"]:e["end"] + 1]
+        write_bvh(run / "clips" / f"{e['id']}.bvh", Motion(clip.skeleton, 1.0 / corpus.fps, values))
+        entries.append({"id": e["id"], "file": f"clips/{e['id']}.bvh", "frames": len(values)})
+    graph["snap"] = {"clips": "clips", "edges": entries, "fake": True}
+    atomic_write_json(run / "graph.json", graph)

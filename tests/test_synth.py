@@ -1,13 +1,12 @@
 """`stmcl synth`: random walks, path following, target reaching, steering; BVH output; bad input.
 
-Most tests run on a *fake* snapped run (each edge's frames cut from the corpus, see bench/synth.py's
+Most tests run on a *fake* snapped run (each edge's frames cut from the corpus, see conftest.py's
 fake_snap): planning and assembly do not depend on how the clips were snapped. The junction C0/C1
 test runs on what `stmcl snap` produces and skips when that command is not registered.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import shutil
@@ -18,16 +17,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from conftest import BANDAI_DIR
+from conftest import BANDAI_DIR, fake_snap
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _bench():
-    spec = importlib.util.spec_from_file_location("bench_synth", ROOT / "bench" / "synth.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def cli(*args):
@@ -56,7 +48,7 @@ def graph_run(tmp_path_factory):
 def fake_run(graph_run, tmp_path_factory):
     run = tmp_path_factory.mktemp("fake") / "RUN"
     shutil.copytree(graph_run, run)
-    _bench().fake_snap(run)
+    fake_snap(run)
     return run
 
 
@@ -337,7 +329,7 @@ def test_impossible_circle_on_walk_only_corpus(tmp_path):
     run = tmp_path / "RUN"
     ok("-q", "match", corpus, "--threshold", "q0.02", "-o", run, "--images", "none")
     ok("-q", "graph", run)
-    _bench().fake_snap(run)
+    fake_snap(run)
     a = np.linspace(0, 2 * np.pi, 73)
     # a circle of 1.5 m radius: walks alone turn too wide for it (the search walks the 3 m one, 27 % off at most)
     circle = write(tmp_path / "circle.csv", "".join(f"{150 * math.sin(t):.3f},{150 - 150 * math.cos(t):.3f}\n"
@@ -498,7 +490,7 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     runs it: the end reached with nothing of the path left, deviations within a loose guard (the bench
     table has the numbers against the issue's 6 % / 25 %), planning within 1 s per 10 s of motion plus
     the search's start-up."""
-    from stmcl.synth import synth
+    from stmcl.synth import shape_paths, synth
 
     run = {"shared": lambda: request.getfixturevalue("snapped_run"),
            "shared+varied": lambda: request.getfixturevalue("varied_snap")[0],
@@ -509,7 +501,7 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     from stmcl.synth import load_graph
 
     h = load_graph(run).height
-    pts = _bench().shapes(h)[shape]
+    pts = shape_paths(h)[shape]
     csv = write(tmp_path / "p.csv", "x,z\n" + "".join(f"{x:.3f},{z:.3f}\n" for x, z in pts))
     s = synth(run, "path", path_file=csv)
     m = s["metrics"]

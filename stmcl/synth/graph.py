@@ -1,0 +1,256 @@
+"""The snapped graph ready for planning: clips, floor frames, displacements, junctions; edge selections."""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..bvh import Skeleton, read_bvh
+from ..pose import PoseCodec, compose_floor, invert_floor
+from ..skeleton import forward_kinematics
+from .common import _apply, _csv_rows, SynthError
+
+
+@dataclass
+class SnappedGraph:
+    """A snapped run ready for planning: clips, floor frames, displacements, junctions."""
+
+    run: str
+    fps: float
+    skeleton: Skeleton
+    position_channels: str
+    motion_root: int
+    body: np.ndarray  # joints at or below the motion root (those a floor transform moves)
+    forward_axis: np.ndarray  # root-local facing axis
+    height: float  # skeleton height (corpus units): vertical extent of the body over the clips
+    hubs: list[int]
+    edge_ids: list[int]  # graph.json edge id of edge index i
+    src: np.ndarray  # [E] hub ids
+    dst: np.ndarray
+    frames: np.ndarray  # [E] frames per clip (both hub frames included)
+    values: list[np.ndarray]  # per edge, channel values [F, C] as in the clip file
+    first_frame: np.ndarray  # [E, 3] F(e, first) as (θ, x, z)
+    local_xz: list[np.ndarray]  # per edge, root floor positions [F, 2] in the edge's start frame
+    local_heading: list[np.ndarray]  # per edge, heading [F] relative to the start frame (unwrapped)
+    disp: np.ndarray  # [E, 3] D_e as (θ, x, z)
+    out_edges: dict[int, np.ndarray]  # hub → edge indices leaving it
+    succ: list[np.ndarray]  # edge index → edge indices leaving its target hub
+    succ_M: list[np.ndarray]  # edge index → [k, 3] M(e, e') for succ[e]
+    succ_A: list[np.ndarray]  # edge index → [k, 3] A(e, e') (native alignment)
+    positions: list[np.ndarray] = field(repr=False, default_factory=list)  # native FK positions per edge
+
+    @property
+    def seconds(self) -> np.ndarray:
+        return (self.frames - 1) / self.fps
+
+    @property
+    def speed(self) -> np.ndarray:
+        return np.hypot(self.disp[:, 1], self.disp[:, 2]) / np.maximum(self.seconds, 1e-9)
+
+    def index_of(self, edge_id: int) -> int:
+        return self._index[edge_id]
+
+    def __post_init__(self):
+        self._index = {e: n for n, e in enumerate(self.edge_ids)}
+        travel = [float(np.max(np.hypot(*xz.T))) for xz in self.local_xz]
+        self.max_travel = max(travel) if travel else 0.0
+        moving = self.speed[self.speed > 0.05 * self.height]
+        self.typical_speed = float(np.median(moving)) if len(moving) else float(np.median(self.speed) + 1e-9)
+        self.max_speed = float(self.speed.max()) if len(self.speed) else 0.0
+
+
+def _not_snapped(run, why):
+    return SynthError(f"{run}: not snapped ({why}); run `stmcl snap {run}` first")
+
+
+def clips_by_pattern(clip_names: list[str], globs: str) -> set[str]:
+    """Names of the clips matching one of the comma-separated shell patterns ``globs`` (``--clips``)."""
+    import fnmatch
+
+    patterns = [g.strip() for g in globs.split(",") if g.strip()]
+    if not patterns:
+        raise SynthError(f"--clips {globs!r}: give one or more patterns, e.g. '*walk*,*run*'")
+    return {c for c in clip_names if any(fnmatch.fnmatchcase(c, g) for g in patterns)}
+
+
+def read_labels_csv(path) -> dict[str, str]:
+    """clip → label from a CSV of (clip, label) rows, header ``clip,label`` optional; clip names as in the
+    run's manifest (``stmcl match``'s names: the file name without .bvh). A clip listed twice with
+    different labels is an error."""
+    rows = _csv_rows(path, "--labels")
+    out: dict[str, str] = {}
+    for n, row in enumerate(rows, 1):
+        cells = [c.strip() for c in row]
+        if not any(cells) or cells[0].startswith("#"):
+            continue
+        if n == 1 and [c.lower() for c in cells] == ["clip", "label"]:
+            continue
+        if len(cells) != 2 or not all(cells):
+            raise SynthError(f"--labels {path}, line {n}: expected two values, clip,label (found {','.join(cells)!r})")
+        clip, label = cells
+        if out.get(clip, label) != label:
+            raise SynthError(f"--labels {path}, line {n}: clip {clip!r} is labelled both {out[clip]!r} and {label!r}")
+        out[clip] = label
+    if not out:
+        raise SynthError(f"--labels {path}: no clip,label rows")
+    return out
+
+
+def clips_by_label(clip_names: list[str], labels_file, wanted: str | None) -> tuple[set[str], dict]:
+    """Names of the run's clips that ``labels_file`` gives one of the comma-separated labels ``wanted``
+    (every labelled clip without ``wanted``), and a report: labels, clips kept, names the run lacks."""
+    labels = read_labels_csv(labels_file)
+    want = None if wanted is None else {w.strip() for w in wanted.split(",") if w.strip()}
+    if want is not None:
+        if not want:
+            raise SynthError(f"--label {wanted!r}: give one or more labels")
+        missing = sorted(want - set(labels.values()))
+        if missing:
+            raise SynthError(f"--label {', '.join(missing)}: no clip in {labels_file} has that label; its labels "
+                             f"are {', '.join(sorted(set(labels.values())))}")
+    names = set(clip_names)
+    unknown = sorted(c for c in labels if c not in names)
+    chosen = {c for c, lab in labels.items() if c in names and (want is None or lab in want)}
+    if not chosen:
+        raise SynthError(f"--labels {labels_file}: none of its clips{' with label ' + wanted if wanted else ''} is "
+                         f"in this run (its clips are named like {sorted(names)[0]!r})")
+    return chosen, {"file": os.fspath(labels_file), "labels": sorted(want or set(labels.values())),
+                    "clips": len(chosen), "unknown_clips": unknown}
+
+
+def restrict_edges(edges: dict, clip_names: list[str], chosen: set[str], what: str, where: str) -> dict:
+    """The edges from the clips named in ``chosen`` (selected by ``what``, for messages), pruned again to
+    their largest strongly connected part (hubs stay shared)."""
+    from ..graph import Edge, largest_strong_component
+
+    picked = {eid: e for eid, e in edges.items() if clip_names[e["clip"]] in chosen}
+    if not picked:
+        raise SynthError(f"{what}: no edge of {where} comes from those clips")
+    hub_count = 1 + max(max(e["from"], e["to"]) for e in edges.values())
+    core = largest_strong_component(hub_count, [Edge(eid, e["from"], e["to"], e["clip"], e["start"], e["end"])
+                                                for eid, e in picked.items()])
+    kept = {eid: e for eid, e in picked.items() if e["from"] in core and e["to"] in core}
+    if not kept:
+        raise SynthError(f"{what}: the {len(picked)} edges from those clips form no cycle in {where}, so "
+                         "a motion on them would get stuck; add clips")
+    return kept
+
+
+def load_graph(run, clips: str | None = None, labels=None, label: str | None = None) -> SnappedGraph:
+    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh. ``clips`` (comma-
+    separated shell patterns of clip names) or ``labels`` (a clip,label CSV, with ``label``: the labels to
+    keep) keeps only the edges from those clips (see restrict_edges); the graph's ``selection`` says how."""
+    from ..corpus import find_motion_root
+    from ..reference import align
+    from ..run import read_graph, read_manifest
+
+    run = os.fspath(run)
+    manifest = read_manifest(run)
+    graph = read_graph(run, needs=f"stmcl graph {run} && stmcl snap")
+    gfile = os.path.join(run, "graph.json")
+    snap = graph.get("snap")
+    if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
+        raise _not_snapped(run, "graph.json has no 'snap' section")
+    fps = float(manifest["fps"])
+    mode = manifest.get("position_channels", "replace")
+    edges = {e["id"]: e for e in graph.get("edges", [])}
+    files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
+    if not edges:
+        raise SynthError(f"{gfile}: the graph has no edges")
+    names = [c["name"] for c in manifest["clips"]]
+    selection = None
+    if clips is not None and labels is not None:
+        raise SynthError("give --clips or --labels, not both")
+    if label is not None and labels is None:
+        raise SynthError("--label goes with --labels FILE.csv")
+    if clips is not None:
+        chosen = clips_by_pattern(names, clips)
+        selection = {"clips": clips, "clips_matched": len(chosen)}
+        edges = restrict_edges(edges, names, chosen, f"--clips {clips}", gfile)
+    elif labels is not None:
+        chosen, selection = clips_by_label(names, labels, label)
+        edges = restrict_edges(edges, names, chosen, f"--labels {labels}", gfile)
+    skeleton, values, positions, rots = None, [], [], []
+    ids = sorted(edges)
+    for eid in ids:
+        e = edges[eid]
+        if eid not in files:
+            raise _not_snapped(run, f"edge {eid} has no clip in graph.json's 'snap'")
+        path = os.path.join(run, files[eid].get("file", f"clips/{eid}.bvh"))
+        if not os.path.isfile(path):
+            raise _not_snapped(run, f"clip file {path} of edge {eid} is missing")
+        m = read_bvh(path)
+        want = e["end"] - e["start"] + 1
+        if m.frames != want:
+            raise SynthError(f"{path}: {m.frames} frames, but edge {eid} spans frames {e['start']}..{e['end']} "
+                             f"({want}); rerun `stmcl snap {run}`")
+        if abs(m.frame_time * fps - 1) > 1e-3:
+            raise SynthError(f"{path}: frame time {m.frame_time:g} s, but the run is at {fps:g} fps")
+        if skeleton is None:
+            skeleton = m.skeleton
+        elif m.skeleton.topology() != skeleton.topology():
+            raise SynthError(f"{path}: skeleton differs from the other snapped clips")
+        values.append(m.values)
+        p, r = forward_kinematics(m.skeleton, m.values, mode)
+        positions.append(p)
+        rots.append(r)
+    root = snap.get("motion_root")
+    if not isinstance(root, int):
+        root = find_motion_root(skeleton, positions)
+    codec = PoseCodec(skeleton, root, mode)
+    body = np.array(sorted(codec._below_root()), dtype=np.int64)
+    height = float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions]))
+    height = max(height, 1e-9)
+
+    # facing axis: the root-local axis whose floor projection best follows the root velocity
+    axes = np.concatenate([np.eye(3), -np.eye(3)])
+    score = np.zeros(6)
+    for p, r in zip(positions, rots):
+        v = np.diff(p[:, root, :], axis=0)[:, [0, 2]]
+        f = np.einsum("fab,kb->fka", r[:-1, root], axes)[..., [0, 2]]  # [F-1, 6, 2]
+        n = np.linalg.norm(f, axis=-1)
+        score += np.sum(np.einsum("fka,fa->fk", f, v) / np.maximum(n, 1e-9), axis=0)
+    forward = axes[int(np.argmax(score))]
+
+    E = len(ids)
+    first = np.zeros((E, 3))
+    last = np.zeros((E, 3))
+    local_xz, local_heading = [], []
+    for n, (p, r) in enumerate(zip(positions, rots)):
+        f = r[:, root] @ forward
+        psi = np.unwrap(np.arctan2(f[:, 0], f[:, 2]))
+        xz = p[:, root][:, [0, 2]]
+        first[n] = psi[0], xz[0, 0], xz[0, 1]
+        last[n] = psi[-1], xz[-1, 0], xz[-1, 1]
+        inv = invert_floor(tuple(first[n]))
+        local_xz.append(_apply(tuple(np.array([v]) for v in inv), xz[None])[0])
+        local_heading.append(psi - psi[0])
+    inv_first = np.stack(invert_floor(tuple(first.T)), -1)
+    disp = np.stack(compose_floor(tuple(inv_first.T), tuple(last.T)), -1)
+    src = np.array([edges[i]["from"] for i in ids], dtype=np.int64)
+    dst = np.array([edges[i]["to"] for i in ids], dtype=np.int64)
+    hubs = sorted({int(h) for h in np.concatenate([src, dst])})
+    out_edges = {h: np.nonzero(src == h)[0] for h in hubs}
+    for h in hubs:
+        if not len(out_edges[h]):
+            raise SynthError(f"{gfile}: hub {h} has no edge leaving it; the graph is not strongly connected")
+    succ, succ_M, succ_A = [], [], []
+    for n in range(E):
+        nxt = out_edges[int(dst[n])]
+        tgt = np.broadcast_to(positions[n][-1, body], (len(nxt), len(body), 3))
+        mov = np.stack([positions[k][0, body] for k in nxt])
+        w = np.full(len(body), 1.0 / len(body))
+        _, th, x0, z0 = align(tgt, mov, w)
+        A = (th, x0, z0)
+        M = compose_floor(tuple(np.broadcast_to(v, len(nxt)) for v in inv_first[n]),
+                          compose_floor(A, tuple(first[nxt].T)))
+        succ.append(nxt)
+        succ_A.append(np.stack(A, -1))
+        succ_M.append(np.stack(M, -1))
+    g = SnappedGraph(run, fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
+                     np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
+                     succ, succ_M, succ_A, positions)
+    g.selection = selection
+    return g
