@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import math
 import os
+import stat
 from dataclasses import dataclass, field
 
 import numpy as np
+
 from .errors import StmclError
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
@@ -94,10 +96,22 @@ class Motion:
         return 1.0 / self.frame_time
 
 
+MAX_BVH_BYTES = 2 * 1024 ** 3  # a BVH text bigger than this is refused before it is read
+MAX_DEPTH = 256  # joints nested deeper than this are refused (a real rig is a few tens deep)
+
+
 def _read_text(path) -> str:
     try:
+        info = os.stat(path)  # follows links: a link to /dev/zero is a device, not a file
+        if not stat.S_ISREG(info.st_mode):
+            kind = ("a FIFO" if stat.S_ISFIFO(info.st_mode) else "a device" if stat.S_ISCHR(info.st_mode)
+                    or stat.S_ISBLK(info.st_mode) else "a folder" if stat.S_ISDIR(info.st_mode) else "not a file")
+            raise BvhError(path, 0, f"{kind}, not a regular file; only BVH files are read")
+        if info.st_size > MAX_BVH_BYTES:
+            raise BvhError(path, 0, f"{info.st_size / 1024 ** 3:.1f} GiB; BVH files over "
+                                    f"{MAX_BVH_BYTES / 1024 ** 3:.0f} GiB are refused")
         with open(path, "rb") as fh:
-            data = fh.read()
+            data = fh.read(MAX_BVH_BYTES + 1)
     except OSError as exc:
         raise BvhError(path, 0, f"cannot read file ({exc.strerror or exc})") from None
     if not data.strip():
@@ -158,8 +172,10 @@ class _Tokens:
             raise BvhError(self.path, line, f"expected {what} (an integer), found {tok!r}") from None
 
 
-def _parse_joint(tokens: _Tokens, joints: list[Joint], parent: int, keyword: str):
+def _parse_joint(tokens: _Tokens, joints: list[Joint], parent: int, keyword: str, depth: int = 0):
     line = tokens.line
+    if depth > MAX_DEPTH:
+        raise BvhError(tokens.path, line, f"joints nested deeper than {MAX_DEPTH} levels; not a skeleton")
     if keyword == "End":
         tokens.expect("Site")
         name = f"{joints[parent].name}_End"
@@ -199,7 +215,7 @@ def _parse_joint(tokens: _Tokens, joints: list[Joint], parent: int, keyword: str
         if tok in ("JOINT", "End"):
             if end_site:
                 raise BvhError(tokens.path, tline, "an End Site cannot have children")
-            _parse_joint(tokens, joints, index, tok)
+            _parse_joint(tokens, joints, index, tok, depth + 1)
         else:
             raise BvhError(tokens.path, tline, f"unknown keyword {tok!r}; expected '}}', JOINT or End Site")
 
@@ -239,6 +255,11 @@ def read_bvh(path) -> Motion:
             raise BvhError(path, line, "unbalanced braces: '}' without a matching '{'")
         raise BvhError(path, line, f"unknown keyword {tok!r} after the hierarchy; expected MOTION "
                                    "(one ROOT per file)")
+    seen = {}
+    for j in joints:
+        if j.name in seen:
+            raise BvhError(path, 0, f"joint name {j.name!r} is used twice; joints are told apart by name")
+        seen[j.name] = True
     skeleton = Skeleton(joints)
 
     frames_text, at = _header_value(path, lines, motion_at + 1, "Frames:")
@@ -257,7 +278,10 @@ def read_bvh(path) -> Motion:
         raise BvhError(path, at + 1, f"Frame Time {time_text} must be a positive number")
 
     width = skeleton.channel_count
-    if width == 0:  # nothing to read: a skeleton without channels has empty frame lines
+    if width == 0:  # nothing to read: a skeleton without channels has empty frame lines, one per frame
+        if frames > len(lines) - at - 1:
+            raise BvhError(path, at + 1, f"'Frames: {frames}' but the file has only {len(lines) - at - 1} lines "
+                                         "after it")
         return Motion(skeleton, frame_time, np.zeros((frames, 0)), path)
     first = at + 1
     rows = []

@@ -180,6 +180,9 @@ def make_features(positions: np.ndarray, clip_lengths, spec: CloudSpec) -> Featu
     if lengths.sum() != positions.shape[0] or np.any(lengths < 1):
         raise CloudError(f"clip lengths {lengths.tolist()} do not cover {positions.shape[0]} frames "
                          "(every clip needs at least one frame)")
+    if spec.window > int(lengths.max()):  # every window would be one clamped clip end: minutes for nothing
+        raise CloudError(f"--window-half {spec.window_half}: a window of {spec.window} frames is longer than the "
+                         f"longest clip ({int(lengths.max())} frames); use at most {(int(lengths.max()) - 1) // 2}")
     wj, wt = spec.joint_weights, spec.time_weights
     centroid = np.einsum("k,nkc->nc", wj, positions)
     u = positions - centroid[:, None, :]

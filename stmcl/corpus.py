@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 from dataclasses import dataclass
 
@@ -107,6 +108,8 @@ def list_bvh_files(source) -> list[str]:
             paths += sorted(found)
         elif os.path.isfile(item):
             paths.append(item)
+        elif os.path.exists(item):  # a FIFO, a device, a socket: reading it could hang or never end
+            paths.append(item)  # read_bvh says what it is
         else:
             raise CorpusError(f"{item}: no such file or folder")
     if not paths:
@@ -127,6 +130,10 @@ def parse_fps(value) -> float | None:
     return fps
 
 
+MAX_COORDINATE = 1e9  # joint positions beyond this (any unit) are a broken file: their squares leave float32
+MAX_CLIP_FRAMES = 10_000_000  # 3.8 days at 30 fps: more is a unit mistake, and would not fit in memory
+
+
 def resample(motion: Motion, fps: float) -> Motion:
     """Resample channel values to ``fps``.
 
@@ -140,6 +147,10 @@ def resample(motion: Motion, fps: float) -> Motion:
     if nearest >= 1 and abs(ratio - nearest) < 1e-4 * nearest:
         values = motion.values[::nearest].copy()
         return Motion(motion.skeleton, motion.frame_time * nearest, values, motion.path)
+    frames = (motion.frames - 1) / ratio + 1
+    if not (math.isfinite(frames) and frames <= MAX_CLIP_FRAMES):
+        raise CorpusError(f"{motion.path}: {motion.frames} frames at {native:.6g} fps would be {frames:.3g} frames at "
+                          f"{fps:g} fps; a clip is limited to {MAX_CLIP_FRAMES:,} frames (check 'Frame Time' and --fps)")
     count = int(np.floor((motion.frames - 1) / ratio + 1e-9)) + 1
     src = np.minimum(np.arange(count) * ratio, motion.frames - 1)
     i0 = np.floor(src).astype(np.int64)
@@ -255,6 +266,11 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
         rates.add(round(native, 4))
         resampled = resample(motion, target) if target else motion
         positions, _ = forward_kinematics(motion.skeleton, resampled.values, position_channels)
+        bad = ~np.all(np.isfinite(positions) & (np.abs(positions) <= MAX_COORDINATE), axis=(1, 2))
+        if np.any(bad):  # squared in every distance: float32 would overflow silently
+            f = int(np.argmax(bad))
+            raise CorpusError(f"{path}: frame {f} puts a joint at {np.abs(positions[f]).max():.3g} units from the "
+                              f"origin; joint positions must be finite and within {MAX_COORDINATE:.0e}")
         name = os.path.splitext(os.path.basename(path))[0]
         clips.append(Clip(name, os.path.abspath(path), _file_sha256(path), native, resampled, positions))
     if target is None and len(rates) > 1:

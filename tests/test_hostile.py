@@ -1,0 +1,104 @@
+"""Hostile input (issue 16, in part): files that are not files, sizes and numbers that would exhaust the
+machine, names that would be confused: exit 2 with a message naming the file, within seconds."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import pytest
+
+from conftest import stmcl
+
+
+def bvh(joints: int = 2, frames: int = 3, frame_time: str = "0.0333333", value: str = "0", names=None,
+        channels: bool = True) -> str:
+    """A chain of ``joints`` joints (root with 6 channels, the others with 3), ``frames`` frames of ``value``."""
+    names = names or [f"j{k}" for k in range(joints)]
+    out, width = ["HIERARCHY"], 0
+    for k, name in enumerate(names):
+        pad = "  " * k
+        out.append(f"{pad}{'ROOT' if k == 0 else 'JOINT'} {name}")
+        out.append(f"{pad}{{")
+        out.append(f"{pad}  OFFSET 0 {0 if k == 0 else 10} 0")
+        if channels:
+            ch = ("Xposition Yposition Zposition " if k == 0 else "") + "Zrotation Xrotation Yrotation"
+            out.append(f"{pad}  CHANNELS {len(ch.split())} {ch}")
+            width += len(ch.split())
+    out.append("  " * len(names) + "End Site { OFFSET 0 5 0 }")
+    out += ["  " * k + "}" for k in reversed(range(len(names)))]
+    out += ["MOTION", f"Frames: {frames}", f"Frame Time: {frame_time}"]
+    out += [" ".join([value] + ["0"] * (width - 1)) for _ in range(frames if channels else 0)]
+    return "\n".join(out) + "\n"
+
+
+def match(tmp_path, *entries, extra=()):
+    t = time.perf_counter()
+    p = stmcl("-q", "match", *entries, "--threshold", "q0.5", "-o", tmp_path / "RUN", "--images", "none", *extra)
+    return p, time.perf_counter() - t
+
+
+def assert_refused(p, seconds, *needles):
+    assert p.returncode == 2, p.stderr
+    assert "Traceback" not in p.stderr and "internal error" not in p.stderr, p.stderr
+    for n in needles:
+        assert n in p.stderr, p.stderr
+    assert seconds < 30
+
+
+def _corpus(tmp_path, text, name="a.bvh"):
+    folder = tmp_path / "corpus"
+    folder.mkdir(exist_ok=True)
+    (folder / name).write_text(text)
+    (folder / "b.bvh").write_text(bvh(frames=40))
+    return folder
+
+
+def test_a_fifo_is_refused_not_read(tmp_path):
+    fifo = tmp_path / "pipe.bvh"
+    os.mkfifo(fifo)
+    p, s = match(tmp_path, fifo)
+    assert_refused(p, s, "pipe.bvh", "a FIFO")
+
+
+def test_a_link_to_a_device_is_refused(tmp_path):
+    link = tmp_path / "zero.bvh"
+    link.symlink_to("/dev/zero")
+    p, s = match(tmp_path, link)
+    assert_refused(p, s, "zero.bvh", "a device")
+
+
+def test_duplicate_joint_names(tmp_path):
+    p, s = match(tmp_path, _corpus(tmp_path, bvh(joints=3, names=["hip", "knee", "hip"])))
+    assert_refused(p, s, "a.bvh", "'hip' is used twice")
+
+
+def test_deep_nesting_is_not_a_recursion_error(tmp_path):
+    p, s = match(tmp_path, _corpus(tmp_path, bvh(joints=1500, frames=1)))
+    assert_refused(p, s, "a.bvh", "nested deeper than")
+
+
+def test_a_huge_frame_time_is_refused_before_resampling(tmp_path):
+    p, s = match(tmp_path, _corpus(tmp_path, bvh(frames=24, frame_time="1e6")))
+    assert_refused(p, s, "a.bvh", "limited to 10,000,000 frames")
+    p, s = match(tmp_path, _corpus(tmp_path, bvh(frames=24, frame_time="1e300")))
+    assert_refused(p, s, "a.bvh")
+
+
+def test_channel_less_skeleton_with_a_trillion_frames(tmp_path):
+    p, s = match(tmp_path, _corpus(tmp_path, bvh(frames=10 ** 12, channels=False)))
+    assert_refused(p, s, "a.bvh", "Frames: 1000000000000")
+
+
+def test_positions_that_would_overflow(tmp_path):
+    p, s = match(tmp_path, _corpus(tmp_path, bvh(frames=5, value="1e200")))
+    assert_refused(p, s, "a.bvh", "frame 0", "finite and within")
+
+
+def test_a_window_longer_than_every_clip(tmp_path):
+    folder = tmp_path / "corpus"
+    folder.mkdir()
+    for n in ("a", "b"):
+        (folder / f"{n}.bvh").write_text(bvh(frames=40))
+    p, s = match(tmp_path, folder, extra=("--window-half", "10000"))
+    assert_refused(p, s, "--window-half 10000", "longer than the longest clip (40 frames)")
