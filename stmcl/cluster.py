@@ -26,6 +26,8 @@ Dask is optional (the ``cluster`` extra) and only imported by :func:`open_client
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import hashlib
 import json
 import logging
@@ -354,12 +356,33 @@ def _write_atomic(path: str, data: bytes) -> None:
 
 # --- the run lock ------------------------------------------------------------------------------
 
+@contextlib.contextmanager
+def _takeover_guard(folder):
+    """An exclusive flock on the run folder itself (no extra file), held while a stale lock is checked and
+    replaced, so two processes can never both take over the same stale lock. Where the file system has
+    no flock, the takeover goes unguarded (and can race, as it did before)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:
+            pass
+        yield
+    finally:
+        os.close(fd)  # closing releases the flock
+
+
 class RunLock:
     """``RUN/.lock`` (JSON: pid, host, start time, command) held while a run writes RUN.
 
     Taken by a hard link of a complete temporary file (atomic, never half-written); a lock of a
     process that no longer exists on this host (or whose pid now belongs to a newer process) is
-    stale and taken over with a warning; a live one, or one from another host, makes the run refuse.
+    stale and taken over with a warning, one process at a time (:func:`_takeover_guard`); a live one,
+    or one from another host, makes the run refuse.
     """
 
     def __init__(self, run_path, command: str = ""):
@@ -382,17 +405,23 @@ class RunLock:
                 if self._try_link(tmp):
                     self._content = content
                     return self
-                raw, other = self._read()
-                why = self._stale(other, raw is None)
-                if why is None:
-                    raise RunError(self._held_message(other))
-                log.warning("%s: taking over a stale lock (%s)", self.path, why)
-                raw_again, _ = self._read()
-                if raw_again == raw:
+                with _takeover_guard(self.run):  # one takeover at a time: a stale lock cannot be won twice
+                    raw, other = self._read()
+                    if raw == b"":  # released meanwhile: try again
+                        continue
+                    why = self._stale(other, raw is None)
+                    if why is None:
+                        raise RunError(self._held_message(other))
+                    log.warning("%s: taking over a stale lock (%s)", self.path, why)
+                    # under the guard the lock is still the stale one read above: its holder is gone, and
+                    # a new lock can only be linked once it is unlinked
                     try:
                         os.unlink(self.path)
                     except FileNotFoundError:
                         pass
+                    if self._try_link(tmp):
+                        self._content = content
+                        return self
             raise RunError(f"{self.path}: cannot take the run lock (another run keeps taking it)")
         finally:
             try:

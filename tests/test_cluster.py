@@ -383,3 +383,52 @@ def test_external_scheduler_equal(reference, tmp_path):
             except subprocess.TimeoutExpired:
                 p.kill()
                 p.wait()
+
+
+def _race_for_lock(run, barrier, out):
+    import time as _time
+
+    from stmcl.cluster import RunLock
+    from stmcl.errors import RunError
+
+    barrier.wait()
+    try:
+        lock = RunLock(run).acquire()
+    except RunError:
+        out.put(None)
+        return
+    start = _time.monotonic()
+    _time.sleep(0.15)
+    out.put((start, _time.monotonic()))
+    lock.release()
+
+
+def test_lock_takeover_race_has_one_winner(tmp_path):
+    """Processes racing to take over one stale lock: never two holders at once (issue 16: 79 of 500 trials
+    had two before the takeover was guarded)."""
+    import json as _json
+    import multiprocessing as mp
+    import socket
+    import subprocess
+    import sys
+
+    ctx = mp.get_context("fork")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    doubles, trials, racers = 0, 60, 8
+    for n in range(trials):
+        run = tmp_path / f"run{n}"
+        run.mkdir()
+        (run / ".lock").write_text(_json.dumps({"pid": dead.pid, "host": socket.gethostname(), "started": 0.0,
+                                                "started_at": "long ago", "command": "stmcl match"}))
+        barrier, out = ctx.Barrier(racers), ctx.Queue()
+        procs = [ctx.Process(target=_race_for_lock, args=(str(run), barrier, out)) for _ in range(racers)]
+        for p in procs:
+            p.start()
+        held = sorted(r for r in (out.get(timeout=30) for _ in procs) if r is not None)
+        for p in procs:
+            p.join(timeout=30)
+        assert held, "nobody took the stale lock"
+        doubles += any(b[0] < a[1] for a, b in zip(held, held[1:]))
+        assert not (run / ".lock").exists()
+    assert doubles == 0, f"two holders at once in {doubles} of {trials} trials"
