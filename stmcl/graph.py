@@ -408,8 +408,6 @@ def _wrap_name(name: str, width: int) -> str:
 
 def draw_graph(path, hubs, edges, labels, title=""):
     """Hubs on a circle, edges as arrows whose width grows with their count; self-loops as rings."""
-    import os
-
     import matplotlib
 
     matplotlib.use("Agg")
@@ -458,10 +456,14 @@ def draw_graph(path, hubs, edges, labels, title=""):
     ax.set_aspect("equal")
     ax.axis("off")
     ax.set_title(title, fontsize=9)
-    tmp = os.fspath(path) + ".tmp.png"
-    fig.savefig(tmp, format="png", bbox_inches="tight")
+    import io
+
+    from .run import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buf.getvalue())
 
 
 def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:
@@ -659,6 +661,10 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
     draw_graph(os.path.join(run_path, "graph.png"), draw, redges, labels,
                title=f"The motion graph: {len(kept_hubs)} hubs and {len(kept_edges)} edges, which cover "
                      f"{summary['coverage']:.0%} of the corpus's frames (each label: the medoid's clip and time)")
-    atomic_write_json(os.path.join(run_path, "graph.json"), graph)
+    try:  # graph.png and graph.json go together: no picture of a graph that was not written
+        atomic_write_json(os.path.join(run_path, "graph.json"), graph)
+    except BaseException:
+        os.unlink(os.path.join(run_path, "graph.png"))
+        raise
     summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph

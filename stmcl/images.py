@@ -360,7 +360,11 @@ def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, ma
     else:
         ax.set_xlabel(f"frame ({pooled})")
         ax.set_ylabel("frame")
-    tmp = os.fspath(path) + ".tmp.png"
-    fig.savefig(tmp, format="png", bbox_inches="tight")
+    import io
+
+    from .run import atomic_write_bytes
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
+    atomic_write_bytes(path, buf.getvalue())

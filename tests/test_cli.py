@@ -53,3 +53,24 @@ def test_sigterm_cleans_up_like_ctrl_c(tmp_path):
     assert "terminated (SIGTERM)" in err and "Traceback" not in err, err
     left = sorted(x.name for x in run.iterdir()) if run.exists() else []
     assert not [n for n in left if n == ".lock" or n.startswith(".partial-")], left
+
+
+def test_full_disk_is_exit_2_and_leaves_nothing(tmp_path):
+    """A full disk (a 200 KiB tmpfs, where this machine lets root mount one): exit 2, 'No space left on
+    device', no partial folder and no run lock left."""
+    import subprocess
+
+    if not MINI_DIR.is_dir():
+        pytest.skip(f"{MINI_DIR} absent")
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(tiny)], capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here (not root, or a container without mounts)")
+    try:
+        p = stmcl("-q", "match", MINI_DIR, "--threshold", "q0.05", "-o", tiny / "run")
+        assert p.returncode == 2 and "No space left on device" in p.stderr, p.stderr
+        assert "Traceback" not in p.stderr and "internal error" not in p.stderr
+        assert list(tiny.iterdir()) == [] or [x.name for x in tiny.iterdir()] == ["run"] and \
+            not [x for x in (tiny / "run").iterdir() if x.name == ".lock" or x.name.startswith(".partial")]
+    finally:
+        subprocess.run(["umount", str(tiny)], capture_output=True)
