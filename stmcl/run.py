@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import tempfile
 
@@ -134,12 +135,73 @@ def read_manifest(path) -> dict:
     try:
         with open(file, encoding="utf-8") as fh:
             manifest = json.load(fh)
-    except (OSError, json.JSONDecodeError) as exc:
-        raise RunError(f"{file}: cannot read the manifest ({exc})") from None
-    for key in ("clips", "joints", "fps", "window_half", "weights", "threshold"):
+    except OSError as exc:
+        raise RunError(f"{file}: cannot read the manifest ({exc.strerror or exc})") from None
+    except ValueError as exc:  # not JSON, not UTF-8
+        raise RunError(f"{file}: not a manifest written by stmcl match ({exc})") from None
+    check_manifest(manifest, file)
+    return manifest
+
+
+def _is_num(x, lo=-math.inf, hi=math.inf, integer=False) -> bool:
+    ok = isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
+    return ok and (not integer or float(x).is_integer())
+
+
+def _numbers(x, lo=-math.inf) -> bool:
+    return isinstance(x, list) and len(x) > 0 and all(_is_num(v, lo) for v in x)
+
+
+# what later stages read from manifest.json, and what each value must be (one place for the whole file)
+_MANIFEST_FIELDS = {
+    "fps": (lambda v: _is_num(v, 1e-6, 1e6), "a frame rate (a positive number)"),
+    "window_half": (lambda v: _is_num(v, 0, 10_000, integer=True), "a whole number ≥ 0"),
+    "joints": (lambda v: isinstance(v, list) and len(v) > 0 and all(isinstance(j, str) for j in v)
+               and len(set(v)) == len(v), "a list of distinct joint names"),
+    "clips": (lambda v: isinstance(v, list) and len(v) > 0 and all(
+        isinstance(c, dict) and isinstance(c.get("name"), str) and isinstance(c.get("path"), str)
+        and _is_num(c.get("frames"), 1, 1e9, integer=True) for c in v), "a list of clips (name, path, frames ≥ 1)"),
+    "weights": (lambda v: isinstance(v, dict) and _is_num(v.get("window_half"), 0, 10_000, integer=True)
+                and _numbers(v.get("time_weights"), 0) and _numbers(v.get("joint_weight_values"), 0),
+                "the cloud weights (window_half, time_weights, joint_weight_values)"),
+    "threshold": (lambda v: isinstance(v, dict) and _is_num(v.get("value"), 0), "a threshold with a value ≥ 0"),
+}
+_OPTIONAL_FIELDS = {
+    "min_gap": (lambda v: _is_num(v, 1, 1e9, integer=True), "a whole number ≥ 1"),
+    "position_channels": (lambda v: v in ("replace", "add"), "'replace' or 'add'"),
+    "same_contacts": (lambda v: isinstance(v, bool), "true or false"),
+    "contacts": (lambda v: v is None or (isinstance(v, dict) and isinstance(v.get("feet"), dict)
+                                         and all(_is_num(v.get(k)) for k in ("floor", "height_limit", "speed_limit"))),
+                 "null or a contact model (feet, floor, height_limit, speed_limit)"),
+}
+
+
+def check_manifest(manifest, file) -> None:
+    """RunError naming the file and the field when manifest.json is not one this stmcl can read."""
+    from . import __version__
+    from .errors import RunError
+
+    if not isinstance(manifest, dict):
+        raise RunError(f"{file}: not a manifest written by stmcl match (a JSON object was expected)")
+    version = manifest.get("version")
+    major = str(version).split(".")[0] if isinstance(version, str) else None
+    if major is None or not major.isdigit() or major != __version__.split(".")[0]:
+        raise RunError(f"{file}: written by stmcl version {version!r}, which this stmcl {__version__} cannot read; "
+                       "rerun `stmcl match`")
+    for key, (ok, what) in _MANIFEST_FIELDS.items():
         if key not in manifest:
             raise RunError(f"{file}: manifest has no {key!r}; was it written by stmcl match?")
-    return manifest
+        if not ok(manifest[key]):
+            raise RunError(f"{file}: {key!r} must be {what}, not {json.dumps(manifest[key])[:80]}")
+    for key, (ok, what) in _OPTIONAL_FIELDS.items():
+        if key in manifest and not ok(manifest[key]):
+            raise RunError(f"{file}: {key!r} must be {what}, not {json.dumps(manifest[key])[:80]}")
+    if manifest["weights"]["window_half"] != manifest["window_half"]:
+        raise RunError(f"{file}: 'window_half' {manifest['window_half']} disagrees with its weights' "
+                       f"{manifest['weights']['window_half']}")
+    if len(manifest["weights"]["time_weights"]) != 2 * manifest["window_half"] + 1:
+        raise RunError(f"{file}: {len(manifest['weights']['time_weights'])} time weights for a window of "
+                       f"{2 * manifest['window_half'] + 1} frames")
 
 
 def read_graph(path, needs: str = "stmcl graph") -> dict:
@@ -152,9 +214,14 @@ def read_graph(path, needs: str = "stmcl graph") -> dict:
         raise RunError(f"{path}: no graph here (no graph.json); run `{needs} {path}` first")
     try:
         with open(file, encoding="utf-8") as fh:
-            return json.load(fh)
-    except (OSError, json.JSONDecodeError) as exc:
+            graph = json.load(fh)
+    except OSError as exc:
+        raise RunError(f"{file}: cannot read the graph ({exc.strerror or exc})") from None
+    except ValueError as exc:  # not JSON, not UTF-8
         raise RunError(f"{file}: cannot read the graph ({exc})") from None
+    if not isinstance(graph, dict) or not isinstance(graph.get("hubs"), list) or not isinstance(graph.get("edges"), list):
+        raise RunError(f"{file}: not a graph written by stmcl graph (no hubs and edges lists); rerun `stmcl graph`")
+    return graph
 
 
 def read_matches(path) -> dict:

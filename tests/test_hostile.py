@@ -102,3 +102,60 @@ def test_a_window_longer_than_every_clip(tmp_path):
         (folder / f"{n}.bvh").write_text(bvh(frames=40))
     p, s = match(tmp_path, folder, extra=("--window-half", "10000"))
     assert_refused(p, s, "--window-half 10000", "longer than the longest clip (40 frames)")
+
+
+# --- damaged run folders: the manifest is checked on reading, one place, naming the file and field ---------
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    from conftest import MINI_DIR, run_ok
+
+    if not MINI_DIR.is_dir():
+        pytest.skip(f"{MINI_DIR} absent")
+    run = tmp_path_factory.mktemp("small") / "RUN"
+    run_ok("-q", "match", MINI_DIR, "--threshold", "q0.05", "-o", run, "--images", "none")
+    return run
+
+
+def _damaged(small_run, tmp_path, change):
+    import json
+    import shutil
+
+    run = tmp_path / "RUN"
+    shutil.copytree(small_run, run)
+    m = json.loads((run / "manifest.json").read_text())
+    text = change(m)
+    (run / "manifest.json").write_bytes(text if isinstance(text, bytes) else json.dumps(text).encode())
+    return run
+
+
+def _set(key, value):
+    def change(m):
+        if value is KeyError:
+            m.pop(key)
+        else:
+            m[key] = value
+        return m
+    return change
+
+
+@pytest.mark.parametrize("change,needle", [
+    (lambda m: None, "a JSON object was expected"),
+    (lambda m: b"\xff\xfe not utf-8", "not a manifest written by stmcl match"),
+    (_set("fps", "thirty"), "'fps' must be a frame rate"),
+    (_set("threshold", {"kind": "quantile"}), "'threshold' must be a threshold with a value"),
+    (_set("weights", None), "'weights' must be the cloud weights"),
+    (_set("version", "999.0"), "stmcl version '999.0'"),
+    (_set("version", "banana"), "stmcl version 'banana'"),
+    (_set("version", KeyError), "stmcl version None"),
+    (_set("window_half", -3), "'window_half' must be a whole number"),
+    (_set("joints", ["a", "a"]), "'joints' must be a list of distinct joint names"),
+    (_set("clips", "clips.txt"), "'clips' must be a list of clips"),
+    (_set("contacts", "XYZ"), "'contacts' must be null or a contact model"),
+])
+def test_damaged_manifest_is_exit_2(small_run, tmp_path, change, needle):
+    run = _damaged(small_run, tmp_path, change)
+    t = time.perf_counter()
+    p = stmcl("graph", run)
+    assert_refused(p, time.perf_counter() - t, "manifest.json", needle)
+    assert not (run / "graph.json").exists()
