@@ -532,7 +532,7 @@ def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_on
 
     t0 = time.perf_counter()
     manifest = read_manifest(run_path)
-    matches = read_matches(run_path)
+    matches = read_matches(run_path, [c["frames"] for c in manifest["clips"]])
     corpus = load_corpus_from_manifest(manifest)
     spec = spec_from_description(manifest["weights"])
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)

@@ -224,8 +224,10 @@ def read_graph(path, needs: str = "stmcl graph") -> dict:
     return graph
 
 
-def read_matches(path) -> dict:
-    """matches.csv as columns: clip_a, frame_a, clip_b, frame_b (int), distance, theta, x0, z0 (float), contacts."""
+def read_matches(path, clip_frames=None) -> dict:
+    """matches.csv as columns: clip_a, frame_a, clip_b, frame_b (int), distance, theta, x0, z0 (float), contacts.
+    With ``clip_frames`` (the manifest's frames per clip) every row must name frames of those clips; distances
+    must be finite and ≥ 0, alignments finite, contact codes two of 'L'/'R'/'-'."""
     import csv
 
     from .errors import RunError
@@ -236,6 +238,8 @@ def read_matches(path) -> dict:
             rows = list(csv.DictReader(fh))
     except OSError as exc:
         raise RunError(f"{file}: cannot read ({exc.strerror})") from None
+    except ValueError as exc:  # not UTF-8
+        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
     import numpy as np
 
     ints = ("clip_a", "frame_a", "clip_b", "frame_b")
@@ -247,4 +251,21 @@ def read_matches(path) -> dict:
         out["contacts_b"] = [r["contacts_b"] for r in rows]
     except (KeyError, ValueError, TypeError) as exc:
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+
+    def bad(mask, what):
+        if np.any(mask):
+            row = int(np.argmax(mask))
+            raise RunError(f"{file}, row {row + 2}: {what}; rerun `stmcl match`")
+
+    for k in floats:
+        bad(~np.isfinite(out[k]), f"{k} is not a finite number")
+    bad(out["distance"] < 0, "a negative distance")
+    codes = {"LR", "L-", "-R", "--"}
+    bad(np.array([a not in codes or b not in codes for a, b in zip(out["contacts_a"], out["contacts_b"])], bool),
+        "contacts must be LR, L-, -R or --")
+    if clip_frames is not None:
+        frames = np.asarray(clip_frames, dtype=np.int64)
+        for c, f in (("clip_a", "frame_a"), ("clip_b", "frame_b")):
+            bad((out[c] < 0) | (out[c] >= len(frames)), f"{c} is not a clip of the manifest's {len(frames)}")
+            bad((out[f] < 0) | (out[f] >= frames[out[c]]), f"{f} is past the end of its clip")
     return out

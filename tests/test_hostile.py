@@ -159,3 +159,21 @@ def test_damaged_manifest_is_exit_2(small_run, tmp_path, change, needle):
     p = stmcl("graph", run)
     assert_refused(p, time.perf_counter() - t, "manifest.json", needle)
     assert not (run / "graph.json").exists()
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda rows: rows[:1] + [b"\xff" + rows[1]] + rows[2:], "not a stmcl matches file"),
+    (lambda rows: rows[:1] + [b"99" + rows[1][rows[1].index(b","):]] + rows[2:], "row 2: clip_a is not a clip"),
+    (lambda rows: rows[:1] + [rows[1].replace(rows[1].split(b",")[4], b"nan", 1)] + rows[2:], "distance is not a finite"),
+    (lambda rows: rows[:1] + [rows[1].rsplit(b",", 1)[0] + b",XYZ"] + rows[2:], "contacts must be"),
+])
+def test_damaged_matches_is_exit_2(small_run, tmp_path, edit, needle):
+    import shutil
+
+    run = tmp_path / "RUN"
+    shutil.copytree(small_run, run)
+    rows = (run / "matches.csv").read_bytes().split(b"\n")
+    (run / "matches.csv").write_bytes(b"\n".join(edit(rows)))
+    t = time.perf_counter()
+    p = stmcl("graph", run)
+    assert_refused(p, time.perf_counter() - t, "matches.csv", needle)
