@@ -509,3 +509,14 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     assert m["path_max_deviation"] <= 0.5 * h + 1e-9  # what reached_end means: every path point walked
     assert m["mean_deviation"] <= 0.2 * h and m["max_deviation"] <= 0.6 * h, m
     assert s["timings"]["planning"] <= 0.1 * s["duration"] + 2.0, s["timings"]
+
+
+def test_an_edge_from_a_hub_that_does_not_exist(fake_run, tmp_path):
+    """graph.json edited into an edge from hub 999: exit 2 naming the edge, not a walk 'from hub 999'."""
+    run = tmp_path / "RUN"
+    shutil.copytree(fake_run, run)
+    graph = json.loads((run / "graph.json").read_text())
+    graph["edges"][0]["from"] = 999
+    (run / "graph.json").write_text(json.dumps(graph))
+    r = cli("synth", run, "--walk", "5")
+    assert r.exit_code == 2 and "edge 0" in r.output and "hub 999 does not exist" in r.output, r.output

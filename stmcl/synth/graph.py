@@ -145,11 +145,16 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     from ..corpus import find_motion_root
     from ..reference import align
     from ..run import read_graph, read_manifest
+    from ..snap import SnapError, check_graph
 
     run = os.fspath(run)
     manifest = read_manifest(run)
     graph = read_graph(run, needs=f"stmcl graph {run} && stmcl snap")
     gfile = os.path.join(run, "graph.json")
+    try:  # hubs and edges consistent with each other and the corpus (an edge from hub 999 is an error)
+        check_graph(graph, [c["frames"] for c in manifest["clips"]])
+    except SnapError as exc:
+        raise SynthError(f"{gfile}: {exc}") from None
     snap = graph.get("snap")
     if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
         raise _not_snapped(run, "graph.json has no 'snap' section")
