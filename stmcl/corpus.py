@@ -186,11 +186,11 @@ def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     a, b = ref.topology(), other.topology()
     for n, (ja, jb) in enumerate(zip(a, b)):
         if ja != jb:
-            return (f"joint {n} is {jb[0]!r} (parent {jb[1]!r}) where the first file has "
+            return (f"joint {n} is {jb[0]!r} (parent {jb[1]!r}) where it has "
                     f"{ja[0]!r} (parent {ja[1]!r})")
     if len(a) != len(b):
         extra = (b if len(b) > len(a) else a)[min(len(a), len(b))][0]
-        return f"{len(b)} joints where the first file has {len(a)} (first unmatched: {extra!r})"
+        return f"{len(b)} joints where it has {len(a)} (first unmatched: {extra!r})"
     return None
 
 
@@ -248,20 +248,26 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     target = parse_fps(fps)
     paths = list_bvh_files(source)
     clips: list[Clip] = []
-    skeleton = None
     rates = set()
-    for path in (progress(paths) if progress else paths):
-        motion = read_bvh(path)
-        if skeleton is None:
-            skeleton = motion.skeleton
-        else:
-            diff = _first_difference(skeleton, motion.skeleton)
-            if diff:
-                msg = f"{path}: skeleton differs from {clips[0].path if clips else paths[0]}: {diff}"
-                if skip_mismatched:
-                    log.warning("skipping %s", msg)
-                    continue
-                raise CorpusError(msg + " (use --skip-mismatched to skip such files)")
+    motions = [read_bvh(path) for path in (progress(paths) if progress else paths)]
+    # the skeleton of the clips: the first file's, or with --skip-mismatched the one most files share (so one
+    # odd file first does not make every good one "mismatched")
+    ref = 0
+    if skip_mismatched:
+        shapes = [tuple(m.skeleton.topology()) for m in motions]
+        counts = {t: shapes.count(t) for t in shapes}
+        ref = max(range(len(motions)), key=lambda k: (counts[shapes[k]], -k))
+    skeleton = motions[ref].skeleton
+    skipped = []
+    for path, motion in zip(paths, motions):
+        diff = _first_difference(skeleton, motion.skeleton)
+        if diff:
+            msg = f"{path}: skeleton differs from {paths[ref]}: {diff}"
+            if skip_mismatched:
+                log.warning("skipping %s", msg)
+                skipped.append(path)
+                continue
+            raise CorpusError(msg + " (use --skip-mismatched to skip such files)")
         native = motion.fps
         rates.add(round(native, 4))
         resampled = resample(motion, target) if target else motion

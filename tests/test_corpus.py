@@ -408,6 +408,19 @@ def test_mismatched_skeleton_skipped_with_warning(tmp_path, caplog):
 
 
 @requires_corpus
+def test_skip_mismatched_keeps_the_skeleton_most_files_share(tmp_path, caplog):
+    """One odd file first must not make the good ones 'mismatched' (issue 16): the most common skeleton wins."""
+    good, bad = _renamed_copy(tmp_path)
+    odd = tmp_path / "0_odd.bvh"  # sorts first
+    bad.rename(odd)
+    shutil.copy(good, tmp_path / "c_good.bvh")
+    with caplog.at_level(logging.WARNING, logger="stmcl.corpus"):
+        corpus = load_corpus(tmp_path, skip_mismatched=True)
+    assert [c.name for c in corpus.clips] == ["a_good", "c_good"]
+    assert any(str(odd) in r.getMessage() for r in caplog.records if r.levelno == logging.WARNING), caplog.text
+
+
+@requires_corpus
 def test_extra_joint_is_a_mismatch(tmp_path):
     src = MINI_DIR / "dataset-2_run_normal_002.bvh"
     shutil.copy(src, tmp_path / "a.bvh")
