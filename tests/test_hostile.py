@@ -177,3 +177,84 @@ def test_damaged_matches_is_exit_2(small_run, tmp_path, edit, needle):
     t = time.perf_counter()
     p = stmcl("graph", run)
     assert_refused(p, time.perf_counter() - t, "matches.csv", needle)
+
+
+# --- fuzzing with a fixed seed: only the project's own errors come out --------------------------------
+
+def _mutations(src: bytes, rng, n: int):
+    """Truncations, byte flips, token soup, line deletions and duplications, odd numbers in place of tokens."""
+    tokens = src.split()
+    for i in range(n):
+        kind = i % 5
+        if kind == 0:
+            yield src[:rng.randrange(len(src))]
+        elif kind == 1:
+            b = bytearray(src)
+            for _ in range(rng.randrange(1, 20)):
+                b[rng.randrange(len(b))] = rng.randrange(256)
+            yield bytes(b)
+        elif kind == 2:
+            yield b" ".join(rng.choice(tokens) for _ in range(rng.randrange(1, 400)))
+        elif kind == 3:
+            lines = src.split(b"\n")
+            for _ in range(rng.randrange(1, 10)):
+                k = rng.randrange(len(lines))
+                if rng.random() < 0.5:
+                    del lines[k]
+                else:
+                    lines.insert(k, lines[rng.randrange(len(lines))])
+            yield b"\n".join(lines)
+        else:
+            t = list(tokens)
+            for _ in range(rng.randrange(1, 10)):
+                t[rng.randrange(len(t))] = rng.choice([b"nan", b"inf", b"1e400", b"-0", b"1e-400", b"999999999999",
+                                                       b"-5", b"0x10", b"\xc3\xa9", b"{", b"}", b"JOINT"])
+            yield b"\n".join(b" ".join(t[k:k + 8]) for k in range(0, len(t), 8))
+
+
+def test_fuzzed_bvh_raises_only_bvh_errors(tmp_path):
+    import random
+
+    from conftest import MINI_DIR
+    from stmcl.bvh import BvhError, read_bvh
+
+    if not MINI_DIR.is_dir():
+        pytest.skip(f"{MINI_DIR} absent")
+    src = sorted(MINI_DIR.glob("*.bvh"))[0].read_bytes()
+    path = tmp_path / "f.bvh"
+    for data in _mutations(src, random.Random(0), 2000):
+        path.write_bytes(data)
+        try:
+            read_bvh(path)
+        except BvhError:
+            pass
+
+
+def test_fuzzed_manifest_raises_only_run_errors(small_run, tmp_path):
+    """Every field of a real manifest replaced by values of other types and ranges: RunError or accepted."""
+    import json
+    import random
+
+    from stmcl.errors import RunError
+    from stmcl.run import read_manifest
+
+    base = json.loads((small_run / "manifest.json").read_text())
+    odd = [None, True, -1, 0, 1e308, float("nan"), "x", "", [], [None], {}, {"value": "x"}, [1.5, -2]]
+    rng = random.Random(0)
+    run = tmp_path / "RUN"
+    run.mkdir()
+    for _ in range(600):
+        m = json.loads(json.dumps(base))
+        for _ in range(rng.randrange(1, 4)):
+            key = rng.choice(sorted(m))
+            if isinstance(m[key], dict) and m[key] and rng.random() < 0.5:
+                m[key][rng.choice(sorted(m[key]))] = rng.choice(odd)
+            elif isinstance(m[key], list) and m[key] and rng.random() < 0.5:
+                m[key][rng.randrange(len(m[key]))] = rng.choice(odd)
+            else:
+                m[key] = rng.choice(odd)
+        (run / "manifest.json").write_text(json.dumps(m))
+        try:
+            read_manifest(run)
+        except RunError:
+            pass
