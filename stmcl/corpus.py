@@ -106,10 +106,8 @@ def list_bvh_files(source) -> list[str]:
             if not found:
                 raise CorpusError(f"{item}: no .bvh files in this folder")
             paths += sorted(found)
-        elif os.path.isfile(item):
+        elif os.path.exists(item):  # a file, or a FIFO or device that read_bvh refuses, saying what it is
             paths.append(item)
-        elif os.path.exists(item):  # a FIFO, a device, a socket: reading it could hang or never end
-            paths.append(item)  # read_bvh says what it is
         else:
             raise CorpusError(f"{item}: no such file or folder")
     if not paths:

@@ -394,6 +394,16 @@ def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
     return best or set()
 
 
+def core_edges(edges: list[dict]) -> list[dict]:
+    """Of graph.json edges ({"id", "from", "to", ...}), those on the largest strongly connected part."""
+    if not edges:
+        return []
+    hub_count = 1 + max(max(e["from"], e["to"]) for e in edges)
+    core = largest_strong_component(hub_count, [Edge(e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"])
+                                                for e in edges])
+    return [e for e in edges if e["from"] in core and e["to"] in core]
+
+
 def _wrap_name(name: str, width: int) -> str:
     """A clip name on lines of about ``width`` characters, broken after '_' or '-' (never inside a word)."""
     import re

@@ -207,12 +207,6 @@ def _min_rotation(u, v):
     return matrix_from_quat(quat_exp(rv))
 
 
-
-
-
-
-
-
 def contact_anchors(side_planted: np.ndarray, blend: int = BLEND_FRAMES):
     """Per frame: where its foot contact is pinned, as (frame a, frame b, u) — the pin is the
     blend (1 − u)·pos[a] + u·pos[b] — the pin weight, and for eased frames their run's boundary.
@@ -415,12 +409,6 @@ def plant_shift(codec: PoseCodec, placed: PoseParts, original_positions: np.ndar
     return np.array([d[0], d[2]])
 
 
-
-
-
-
-
-
 def foot_skate(positions: np.ndarray, planted: dict) -> float:
     """Largest horizontal step (length units per frame) of a joint across two planted frames."""
     worst = 0.0
@@ -542,7 +530,7 @@ def edges_failing_c1(cuts: list[dict], edges: list, limit: float) -> dict[int, s
     the most failing cuts (then the largest excess), until none fails; then those no longer on a cycle
     (the graph is pruned again to its largest strongly connected part). A hub's every in-edge meets its
     every out-edge, so a member whose end cannot be cut C1 into the others goes with its edge."""
-    from .graph import Edge, largest_strong_component
+    from .graph import core_edges
 
     failing = [c for c in cuts if c["discontinuity"] > limit]
     dropped: dict[int, str] = {}
@@ -559,11 +547,9 @@ def edges_failing_c1(cuts: list[dict], edges: list, limit: float) -> dict[int, s
         failing = [c for c in failing if worst not in (c["in_edge"], c["out_edge"])]
     if dropped:
         left = [e for e in edges if e["id"] not in dropped]
-        hub_count = 1 + max(max(e["from"], e["to"]) for e in edges)
-        core = largest_strong_component(hub_count, [Edge(e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"])
-                                                    for e in left])
+        core = {e["id"] for e in core_edges(left)}
         for e in left:
-            if e["from"] not in core or e["to"] not in core:
+            if e["id"] not in core:
                 dropped[e["id"]] = "not in the strongly connected core once the edges failing C1 were dropped"
     return dropped
 

@@ -29,10 +29,6 @@ def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f4").tobytes()).decode("ascii")
 
 
-def _bones(parents) -> list[int]:
-    return [int(p) for p in parents]
-
-
 def _hub_members(run, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
     """Per hub: the common pose (the snapped first frame of an edge leaving it, or arriving at it) and
     each member's original pose from the corpus, all rigidly aligned (about y, on the floor) onto the
@@ -108,7 +104,7 @@ def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.nda
     if not np.all(np.isfinite(p)):
         raise ViewError(f"--motion {path}: joint positions are not finite")
     return {"name": os.path.basename(os.fspath(path)), "fps": 1.0 / m.frame_time if m.frame_time > 0 else fps_hint,
-            "frames": int(m.frames), "joints": list(m.skeleton.names), "parents": _bones(m.skeleton.parents)}, p
+            "frames": int(m.frames), "joints": list(m.skeleton.names), "parents": m.skeleton.parents.tolist()}, p
 
 
 def view_data(run, motions=()) -> tuple[dict, dict]:
@@ -140,9 +136,8 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
     clips = [{"name": c["name"], "frames": int(c["frames"]), "seconds": round((c["frames"] - 1) / g.fps, 3),
               "edges": clip_edges.get(c["name"], [])} for c in manifest["clips"]]
     arrays = {"positions": positions, "heading": heading, "members": members}
-    moving = [m for m in motions]
     motion_meta = []
-    for k, path in enumerate(moving):
+    for k, path in enumerate(motions):
         meta, p = _motion(path, g.fps, g.position_channels)
         same = meta["joints"] == list(g.skeleton.names)  # the graph's skeleton: its motion root and body
         meta["root"] = int(g.motion_root) if same else 0
@@ -153,7 +148,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
     floor_y = float(min([positions[..., 1].min()] + [arrays[m["array"]][..., 1].min() for m in motion_meta]))
     data = {
         "run": os.path.basename(os.path.abspath(run)), "fps": g.fps, "height": g.height,
-        "joints": list(g.skeleton.names), "parents": _bones(g.skeleton.parents), "root": int(g.motion_root),
+        "joints": list(g.skeleton.names), "parents": g.skeleton.parents.tolist(), "root": int(g.motion_root),
         "body": [int(j) for j in g.body],  # joints a floor transform moves (static helpers above the root are not drawn)
         "floor_y": floor_y, "edges": edges, "hubs": hubs, "clips": clips,
         "typical_speed": round(g.typical_speed, 4), "motions": motion_meta,

@@ -29,7 +29,7 @@ from .commands import command_report, plan_commands, read_commands_csv  # noqa: 
 from .common import SynthError, _apply, _wrap  # noqa: F401
 from .graph import (SnappedGraph, clips_by_label, clips_by_pattern, load_graph, read_labels_csv,  # noqa: F401
                     restrict_edges)
-from .paths import (FloorPath, PathSearch, path_progress, plan_path, predicted_track, read_path_csv,  # noqa: F401
+from .paths import (FloorPath, PathSearch, path_progress, plan_path, read_path_csv,  # noqa: F401
                     shape_paths)
 from .pictures import draw_gif, draw_preview, gif_timing, image_format, preview_title  # noqa: F401
 from .stage import MODES, synth  # noqa: F401

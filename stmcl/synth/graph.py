@@ -123,15 +123,12 @@ def clips_by_label(clip_names: list[str], labels_file, wanted: str | None) -> tu
 def restrict_edges(edges: dict, clip_names: list[str], chosen: set[str], what: str, where: str) -> dict:
     """The edges from the clips named in ``chosen`` (selected by ``what``, for messages), pruned again to
     their largest strongly connected part (hubs stay shared)."""
-    from ..graph import Edge, largest_strong_component
+    from ..graph import core_edges
 
     picked = {eid: e for eid, e in edges.items() if clip_names[e["clip"]] in chosen}
     if not picked:
         raise SynthError(f"{what}: no edge of {where} comes from those clips")
-    hub_count = 1 + max(max(e["from"], e["to"]) for e in edges.values())
-    core = largest_strong_component(hub_count, [Edge(eid, e["from"], e["to"], e["clip"], e["start"], e["end"])
-                                                for eid, e in picked.items()])
-    kept = {eid: e for eid, e in picked.items() if e["from"] in core and e["to"] in core}
+    kept = {e["id"]: e for e in core_edges(list(picked.values()))}
     if not kept:
         raise SynthError(f"{what}: the {len(picked)} edges from those clips form no cycle in {where}, so "
                          "a motion on them would get stuck; add clips")

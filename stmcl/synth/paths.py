@@ -102,9 +102,10 @@ class PathSearch:
         self.xz = np.stack([g.local_xz[e][fk[e]] for e in range(len(fk))])  # [E, K, 2]
         self.sample_t = fk / g.fps
 
-    def _progress(self, xz, e, s0, cost0, q, offs):
+    def _progress(self, xz, e, s0, cost0, q, sp, offs):
         """Progress index and cost so far [N, K] at each sample of the children's edges ``e`` placed at
-        ``xz`` [N, K, 2] (sample 0: the previous edge's end), from progress ``s0`` and cost ``cost0``.
+        ``xz`` [N, K, 2] (sample 0: the previous edge's end), from progress ``s0`` and cost ``cost0``, along
+        the path points ``q``, ``sp`` apart.
 
         A sample is compared with the path points from a window behind the progress to four windows
         ahead of it. It moves the progress on to the nearest of them when that lies within half a body
@@ -119,15 +120,14 @@ class PathSearch:
         prog_k, cost_k = np.empty((N, K), dtype=np.int64), np.empty((N, K))
         prog_k[:, 0], cost_k[:, 0] = prog, cost
         near = (0.5 * hgt) ** 2
-        per_point = self.step / max(self.g.typical_speed, 1e-9) / hgt ** 2  # seconds per path point
+        per_point = sp / max(self.g.typical_speed, 1e-9) / hgt ** 2  # seconds per path point
         qx, qz = np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1])
         cols = np.arange(len(offs))
         for k in range(1, K):
             act = np.nonzero(valid[:, k])[0]  # the children whose edge still runs at sample k
-            if len(act) < N:
-                if not len(act):
-                    prog_k[:, k:], cost_k[:, k:] = prog[:, None], cost[:, None]
-                    break
+            if not len(act):
+                prog_k[:, k:], cost_k[:, k:] = prog[:, None], cost[:, None]
+                break
             (x, z), (ax, az) = xz[act, k].T, xz[act, k - 1].T
             p0 = prog[act]
             J = np.clip(p0[:, None] + offs, 0, nq - 1)
@@ -160,7 +160,6 @@ class PathSearch:
         L = path.length
         half = max(1, int(round(self.window * hgt / sp)))
         offs = np.arange(-half, 4 * half + 1)
-        self.step = sp
         v = max(g.typical_speed, 1e-9)
         max_t = self.max_seconds or (2.0 * L / v + 10.0)
         W0 = np.array([float(path.tangent[0]), float(q[0, 0]), float(q[0, 1])])
@@ -178,7 +177,7 @@ class PathSearch:
             p, e, M = _expand_all(g, frontier)
             W = np.stack(compose_floor(tuple(frontier["W"][p].T), tuple(M.T)), -1)
             xz = _apply(tuple(W.T), self.xz[e])  # [N, K, 2]
-            prog, run_cost = self._progress(xz, e, frontier["sidx"][p], frontier["cost"][p], q, offs)
+            prog, run_cost = self._progress(xz, e, frontier["sidx"][p], frontier["cost"][p], q, sp, offs)
             ok = self.valid[e]
             t_s = frontier["t"][p][:, None] + self.sample_t[e]
             dend = np.hypot(*(xz - q[-1]).transpose(2, 0, 1)) / hgt
@@ -212,17 +211,6 @@ class PathSearch:
                                         "start_hub": int(g.src[edges[0]]) if edges else None,
                                         "time_cap": round(max_t, 3), "beam": self.beam}
 
-
-def predicted_track(g: SnappedGraph, walk: Walk) -> np.ndarray:
-    """Root floor positions of a walk from the planning data alone (no poses)."""
-    W, out, last = tuple(walk.start), [], -1
-    for e in walk.edges:
-        if last >= 0:
-            W = compose_floor(W, tuple(g.succ_M[last][np.searchsorted(g.succ[last], e)]))
-        p = _apply(tuple(np.array([v]) for v in W), g.local_xz[e][None])[0]
-        out.append(p if last < 0 else p[1:])
-        last = e
-    return np.concatenate(out)
 
 
 def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:

@@ -201,13 +201,12 @@
     }
   }
   let trail = [];
-  function render(state) {
+  function render(cur, s) { // the pose of this frame and state(cur)
     frames++;
     ctx.setTransform(1, 0, 0, 1, 0, 0);
     const g = ctx.createLinearGradient(0, 0, 0, canvas.height);
     g.addColorStop(0, "#2a3140"); g.addColorStop(1, "#101317");
     ctx.fillStyle = g; ctx.fillRect(0, 0, canvas.width, canvas.height);
-    const cur = currentPose();
     if (document.getElementById("follow").checked || player.mode === "hub") {
       const k = 0.15;
       cam.target[0] += (cur.frame[1] - cam.target[0]) * k;
@@ -241,7 +240,6 @@
       arrow(C, cur.frame[1], cur.frame[2], rad(player.command.heading), 0.7 * H, "#ff9f1c");
       arrow(C, cur.frame[1], cur.frame[2], cur.frame[0], 0.5 * H, "#3ddcff");
     }
-    const s = state;
     ctx.fillStyle = "#d8dde6"; ctx.font = `${Math.round(13 * (window.devicePixelRatio || 1))}px system-ui, sans-serif`;
     const lines = [`${player.mode}  t = ${s.time.toFixed(2)} s`];
     if (player.mode === "steer" || player.mode === "edge") {
@@ -258,8 +256,7 @@
   }
 
   // --- state for people and machines ------------------------------------------------------------
-  function state() {
-    const cur = currentPose();
+  function state(cur = currentPose()) {
     const e = player.mode === "steer" || player.mode === "edge" ? edges[player.e].id : null;
     return { time: player.time, hub: player.mode === "hub" ? D.hubs[player.selectedHub].hub : player.hub, edge: e,
       heading: e === null ? null : deg(wrap(cur.frame[0])), position: [cur.frame[1], cur.frame[2]], mode: player.mode,
@@ -451,8 +448,8 @@
   function tick(now) {
     if (last !== null) advance(Math.min(0.25, (now - last) / 1000) * player.speedFactor);
     last = now;
-    const s = state();
-    render(s);
+    const cur = currentPose();
+    render(cur, state(cur));
     if (now - highlightAt > 200) {
       highlightAt = now; highlight();
       if (player.mode === "edge") scrub.value = String(Math.round((1000 * player.t) / edges[player.e].seconds));
