@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from . import floor
 from .errors import RunError
 
 
@@ -122,13 +123,12 @@ class MotionAgreement:
     def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
         where a clip end leaves k no frames before or m none after (no such edge)."""
-        from .reference import apply_transform
 
         th = self.align(np.full(len(members), medoid), members)
         zero = np.zeros(len(members))
 
         def turned(a):
-            return apply_transform(a[members], th, zero, zero)
+            return floor.apply_points((th, zero, zero), a[members])
 
         centre, before, after, v = (turned(a) for a in (self.centre, self.before, self.after, self.velocity))
         if np.all(np.isnan(centre[:, 0, 0])):

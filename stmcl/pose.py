@@ -175,27 +175,3 @@ def apply_floor_transform(parts: PoseParts, theta, x0, z0) -> PoseParts:
     out.root_pos = np.einsum("...ab,...b->...a", m, parts.root_pos) + shift
     out.root_rot = quat_mul(floor_quat(theta), parts.root_rot)
     return out
-
-
-def compose_floor(t1, t2):
-    """T1 · T2 as (θ, x0, z0)."""
-    th1, a1, b1 = t1
-    th2, a2, b2 = t2
-    c, s = np.cos(th1), np.sin(th1)
-    return th1 + th2, c * a2 + s * b2 + a1, -s * a2 + c * b2 + b1
-
-
-def invert_floor(t):
-    th, x0, z0 = t
-    c, s = np.cos(th), np.sin(th)
-    return -th, -(c * x0 - s * z0), -(s * x0 + c * z0)
-
-
-def align_frames(target: np.ndarray, moving: np.ndarray, weights=None):
-    """(θ, x0, z0) carrying the points ``moving`` [K, 3] onto ``target`` [K, 3] (closed form)."""
-    from .reference import align
-
-    k = target.shape[0]
-    w = np.full(k, 1.0 / k) if weights is None else np.asarray(weights) / np.sum(weights)
-    _, theta, x0, z0 = align(target, moving, w)
-    return float(theta), float(x0), float(z0)

@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import floor
 from .errors import RunError
 from .contacts import ContactModel, Leg, find_legs, plant_intervals, planted_joints
-from .pose import (PoseCodec, PoseParts, apply_floor_transform, align_frames, invert_floor, quat_average, quat_conj,
+from .pose import (PoseCodec, PoseParts, apply_floor_transform, quat_average, quat_conj,
                    quat_exp, quat_log, quat_mul)
 from .skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
 
@@ -484,7 +485,6 @@ def junction_cuts(clips: dict, edges: list) -> list[dict]:
     and its discontinuity: Δv minus the mean of the accelerations on either side (a sampled smooth motion
     changes velocity by its acceleration every frame). Max over joints. ``clips[id]`` holds an edge
     clip's first three and last three frames of joint positions."""
-    from .reference import apply_transform
 
     by_from = {}
     for e in edges:
@@ -493,8 +493,8 @@ def junction_cuts(clips: dict, edges: list) -> list[dict]:
     for e in edges:
         p_in = clips[e["id"]][3:]  # frames n−2, n−1, n
         for o in by_from.get(e["to"], []):
-            th, x0, z0 = align_frames(p_in[-1], clips[o][0])
-            p_out = apply_transform(clips[o][:3], np.full(3, th), np.full(3, x0), np.full(3, z0))
+            th, x0, z0 = floor.align_frames(p_in[-1], clips[o][0])
+            p_out = floor.apply_points((np.full(3, th), np.full(3, x0), np.full(3, z0)), clips[o][:3])
             dv = (p_out[1] - p_out[0]) - (p_in[2] - p_in[1])
             acc_before = p_in[2] - 2 * p_in[1] + p_in[0]
             acc_after = p_out[2] - 2 * p_out[1] + p_out[0]
@@ -603,10 +603,10 @@ def run_snap(run_path, command="", progress=None, keep_failing_cuts=False) -> di
         cp = common_pose([clip_parts(c) for c, _ in members], [f for _, f in members], trs)
         common[hub["id"]] = cp
         for (c, f), tr in zip(members, trs):
-            transform_of[(hub["id"], c, f)] = invert_floor(tr)  # T_k⁻¹: base frame → member's place
+            transform_of[(hub["id"], c, f)] = floor.invert(tr)  # T_k⁻¹: base frame → member's place
         moved = 0.0
         for (c, f), tr in zip(members, trs):
-            placed = cp.placed(invert_floor(tr))[1]
+            placed = cp.placed(floor.invert(tr))[1]
             target = forward_kinematics(sk, codec.encode(_with_helpers(placed, clip_parts(c), f)), codec.mode)[0][0]
             moved = max(moved, float(np.linalg.norm(target - corpus.clips[c].positions[f], axis=1).max()))
         hub_report.append({"hub": hub["id"], "members": len(members), "max_joint_move": round(moved, 4),

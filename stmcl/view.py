@@ -17,6 +17,7 @@ from importlib import resources
 
 import numpy as np
 
+from . import floor
 from .errors import RunError
 
 
@@ -34,8 +35,6 @@ def _hub_members(run, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
     each member's original pose from the corpus, all rigidly aligned (about y, on the floor) onto the
     medoid; [rows, J, 3] and per hub its slice and member labels."""
     from .corpus import load_corpus_from_manifest
-    from .pose import align_frames
-    from .reference import apply_transform
     from .run import read_manifest
 
     corpus = load_corpus_from_manifest(read_manifest(run))
@@ -51,8 +50,8 @@ def _hub_members(run, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
         common = g.positions[leaving[0]][0] if leaving else g.positions[arriving[0]][-1]
         poses = [common] + [corpus.clips[m["clip"]].positions[m["frame"]] for m in h["members"]]
         for p in poses:
-            th, x0, z0 = align_frames(med[g.body], p[g.body])
-            rows.append(apply_transform(p[None], np.array([th]), np.array([x0]), np.array([z0]))[0])
+            th, x0, z0 = floor.align_frames(med[g.body], p[g.body])
+            rows.append(floor.apply_points((np.array([th]), np.array([x0]), np.array([z0])), p[None])[0])
         out.append({"hub": h["id"], "offset": start, "count": len(poses),
                     "members": [f"{names[m['clip']]} @ {m['frame']}" for m in h["members"]]})
         start += len(poses)

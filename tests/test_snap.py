@@ -43,7 +43,7 @@ def fk(skeleton, values, mode):
 
 def align_onto(target, moving):
     """``moving`` [..., K, 3] placed by the closed-form floor alignment of its frame ``ref`` onto target [K, 3]."""
-    from stmcl.pose import align_frames
+    from stmcl.floor import align_frames
     from stmcl.reference import apply_transform
 
     th, x0, z0 = align_frames(target, moving[0])

@@ -185,8 +185,8 @@ def test_walk_avoids_repeating_edges(fake_run):
 
 def test_walk_follows_the_graph_and_lines_up(fake_run):
     """Consecutive clips differ by the planner's junction transform: predicted root track == written one."""
-    from stmcl.synth import load_graph, plan_random_walk, root_track, synthesize, _apply
-    from stmcl.pose import compose_floor
+    from stmcl.synth import load_graph, plan_random_walk, root_track, synthesize
+    from stmcl import floor
 
     g = load_graph(fake_run)
     walk = plan_random_walk(g, 15.0, seed=2)
@@ -197,8 +197,8 @@ def test_walk_follows_the_graph_and_lines_up(fake_run):
     W, pred, last = (0.0, 0.0, 0.0), [], -1
     for e in walk.edges:
         if last >= 0:
-            W = compose_floor(W, tuple(g.succ_M[last][np.searchsorted(g.succ[last], e)]))
-        p = _apply(tuple(np.array([v]) for v in W), g.local_xz[e][None])[0]
+            W = floor.compose(W, tuple(g.succ_M[last][np.searchsorted(g.succ[last], e)]))
+        p = floor.apply_xz(tuple(np.array([v]) for v in W), g.local_xz[e][None])[0]
         pred.append(p if last < 0 else p[1:])
         last = e
     assert np.abs(np.concatenate(pred) - xz).max() < 1e-6 * g.height

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from ..pose import compose_floor
-from .common import _ident, _numeric, _round, _start_hub, _wrap, SynthError
+from .. import floor
+from .common import _numeric, _round, _start_hub, _wrap, SynthError
 from .graph import SnappedGraph
 from .walks import Walk
 
@@ -95,21 +95,21 @@ def plan_commands(g: SnappedGraph, commands: dict, duration: float | None = None
         if c < 0:  # before the first command: keep going the cheapest way (longest edge, lowest id)
             k = int(np.argmax(g.seconds[cand]))
         else:
-            Ws = np.stack(compose_floor(tuple(np.broadcast_to(W, (len(cand), 3)).T), tuple(Ms.T)), -1)
-            Wend = np.stack(compose_floor(tuple(Ws.T), tuple(g.disp[cand].T)), -1)
+            Ws = np.stack(floor.compose(tuple(np.broadcast_to(W, (len(cand), 3)).T), tuple(Ms.T)), -1)
+            Wend = np.stack(floor.compose(tuple(Ws.T), tuple(g.disp[cand].T)), -1)
             score = err(Wend, cand, c)
             if lookahead > 1:
                 follow = np.zeros(len(cand))
                 for i, e in enumerate(cand):
                     nxt = g.succ[e]
-                    W2 = np.stack(compose_floor(tuple(np.broadcast_to(Ws[i], (len(nxt), 3)).T),
+                    W2 = np.stack(floor.compose(tuple(np.broadcast_to(Ws[i], (len(nxt), 3)).T),
                                                 tuple(g.succ_M[e].T)), -1)
-                    W2e = np.stack(compose_floor(tuple(W2.T), tuple(g.disp[nxt].T)), -1)
+                    W2e = np.stack(floor.compose(tuple(W2.T), tuple(g.disp[nxt].T)), -1)
                     follow[i] = err(W2e, nxt, c).min()
                 score = score + 0.5 * follow
             k = int(np.argmin(score))
         e = int(cand[k])
-        W = compose_floor(tuple(W), tuple(Ms[k])) if last >= 0 else W
+        W = floor.compose(tuple(W), tuple(Ms[k])) if last >= 0 else W
         W = np.array(W, dtype=np.float64)
         edges.append(e)
         choice_times.append(t)
@@ -117,7 +117,7 @@ def plan_commands(g: SnappedGraph, commands: dict, duration: float | None = None
         t += float(g.seconds[e])
         last = e
     frames = int(round(end * g.fps)) + 1
-    return Walk(edges, _ident(), frames), {"choice_times": choice_times, "choice_command": choice_cmd,
+    return Walk(edges, floor.identity(), frames), {"choice_times": choice_times, "choice_command": choice_cmd,
                                            "heading": heading, "speed": speed, "duration": end,
                                            "command_times": times,
                                            "start_hub": int(g.src[edges[0]])}

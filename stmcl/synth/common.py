@@ -1,4 +1,4 @@
-"""What the synth modules share: their error, floor transforms on arrays, CSV rows, the search frontier."""
+"""What the synth modules share: their error, CSV rows, the search frontier."""
 
 from __future__ import annotations
 
@@ -14,23 +14,8 @@ class SynthError(RunError):
     """Bad synth input: a run that is not snapped, a malformed CSV, an impossible option."""
 
 
-def _apply(T, xz):
-    """T (θ, x0, z0), each [...] , applied to floor points xz [..., S, 2] (T broadcast over S)."""
-    th, x0, z0 = (np.asarray(v, dtype=np.float64) for v in T)
-    c, s = np.cos(th)[..., None], np.sin(th)[..., None]
-    x, z = xz[..., 0], xz[..., 1]
-    return np.stack([c * x + s * z + x0[..., None], -s * x + c * z + z0[..., None]], -1)
-
-
 def _wrap(a):
     return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
-
-
-def _ident(n=None):
-    if n is None:
-        return 0.0, 0.0, 0.0
-    z = np.zeros(n)
-    return z, z.copy(), z.copy()
 
 
 def _csv_rows(path, what: str) -> list[list[str]]:

@@ -7,10 +7,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import floor
 from ..bvh import Skeleton, read_bvh
-from ..pose import PoseCodec, compose_floor, invert_floor
+from ..pose import PoseCodec
 from ..skeleton import forward_kinematics
-from .common import _apply, _csv_rows, SynthError
+from .common import _csv_rows, SynthError
 
 
 @dataclass
@@ -140,7 +141,6 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     separated shell patterns of clip names) or ``labels`` (a clip,label CSV, with ``label``: the labels to
     keep) keeps only the edges from those clips (see restrict_edges); the graph's ``selection`` says how."""
     from ..corpus import find_motion_root
-    from ..reference import align
     from ..run import read_graph, read_manifest
     from ..snap import SnapError, check_graph
 
@@ -226,11 +226,11 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
         xz = p[:, root][:, [0, 2]]
         first[n] = psi[0], xz[0, 0], xz[0, 1]
         last[n] = psi[-1], xz[-1, 0], xz[-1, 1]
-        inv = invert_floor(tuple(first[n]))
-        local_xz.append(_apply(tuple(np.array([v]) for v in inv), xz[None])[0])
+        inv = floor.invert(tuple(first[n]))
+        local_xz.append(floor.apply_xz(tuple(np.array([v]) for v in inv), xz[None])[0])
         local_heading.append(psi - psi[0])
-    inv_first = np.stack(invert_floor(tuple(first.T)), -1)
-    disp = np.stack(compose_floor(tuple(inv_first.T), tuple(last.T)), -1)
+    inv_first = np.stack(floor.invert(tuple(first.T)), -1)
+    disp = np.stack(floor.compose(tuple(inv_first.T), tuple(last.T)), -1)
     src = np.array([edges[i]["from"] for i in ids], dtype=np.int64)
     dst = np.array([edges[i]["to"] for i in ids], dtype=np.int64)
     hubs = sorted({int(h) for h in np.concatenate([src, dst])})
@@ -244,10 +244,10 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
         tgt = np.broadcast_to(positions[n][-1, body], (len(nxt), len(body), 3))
         mov = np.stack([positions[k][0, body] for k in nxt])
         w = np.full(len(body), 1.0 / len(body))
-        _, th, x0, z0 = align(tgt, mov, w)
+        _, th, x0, z0 = floor.align(tgt, mov, w)
         A = (th, x0, z0)
-        M = compose_floor(tuple(np.broadcast_to(v, len(nxt)) for v in inv_first[n]),
-                          compose_floor(A, tuple(first[nxt].T)))
+        M = floor.compose(tuple(np.broadcast_to(v, len(nxt)) for v in inv_first[n]),
+                          floor.compose(A, tuple(first[nxt].T)))
         succ.append(nxt)
         succ_A.append(np.stack(A, -1))
         succ_M.append(np.stack(M, -1))

@@ -7,8 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..pose import compose_floor
-from .common import _apply, _backtrack, _dedup, _expand_all, _nth_in_group, _start_hub, _wrap, read_points_csv, SynthError
+from .. import floor
+from .common import _backtrack, _dedup, _expand_all, _nth_in_group, _start_hub, _wrap, read_points_csv, SynthError
 from .graph import SnappedGraph
 from .walks import Walk
 
@@ -175,8 +175,8 @@ class PathSearch:
         while len(frontier["t"]):
             levels += 1
             p, e, M = _expand_all(g, frontier)
-            W = np.stack(compose_floor(tuple(frontier["W"][p].T), tuple(M.T)), -1)
-            xz = _apply(tuple(W.T), self.xz[e])  # [N, K, 2]
+            W = np.stack(floor.compose(tuple(frontier["W"][p].T), tuple(M.T)), -1)
+            xz = floor.apply_xz(tuple(W.T), self.xz[e])  # [N, K, 2]
             prog, run_cost = self._progress(xz, e, frontier["sidx"][p], frontier["cost"][p], q, sp, offs)
             ok = self.valid[e]
             t_s = frontier["t"][p][:, None] + self.sample_t[e]
@@ -196,7 +196,7 @@ class PathSearch:
             live = np.nonzero((t < max_t) & (sidx < nq - 1) & (rank < (np.inf if goal is None else goal[0])))[0]
             if not len(live):
                 break
-            Wend = np.stack(compose_floor(tuple(W[live].T), tuple(g.disp[e[live]].T)), -1)
+            Wend = np.stack(floor.compose(tuple(W[live].T), tuple(g.disp[e[live]].T)), -1)
             key = np.stack([g.dst[e[live]], np.round(Wend[:, 1] / cq), np.round(Wend[:, 2] / cq),
                             np.round(_wrap(Wend[:, 0]) / ca), sidx[live] // sbin], -1)
             live = live[_dedup(key, rank[live], len(live))]  # best first, one per key

@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from ..pose import compose_floor
-from .common import _apply, _backtrack, _dedup, _expand_all, _ident, _start_hub, _wrap, SynthError
+from .. import floor
+from .common import _backtrack, _dedup, _expand_all, _start_hub, _wrap, SynthError
 from .graph import SnappedGraph
 from .walks import Walk, walk_frames
 
@@ -51,8 +51,8 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     while len(frontier["t"]) and levels < 10_000:
         levels += 1
         p, e, M = _expand_all(g, frontier)
-        W = np.stack(compose_floor(tuple(frontier["W"][p].T), tuple(M.T)), -1)
-        xz = _apply(tuple(W.T), lxz[e])  # [N, Fmax, 2]
+        W = np.stack(floor.compose(tuple(frontier["W"][p].T), tuple(M.T)), -1)
+        xz = floor.apply_xz(tuple(W.T), lxz[e])  # [N, Fmax, 2]
         d = np.hypot(xz[..., 0] - tx, xz[..., 1] - tz)
         herr = np.abs(_wrap(W[:, :1] + lh[e] - want_h)) if want_h is not None else np.zeros_like(d)
         t_frame = frontier["t"][p][:, None] + frame_t[None]
@@ -69,7 +69,7 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
         if err[r, c] < best_err:
             best_err, err_walk = float(err[r, c]), (_backtrack(frontiers, int(p[r]), int(e[r]))[0], int(c))
         t = frontier["t"][p] + g.seconds[e]
-        Wend = np.stack(compose_floor(tuple(W.T), tuple(g.disp[e].T)), -1)
+        Wend = np.stack(floor.compose(tuple(W.T), tuple(g.disp[e].T)), -1)
         dend = np.hypot(Wend[:, 1] - tx, Wend[:, 2] - tz)
         bound = t + np.maximum(dend - tol - g.max_travel, 0) / vmax
         live = np.nonzero((t < max_t) & (bound < best_goal))[0]
@@ -89,7 +89,7 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     found = goal_walk is not None
     seq, col = goal_walk if found else err_walk
     frames = walk_frames(g, seq[:-1]) + col if len(seq) > 1 else col + 1
-    return Walk(seq, _ident(), max(int(frames), 1)), {
+    return Walk(seq, floor.identity(), max(int(frames), 1)), {
         "reached": found, "tolerance": tol, "heading_tolerance_deg": heading_tolerance_deg,
         "start_hub": int(g.src[seq[0]]), "time_cap": round(max_t, 3), "levels": levels}
 

@@ -7,10 +7,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import floor
 from ..bvh import Motion
-from ..pose import PoseCodec, apply_floor_transform, compose_floor, invert_floor
+from ..pose import PoseCodec, apply_floor_transform
 from ..skeleton import forward_kinematics
-from .common import _ident, _start_hub, SynthError
+from .common import _start_hub, SynthError
 from .graph import SnappedGraph
 
 
@@ -29,13 +30,13 @@ def walk_frames(g: SnappedGraph, edges) -> int:
 
 def placements(g: SnappedGraph, walk: Walk) -> list[tuple]:
     """Floor transform applied to each edge's native clip: P1 = W·F(e1)⁻¹, P_{k+1} = P_k·A(e_k, e_{k+1})."""
-    P = compose_floor(walk.start, invert_floor(tuple(g.first_frame[walk.edges[0]])))
+    P = floor.compose(walk.start, floor.invert(tuple(g.first_frame[walk.edges[0]])))
     out = [P]
     for a, b in zip(walk.edges[:-1], walk.edges[1:]):
         k = int(np.nonzero(g.succ[a] == b)[0][0]) if np.any(g.succ[a] == b) else None
         if k is None:
             raise SynthError(f"edge {g.edge_ids[b]} does not start where edge {g.edge_ids[a]} ends")
-        P = compose_floor(P, tuple(g.succ_A[a][k]))
+        P = floor.compose(P, tuple(g.succ_A[a][k]))
         out.append(P)
     return out
 
@@ -96,4 +97,4 @@ def plan_random_walk(g: SnappedGraph, seconds: float, seed: int = 0, start: int 
         edges.append(e)
         frames += int(g.frames[e]) - 1
         hub = int(g.dst[e])
-    return Walk(edges, _ident(), want)
+    return Walk(edges, floor.identity(), want)
