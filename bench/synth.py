@@ -55,7 +55,7 @@ def paths(speed: float, seconds: float) -> dict:
 def shape_table(run, clips=None) -> None:
     """Every shape through `synth()` as the CLI runs it: reached, distance left, deviations in % of the body
     height (issue 13's bounds: mean ≤ 6 %, max ≤ 25 %), planning seconds per 10 s of motion."""
-    from stmcl.synth import load_graph, shape_paths, synth
+    from stmcl.synth import SynthOptions, load_graph, shape_paths, synth
 
     g = load_graph(run, clips)
     print(f"\n{run}{' --clips ' + clips if clips else ''}: {len(g.hubs)} hubs, {len(g.edge_ids)} edges, body "
@@ -66,7 +66,7 @@ def shape_table(run, clips=None) -> None:
         for name, pts in shape_paths(g.height).items():
             csv = Path(tmp) / "p.csv"
             csv.write_text("x,z\n" + "".join(f"{x:.3f},{z:.3f}\n" for x, z in pts))
-            s = synth(run, "path", path_file=csv, clips=clips)
+            s = synth(run, SynthOptions("path", path_file=csv, clips=clips))
             m = s["metrics"]
             print(f"{name:<14} {m['path_length']:>7.0f} {str(m['reached_end']):>8} {m['distance_left']:>6.0f} "
                   f"{100 * m['mean_deviation'] / g.height:>7.1f} {100 * m['max_deviation'] / g.height:>6.1f} "

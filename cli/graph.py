@@ -5,7 +5,7 @@ import sys
 
 import click
 
-from stmcl.graph import run_graph
+from stmcl.graph import GraphOptions, run_graph, suggest_hubs
 
 
 @click.command("graph")
@@ -36,18 +36,19 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
         raise click.BadParameter("must be positive (inf: no limit)", param_hint="--max-edge-seconds")
     if suggest_count is not None and suggest_count < 1:
         raise click.BadParameter("must be at least 1", param_hint="--suggest")
-    result = run_graph(run, min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                       keep_outliers=keep_outliers, suggest_count=suggest_count, max_edge_seconds=max_edge_seconds,
-                       command=" ".join(["stmcl"] + sys.argv[1:]))
-    if "suggestions" in result:
+    if suggest_count is not None:
+        suggestions = suggest_hubs(run, suggest_count)
         if as_json:
-            click.echo(json.dumps(result, indent=2))
+            click.echo(json.dumps({"suggestions": suggestions}, indent=2))
         else:
             click.echo(f"{'clip':<44} {'frame':>6} {'time s':>7} {'members':>8} {'clips':>6}")
-            for s in result["suggestions"]:
+            for s in suggestions:
                 click.echo(f"{s['clip']:<44} {s['frame']:>6} {s['time']:>7.2f} {s['members']:>8} "
                            f"{s['clips_covered']:>6}")
         return
+    options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
+                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds)
+    result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
     s = result["summary"]
     if as_json:
         click.echo(json.dumps(dict(s, graph=f"{run}/graph.json", picture=f"{run}/graph.png",

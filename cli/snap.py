@@ -5,7 +5,8 @@ import sys
 
 import click
 
-from stmcl.snap import failed_checks, run_snap
+from stmcl.cuts import failed_checks
+from stmcl.snap import run_snap
 
 from .options import progress_bar
 

@@ -4,7 +4,7 @@ import json
 
 import click
 
-from stmcl.synth import SynthError, synth
+from stmcl.synth import SynthError, SynthOptions, synth
 
 
 @click.command("synth")
@@ -52,10 +52,10 @@ def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, dura
         raise click.UsageError("--duration goes with --commands")
     if mode == "walk" and not walk_seconds > 0:  # also NaN
         raise SynthError(f"--walk: duration must be a positive number of seconds, not {walk_seconds}")
-    s = synth(run, mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
-              commands_file=commands_file, duration=duration, start=start, output=output, preview=preview, gif=gif,
-              tolerance=tolerance, heading_tolerance=heading_tolerance, clips=clips, labels=labels,
-              label=label, beam=beam)
+    s = synth(run, SynthOptions(mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
+                                commands_file=commands_file, duration=duration, start=start, output=output,
+                                preview=preview, gif=gif, tolerance=tolerance, heading_tolerance=heading_tolerance,
+                                clips=clips, labels=labels, label=label, beam=beam))
     m = s["metrics"]
     unknown = (s.get("selection") or {}).get("unknown_clips")
     if unknown:  # a labels file for a larger library is normal, but a typo must not pass unseen

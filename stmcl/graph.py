@@ -9,151 +9,14 @@ component so that every walk can go on forever.
 
 from __future__ import annotations
 
-import heapq
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import floor
-from .errors import RunError
+from .context import RunContext
 
-
-class GraphError(RunError):
-    """Bad graph input or a graph that cannot be built (no hubs, nothing left after pruning)."""
-
-
-@dataclass
-class MatchSets:
-    """Match sets of every frame of a run, in corpus frame indices."""
-
-    members: list[np.ndarray]  # members[i]: sorted corpus frames of i's match set (i included)
-    clip_of: np.ndarray  # [N]
-    clip_starts: np.ndarray  # [C + 1]
-
-    @classmethod
-    def from_matches(cls, matches: dict, clip_starts) -> "MatchSets":
-        starts = np.asarray(clip_starts, dtype=np.int64)
-        n = int(starts[-1])
-        rows = starts[matches["clip_a"]] + matches["frame_a"]
-        cols = starts[matches["clip_b"]] + matches["frame_b"]
-        order = np.lexsort((cols, rows))
-        rows, cols = rows[order], cols[order]
-        bounds = np.searchsorted(rows, np.arange(n + 1))
-        members = [np.unique(np.concatenate([[i], cols[bounds[i]:bounds[i + 1]]])) for i in range(n)]
-        clip_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
-        return cls(members, clip_of, starts)
-
-    def score(self, frame: int, available: np.ndarray | None = None) -> tuple[int, int]:
-        """(distinct clips, members) of a frame's set, counting only available members."""
-        m = self.members[frame]
-        if available is not None:
-            m = m[available[m]]
-        return len(np.unique(self.clip_of[m])), len(m)
-
-
-@dataclass
-class Hub:
-    id: int
-    seed: int  # the frame whose match set it is
-    members: np.ndarray  # corpus frames
-    medoid: int
-    distance_to_medoid: np.ndarray
-    outliers: list = field(default_factory=list)  # [(frame, distance to the medoid, reason)] dropped
-    by_hand: bool = False
-    splits_long_edge: bool = False  # added inside an edge that was too long (two members suffice)
-
-
-def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
-    """Index (into frames) of the member with the least total distance to the others, and its row."""
-    n = len(frames)
-    if n == 1:
-        return 0, np.zeros(1)
-    ii, jj = np.triu_indices(n, 1)
-    d = np.zeros((n, n))
-    d[ii, jj] = distance(frames[ii], frames[jj])
-    d[jj, ii] = d[ii, jj]
-    best = int(np.argmin(d.sum(axis=1)))
-    return best, d[best]
-
-
-VELOCITY_WEIGHT = 3.0  # × 1 / window: what a member's velocity difference costs a cut (MotionAgreement)
-
-
-class MotionAgreement:
-    """Whether a hub's members can be cut into each other C1: the predicted velocity jump per cut.
-
-    Snapping gives every edge at a hub the members' mean centred velocity change ā (frames
-    f−1, f, f+1, brought into the medoid's frame); an in-edge from member k meets it with its own
-    velocity change a⁻ₖ just before (f−2, f−1, f), an out-edge from member m with a⁺ₘ just after
-    (f, f+1, f+2). The cut's velocity jump (the difference of the one-sided velocities) is then
-    about |ā − ½(a⁻ₖ + a⁺ₘ)| — zero for members that move alike, even through a change of
-    acceleration, and large where a member's own motion jumps (a foot strike) or moves unlike the
-    others. Velocities count too: the displacement map takes a member's velocity to the common one
-    within a fraction of an edge, and does so through joint rotations, which bend a fast limb's path;
-    each side adds ½ · ``velocity_weight`` · |v − v̄| (velocity_weight = VELOCITY_WEIGHT / window, 3
-    by measurement: bench/NOTES.md). Max over body joints.
-
-    With ``contacts`` (per frame, which foot joints are planted, as `stmcl snap` pins them; not for
-    runs matched with --no-same-contacts), a member whose feet land or lift at other frames around
-    the hub (f−1, f, f+1) than the medoid's disagrees outright: the hub frames are shared by every
-    edge, so a foot that one member has down and another still moving cannot be still in both.
-    """
-
-    def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0,
-                 contacts: np.ndarray | None = None):
-        p = positions  # [N, J, 3] body joints
-        n = len(p)
-        clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
-        self.before, self.centre, self.after, self.velocity = (np.full(p.shape, np.nan) for _ in range(4))
-        for dst, (a, b, c) in ((self.before, (-2, -1, 0)), (self.centre, (-1, 0, 1)), (self.after, (0, 1, 2))):
-            f = np.arange(-a, n - c)
-            f = f[(clip[f + a] == clip[f]) & (clip[f + c] == clip[f])]
-            dst[f] = p[f + a] - 2 * p[f + b] + p[f + c]
-            if b == 0:
-                self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
-        self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
-        self.velocity_weight = velocity_weight
-        self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
-        if contacts is not None:
-            prev = np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(contacts, 1), contacts)
-            nxt = np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip, np.roll(contacts, -1), contacts)
-            self.contacts = np.stack([prev, contacts, nxt], axis=1)
-
-    def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
-        """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
-        where a clip end leaves k no frames before or m none after (no such edge)."""
-
-        th = self.align(np.full(len(members), medoid), members)
-        zero = np.zeros(len(members))
-
-        def turned(a):
-            return floor.apply_points((th, zero, zero), a[members])
-
-        centre, before, after, v = (turned(a) for a in (self.centre, self.before, self.after, self.velocity))
-        if np.all(np.isnan(centre[:, 0, 0])):
-            return np.full((len(members), len(members)), np.nan)
-        mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
-        jump = np.linalg.norm(mean - 0.5 * (before[:, None] + after[None, :]), axis=3).max(axis=2)
-        off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
-        return jump + off[:, None] + off[None, :]
-
-    def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
-        """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
-        member whose feet land or lift at other frames around the hub than the medoid's."""
-        if self.contacts is not None:
-            other = np.any(self.contacts[members] != self.contacts[medoid], axis=1)
-            if np.any(other):
-                return np.where(other, np.inf, 0.0)
-        d = self.pairs(members, medoid)
-        if np.all(np.isnan(d)):
-            return np.zeros(len(members))
-        d = np.where(np.isnan(d), -np.inf, d)
-        worst = np.maximum(d.max(axis=1), d.max(axis=0))
-        # of a pair's two members, the one with more bad cuts goes first
-        return np.maximum(worst, 0.0) + 1e-9 * np.maximum(d, 0).sum(axis=1) + 1e-9 * np.maximum(d, 0).sum(axis=0)
-
-
+from .hubs import (Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, VELOCITY_WEIGHT, build_edges, parse_hubs_file,
+                   suggest)
 
 
 DEFAULT_STEP_SECONDS = 0.5  # a walking step, where the feet say nothing (no feet found, too few strikes)
@@ -177,198 +40,6 @@ def step_seconds(contacts: np.ndarray | None, clip_starts: np.ndarray, fps: floa
     if len(gaps) < 8:
         return DEFAULT_STEP_SECONDS, f"default (only {len(gaps)} foot-strike intervals)"
     return float(np.median(gaps)) / fps, "median time between foot strikes"
-
-
-def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
-    """Every frame within the min gap of one of ``frames`` in the same clip."""
-    out = []
-    for f in frames:
-        c = clip_of[f]
-        lo, hi = max(clip_starts[c], f - gap + 1), min(clip_starts[c + 1], f + gap)
-        out.append(np.arange(lo, hi))
-    return np.concatenate(out) if out else np.zeros(0, np.int64)
-
-
-class HubChooser:
-    """Greedy hubs: hand-picked first, then the best remaining match set (distinct clips, then members);
-    then, for responsive graphs, extra hubs inside edges that are too long (:meth:`split_long_edges`).
-
-    A member already taken (or within the min gap of a taken member in its clip) is not
-    available; members farther than T from the set's medoid are dropped unless keep_outliers, and
-    so, one at a time, is the member whose motion disagrees most with the others
-    (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
-    """
-
-    def __init__(self, sets: MatchSets, distance, threshold: float, gap: int, keep_outliers: bool = False,
-                 disagreement=None, motion_bound: float = float("inf")):
-        self.sets, self.distance, self.threshold, self.gap = sets, distance, threshold, gap
-        self.keep_outliers, self.disagreement, self.motion_bound = keep_outliers, disagreement, motion_bound
-        self.available = np.ones(len(sets.members), dtype=bool)
-        self.hubs: list[Hub] = []
-
-    def make(self, seed: int, hand: bool, min_members: int) -> Hub | None:
-        """The hub of seed's match set (available members only), or None when too few members stay."""
-        sets, gap, available, distance = self.sets, self.gap, self.available, self.distance
-        m = sets.members[seed]
-        m = m[available[m]]
-        if not available[seed]:
-            return None
-        # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
-        kept = []
-        closeness = distance(np.full(len(m), seed), m)
-        for f, _ in sorted(zip(m, closeness), key=lambda fd: (fd[0] != seed, fd[1], fd[0])):
-            if all(sets.clip_of[f] != sets.clip_of[k] or abs(int(f) - int(k)) >= gap for k in kept):
-                kept.append(int(f))
-        m = np.array(sorted(kept), dtype=np.int64)
-        outliers = []
-
-        def motion(m, medoid):
-            dev = self.disagreement(m, medoid) if self.disagreement is not None and len(m) > 1 else np.zeros(len(m))
-            dev[hand & (m == seed)] = 0.0
-            return dev
-
-        while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
-            mi, row = medoid_of(m, distance)
-            far = (row > self.threshold) & ~(hand & (m == seed))
-            if self.keep_outliers:
-                outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
-                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi]))
-                             if x > self.motion_bound]
-                break
-            if far.any():
-                outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
-                m = m[~far]
-                continue
-            dev = motion(m, m[mi])
-            worst = int(np.argmax(dev))
-            if dev[worst] <= self.motion_bound:
-                break
-            outliers.append((int(m[worst]), float(row[worst]), "motion"))
-            m = np.delete(m, worst)
-        if len(m) < (1 if hand else min_members):
-            return None
-        return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
-
-    def take(self, hub: Hub) -> None:
-        self.hubs.append(hub)
-        self.available[hub.members] = False
-        self.available[block_frames(hub.members, self.sets.clip_of, self.sets.clip_starts, self.gap)] = False
-
-    def choose(self, min_members: int = 3, max_hubs: int | None = None, by_hand: list[int] | None = None,
-               hubs_only: bool = False) -> list[Hub]:
-        """Hand-picked hubs, then (unless hubs_only) greedy ones until no set of min_members is left."""
-        sets, available = self.sets, self.available
-        for seed in by_hand or []:
-            if not available[seed]:
-                raise GraphError(f"hand-picked hub at corpus frame {seed} lies within the min gap of an earlier "
-                                 "hub's member; pick poses farther apart")
-            self.take(self.make(seed, True, min_members))
-        if hubs_only:
-            return self.hubs
-        heap = []
-        for f in range(len(sets.members)):
-            clips, count = sets.score(f)
-            if count >= min_members:
-                heap.append((-clips, -count, f))
-        heapq.heapify(heap)
-        while heap and (max_hubs is None or len(self.hubs) < max_hubs):
-            neg_clips, neg_count, f = heapq.heappop(heap)
-            if not available[f]:
-                continue
-            clips, count = sets.score(f, available)
-            if (clips, count) != (-neg_clips, -neg_count):  # stale score: requeue with the current one
-                if count >= min_members:
-                    heapq.heappush(heap, (-clips, -count, f))
-                continue
-            hub = self.make(f, False, min_members)
-            if hub is None:
-                available[f] = False
-                continue
-            self.take(hub)
-        return self.hubs
-
-    def split_long_edges(self, max_frames: int, max_hubs: int | None = None, min_members: int = 2) -> int:
-        """Extra hubs inside edges longer than max_frames, longest edge first: at the frame of the edge whose
-        available match set is best (distinct clips, then members; then nearest the middle), at least the
-        min gap from the edge's ends. Two members suffice (``--min-members`` is for the greedy hubs): such a
-        hub joins its clip to another one, so the character can leave the long clip there. Returns how many."""
-        sets, gap = self.sets, max(self.gap, 1)
-        added, tried = 0, np.zeros(len(sets.members), dtype=bool)
-        while max_hubs is None or len(self.hubs) < max_hubs:
-            edges = build_edges(self.hubs, sets.clip_of, sets.clip_starts)
-            long = sorted((e for e in edges if e.end - e.start > max_frames), key=lambda e: (e.start - e.end, e.clip))
-            hub = None
-            for e in long:
-                c0 = int(sets.clip_starts[e.clip])
-                inside = np.arange(c0 + e.start + gap, c0 + e.end - gap + 1)
-                inside = inside[self.available[inside] & ~tried[inside]]
-                middle = c0 + (e.start + e.end) / 2
-                scored = sorted((*(-x for x in sets.score(int(f), self.available)), abs(f - middle), int(f))
-                                for f in inside)
-                for neg_clips, neg_count, _, f in scored:
-                    if -neg_count < min_members:
-                        continue  # sorted by clips first: a later frame may still have members enough
-                    tried[f] = True
-                    hub = self.make(f, False, min_members)
-                    if hub is not None:
-                        break
-                if hub is not None:
-                    break
-            if hub is None:
-                return added
-            hub.splits_long_edge = True
-            self.take(hub)
-            added += 1
-        return added
-
-
-def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
-                max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
-                keep_outliers: bool = False, disagreement=None, motion_bound: float = float("inf")) -> list[Hub]:
-    """:meth:`HubChooser.choose` in one call (no long-edge splitting)."""
-    chooser = HubChooser(sets, distance, threshold, gap, keep_outliers, disagreement, motion_bound)
-    return chooser.choose(min_members, max_hubs, by_hand, hubs_only)
-
-
-def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list[int]:
-    """The best candidate frames (distinct clips, then members), none within the min gap of an earlier one's members."""
-    scored = sorted(range(len(sets.members)), key=lambda f: (*(-x for x in sets.score(f)), f))
-    out, seen = [], np.zeros(len(sets.members), dtype=bool)
-    for f in scored:
-        if len(out) >= count or sets.score(f)[1] < min_members:
-            break
-        if seen[f]:
-            continue
-        out.append(f)
-        seen[block_frames(sets.members[f], sets.clip_of, sets.clip_starts, gap)] = True
-    return out
-
-
-@dataclass
-class Edge:
-    id: int
-    source: int  # hub id
-    target: int
-    clip: int
-    start: int  # frame in clip
-    end: int
-
-
-def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -> list[Edge]:
-    """Consecutive hub frames along each clip → directed edges (self-loops included)."""
-    hub_of = {}
-    for h in hubs:
-        for f in h.members:
-            hub_of[int(f)] = h.id
-    frames = np.array(sorted(hub_of), dtype=np.int64)
-    edges = []
-    for a, b in zip(frames[:-1], frames[1:]):
-        if clip_of[a] != clip_of[b]:
-            continue
-        c = int(clip_of[a])
-        edges.append(Edge(len(edges), hub_of[int(a)], hub_of[int(b)], c, int(a - clip_starts[c]),
-                          int(b - clip_starts[c])))
-    return edges
 
 
 def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
@@ -476,205 +147,243 @@ def draw_graph(path, hubs, edges, labels, title=""):
     atomic_write_bytes(path, buf.getvalue())
 
 
-def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:
-    """Hand-picked poses → corpus frames. Entries: {"clip": name, "frame": n} or {"clip": name, "time": s}."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except OSError as exc:
-        raise GraphError(f"--hubs {path}: cannot read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise GraphError(f"--hubs {path}: not valid JSON ({exc})") from None
-    if isinstance(data, dict) and "hubs" in data:
-        data = data["hubs"]
-    if not isinstance(data, list):
-        raise GraphError(f"--hubs {path}: expected a list of {{\"clip\": name, \"frame\": n | \"time\": s}}")
-    index = {n: i for i, n in enumerate(clip_names)}
-    out = []
-    for n, entry in enumerate(data):
-        if not isinstance(entry, dict) or "clip" not in entry or ("frame" in entry) == ("time" in entry):
-            raise GraphError(f"--hubs {path}: entry {n} must be {{\"clip\": name, \"frame\": n}} or "
-                             f"{{\"clip\": name, \"time\": seconds}}, not {entry!r}")
-        clip = entry["clip"]
-        if clip not in index:
-            raise GraphError(f"--hubs {path}: entry {n}: no clip named {clip!r} in this run")
-        c = index[clip]
-        frames = clip_frames[c]
-        value = entry.get("frame", entry.get("time"))
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
-            raise GraphError(f"--hubs {path}: entry {n}: frame/time must be a finite number, not {value!r}")
-        if "frame" in entry:
-            if float(value) != int(value):
-                raise GraphError(f"--hubs {path}: entry {n}: frame {value!r} is not a whole number")
-            frame = int(value)
-            ok = 0 <= frame < frames
-        else:  # a time picks the nearest frame; the last frame covers half a frame past it
-            ok = 0 <= value <= (frames - 0.5) / fps
-            frame = min(int(round(value * fps)), frames - 1)
-        if not ok:
-            what = f"frame {value}" if "frame" in entry else f"time {value} s"
-            raise GraphError(f"--hubs {path}: entry {n}: {what} is not in clip {clip!r} "
-                             f"(frames 0–{frames - 1}, times 0–{(frames - 1) / fps:.3f} s)")
-        out.append(int(clip_starts[c] + frame))
-    return out
-
-
 # --- the stage ------------------------------------------------------------------------------
 
 MAX_EDGE_SECONDS = 2.0  # the paper's clips are short: a character is never locked in one clip for long
 
 
-def run_graph(run_path, *, min_members=3, max_hubs=None, hubs_file=None, hubs_only=False, keep_outliers=False,
-              suggest_count=None, command="", max_edge_seconds=MAX_EDGE_SECONDS) -> dict:
-    """Read a match run, choose hubs, build and prune the graph; write graph.json and graph.png atomically.
+@dataclass(frozen=True)
+class GraphOptions:
+    """The choices of ``stmcl graph``, named as its options."""
 
-    Edges longer than ``max_edge_seconds`` get extra hubs inside them (:meth:`HubChooser.split_long_edges`);
-    those that stay too long are dropped (listed among the pruned edges, reason "too long")."""
-    import os
-    import time
+    min_members: int = 3  # a hub needs at least this many members
+    max_hubs: int | None = None  # stop after this many hubs
+    hubs_file: str | None = None  # JSON list of hand-picked poses that become hubs first
+    hubs_only: bool = False  # only the hand-picked hubs
+    keep_outliers: bool = False  # keep members farther than T from their medoid or moving unlike the others
+    max_edge_seconds: float = MAX_EDGE_SECONDS  # longer edges get hubs inside them, or go; inf: no limit
 
-    from . import __version__
-    from .clouds import make_features, spec_from_description
-    from .corpus import load_corpus_from_manifest
-    from .engine.alignment import pairs_from_features
-    from .contacts import ContactModel, contact_states, foot_plants
-    from .run import atomic_write_json, read_manifest, read_matches
+    def check(self) -> None:
+        if not self.max_edge_seconds > 0:
+            raise GraphError(f"--max-edge-seconds must be positive, not {self.max_edge_seconds}")
+        if self.hubs_only and not self.hubs_file:
+            raise GraphError("--hubs-only needs --hubs FILE.json")
 
-    t0 = time.perf_counter()
-    manifest = read_manifest(run_path)
-    matches = read_matches(run_path, [c["frames"] for c in manifest["clips"]])
-    corpus = load_corpus_from_manifest(manifest)
-    spec = spec_from_description(manifest["weights"])
-    features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
-    starts = corpus.clip_starts
-    sets = MatchSets.from_matches(matches, starts)
-    threshold = float(manifest["threshold"]["value"])
-    gap = int(manifest.get("min_gap", spec.window))
-    fps = float(manifest["fps"])
-    names = [c["name"] for c in manifest["clips"]]
 
-    def where(frame):
-        c = int(sets.clip_of[frame])
-        return c, int(frame - starts[c])
+def _context(run) -> RunContext:
+    return run if isinstance(run, RunContext) else RunContext(run)
 
-    if suggest_count is not None:
-        out = []
-        for f in suggest(sets, suggest_count, gap):
-            c, fr = where(f)
-            clips, count = sets.score(f)
-            out.append({"clip": names[c], "clip_index": c, "frame": fr, "time": round(fr / fps, 4),
-                        "members": count, "clips_covered": clips})
-        return {"suggestions": out}
 
-    def distance(rows, cols):
-        return pairs_from_features(features, features, rows, cols)[0]
+def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
+    """A corpus-wide frame as (clip index, frame in that clip)."""
+    starts = ctx.corpus.clip_starts
+    c = int(np.searchsorted(starts, frame, side="right") - 1)
+    return c, int(frame - starts[c])
 
-    by_hand = parse_hubs_file(hubs_file, names, [c.frames for c in corpus.clips], fps, starts) if hubs_file else []
-    if hubs_only and not by_hand:
-        raise GraphError(f"--hubs-only: {hubs_file} lists no poses")
-    cm = manifest.get("contacts")
-    contacts = plants = None
-    if cm:
-        model = ContactModel.from_description(cm, corpus.skeleton.names)
-        contacts = contact_states(corpus, model)
-        if manifest.get("same_contacts", True):  # matches ignoring contacts (--no-same-contacts): hubs too
-            plants = foot_plants(corpus, model)
-    agreement = MotionAgreement(corpus.cloud_positions(), starts,
-                                lambda rows, cols: pairs_from_features(features, features, rows, cols)[1],
-                                VELOCITY_WEIGHT / spec.window, plants)
-    motion_bound = corpus.median_velocity_change()
-    if not max_edge_seconds > 0:
-        raise GraphError(f"--max-edge-seconds must be positive, not {max_edge_seconds}")
-    chooser = HubChooser(sets, distance, threshold, gap, keep_outliers, agreement, motion_bound)
-    hubs = chooser.choose(min_members, max_hubs, by_hand, hubs_only)
-    max_frames = int(np.floor(max_edge_seconds * fps + 1e-9)) if np.isfinite(max_edge_seconds) else None
-    split = chooser.split_long_edges(max_frames, max_hubs) if hubs and max_frames is not None and not hubs_only else 0
+
+def suggest_hubs(run, count: int) -> list[dict]:
+    """The ``count`` best candidate hubs of RUN (most clips covered, then members), nothing written."""
+    ctx = _context(run)
+    sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
+    out = []
+    for f in suggest(sets, count, ctx.min_gap):
+        c, fr = _clip_frame(ctx, f)
+        clips, members = sets.score(f)
+        out.append({"clip": ctx.clip_names[c], "clip_index": c, "frame": fr, "time": round(fr / ctx.fps, 4),
+                    "members": members, "clips_covered": clips})
+    return out
+
+
+def _contacts(ctx: RunContext):
+    """Per-frame contact states (for the report) and foot plants (for hub members to agree on), or None."""
+    from .contacts import contact_states, foot_plants
+
+    model = ctx.contact_model
+    if model is None:
+        return None, None
+    plants = foot_plants(ctx.corpus, model) if ctx.manifest.get("same_contacts", True) else None
+    return contact_states(ctx.corpus, model), plants  # matches ignoring contacts (--no-same-contacts): hubs too
+
+
+def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> tuple[list[Hub], int, float]:
+    """Hubs (hand-picked, greedy, then inside long edges), how many were added inside long edges, and the
+    motion bound their members' cuts were held to."""
+    by_hand = []
+    if options.hubs_file:
+        by_hand = parse_hubs_file(options.hubs_file, ctx.clip_names, ctx.clip_frames, ctx.fps, ctx.corpus.clip_starts)
+    if options.hubs_only and not by_hand:
+        raise GraphError(f"--hubs-only: {options.hubs_file} lists no poses")
+    agreement = MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts,
+                                lambda rows, cols: ctx.alignments(rows, cols)[1], VELOCITY_WEIGHT / ctx.window, plants)
+    motion_bound = ctx.corpus.median_velocity_change()
+    chooser = HubChooser(sets, lambda rows, cols: ctx.alignments(rows, cols)[0], ctx.threshold, ctx.min_gap,
+                         options.keep_outliers, agreement, motion_bound)
+    hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only)
+    max_frames = _max_frames(ctx, options)
+    split = 0
+    if hubs and max_frames is not None and not options.hubs_only:
+        split = chooser.split_long_edges(max_frames, options.max_hubs)
     if not hubs:
         best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)
-        raise GraphError(f"no hub found at threshold {threshold:.4g} with --min-members {min_members} (the largest "
-                         f"match set has {best} members): rerun `stmcl match` with a higher threshold, or lower "
-                         "--min-members")
-    edges = build_edges(hubs, sets.clip_of, starts)
+        raise GraphError(f"no hub found at threshold {ctx.threshold:.4g} with --min-members {options.min_members} "
+                         f"(the largest match set has {best} members): rerun `stmcl match` with a higher threshold, "
+                         "or lower --min-members")
+    return hubs, split, motion_bound
+
+
+def _max_frames(ctx: RunContext, options: GraphOptions) -> int | None:
+    if not np.isfinite(options.max_edge_seconds):
+        return None
+    return int(np.floor(options.max_edge_seconds * ctx.fps + 1e-9))
+
+
+@dataclass
+class _Pruned:
+    """The graph's strongly connected core: hubs and edges kept, and what went (with why)."""
+
+    hubs: list[Hub]  # every hub chosen
+    edges: list[Edge]  # every edge along the clips
+    too_long: set[int]  # ids of edges over --max-edge-seconds
+    keep: set[int]  # ids of the hubs in the core
+    new_id: dict[int, int] = field(default_factory=dict)  # hub id → its id in graph.json
+
+    def __post_init__(self):
+        self.new_id = {h.id: n for n, h in enumerate(self.kept_hubs)}
+
+    @property
+    def kept_hubs(self) -> list[Hub]:
+        return [h for h in self.hubs if h.id in self.keep]
+
+    def kept(self, e: Edge) -> bool:
+        return e.source in self.keep and e.target in self.keep and e.id not in self.too_long
+
+    @property
+    def kept_edges(self) -> list[Edge]:
+        return [e for e in self.edges if self.kept(e)]
+
+    @property
+    def lost_edges(self) -> list[Edge]:
+        return [e for e in self.edges if not self.kept(e)]
+
+
+def _prune(ctx: RunContext, sets: MatchSets, hubs: list[Hub], options: GraphOptions) -> _Pruned:
+    edges = build_edges(hubs, sets.clip_of, ctx.corpus.clip_starts)
+    max_frames = _max_frames(ctx, options)
     too_long = {e.id for e in edges if max_frames is not None and e.end - e.start > max_frames}
     keep = largest_strong_component(len(hubs), [e for e in edges if e.id not in too_long])
     if not keep:
         raise GraphError(f"the graph of {len(hubs)} hubs and {len(edges)} edges has no cycle, so it prunes to nothing:"
                          " use a higher match threshold or fewer --min-members so that hubs recur within clips")
-    kept_hubs = [h for h in hubs if h.id in keep]
-    new_id = {h.id: n for n, h in enumerate(kept_hubs)}
-    kept_edges = [e for e in edges if e.source in keep and e.target in keep and e.id not in too_long]
-    lost_edges = [e for e in edges if not (e.source in keep and e.target in keep) or e.id in too_long]
-    covered = sum(e.end - e.start for e in kept_edges)
-    lost = sum(e.end - e.start for e in lost_edges)
+    return _Pruned(hubs, edges, too_long, keep)
 
-    def hub_json(h, hid):
-        c, fr = where(h.medoid)
-        members = []
-        for f, d in zip(h.members, h.distance_to_medoid):
-            mc, mf = where(int(f))
-            members.append({"clip": mc, "frame": mf, "distance_to_medoid": round(float(d), 6),
-                            "contacts": str(contacts[f]) if contacts is not None else None})
-        sc, sf = where(h.seed)
-        return {"id": hid, "medoid": {"clip": c, "frame": fr}, "seed": {"clip": sc, "frame": sf},
-                "by_hand": h.by_hand, "splits_long_edge": h.splits_long_edge, "members": members,
-                "outliers": [{"clip": where(f)[0], "frame": where(f)[1], "distance_to_medoid": round(d, 6),
-                              "reason": why, "kept": keep_outliers} for f, d, why in h.outliers]}
 
-    def edge_json(e, eid):
-        return {"id": eid, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip, "start": e.start,
-                "end": e.end, "seconds": round((e.end - e.start) / fps, 6)}
-
+def _summary(ctx: RunContext, pruned: _Pruned, split: int, contacts, options: GraphOptions) -> dict:
+    """graph.json's summary: size, coverage, edge lengths, choices per hub, what was dropped."""
+    fps, kept_hubs, kept_edges = ctx.fps, pruned.kept_hubs, pruned.kept_edges
     seconds = np.array([(e.end - e.start) / fps for e in kept_edges])
-    step, step_source = step_seconds(contacts, starts, fps)
+    step, step_source = step_seconds(contacts, ctx.corpus.clip_starts, fps)
     # a self-loop shorter than a step repeats the same moment: not a choice a controller can use
     short_loop = [e.source == e.target and (e.end - e.start) / fps < step for e in kept_edges]
     choices = np.array([sum(1 for e, short in zip(kept_edges, short_loop) if e.source == h.id and not short)
                         for h in kept_hubs])
-    summary = {"hubs": len(kept_hubs), "edges": len(kept_edges),
-               "coverage": round(covered / corpus.frames, 6),
-               "edge_seconds": {"min": round(float(seconds.min()), 4), "median": round(float(np.median(seconds)), 4),
-                                "max": round(float(seconds.max()), 4)},
-               "self_loops": sum(1 for e in kept_edges if e.source == e.target),
-               "step_seconds": round(step, 4), "step_seconds_from": step_source,
-               "self_loops_shorter_than_a_step": int(sum(short_loop)),
-               "choices_per_hub": {"min": int(choices.min()), "median": float(np.median(choices)),
-                                   "max": int(choices.max()), "hubs_without_choice": int(np.sum(choices <= 1))},
-               "outliers_dropped": 0 if keep_outliers else sum(len(h.outliers) for h in hubs),
-               "motion_outliers_dropped": 0 if keep_outliers else
-               sum(1 for h in hubs for o in h.outliers if o[2] == "motion"),
-               "hubs_added_for_long_edges": split,
-               "long_edges_dropped": len(too_long),
-               "longest_edge": max(({"seconds": round((e.end - e.start) / fps, 4), "clip": e.clip, "start": e.start,
-                                     "end": e.end} for e in kept_edges), key=lambda d: d["seconds"])}
-    graph = {
+    outliers = [o for h in pruned.hubs for o in h.outliers]
+    return {"hubs": len(kept_hubs), "edges": len(kept_edges),
+            "coverage": round(sum(e.end - e.start for e in kept_edges) / ctx.corpus.frames, 6),
+            "edge_seconds": {"min": round(float(seconds.min()), 4), "median": round(float(np.median(seconds)), 4),
+                             "max": round(float(seconds.max()), 4)},
+            "self_loops": sum(1 for e in kept_edges if e.source == e.target),
+            "step_seconds": round(step, 4), "step_seconds_from": step_source,
+            "self_loops_shorter_than_a_step": int(sum(short_loop)),
+            "choices_per_hub": {"min": int(choices.min()), "median": float(np.median(choices)),
+                                "max": int(choices.max()), "hubs_without_choice": int(np.sum(choices <= 1))},
+            "outliers_dropped": 0 if options.keep_outliers else len(outliers),
+            "motion_outliers_dropped": 0 if options.keep_outliers else sum(1 for o in outliers if o[2] == "motion"),
+            "hubs_added_for_long_edges": split,
+            "long_edges_dropped": len(pruned.too_long),
+            "longest_edge": max(({"seconds": round((e.end - e.start) / fps, 4), "clip": e.clip, "start": e.start,
+                                  "end": e.end} for e in kept_edges), key=lambda d: d["seconds"])}
+
+
+def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> dict:
+    def at(f):
+        c, fr = _clip_frame(ctx, int(f))
+        return {"clip": c, "frame": fr}
+
+    members = [dict(at(f), distance_to_medoid=round(float(d), 6),
+                    contacts=str(contacts[f]) if contacts is not None else None)
+               for f, d in zip(h.members, h.distance_to_medoid)]
+    return {"id": hid, "medoid": at(h.medoid), "seed": at(h.seed), "by_hand": h.by_hand,
+            "splits_long_edge": h.splits_long_edge, "members": members,
+            "outliers": [dict(at(f), distance_to_medoid=round(d, 6), reason=why, kept=keep_outliers)
+                         for f, d, why in h.outliers]}
+
+
+def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, options: GraphOptions,
+                motion_bound: float, command: str) -> dict:
+    from . import __version__
+
+    new_id, fps = pruned.new_id, ctx.fps
+    return {
         "version": __version__,
         "command": command,
-        "parameters": {"min_members": min_members, "max_hubs": max_hubs, "hubs_file": hubs_file,
-                       "hubs_only": hubs_only, "keep_outliers": keep_outliers, "threshold": threshold,
-                       "min_gap": gap, "fps": fps, "motion_bound": round(motion_bound, 6),
-                       "max_edge_seconds": max_edge_seconds if np.isfinite(max_edge_seconds) else None},
+        "parameters": {"min_members": options.min_members, "max_hubs": options.max_hubs,
+                       "hubs_file": options.hubs_file, "hubs_only": options.hubs_only,
+                       "keep_outliers": options.keep_outliers, "threshold": ctx.threshold, "min_gap": ctx.min_gap,
+                       "fps": fps, "motion_bound": round(motion_bound, 6),
+                       "max_edge_seconds": options.max_edge_seconds if np.isfinite(options.max_edge_seconds)
+                       else None},
         "summary": summary,
-        "hubs": [hub_json(h, new_id[h.id]) for h in kept_hubs],
-        "edges": [edge_json(e, n) for n, e in enumerate(kept_edges)],
-        "pruned": {"hubs": [dict(hub_json(h, None), id=None, original_id=h.id) for h in hubs if h.id not in keep],
+        "hubs": [_hub_json(ctx, h, new_id[h.id], contacts, options.keep_outliers) for h in pruned.kept_hubs],
+        "edges": [{"id": n, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip, "start": e.start,
+                   "end": e.end, "seconds": round((e.end - e.start) / fps, 6)} for n, e in enumerate(pruned.kept_edges)],
+        "pruned": {"hubs": [dict(_hub_json(ctx, h, None, contacts, options.keep_outliers), id=None, original_id=h.id)
+                            for h in pruned.hubs if h.id not in pruned.keep],
                    "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip, "start": e.start,
-                              "end": e.end, "reason": "too long" if e.id in too_long else "not in the core"}
-                             for e in lost_edges],
-                   "frames_lost": int(lost)},
+                              "end": e.end, "reason": "too long" if e.id in pruned.too_long else "not in the core"}
+                             for e in pruned.lost_edges],
+                   "frames_lost": int(sum(e.end - e.start for e in pruned.lost_edges))},
     }
+
+
+def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:
+    new_id = pruned.new_id
     labels = {}
-    for h in kept_hubs:
-        c, fr = where(h.medoid)
-        labels[new_id[h.id]] = f"{names[c]}\nat {fr / fps:.2f} s"
-    draw = [Hub(new_id[h.id], h.seed, h.members, h.medoid, h.distance_to_medoid) for h in kept_hubs]
-    redges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end) for n, e in enumerate(kept_edges)]
-    draw_graph(os.path.join(run_path, "graph.png"), draw, redges, labels,
-               title=f"The motion graph: {len(kept_hubs)} hubs and {len(kept_edges)} edges, which cover "
+    for h in pruned.kept_hubs:
+        c, fr = _clip_frame(ctx, h.medoid)
+        labels[new_id[h.id]] = f"{ctx.clip_names[c]}\nat {fr / ctx.fps:.2f} s"
+    draw = [Hub(new_id[h.id], h.seed, h.members, h.medoid, h.distance_to_medoid) for h in pruned.kept_hubs]
+    edges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end)
+             for n, e in enumerate(pruned.kept_edges)]
+    draw_graph(ctx.file("graph.png"), draw, edges, labels,
+               title=f"The motion graph: {summary['hubs']} hubs and {summary['edges']} edges, which cover "
                      f"{summary['coverage']:.0%} of the corpus's frames (each label: the medoid's clip and time)")
+
+
+def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") -> dict:
+    """Read a match run (a folder or a RunContext), choose hubs, build and prune the graph; write graph.json
+    and graph.png atomically, together. Returns graph.json's content (its summary also has ``seconds``).
+
+    Edges longer than ``options.max_edge_seconds`` get extra hubs inside them (:meth:`HubChooser.split_long_edges`);
+    those that stay too long are dropped (listed among the pruned edges, reason "too long")."""
+    import os
+    import time
+
+    from .run import atomic_write_json
+
+    t0 = time.perf_counter()
+    options.check()
+    ctx = _context(run)
+    sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
+    contacts, plants = _contacts(ctx)
+    hubs, split, motion_bound = _choose(ctx, sets, options, plants)
+    pruned = _prune(ctx, sets, hubs, options)
+    summary = _summary(ctx, pruned, split, contacts, options)
+    graph = _graph_json(ctx, pruned, summary, contacts, options, motion_bound, command)
+    _draw(ctx, pruned, summary)
     try:  # graph.png and graph.json go together: no picture of a graph that was not written
-        atomic_write_json(os.path.join(run_path, "graph.json"), graph)
+        atomic_write_json(ctx.file("graph.json"), graph)
     except BaseException:
-        os.unlink(os.path.join(run_path, "graph.png"))
+        os.unlink(ctx.file("graph.png"))
         raise
     summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph

@@ -131,7 +131,7 @@ class PoseCodec:
         lrot[:, self.root] = root_local
         lpos = parts.local_pos.copy()
         lpos[:, self.root] = np.einsum("fba,fb->fa", prot, parts.root_pos - ppos)
-        below = self._below_root()
+        below = self.body_joints()
         for jid, (joint, sl) in enumerate(zip(self.skeleton.joints, self.skeleton.channel_slices())):
             if jid not in below or not joint.channels:
                 continue
@@ -154,7 +154,8 @@ class PoseCodec:
                     raise PoseError(f"motion root {joint.name!r} lacks {sorted(missing)}; cannot move it")
         return values
 
-    def _below_root(self) -> set[int]:
+    def body_joints(self) -> set[int]:
+        """The motion root and the joints below it: those a floor transform moves (not static helpers)."""
         out = {self.root}
         for jid, joint in enumerate(self.skeleton.joints):
             if joint.parent in out:

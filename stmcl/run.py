@@ -204,8 +204,9 @@ def check_manifest(manifest, file) -> None:
                        f"{2 * manifest['window_half'] + 1} frames")
 
 
-def read_graph(path, needs: str = "stmcl graph") -> dict:
-    """RUN/graph.json; RunError naming the stage to run when it is missing or does not parse."""
+def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
+    """RUN/graph.json; RunError naming the stage to run when it is missing or does not parse. With
+    ``clip_frames`` (the manifest's frames per clip) its hubs and edges are checked against the corpus."""
     from .errors import RunError
 
     path = os.fspath(path)
@@ -221,7 +222,66 @@ def read_graph(path, needs: str = "stmcl graph") -> dict:
         raise RunError(f"{file}: cannot read the graph ({exc})") from None
     if not isinstance(graph, dict) or not isinstance(graph.get("hubs"), list) or not isinstance(graph.get("edges"), list):
         raise RunError(f"{file}: not a graph written by stmcl graph (no hubs and edges lists); rerun `stmcl graph`")
+    if clip_frames is not None:
+        check_graph(graph, clip_frames, file)
     return graph
+
+
+def _is_index(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
+def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -> None:
+    """A graph.json edited by hand into inconsistency gets a clear error naming the file, not a crash later."""
+    from .errors import RunError
+
+    for h in graph.get("hubs", []) if isinstance(graph, dict) else []:
+        values = [h.get("id")] + [v for m in h.get("members", []) if isinstance(m, dict)
+                                  for v in (m.get("clip"), m.get("frame"))]
+        medoid = h.get("medoid")
+        values += [medoid.get("clip"), medoid.get("frame")] if isinstance(medoid, dict) else [None]
+        if not all(_is_index(v) for v in values):
+            raise RunError(f"{file}: hub {h.get('id')!r}: malformed: ids, clips and frames must be integers ≥ 0")
+    for e in graph.get("edges", []) if isinstance(graph, dict) else []:
+        if not isinstance(e, dict) or not all(_is_index(e.get(k)) for k in ("id", "from", "to", "clip", "start", "end")):
+            which = e.get("id") if isinstance(e, dict) else e
+            raise RunError(f"{file}: edge {which!r}: malformed: id, from, to, clip, start and end must be "
+                           "integers ≥ 0")
+    try:
+        hubs = {h["id"]: h for h in graph["hubs"]}
+        edges = graph["edges"]
+    except (KeyError, TypeError) as exc:
+        raise RunError(f"{file}: lacks hubs/edges ({exc}); rerun stmcl graph") from None
+    if not hubs or not edges:
+        raise RunError(f"{file}: has no hubs or no edges; rerun stmcl graph")
+    for h in hubs.values():
+        try:
+            frames = {(m["clip"], m["frame"]) for m in h["members"]}
+            medoid = (h["medoid"]["clip"], h["medoid"]["frame"])
+        except (KeyError, TypeError) as exc:
+            raise RunError(f"{file}: hub {h.get('id')}: malformed ({exc})") from None
+        if medoid not in frames:
+            raise RunError(f"{file}: hub {h['id']}: its medoid {medoid} is not one of its members")
+        for c, f in frames:
+            if not (0 <= c < len(clip_frames) and 0 <= f < clip_frames[c]):
+                raise RunError(f"{file}: hub {h['id']}: member (clip {c}, frame {f}) is not in the corpus")
+    ids = set()
+    for e in edges:
+        try:
+            eid, a, b, c, s, t = e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"]
+        except (KeyError, TypeError) as exc:
+            raise RunError(f"{file}: edge: malformed ({exc})") from None
+        if eid in ids:
+            raise RunError(f"{file}: edge id {eid} repeated")
+        ids.add(eid)
+        if a not in hubs or b not in hubs:
+            raise RunError(f"{file}: edge {eid}: hub {a if a not in hubs else b} does not exist")
+        if not (0 <= c < len(clip_frames) and 0 <= s < t < clip_frames[c]):
+            raise RunError(f"{file}: edge {eid}: frames {s}..{t} are not a piece of clip {c}")
+        if (c, s) not in {(m["clip"], m["frame"]) for m in hubs[a]["members"]}:
+            raise RunError(f"{file}: edge {eid}: it starts at (clip {c}, frame {s}), not a member of hub {a}")
+        if (c, t) not in {(m["clip"], m["frame"]) for m in hubs[b]["members"]}:
+            raise RunError(f"{file}: edge {eid}: it ends at (clip {c}, frame {t}), not a member of hub {b}")
 
 
 def read_matches(path, clip_frames=None) -> dict:

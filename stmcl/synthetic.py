@@ -257,6 +257,76 @@ def _erode_blur(x, r):
     return np.convolve(padded, kernel / kernel.sum(), mode="valid")
 
 
+def _body_angles(skeleton, n, t, phi, wa, ra, run, idle) -> dict:
+    """Euler angles (Z, X, Y) per joint with channels: spine, neck and head roll, lean and twist with the
+    gait; arms swing against the legs; idle breathing and glances while standing. Legs are filled later.
+    Also the torso's roll, twist and pitch (degrees), which the pelvis shares."""
+    ang = {j.name: np.zeros((n, 3)) for j in skeleton.joints if j.channels}  # (Z, X, Y)
+    roll = (3 * wa + 4 * ra) * np.sin(phi) + idle * 0.5 * np.sin(TAU * 0.11 * t)
+    twist = -(6 * wa + 8 * ra) * np.cos(phi)
+    pitch = wa * (2 + np.cos(2 * phi)) + ra * (6 + 2 * np.cos(2 * phi))
+    lean = 2 * wa + 6 * ra
+    for name, k in (("Spine", 0.6), ("Chest", 0.8)):
+        ang[name][:, 0] = -k * roll * 0.5
+        ang[name][:, 1] = lean
+        ang[name][:, 2] = -k * twist
+    ang["Chest"][:, 1] += idle * 1.0 * np.sin(TAU * 0.25 * t)  # breathing
+    for name in ("Neck", "Head"):
+        ang[name][:, 0] = 0.35 * roll
+        ang[name][:, 1] = -(pitch + 2 * lean) / 2
+        ang[name][:, 2] = 0.2 * twist
+    ang["Head"][:, 2] += idle * 3 * np.sin(TAU * 0.07 * t)
+
+    swing = 18 * wa + 30 * ra
+    for side, sign, leg_phi in (("Left", 1, phi), ("Right", -1, phi + np.pi)):
+        # the arm swings forward as the same-side leg goes back; +Y swings the right arm forward
+        forward = -swing * np.cos(leg_phi)
+        elbow = 8 + 10 * wa + 75 * ra + (6 * wa + 10 * ra) * np.maximum(forward, 0) / np.maximum(swing, 1e-9)
+        ang[side + "Arm"][:, 0] = -sign * (82 - 12 * run)
+        ang[side + "Arm"][:, 2] = -sign * forward
+        ang[side + "ForeArm"][:, 2] = -sign * elbow
+        ang[side + "Shoulder"][:, 0] = sign * (2 * wa + 4 * ra) * np.cos(2 * phi)
+
+    return ang, roll, twist, pitch
+
+
+def _pelvis_height(legs: dict, pos, phi, beta, wa, ra, run, big: int, r: int):
+    """The pelvis height per frame."""
+    # pelvis height: under what both legs reach (``cap``); walking, highest at mid-stance (knee ~15°)
+    # and lowest at the double support (the deepest nearby cap); running, lowest at mid-stance
+    # (knee ~40°) and highest in flight
+    caps = []
+    for ankle, _, _, hip_off, free, _ in legs.values():
+        reach = _REACH ** 2 - np.sum((ankle - pos - hip_off)[:, [0, 2]] ** 2, axis=1)
+        # a swinging foot need not reach its planned track exactly (the leg stretches towards it)
+        caps.append(ankle[:, 1] - hip_off[:, 1] + np.sqrt(np.maximum(reach, 1.0)) + 40.0 * free)
+    cap = np.minimum(*caps)
+    tip = _erode_blur(cap, big)
+    bob = np.cos(2 * phi - TAU * beta)  # 1 at mid-stance (β/2) of either foot
+    straight = 6.0 - _HIP[1] + _THIGH + _SHIN  # root height over a flat foot with a straight leg
+    top = straight - 84.0 * (1 - np.cos(np.radians(7.5 * np.minimum(wa, 1.2))))
+    walk = np.minimum(tip, top) + (top - np.minimum(tip, top)) * (1 + bob) / 2
+    bottom = straight - 84.0 * (1 - np.cos(np.radians(20.0 * np.minimum(ra, 1.2))))
+    air = np.clip(tip + 1.0, bottom, bottom + 6.0)
+    wanted = _lerp(walk, bottom + (air - bottom) * (1 - bob) / 2, run)
+    cap = _erode_blur(cap, r)
+    low = np.minimum(wanted, cap)
+    tau = 0.7
+    return low - tau * np.log(np.exp(-(wanted - low) / tau) + np.exp(-(cap - low) / tau))
+
+
+
+def _channel_values(skeleton, root_pos, root_zxy, ang: dict) -> np.ndarray:
+    """The BVH channel values [F, C]: the root's position and rotation, every other joint's angles."""
+    values = np.zeros((len(root_pos), skeleton.channel_count))
+    for joint, sl in zip(skeleton.joints, skeleton.channel_slices()):
+        if joint.parent < 0:
+            values[:, sl] = np.concatenate([root_pos, root_zxy], axis=1)
+        elif joint.channels:
+            values[:, sl] = ang[joint.name]
+    return values
+
+
 def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0, pad=0):
     """Channel values [F, C] for per-frame speed (m/s) and turn rate (deg/s, + = right).
 
@@ -296,31 +366,7 @@ def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0, pa
     g = {key: val[ext] for key, val in g_all.items()}
     idle = np.exp(-((s / 0.3) ** 2))
 
-    ang = {j.name: np.zeros((n, 3)) for j in skeleton.joints if j.channels}  # (Z, X, Y)
-    roll = (3 * wa + 4 * ra) * np.sin(phi) + idle * 0.5 * np.sin(TAU * 0.11 * t)
-    twist = -(6 * wa + 8 * ra) * np.cos(phi)
-    pitch = wa * (2 + np.cos(2 * phi)) + ra * (6 + 2 * np.cos(2 * phi))
-    lean = 2 * wa + 6 * ra
-    for name, k in (("Spine", 0.6), ("Chest", 0.8)):
-        ang[name][:, 0] = -k * roll * 0.5
-        ang[name][:, 1] = lean
-        ang[name][:, 2] = -k * twist
-    ang["Chest"][:, 1] += idle * 1.0 * np.sin(TAU * 0.25 * t)  # breathing
-    for name in ("Neck", "Head"):
-        ang[name][:, 0] = 0.35 * roll
-        ang[name][:, 1] = -(pitch + 2 * lean) / 2
-        ang[name][:, 2] = 0.2 * twist
-    ang["Head"][:, 2] += idle * 3 * np.sin(TAU * 0.07 * t)
-
-    swing = 18 * wa + 30 * ra
-    for side, sign, leg_phi in (("Left", 1, phi), ("Right", -1, phi + np.pi)):
-        # the arm swings forward as the same-side leg goes back; +Y swings the right arm forward
-        forward = -swing * np.cos(leg_phi)
-        elbow = 8 + 10 * wa + 75 * ra + (6 * wa + 10 * ra) * np.maximum(forward, 0) / np.maximum(swing, 1e-9)
-        ang[side + "Arm"][:, 0] = -sign * (82 - 12 * run)
-        ang[side + "Arm"][:, 2] = -sign * forward
-        ang[side + "ForeArm"][:, 2] = -sign * elbow
-        ang[side + "Shoulder"][:, 0] = sign * (2 * wa + 4 * ra) * np.cos(2 * phi)
+    ang, roll, twist, pitch = _body_angles(skeleton, n, t, phi, wa, ra, run, idle)
 
     # the pelvis: root path plus a sideways sway over the stance foot, yaw = heading + twist
     psi = psi_all[ext]
@@ -341,27 +387,7 @@ def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0, pa
         hip_off = root_rot @ np.array([sign * _HIP[0], _HIP[1], 0.0])
         legs[side] = (ankle, foot_rot, toe, hip_off, free, np.radians(foot_yaw))
 
-    # pelvis height: under what both legs reach (``cap``); walking, highest at mid-stance (knee ~15°)
-    # and lowest at the double support (the deepest nearby cap); running, lowest at mid-stance
-    # (knee ~40°) and highest in flight
-    caps = []
-    for ankle, _, _, hip_off, free, _ in legs.values():
-        reach = _REACH ** 2 - np.sum((ankle - pos - hip_off)[:, [0, 2]] ** 2, axis=1)
-        # a swinging foot need not reach its planned track exactly (the leg stretches towards it)
-        caps.append(ankle[:, 1] - hip_off[:, 1] + np.sqrt(np.maximum(reach, 1.0)) + 40.0 * free)
-    cap = np.minimum(*caps)
-    tip = _erode_blur(cap, big)
-    bob = np.cos(2 * phi - TAU * beta)  # 1 at mid-stance (β/2) of either foot
-    straight = 6.0 - _HIP[1] + _THIGH + _SHIN  # root height over a flat foot with a straight leg
-    top = straight - 84.0 * (1 - np.cos(np.radians(7.5 * np.minimum(wa, 1.2))))
-    walk = np.minimum(tip, top) + (top - np.minimum(tip, top)) * (1 + bob) / 2
-    bottom = straight - 84.0 * (1 - np.cos(np.radians(20.0 * np.minimum(ra, 1.2))))
-    air = np.clip(tip + 1.0, bottom, bottom + 6.0)
-    wanted = _lerp(walk, bottom + (air - bottom) * (1 - bob) / 2, run)
-    cap = _erode_blur(cap, r)
-    low = np.minimum(wanted, cap)
-    tau = 0.7
-    pos[:, 1] = low - tau * np.log(np.exp(-(wanted - low) / tau) + np.exp(-(cap - low) / tau))
+    pos[:, 1] = _pelvis_height(legs, pos, phi, beta, wa, ra, run, big, r)
 
     for side, (ankle, foot_rot, toe, hip_off, _, foot_yaw) in legs.items():
         knee_dir = np.stack([np.sin(foot_yaw), np.zeros(n), np.cos(foot_yaw)], -1)  # knee over the toes
@@ -375,13 +401,7 @@ def _synthesize(skeleton, fps, speed, turn, start, heading0, phase0, amp=1.0, pa
     zxy = euler_from_matrix(root_rot, "ZXY")
     zxy[:, 2] += 360.0 * np.round((yaw - zxy[:, 2]) / 360.0)  # keep the Y channel continuous
 
-    values = np.zeros((n, skeleton.channel_count))
-    for joint, sl in zip(skeleton.joints, skeleton.channel_slices()):
-        if joint.parent < 0:
-            values[:, sl] = np.concatenate([pos, zxy], axis=1)
-        elif joint.channels:
-            values[:, sl] = ang[joint.name]
-    return values[margin:margin + frames]
+    return _channel_values(skeleton, pos, zxy, ang)[margin:margin + frames]
 
 
 PAD_SECONDS = 2.0  # > one gait cycle at the slowest cadence (0.55 Hz), for footholds planned off the clip

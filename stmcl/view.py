@@ -18,6 +18,7 @@ from importlib import resources
 import numpy as np
 
 from . import floor
+from .context import RunContext
 from .errors import RunError
 
 
@@ -30,14 +31,11 @@ def _b64(a: np.ndarray) -> str:
     return base64.b64encode(np.ascontiguousarray(a, dtype="<f4").tobytes()).decode("ascii")
 
 
-def _hub_members(run, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
+def _hub_members(ctx: RunContext, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
     """Per hub: the common pose (the snapped first frame of an edge leaving it, or arriving at it) and
     each member's original pose from the corpus, all rigidly aligned (about y, on the floor) onto the
     medoid; [rows, J, 3] and per hub its slice and member labels."""
-    from .corpus import load_corpus_from_manifest
-    from .run import read_manifest
-
-    corpus = load_corpus_from_manifest(read_manifest(run))
+    corpus = ctx.corpus
     names = [c.name for c in corpus.clips]
     rows, out = [], []
     start = 0
@@ -108,14 +106,13 @@ def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.nda
 
 def view_data(run, motions=()) -> tuple[dict, dict]:
     """The page's data: a JSON-able description and the float32 arrays it refers to (by name)."""
-    from .run import read_graph, read_manifest
     from .synth import load_graph
 
-    run = os.fspath(run)
-    g = load_graph(run)
-    manifest = read_manifest(run)
-    graph = read_graph(run)
-    names = [c["name"] for c in manifest["clips"]]
+    ctx = RunContext(run)
+    run, manifest = ctx.path, ctx.manifest
+    g = load_graph(ctx)
+    graph = ctx.graph()
+    names = ctx.clip_names
     by_id = {e["id"]: e for e in graph["edges"]}
     offsets = np.concatenate([[0], np.cumsum(g.frames)]).astype(int)
     edges = []
@@ -128,7 +125,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
                       "succ": [int(k) for k in g.succ[n]], "A": np.round(g.succ_A[n], 7).tolist()})
     heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edge_ids))])
     positions = np.concatenate(g.positions)
-    members, hubs = _hub_members(run, g, graph)
+    members, hubs = _hub_members(ctx, g, graph)
     clip_edges = {}
     for n, e in enumerate(edges):
         clip_edges.setdefault(e["clip"], []).append(n)

@@ -318,7 +318,7 @@ def test_foot_skate(run):
 def test_foot_skate_recomputed_from_files(run):
     """The report's after-cleanup skate equals the skate of the written files (original plant masks)."""
     from stmcl.contacts import ContactModel, find_legs, planted_joints
-    from stmcl.snap import foot_skate
+    from stmcl.footplants import foot_skate
 
     sk = run.skeleton
     model = ContactModel.from_description(run.manifest["contacts"], sk.names)
@@ -502,7 +502,7 @@ def walking_clip():
 def test_clean_feet_pins_ankle_and_protects_hub_frames():
     from stmcl.pose import PoseCodec
     from stmcl.contacts import find_legs
-    from stmcl.snap import BLEND_FRAMES, clean_feet
+    from stmcl.footplants import BLEND_FRAMES, clean_feet
 
     f, m, pos, root = walking_clip()
     sk = m.skeleton
@@ -544,7 +544,7 @@ def test_clean_feet_protects_planted_hub_frames():
     """A plant reaching a hub frame: the hub frames stay bit for bit, the run is pinned where the hub has it."""
     from stmcl.pose import PoseCodec
     from stmcl.contacts import find_legs
-    from stmcl.snap import clean_feet
+    from stmcl.footplants import clean_feet
 
     f, m, pos, root = walking_clip()
     sk = m.skeleton
@@ -569,7 +569,7 @@ def test_clean_feet_protects_planted_hub_frames():
 
 
 def test_contact_anchors():
-    from stmcl.snap import BLEND_FRAMES, contact_anchors
+    from stmcl.footplants import BLEND_FRAMES, contact_anchors
 
     n = 30
     # one run over the whole edge: glides from frame 0's place to frame n's
@@ -737,7 +737,7 @@ def test_bad_graph_not_an_object(synthetic, tmp_path):
 
 
 # hand edits that put a value of the wrong type where check_graph expects an int: these reach a
-# comparison in stmcl.snap.check_graph: they must be refused as bad input (exit 2)
+# comparison in stmcl.run.check_graph: they must be refused as bad input (exit 2)
 TYPE_EDITS = {
     "member-clip-string": lambda g: g["hubs"][0]["members"][0].__setitem__("clip", str(g["hubs"][0]["members"][0]["clip"])),
     "edge-start-string": lambda g: g["edges"][0].__setitem__("start", str(g["edges"][0]["start"])),

@@ -490,7 +490,7 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     runs it: the end reached with nothing of the path left, deviations within a loose guard (the bench
     table has the numbers against the issue's 6 % / 25 %), planning within 1 s per 10 s of motion plus
     the search's start-up."""
-    from stmcl.synth import shape_paths, synth
+    from stmcl.synth import SynthOptions, shape_paths, synth
 
     run = {"shared": lambda: request.getfixturevalue("snapped_run"),
            "shared+varied": lambda: request.getfixturevalue("varied_snap")[0],
@@ -503,7 +503,7 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     h = load_graph(run).height
     pts = shape_paths(h)[shape]
     csv = write(tmp_path / "p.csv", "x,z\n" + "".join(f"{x:.3f},{z:.3f}\n" for x, z in pts))
-    s = synth(run, "path", path_file=csv)
+    s = synth(run, SynthOptions("path", path_file=csv))
     m = s["metrics"]
     assert m["reached_end"] and m["distance_left"] == 0 and s["ok"], m
     assert m["path_max_deviation"] <= 0.5 * h + 1e-9  # what reached_end means: every path point walked

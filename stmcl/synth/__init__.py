@@ -32,7 +32,7 @@ from .graph import (SnappedGraph, clips_by_label, clips_by_pattern, load_graph, 
 from .paths import (FloorPath, PathSearch, path_progress, plan_path, read_path_csv,  # noqa: F401
                     shape_paths)
 from .pictures import draw_gif, draw_preview, gif_timing, image_format, preview_title  # noqa: F401
-from .stage import MODES, synth  # noqa: F401
+from .stage import MODES, SynthOptions, synth  # noqa: F401
 from .target import parse_target, plan_target  # noqa: F401
 from .walks import (Walk, junction_frames, placements, plan_random_walk, root_track, synthesize,  # noqa: F401
                     walk_frames)

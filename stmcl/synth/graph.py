@@ -9,6 +9,7 @@ import numpy as np
 
 from .. import floor
 from ..bvh import Skeleton, read_bvh
+from ..context import RunContext
 from ..pose import PoseCodec
 from ..skeleton import forward_kinematics
 from .common import _csv_rows, SynthError
@@ -136,77 +137,54 @@ def restrict_edges(edges: dict, clip_names: list[str], chosen: set[str], what: s
     return kept
 
 
-def load_graph(run, clips: str | None = None, labels=None, label: str | None = None) -> SnappedGraph:
-    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh. ``clips`` (comma-
-    separated shell patterns of clip names) or ``labels`` (a clip,label CSV, with ``label``: the labels to
-    keep) keeps only the edges from those clips (see restrict_edges); the graph's ``selection`` says how."""
-    from ..corpus import find_motion_root
-    from ..run import read_graph, read_manifest
-    from ..snap import SnapError, check_graph
-
-    run = os.fspath(run)
-    manifest = read_manifest(run)
-    graph = read_graph(run, needs=f"stmcl graph {run} && stmcl snap")
-    gfile = os.path.join(run, "graph.json")
-    try:  # hubs and edges consistent with each other and the corpus (an edge from hub 999 is an error)
-        check_graph(graph, [c["frames"] for c in manifest["clips"]])
-    except SnapError as exc:
-        raise SynthError(f"{gfile}: {exc}") from None
-    snap = graph.get("snap")
-    if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
-        raise _not_snapped(run, "graph.json has no 'snap' section")
-    fps = float(manifest["fps"])
-    mode = manifest.get("position_channels", "replace")
-    edges = {e["id"]: e for e in graph.get("edges", [])}
-    files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
-    if not edges:
-        raise SynthError(f"{gfile}: the graph has no edges")
-    names = [c["name"] for c in manifest["clips"]]
-    selection = None
+def _select_edges(ctx: RunContext, edges: dict, clips, labels, label, gfile: str) -> tuple[dict, dict | None]:
+    """The edges of the clips ``clips`` (name patterns) or ``labels`` pick, pruned to their core; and how."""
     if clips is not None and labels is not None:
         raise SynthError("give --clips or --labels, not both")
     if label is not None and labels is None:
         raise SynthError("--label goes with --labels FILE.csv")
+    names = ctx.clip_names
     if clips is not None:
         chosen = clips_by_pattern(names, clips)
-        selection = {"clips": clips, "clips_matched": len(chosen)}
-        edges = restrict_edges(edges, names, chosen, f"--clips {clips}", gfile)
-    elif labels is not None:
+        return restrict_edges(edges, names, chosen, f"--clips {clips}", gfile), {"clips": clips,
+                                                                                 "clips_matched": len(chosen)}
+    if labels is not None:
         chosen, selection = clips_by_label(names, labels, label)
-        edges = restrict_edges(edges, names, chosen, f"--labels {labels}", gfile)
+        return restrict_edges(edges, names, chosen, f"--labels {labels}", gfile), selection
+    return edges, None
+
+
+def _read_clips(ctx: RunContext, edges: dict, files: dict, ids: list[int]):
+    """The snapped clip of every edge, checked against its edge: skeleton, channel values, FK positions
+    and rotations per edge."""
     skeleton, values, positions, rots = None, [], [], []
-    ids = sorted(edges)
     for eid in ids:
         e = edges[eid]
         if eid not in files:
-            raise _not_snapped(run, f"edge {eid} has no clip in graph.json's 'snap'")
-        path = os.path.join(run, files[eid].get("file", f"clips/{eid}.bvh"))
+            raise _not_snapped(ctx.path, f"edge {eid} has no clip in graph.json's 'snap'")
+        path = ctx.file(files[eid].get("file", f"clips/{eid}.bvh"))
         if not os.path.isfile(path):
-            raise _not_snapped(run, f"clip file {path} of edge {eid} is missing")
+            raise _not_snapped(ctx.path, f"clip file {path} of edge {eid} is missing")
         m = read_bvh(path)
         want = e["end"] - e["start"] + 1
         if m.frames != want:
             raise SynthError(f"{path}: {m.frames} frames, but edge {eid} spans frames {e['start']}..{e['end']} "
-                             f"({want}); rerun `stmcl snap {run}`")
-        if abs(m.frame_time * fps - 1) > 1e-3:
-            raise SynthError(f"{path}: frame time {m.frame_time:g} s, but the run is at {fps:g} fps")
+                             f"({want}); rerun `stmcl snap {ctx.path}`")
+        if abs(m.frame_time * ctx.fps - 1) > 1e-3:
+            raise SynthError(f"{path}: frame time {m.frame_time:g} s, but the run is at {ctx.fps:g} fps")
         if skeleton is None:
             skeleton = m.skeleton
         elif m.skeleton.topology() != skeleton.topology():
             raise SynthError(f"{path}: skeleton differs from the other snapped clips")
         values.append(m.values)
-        p, r = forward_kinematics(m.skeleton, m.values, mode)
+        p, r = forward_kinematics(m.skeleton, m.values, ctx.position_channels)
         positions.append(p)
         rots.append(r)
-    root = snap.get("motion_root")
-    if not isinstance(root, int):
-        root = find_motion_root(skeleton, positions)
-    codec = PoseCodec(skeleton, root, mode)
-    body = np.array(sorted(codec._below_root()), dtype=np.int64)
-    height = float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions]))
-    height = max(height, 1e-9)
+    return skeleton, values, positions, rots
 
-    # facing axis: the root-local axis whose floor projection best follows the root velocity
+
+def _facing_axis(positions, rots, root: int) -> np.ndarray:
+    """The root-local axis whose floor projection best follows the root's velocity over all clips."""
     axes = np.concatenate([np.eye(3), -np.eye(3)])
     score = np.zeros(6)
     for p, r in zip(positions, rots):
@@ -214,11 +192,14 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
         f = np.einsum("fab,kb->fka", r[:-1, root], axes)[..., [0, 2]]  # [F-1, 6, 2]
         n = np.linalg.norm(f, axis=-1)
         score += np.sum(np.einsum("fka,fa->fk", f, v) / np.maximum(n, 1e-9), axis=0)
-    forward = axes[int(np.argmax(score))]
+    return axes[int(np.argmax(score))]
 
-    E = len(ids)
-    first = np.zeros((E, 3))
-    last = np.zeros((E, 3))
+
+def _floor_frames(positions, rots, root: int, forward: np.ndarray):
+    """Per edge its first and last floor frame (θ, x, z), its root track and heading in its first frame's
+    coordinates, and its displacement D_e (first frame → last frame)."""
+    E = len(positions)
+    first, last = np.zeros((E, 3)), np.zeros((E, 3))
     local_xz, local_heading = [], []
     for n, (p, r) in enumerate(zip(positions, rots)):
         f = r[:, root] @ forward
@@ -231,15 +212,14 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
         local_heading.append(psi - psi[0])
     inv_first = np.stack(floor.invert(tuple(first.T)), -1)
     disp = np.stack(floor.compose(tuple(inv_first.T), tuple(last.T)), -1)
-    src = np.array([edges[i]["from"] for i in ids], dtype=np.int64)
-    dst = np.array([edges[i]["to"] for i in ids], dtype=np.int64)
-    hubs = sorted({int(h) for h in np.concatenate([src, dst])})
-    out_edges = {h: np.nonzero(src == h)[0] for h in hubs}
-    for h in hubs:
-        if not len(out_edges[h]):
-            raise SynthError(f"{gfile}: hub {h} has no edge leaving it; the graph is not strongly connected")
+    return first, inv_first, local_xz, local_heading, disp
+
+
+def _junctions(positions, body, first, inv_first, out_edges: dict, dst: np.ndarray):
+    """Per edge the edges that may follow it, with A (the rigid alignment of the next edge's first pose onto
+    this edge's last, native coordinates) and M (the next edge's start frame in this edge's start frame)."""
     succ, succ_M, succ_A = [], [], []
-    for n in range(E):
+    for n in range(len(positions)):
         nxt = out_edges[int(dst[n])]
         tgt = np.broadcast_to(positions[n][-1, body], (len(nxt), len(body), 3))
         mov = np.stack([positions[k][0, body] for k in nxt])
@@ -251,7 +231,47 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
         succ.append(nxt)
         succ_A.append(np.stack(A, -1))
         succ_M.append(np.stack(M, -1))
-    g = SnappedGraph(run, fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
+    return succ, succ_M, succ_A
+
+
+def load_graph(run, clips: str | None = None, labels=None, label: str | None = None) -> SnappedGraph:
+    """Read RUN/manifest.json, RUN/graph.json and the snapped clips RUN/clips/<id>.bvh (RUN: a folder or a
+    RunContext). ``clips`` (comma-separated shell patterns of clip names) or ``labels`` (a clip,label CSV,
+    with ``label``: the labels to keep) keeps only the edges from those clips (see restrict_edges); the
+    graph's ``selection`` says how."""
+    from ..corpus import find_motion_root
+
+    ctx = run if isinstance(run, RunContext) else RunContext(run)
+    gfile = ctx.file("graph.json")
+    # hubs and edges consistent with each other and the corpus (an edge from hub 999 is an error)
+    graph = ctx.graph(needs=f"stmcl graph {ctx.path} && stmcl snap")
+    snap = graph.get("snap")
+    if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
+        raise _not_snapped(ctx.path, "graph.json has no 'snap' section")
+    edges = {e["id"]: e for e in graph.get("edges", [])}
+    files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
+    if not edges:
+        raise SynthError(f"{gfile}: the graph has no edges")
+    edges, selection = _select_edges(ctx, edges, clips, labels, label, gfile)
+    ids = sorted(edges)
+    skeleton, values, positions, rots = _read_clips(ctx, edges, files, ids)
+    root = snap.get("motion_root")
+    if not isinstance(root, int):
+        root = find_motion_root(skeleton, positions)
+    mode = ctx.position_channels
+    body = np.array(sorted(PoseCodec(skeleton, root, mode).body_joints()), dtype=np.int64)
+    height = max(float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions])), 1e-9)
+    forward = _facing_axis(positions, rots, root)
+    first, inv_first, local_xz, local_heading, disp = _floor_frames(positions, rots, root, forward)
+    src = np.array([edges[i]["from"] for i in ids], dtype=np.int64)
+    dst = np.array([edges[i]["to"] for i in ids], dtype=np.int64)
+    hubs = sorted({int(h) for h in np.concatenate([src, dst])})
+    out_edges = {h: np.nonzero(src == h)[0] for h in hubs}
+    for h in hubs:
+        if not len(out_edges[h]):
+            raise SynthError(f"{gfile}: hub {h} has no edge leaving it; the graph is not strongly connected")
+    succ, succ_M, succ_A = _junctions(positions, body, first, inv_first, out_edges, dst)
+    g = SnappedGraph(ctx.path, ctx.fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
                      np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
                      succ, succ_M, succ_A, positions)
     g.selection = selection

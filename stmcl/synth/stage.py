@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -23,61 +24,132 @@ MODES = ("walk", "path", "target", "commands")
 
 
 
-def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, commands_file=None,
-          duration=None, start=None, output=None, preview=None, gif=None, tolerance=None,
-          heading_tolerance=15.0, clips=None, labels=None, label=None, beam=192) -> dict:
-    """Plan a walk in the snapped graph of RUN, write it as one BVH, return the summary. ``clips``: only
-    edges from clips matching these comma-separated patterns (e.g. '*walk*,*run*': locomotion only);
-    ``labels``: only edges from the clips a clip,label CSV lists (with ``label``: those with these labels).
-    The summary's ``ok`` is false when a path's end or a target was not reached."""
+@dataclass(frozen=True)
+class SynthOptions:
+    """The choices of ``stmcl synth``, named as its options. Lengths are in corpus units, times in seconds,
+    angles in degrees."""
+
+    mode: str = "walk"  # one of MODES
+    seconds: float | None = None  # walk: how long
+    seed: int = 0  # walk: the random choices
+    path_file: str | None = None  # path: x,z rows
+    target: str | tuple | None = None  # target: "x,z[,heading]"
+    commands_file: str | None = None  # commands: time,heading / time,speed rows
+    duration: float | None = None  # commands: how long (default: past the last command)
+    start: int | None = None  # start hub (default: chosen by the mode)
+    tolerance: float | None = None  # target: how near is reached (default: from the body height)
+    heading_tolerance: float = 15.0  # target: degrees
+    clips: str | None = None  # only edges from clips matching these comma-separated patterns
+    labels: str | None = None  # only edges from the clips this clip,label CSV lists
+    label: str | None = None  # with labels: only these labels (comma-separated)
+    beam: int = 192  # path: states kept per search level
+    output: str | None = None  # the BVH to write
+    preview: str | None = None  # a PNG/JPEG picture of the motion from above
+    gif: str | None = None  # an animated GIF of the whole motion
+
+
+def _check(options: SynthOptions) -> dict:
+    """Every input read and checked before the graph loads: a bad CSV costs no time. Returns what was read."""
+    mode = options.mode
     if mode not in MODES:
         raise SynthError(f"unknown mode {mode!r}")
-    if preview:
-        image_format(preview, "--preview")
-    if gif:
-        if os.path.splitext(os.fspath(gif))[1].lower() != ".gif":
-            raise SynthError(f"--gif {gif}: write a .gif file")
+    if options.preview:
+        image_format(options.preview, "--preview")
+    if options.gif:
+        if os.path.splitext(os.fspath(options.gif))[1].lower() != ".gif":
+            raise SynthError(f"--gif {options.gif}: write a .gif file")
         try:
             import PIL  # noqa: F401
         except ImportError:
             raise SynthError("--gif needs pillow (pip install pillow); use --preview for a PNG") from None
     inputs = {}
     if mode == "walk":
+        seconds = options.seconds
         if seconds is None or not (math.isfinite(seconds) and seconds > 0):
             raise SynthError(f"--walk: duration must be a positive number of seconds, not {seconds!r}")
     elif mode == "path":
-        inputs["path"] = read_path_csv(path_file)
+        inputs["path"] = read_path_csv(options.path_file)
     elif mode == "target":
-        target = parse_target(target)
+        inputs["target"] = parse_target(options.target)
     elif mode == "commands":
-        inputs["commands"] = read_commands_csv(commands_file)
+        inputs["commands"] = read_commands_csv(options.commands_file)
+        duration = options.duration
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise SynthError(f"--duration must be a positive number of seconds, not {duration!r}")
+    tolerance = options.tolerance
     if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
         raise SynthError(f"--tolerance must be a positive length, not {tolerance!r}")
+    return inputs
 
-    t_load = time.perf_counter()
-    g = load_graph(run, clips, labels, label)
-    t_load = time.perf_counter() - t_load
-    t_plan = time.perf_counter()
+
+def _plan(g, options: SynthOptions, inputs: dict):
+    """The walk the mode asks for, what the planner says about it, and the floor path (path mode)."""
+    mode, start = options.mode, options.start
     info: dict = {}
     fpath = None
     if mode == "walk":
-        walk = plan_random_walk(g, seconds, seed, start)
+        walk = plan_random_walk(g, options.seconds, options.seed, start)
         info["start_hub"] = int(g.src[walk.edges[0]])
     elif mode == "path":
         fpath = FloorPath(inputs["path"], 0.04 * g.height)
-        walk, info = plan_path(g, fpath, start, beam)
+        walk, info = plan_path(g, fpath, start, options.beam)
         if not walk.edges:
             raise SynthError("the planner found no walk")
     elif mode == "target":
-        walk, info = plan_target(g, target[:2], target[2], start, tolerance, heading_tolerance)
+        target = inputs["target"]
+        walk, info = plan_target(g, target[:2], target[2], start, options.tolerance, options.heading_tolerance)
     else:
-        walk, info = plan_commands(g, inputs["commands"], duration, start)
+        walk, info = plan_commands(g, inputs["commands"], options.duration, start)
+    return walk, info, fpath
+
+
+def _metrics(g, options: SynthOptions, inputs: dict, walk, info: dict, fpath, xz, psi) -> dict:
+    """How well the motion did what the mode asked, measured on the motion as synthesized."""
+    mode = options.mode
+    if mode == "path":
+        dev = fpath.distance(xz)
+        # the whole path: how far each of its points is from the motion (a part not walked counts in full)
+        walked = path_progress(xz, fpath, g.height)
+        cover, left, end_error = walked["cover"], walked["left"], walked["end_error"]
+        return {"mean_deviation": _round(dev.mean()), "max_deviation": _round(dev.max()),
+                "path_mean_deviation": _round(cover.mean()), "path_max_deviation": _round(cover.max()),
+                "path_length": _round(fpath.length), "end_error": _round(end_error),
+                "reached_end": bool(walked["reached"]),
+                "distance_left": _round(left),
+                "search_levels": info["levels"], "search_beam": info["beam"],
+                "search_reached_end": info["reached_in_search"]}
+    if mode == "target":
+        target = inputs["target"]
+        err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
+        metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),
+                   "reached": info["reached"], "time": _round((len(xz) - 1) / g.fps),
+                   "final_error": _round(err), "tolerance": _round(info["tolerance"])}
+        if target[2] is not None:
+            metrics["final_heading_error_deg"] = _round(abs(math.degrees(float(_wrap(psi[-1] - math.radians(
+                target[2]))))), 2)
+        return metrics
+    if mode == "commands":
+        return {"commands": command_report(g, walk, info, psi)}
+    return {"seed": options.seed, "distinct_edges": len(set(walk.edges)),
+            "repeated_edges": len(walk.edges) - len(set(walk.edges))}
+
+
+def synth(run, options: SynthOptions) -> dict:
+    """Plan a walk in the snapped graph of RUN (a folder or a RunContext), write it as one BVH, return the
+    summary. ``options.clips``: only edges from clips matching these comma-separated patterns (e.g.
+    '*walk*,*run*': locomotion only); ``options.labels``: only edges from the clips a clip,label CSV lists
+    (with ``label``: those with these labels). The summary's ``ok`` is false when a path's end or a target
+    was not reached."""
+    inputs = _check(options)
+    t_load = time.perf_counter()
+    g = load_graph(run, options.clips, options.labels, options.label)
+    t_load = time.perf_counter() - t_load
+    t_plan = time.perf_counter()
+    walk, info, fpath = _plan(g, options, inputs)
     t_plan = time.perf_counter() - t_plan
 
     t_syn = time.perf_counter()
-    if mode == "path":  # end at the frame nearest the path's end once the walk got there
+    if options.mode == "path":  # end at the frame nearest the path's end once the walk got there
         full = synthesize(g, walk)
         xz, _, _ = root_track(g, full)
         lastn = int(g.frames[walk.edges[-1]])
@@ -87,47 +159,23 @@ def synth(run, mode: str, *, seconds=None, seed=0, path_file=None, target=None, 
     motion = synthesize(g, walk)
     xz, psi, positions = root_track(g, motion)
     t_syn = time.perf_counter() - t_syn
-    metrics: dict = {}
-    if mode == "path":
-        dev = fpath.distance(xz)
-        # the whole path: how far each of its points is from the motion (a part not walked counts in full)
-        walked = path_progress(xz, fpath, g.height)
-        cover, left, end_error = walked["cover"], walked["left"], walked["end_error"]
-        metrics = {"mean_deviation": _round(dev.mean()), "max_deviation": _round(dev.max()),
-                   "path_mean_deviation": _round(cover.mean()), "path_max_deviation": _round(cover.max()),
-                   "path_length": _round(fpath.length), "end_error": _round(end_error),
-                   "reached_end": bool(walked["reached"]),
-                   "distance_left": _round(left),
-                   "search_levels": info["levels"], "search_beam": info["beam"],
-                   "search_reached_end": info["reached_in_search"]}
-    elif mode == "target":
-        err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
-        metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),
-                   "reached": info["reached"], "time": _round((len(xz) - 1) / g.fps),
-                   "final_error": _round(err), "tolerance": _round(info["tolerance"])}
-        if target[2] is not None:
-            metrics["final_heading_error_deg"] = _round(abs(math.degrees(float(_wrap(psi[-1] - math.radians(
-                target[2]))))), 2)
-    elif mode == "commands":
-        metrics = {"commands": command_report(g, walk, info, psi)}
-    elif mode == "walk":
-        metrics = {"seed": seed, "distinct_edges": len(set(walk.edges)),
-                   "repeated_edges": len(walk.edges) - len(set(walk.edges))}
-    junctions = junction_frames(g, walk)
+    metrics = _metrics(g, options, inputs, walk, info, fpath, xz, psi)
+    output, preview, gif = options.output, options.preview, options.gif
     summary = {
-        "mode": mode, "run": os.fspath(run), "duration": _round((motion.frames - 1) / g.fps), "frames": motion.frames,
-        "fps": g.fps, "edges": [g.edge_ids[e] for e in walk.edges], "edge_count": len(walk.edges),
+        "mode": options.mode, "run": g.run, "duration": _round((motion.frames - 1) / g.fps),
+        "frames": motion.frames, "fps": g.fps, "edges": [g.edge_ids[e] for e in walk.edges],
+        "edge_count": len(walk.edges),
         "hubs_visited": [int(g.src[walk.edges[0]])] + [int(g.dst[e]) for e in walk.edges],
         "start_hub": info.get("start_hub"), "metrics": metrics,
         "ok": bool(metrics.get("reached_end", True) and metrics.get("reached", True)),
-        "clips": clips, "selection": g.selection, "graph_edges_used": len(g.edge_ids),
+        "clips": options.clips, "selection": g.selection, "graph_edges_used": len(g.edge_ids),
         "timings": {"load": _round(t_load), "planning": _round(t_plan, 5), "synthesis": _round(t_syn)},
         "output": os.fspath(output) if output else None,
     }
     if output:
         write_bvh(output, motion)
     if preview:
-        draw_preview(preview, g, positions, xz, junctions, fpath, target, summary)
+        draw_preview(preview, g, positions, xz, junction_frames(g, walk), fpath, inputs.get("target"), summary)
         summary["preview"] = os.fspath(preview)
     if gif:
         summary["gif"] = dict(draw_gif(gif, g, positions, xz), file=os.fspath(gif))

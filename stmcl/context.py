@@ -1,0 +1,106 @@
+"""A finished match run, opened once: what graph, snap, synth and view read from a run folder.
+
+The manifest is read and checked when the context opens; the corpus, the cloud spec, the features and
+the contact model are derived from it the first time a stage asks, and only once. It sits after match
+in the pipeline (it reads what match wrote) and below the stages that use it.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import cached_property
+
+import numpy as np
+
+from .run import read_graph, read_manifest, read_matches
+
+
+class RunContext:
+    """RUN's manifest and everything derived from it; see the module docstring."""
+
+    def __init__(self, path):
+        self.path = os.fspath(path)
+        self.manifest = read_manifest(self.path)
+
+    # --- what the manifest says ---------------------------------------------------------------
+
+    @property
+    def fps(self) -> float:
+        return float(self.manifest["fps"])
+
+    @property
+    def threshold(self) -> float:
+        """The match threshold T (squared corpus units, as D)."""
+        return float(self.manifest["threshold"]["value"])
+
+    @property
+    def clip_names(self) -> list[str]:
+        return [c["name"] for c in self.manifest["clips"]]
+
+    @property
+    def clip_frames(self) -> list[int]:
+        return [c["frames"] for c in self.manifest["clips"]]
+
+    @property
+    def position_channels(self) -> str:
+        return self.manifest.get("position_channels", "replace")
+
+    @cached_property
+    def spec(self):
+        """The cloud spec (window and weights) the distances were computed with."""
+        from .clouds import spec_from_description
+
+        return spec_from_description(self.manifest["weights"])
+
+    @property
+    def window(self) -> int:
+        """Frames in one window, 2h + 1."""
+        return self.spec.window
+
+    @property
+    def min_gap(self) -> int:
+        """Frames two matches (or hub members) of one clip stay apart; the window unless match said otherwise."""
+        return int(self.manifest.get("min_gap", self.spec.window))
+
+    # --- what is derived from it, once ----------------------------------------------------------
+
+    @cached_property
+    def corpus(self):
+        """The corpus the run was made from, checked against each file's recorded sha256."""
+        from .corpus import load_corpus_from_manifest
+
+        return load_corpus_from_manifest(self.manifest)
+
+    @cached_property
+    def features(self):
+        """The per-frame cloud features of the whole corpus, as match computed them."""
+        from .clouds import make_features
+
+        return make_features(self.corpus.cloud_positions(), self.corpus.frame_counts, self.spec)
+
+    @cached_property
+    def contact_model(self):
+        """The feet and thresholds match detected contacts with; None when the run has none."""
+        from .contacts import ContactModel
+
+        description = self.manifest.get("contacts")
+        return ContactModel.from_description(description, self.corpus.skeleton.names) if description else None
+
+    def alignments(self, rows, cols):
+        """(D, θ, x0, z0) of the frame pairs (rows[k], cols[k]), corpus-wide frame indices, as match computed them."""
+        from .engine.alignment import pairs_from_features
+
+        return pairs_from_features(self.features, self.features, np.asarray(rows), np.asarray(cols))
+
+    # --- the files later stages wrote ----------------------------------------------------------
+
+    def matches(self) -> dict:
+        """matches.csv, checked against the manifest's clips."""
+        return read_matches(self.path, self.clip_frames)
+
+    def graph(self, needs: str = "stmcl graph") -> dict:
+        """graph.json, checked against the manifest's clips (``needs``: the command that makes it)."""
+        return read_graph(self.path, needs, self.clip_frames)
+
+    def file(self, *parts) -> str:
+        return os.path.join(self.path, *parts)

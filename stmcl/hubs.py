@@ -1,0 +1,389 @@
+"""Hubs: which match sets become hubs of the graph, and which of their members they keep.
+
+Greedy, as the paper: hand-picked poses first, then the remaining match set that covers the most
+distinct clips (then members); a member goes when it is farther than T from its set's medoid or when
+its motion disagrees with the others' (the cut through it would jump). Frames are corpus-wide indices.
+"""
+
+from __future__ import annotations
+
+import heapq
+import json
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import floor
+from .errors import RunError
+
+
+class GraphError(RunError):
+    """Bad graph input or a graph that cannot be built (no hubs, nothing left after pruning)."""
+
+
+@dataclass
+class MatchSets:
+    """Match sets of every frame of a run, in corpus frame indices."""
+
+    members: list[np.ndarray]  # members[i]: sorted corpus frames of i's match set (i included)
+    clip_of: np.ndarray  # [N]
+    clip_starts: np.ndarray  # [C + 1]
+
+    @classmethod
+    def from_matches(cls, matches: dict, clip_starts) -> "MatchSets":
+        starts = np.asarray(clip_starts, dtype=np.int64)
+        n = int(starts[-1])
+        rows = starts[matches["clip_a"]] + matches["frame_a"]
+        cols = starts[matches["clip_b"]] + matches["frame_b"]
+        order = np.lexsort((cols, rows))
+        rows, cols = rows[order], cols[order]
+        bounds = np.searchsorted(rows, np.arange(n + 1))
+        members = [np.unique(np.concatenate([[i], cols[bounds[i]:bounds[i + 1]]])) for i in range(n)]
+        clip_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
+        return cls(members, clip_of, starts)
+
+    def score(self, frame: int, available: np.ndarray | None = None) -> tuple[int, int]:
+        """(distinct clips, members) of a frame's set, counting only available members."""
+        m = self.members[frame]
+        if available is not None:
+            m = m[available[m]]
+        return len(np.unique(self.clip_of[m])), len(m)
+
+
+@dataclass
+class Hub:
+    id: int
+    seed: int  # the frame whose match set it is
+    members: np.ndarray  # corpus frames
+    medoid: int
+    distance_to_medoid: np.ndarray
+    outliers: list = field(default_factory=list)  # [(frame, distance to the medoid, reason)] dropped
+    by_hand: bool = False
+    splits_long_edge: bool = False  # added inside an edge that was too long (two members suffice)
+
+
+def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
+    """Index (into frames) of the member with the least total distance to the others, and its row."""
+    n = len(frames)
+    if n == 1:
+        return 0, np.zeros(1)
+    ii, jj = np.triu_indices(n, 1)
+    d = np.zeros((n, n))
+    d[ii, jj] = distance(frames[ii], frames[jj])
+    d[jj, ii] = d[ii, jj]
+    best = int(np.argmin(d.sum(axis=1)))
+    return best, d[best]
+
+
+VELOCITY_WEIGHT = 3.0  # × 1 / window: what a member's velocity difference costs a cut (MotionAgreement)
+
+
+class MotionAgreement:
+    """Whether a hub's members can be cut into each other C1: the predicted velocity jump per cut.
+
+    Snapping gives every edge at a hub the members' mean centred velocity change ā (frames
+    f−1, f, f+1, brought into the medoid's frame); an in-edge from member k meets it with its own
+    velocity change a⁻ₖ just before (f−2, f−1, f), an out-edge from member m with a⁺ₘ just after
+    (f, f+1, f+2). The cut's velocity jump (the difference of the one-sided velocities) is then
+    about |ā − ½(a⁻ₖ + a⁺ₘ)| — zero for members that move alike, even through a change of
+    acceleration, and large where a member's own motion jumps (a foot strike) or moves unlike the
+    others. Velocities count too: the displacement map takes a member's velocity to the common one
+    within a fraction of an edge, and does so through joint rotations, which bend a fast limb's path;
+    each side adds ½ · ``velocity_weight`` · |v − v̄| (velocity_weight = VELOCITY_WEIGHT / window, 3
+    by measurement: bench/NOTES.md). Max over body joints.
+
+    With ``contacts`` (per frame, which foot joints are planted, as `stmcl snap` pins them; not for
+    runs matched with --no-same-contacts), a member whose feet land or lift at other frames around
+    the hub (f−1, f, f+1) than the medoid's disagrees outright: the hub frames are shared by every
+    edge, so a foot that one member has down and another still moving cannot be still in both.
+    """
+
+    def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0,
+                 contacts: np.ndarray | None = None):
+        p = positions  # [N, J, 3] body joints
+        n = len(p)
+        clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
+        self.before, self.centre, self.after, self.velocity = (np.full(p.shape, np.nan) for _ in range(4))
+        for dst, (a, b, c) in ((self.before, (-2, -1, 0)), (self.centre, (-1, 0, 1)), (self.after, (0, 1, 2))):
+            f = np.arange(-a, n - c)
+            f = f[(clip[f + a] == clip[f]) & (clip[f + c] == clip[f])]
+            dst[f] = p[f + a] - 2 * p[f + b] + p[f + c]
+            if b == 0:
+                self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
+        self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
+        self.velocity_weight = velocity_weight
+        self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
+        if contacts is not None:
+            prev = np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(contacts, 1), contacts)
+            nxt = np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip, np.roll(contacts, -1), contacts)
+            self.contacts = np.stack([prev, contacts, nxt], axis=1)
+
+    def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
+        """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
+        where a clip end leaves k no frames before or m none after (no such edge)."""
+
+        th = self.align(np.full(len(members), medoid), members)
+        zero = np.zeros(len(members))
+
+        def turned(a):
+            return floor.apply_points((th, zero, zero), a[members])
+
+        centre, before, after, v = (turned(a) for a in (self.centre, self.before, self.after, self.velocity))
+        if np.all(np.isnan(centre[:, 0, 0])):
+            return np.full((len(members), len(members)), np.nan)
+        mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
+        jump = np.linalg.norm(mean - 0.5 * (before[:, None] + after[None, :]), axis=3).max(axis=2)
+        off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
+        return jump + off[:, None] + off[None, :]
+
+    def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
+        """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
+        member whose feet land or lift at other frames around the hub than the medoid's."""
+        if self.contacts is not None:
+            other = np.any(self.contacts[members] != self.contacts[medoid], axis=1)
+            if np.any(other):
+                return np.where(other, np.inf, 0.0)
+        d = self.pairs(members, medoid)
+        if np.all(np.isnan(d)):
+            return np.zeros(len(members))
+        d = np.where(np.isnan(d), -np.inf, d)
+        worst = np.maximum(d.max(axis=1), d.max(axis=0))
+        # of a pair's two members, the one with more bad cuts goes first
+        return np.maximum(worst, 0.0) + 1e-9 * np.maximum(d, 0).sum(axis=1) + 1e-9 * np.maximum(d, 0).sum(axis=0)
+
+
+
+
+def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
+    """Every frame within the min gap of one of ``frames`` in the same clip."""
+    out = []
+    for f in frames:
+        c = clip_of[f]
+        lo, hi = max(clip_starts[c], f - gap + 1), min(clip_starts[c + 1], f + gap)
+        out.append(np.arange(lo, hi))
+    return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+class HubChooser:
+    """Greedy hubs: hand-picked first, then the best remaining match set (distinct clips, then members);
+    then, for responsive graphs, extra hubs inside edges that are too long (:meth:`split_long_edges`).
+
+    A member already taken (or within the min gap of a taken member in its clip) is not
+    available; members farther than T from the set's medoid are dropped unless keep_outliers, and
+    so, one at a time, is the member whose motion disagrees most with the others
+    (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
+    """
+
+    def __init__(self, sets: MatchSets, distance, threshold: float, gap: int, keep_outliers: bool = False,
+                 disagreement=None, motion_bound: float = float("inf")):
+        self.sets, self.distance, self.threshold, self.gap = sets, distance, threshold, gap
+        self.keep_outliers, self.disagreement, self.motion_bound = keep_outliers, disagreement, motion_bound
+        self.available = np.ones(len(sets.members), dtype=bool)
+        self.hubs: list[Hub] = []
+
+    def make(self, seed: int, hand: bool, min_members: int) -> Hub | None:
+        """The hub of seed's match set (available members only), or None when too few members stay."""
+        sets, gap, available, distance = self.sets, self.gap, self.available, self.distance
+        m = sets.members[seed]
+        m = m[available[m]]
+        if not available[seed]:
+            return None
+        # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
+        kept = []
+        closeness = distance(np.full(len(m), seed), m)
+        for f, _ in sorted(zip(m, closeness), key=lambda fd: (fd[0] != seed, fd[1], fd[0])):
+            if all(sets.clip_of[f] != sets.clip_of[k] or abs(int(f) - int(k)) >= gap for k in kept):
+                kept.append(int(f))
+        m = np.array(sorted(kept), dtype=np.int64)
+        outliers = []
+
+        def motion(m, medoid):
+            dev = self.disagreement(m, medoid) if self.disagreement is not None and len(m) > 1 else np.zeros(len(m))
+            dev[hand & (m == seed)] = 0.0
+            return dev
+
+        while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
+            mi, row = medoid_of(m, distance)
+            far = (row > self.threshold) & ~(hand & (m == seed))
+            if self.keep_outliers:
+                outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
+                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi]))
+                             if x > self.motion_bound]
+                break
+            if far.any():
+                outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
+                m = m[~far]
+                continue
+            dev = motion(m, m[mi])
+            worst = int(np.argmax(dev))
+            if dev[worst] <= self.motion_bound:
+                break
+            outliers.append((int(m[worst]), float(row[worst]), "motion"))
+            m = np.delete(m, worst)
+        if len(m) < (1 if hand else min_members):
+            return None
+        return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
+
+    def take(self, hub: Hub) -> None:
+        self.hubs.append(hub)
+        self.available[hub.members] = False
+        self.available[block_frames(hub.members, self.sets.clip_of, self.sets.clip_starts, self.gap)] = False
+
+    def choose(self, min_members: int = 3, max_hubs: int | None = None, by_hand: list[int] | None = None,
+               hubs_only: bool = False) -> list[Hub]:
+        """Hand-picked hubs, then (unless hubs_only) greedy ones until no set of min_members is left."""
+        sets, available = self.sets, self.available
+        for seed in by_hand or []:
+            if not available[seed]:
+                raise GraphError(f"hand-picked hub at corpus frame {seed} lies within the min gap of an earlier "
+                                 "hub's member; pick poses farther apart")
+            self.take(self.make(seed, True, min_members))
+        if hubs_only:
+            return self.hubs
+        heap = []
+        for f in range(len(sets.members)):
+            clips, count = sets.score(f)
+            if count >= min_members:
+                heap.append((-clips, -count, f))
+        heapq.heapify(heap)
+        while heap and (max_hubs is None or len(self.hubs) < max_hubs):
+            neg_clips, neg_count, f = heapq.heappop(heap)
+            if not available[f]:
+                continue
+            clips, count = sets.score(f, available)
+            if (clips, count) != (-neg_clips, -neg_count):  # stale score: requeue with the current one
+                if count >= min_members:
+                    heapq.heappush(heap, (-clips, -count, f))
+                continue
+            hub = self.make(f, False, min_members)
+            if hub is None:
+                available[f] = False
+                continue
+            self.take(hub)
+        return self.hubs
+
+    def split_long_edges(self, max_frames: int, max_hubs: int | None = None, min_members: int = 2) -> int:
+        """Extra hubs inside edges longer than max_frames, longest edge first: at the frame of the edge whose
+        available match set is best (distinct clips, then members; then nearest the middle), at least the
+        min gap from the edge's ends. Two members suffice (``--min-members`` is for the greedy hubs): such a
+        hub joins its clip to another one, so the character can leave the long clip there. Returns how many."""
+        sets, gap = self.sets, max(self.gap, 1)
+        added, tried = 0, np.zeros(len(sets.members), dtype=bool)
+        while max_hubs is None or len(self.hubs) < max_hubs:
+            edges = build_edges(self.hubs, sets.clip_of, sets.clip_starts)
+            long = sorted((e for e in edges if e.end - e.start > max_frames), key=lambda e: (e.start - e.end, e.clip))
+            hub = None
+            for e in long:
+                c0 = int(sets.clip_starts[e.clip])
+                inside = np.arange(c0 + e.start + gap, c0 + e.end - gap + 1)
+                inside = inside[self.available[inside] & ~tried[inside]]
+                middle = c0 + (e.start + e.end) / 2
+                scored = sorted((*(-x for x in sets.score(int(f), self.available)), abs(f - middle), int(f))
+                                for f in inside)
+                for neg_clips, neg_count, _, f in scored:
+                    if -neg_count < min_members:
+                        continue  # sorted by clips first: a later frame may still have members enough
+                    tried[f] = True
+                    hub = self.make(f, False, min_members)
+                    if hub is not None:
+                        break
+                if hub is not None:
+                    break
+            if hub is None:
+                return added
+            hub.splits_long_edge = True
+            self.take(hub)
+            added += 1
+        return added
+
+
+def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
+                max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
+                keep_outliers: bool = False, disagreement=None, motion_bound: float = float("inf")) -> list[Hub]:
+    """:meth:`HubChooser.choose` in one call (no long-edge splitting)."""
+    chooser = HubChooser(sets, distance, threshold, gap, keep_outliers, disagreement, motion_bound)
+    return chooser.choose(min_members, max_hubs, by_hand, hubs_only)
+
+
+def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list[int]:
+    """The best candidate frames (distinct clips, then members), none within the min gap of an earlier one's members."""
+    scored = sorted(range(len(sets.members)), key=lambda f: (*(-x for x in sets.score(f)), f))
+    out, seen = [], np.zeros(len(sets.members), dtype=bool)
+    for f in scored:
+        if len(out) >= count or sets.score(f)[1] < min_members:
+            break
+        if seen[f]:
+            continue
+        out.append(f)
+        seen[block_frames(sets.members[f], sets.clip_of, sets.clip_starts, gap)] = True
+    return out
+
+
+@dataclass
+class Edge:
+    id: int
+    source: int  # hub id
+    target: int
+    clip: int
+    start: int  # frame in clip
+    end: int
+
+
+def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -> list[Edge]:
+    """Consecutive hub frames along each clip → directed edges (self-loops included)."""
+    hub_of = {}
+    for h in hubs:
+        for f in h.members:
+            hub_of[int(f)] = h.id
+    frames = np.array(sorted(hub_of), dtype=np.int64)
+    edges = []
+    for a, b in zip(frames[:-1], frames[1:]):
+        if clip_of[a] != clip_of[b]:
+            continue
+        c = int(clip_of[a])
+        edges.append(Edge(len(edges), hub_of[int(a)], hub_of[int(b)], c, int(a - clip_starts[c]),
+                          int(b - clip_starts[c])))
+    return edges
+
+
+def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:
+    """Hand-picked poses → corpus frames. Entries: {"clip": name, "frame": n} or {"clip": name, "time": s}."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            data = json.load(fh)
+    except OSError as exc:
+        raise GraphError(f"--hubs {path}: cannot read ({exc.strerror})") from None
+    except json.JSONDecodeError as exc:
+        raise GraphError(f"--hubs {path}: not valid JSON ({exc})") from None
+    if isinstance(data, dict) and "hubs" in data:
+        data = data["hubs"]
+    if not isinstance(data, list):
+        raise GraphError(f"--hubs {path}: expected a list of {{\"clip\": name, \"frame\": n | \"time\": s}}")
+    index = {n: i for i, n in enumerate(clip_names)}
+    out = []
+    for n, entry in enumerate(data):
+        if not isinstance(entry, dict) or "clip" not in entry or ("frame" in entry) == ("time" in entry):
+            raise GraphError(f"--hubs {path}: entry {n} must be {{\"clip\": name, \"frame\": n}} or "
+                             f"{{\"clip\": name, \"time\": seconds}}, not {entry!r}")
+        clip = entry["clip"]
+        if clip not in index:
+            raise GraphError(f"--hubs {path}: entry {n}: no clip named {clip!r} in this run")
+        c = index[clip]
+        frames = clip_frames[c]
+        value = entry.get("frame", entry.get("time"))
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not np.isfinite(value):
+            raise GraphError(f"--hubs {path}: entry {n}: frame/time must be a finite number, not {value!r}")
+        if "frame" in entry:
+            if float(value) != int(value):
+                raise GraphError(f"--hubs {path}: entry {n}: frame {value!r} is not a whole number")
+            frame = int(value)
+            ok = 0 <= frame < frames
+        else:  # a time picks the nearest frame; the last frame covers half a frame past it
+            ok = 0 <= value <= (frames - 0.5) / fps
+            frame = min(int(round(value * fps)), frames - 1)
+        if not ok:
+            what = f"frame {value}" if "frame" in entry else f"time {value} s"
+            raise GraphError(f"--hubs {path}: entry {n}: {what} is not in clip {clip!r} "
+                             f"(frames 0–{frames - 1}, times 0–{(frames - 1) / fps:.3f} s)")
+        out.append(int(clip_starts[c] + frame))
+    return out
