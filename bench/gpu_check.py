@@ -162,10 +162,10 @@ def main(argv=None) -> int:
     faulthandler.dump_traceback_later(args.deadline + 10, exit=True)  # C-level: fires inside a hung driver call
     deadline = T0 + args.deadline - 5
     _import_stmcl()
-    from stmcl.engine import opencl
+    from stmcl.engine import opencl, opencl_devices, opencl_kernels
 
     log("OpenCL devices:")
-    for d in opencl.list_devices():
+    for d in opencl_devices.list_devices():
         print(f"    {d['id']:5s} {d['type']:12s} {d['platform']} / {d['device']}: {d['compute_units']} CUs, "
               f"{d['global_memory_mib']} MiB, max alloc {d['max_alloc_mib']} MiB, {d['version']}", flush=True)
     engines = {}
@@ -176,7 +176,7 @@ def main(argv=None) -> int:
         log(f"engine products={path}: {e.device}, built in {time.perf_counter() - t:.1f} s; local sizes: products "
             f"{e.products.local_2d()} (max {e.products.max_group}, multiple {e.products.multiple}), window "
             f"{e.window.local_2d()}, slide {e.slide.local_2d()}, pair {e.pair.local_1d()}")
-    auto = opencl.FrameProductsKernel.for_device(engines["register"].ctx, engines["register"].cl_device, "auto")
+    auto = opencl_kernels.FrameProductsKernel.for_device(engines["register"].ctx, engines["register"].cl_device, "auto")
     log(f"auto picks products={auto.path} on this device")
 
     corpora = []

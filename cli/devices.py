@@ -4,14 +4,14 @@ import json
 
 import click
 
-from stmcl.engine import opencl
+from stmcl.engine import opencl_devices
 
 
 @click.command("devices")
 @click.option("--json", "as_json", is_flag=True, help="Print the list as JSON on stdout.")
 def command(as_json):
     """List OpenCL devices (ids as --device and PYOPENCL_CTX take them)."""
-    devices = opencl.list_devices()
+    devices = opencl_devices.list_devices()
     if as_json:
         click.echo(json.dumps({"devices": devices, "default": _default()}, indent=2))
         return
@@ -27,7 +27,7 @@ def command(as_json):
 
 def _default():
     try:
-        dev = opencl.select_device(None)
+        dev = opencl_devices.select_device(None)
         return f"{dev.platform.name.strip()} / {dev.name.strip()}"
     except Exception as exc:  # no device: say so in the listing
         return f"none ({exc})"

@@ -1,4 +1,4 @@
-/* Per-frame cross products of one tile (host: stmcl/engine/opencl.py:FrameProductsKernel).
+/* Per-frame cross products of one tile (host: stmcl/engine/opencl_kernels.py:FrameProductsKernel).
  *
  * For row frames f = F0 + r and column frames g = G0 + c:
  *   P[0][r][c] = Σ_k w_k (ux_f ux_g + uz_f uz_g)     (feeds θ's denominator)
@@ -15,13 +15,6 @@
  * so ROWS = 4 leaves room for the three column vectors).
  * upper ≠ 0: blocks whose every frame pair has f > g are left unwritten (see below).
  */
-/* PoCL 3.0 (CPU) leaves vload8/vstore8/min as out-of-line calls, which spills every
- * accumulator around them: load/store 8 consecutive floats element-wise instead (LLVM merges
- * them into one unaligned vector move), and use a ternary for min. */
-#define LD8(p) ((float8)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
-#define ST8(v, p) { (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3; \
-                    (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7; }
-#define IMIN(a, b) ((a) < (b) ? (a) : (b))
 #ifndef ROWS
 #define ROWS 4
 #endif

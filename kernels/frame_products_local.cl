@@ -1,5 +1,5 @@
 /* Per-frame cross products of one tile, local-memory tiled (the GPU path; host:
- * stmcl/engine/opencl.py:LocalFrameProductsKernel). Same arguments and outputs as
+ * stmcl/engine/opencl_kernels.py:LocalFrameProductsKernel). Same arguments and outputs as
  * frame_products.cl (the register path, the CPU default), which defines P[0..2]:
  *   P[0][r][c] = Σ_k w_k (ux_f ux_g + uz_f uz_g)
  *   P[1][r][c] = Σ_k w_k (ux_f uz_g − uz_f ux_g)
@@ -18,7 +18,6 @@
  * chunk are loaded as zeros (adding 0·0 leaves every sum unchanged). The per-joint operations
  * are the register path's, in the same order (k = 0 … J − 1), so P agrees to float32 rounding.
  */
-#define IMIN(a, b) ((a) < (b) ? (a) : (b))
 #ifndef TX
 #define TX 16
 #endif

@@ -1,5 +1,5 @@
 /* Distance and alignment (θ, x0, z0) for a list of pairs, straight from per-frame features
- * (host: stmcl/engine/opencl.py:PairAlignmentKernel). One work-item per pair; the same
+ * (host: stmcl/engine/opencl_kernels.py:PairAlignmentKernel). One work-item per pair; the same
  * formulas as window_distance.cl, with the per-frame products summed here over joints.
  * Frame features are frame-major, one float4 (ux, uz, v, 0) per joint: q[f*J + k] (one load for the
  * three); window data window-major: frame[i*T + t]. pair_alignment8 (the CPU kernel) takes 8 pairs per
@@ -44,10 +44,6 @@ __kernel void pair_alignment(PAIR_PARAMS)
     out[4 * n + 3] = azbar[i] + bxbar[j] * sn - bzbar[j] * cs;
 }
 /* 8 pairs per work-item (lane l: pair 8n + l), each lane pair_alignment's operations in its order */
-#define GATHER8I(p, idx) ((int8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
-                                  (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
-#define GATHER8(p, idx) ((float8)((p)[(idx).s0], (p)[(idx).s1], (p)[(idx).s2], (p)[(idx).s3], \
-                                  (p)[(idx).s4], (p)[(idx).s5], (p)[(idx).s6], (p)[(idx).s7]))
 __kernel void pair_alignment8(PAIR_PARAMS)
 {
     const int n0 = get_global_id(0) * 8;

@@ -1,5 +1,5 @@
 /* What the match stage keeps of one distance tile, computed where the tile is
- * (host: stmcl/engine/opencl.py:TileScanKernels; definitions: stmcl/engine/minima.py, the host
+ * (host: stmcl/engine/opencl_kernels.py:TileScanKernels; definitions: stmcl/engine/minima.py, the host
  * version these kernels are tested against).
  *
  * D is the tile's buffer: rows r0 … r0 + nr − 1, columns c0 … c0 + nc − 1 (absolute corpus frames),
@@ -86,7 +86,7 @@ __kernel void tile_minima(__global const float *D, const int dpitch, const int r
         __global const float *row = D + (i - r0) * dpitch + (j0 - c0);
         int hits = 0;
         if (lanes == 8) {
-            const float8 v = (float8)(row[0], row[1], row[2], row[3], row[4], row[5], row[6], row[7]);
+            const float8 v = LD8(row);
             const int8 m = (v < threshold) & bit;
             hits = m.s0 | m.s1 | m.s2 | m.s3 | m.s4 | m.s5 | m.s6 | m.s7;
         } else {

@@ -1,5 +1,5 @@
 /* Windowed distances of one tile from its per-frame products
- * (host: stmcl/engine/opencl.py:WindowDistanceKernel; formulas: stmcl/clouds.py).
+ * (host: stmcl/engine/opencl_kernels.py:WindowDistanceKernel; formulas: stmcl/clouds.py).
  *
  * For row window i and column window j:
  *   a = Σ_t w_t [P0(f,g) + dx_i dx_j + dz_i dz_j]
@@ -19,13 +19,6 @@
  * upper ≠ 0 (symmetric tiles, lower part mirrored on the host): blocks with every i > j are
  * skipped, and so are their frame products (frame_products.cl).
  */
-/* PoCL 3.0 (CPU) leaves vload8/vstore8/min as out-of-line calls, which spills every
- * accumulator around them: load/store 8 consecutive floats element-wise instead (LLVM merges
- * them into one unaligned vector move), and use a ternary for min. */
-#define LD8(p) ((float8)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
-#define ST8(v, p) { (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3; \
-                    (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7; }
-#define IMIN(a, b) ((a) < (b) ? (a) : (b))
 /* One t for row X ∈ {A, B, C, E} (dxj, dzj: the shared column vectors of this t). */
 #define STEP(X, iX, p0, p1, p2) { \
         const float wdx = w * rdx[iX * T + t], wdz = w * rdz[iX * T + t]; \
@@ -90,29 +83,12 @@ __kernel void window_distance(__global const float *P, const int poff, const int
         g.s6 = ce[IMIN(j + 6, last)] - G0; g.s7 = ce[IMIN(j + 7, last)] - G0;
         for (int t = 0; t < T; ++t) {
             COLS_T
-            float8 p0, p1, p2;
-#define GATHER(s) p0.s = P[at.s]; p1.s = P[plane + at.s]; p2.s = P[2 * plane + at.s];
-            {
-                const int8 at = (int8)((fA + t) * pitch + t) + g;
-                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
-                STEP(A, iA, p0, p1, p2)
-            }
-            {
-                const int8 at = (int8)((fB + t) * pitch + t) + g;
-                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
-                STEP(B, iB, p0, p1, p2)
-            }
-            {
-                const int8 at = (int8)((fC + t) * pitch + t) + g;
-                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
-                STEP(C, iC, p0, p1, p2)
-            }
-            {
-                const int8 at = (int8)((fE + t) * pitch + t) + g;
-                GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
-                STEP(E, iE, p0, p1, p2)
-            }
-#undef GATHER
+#define GATHER_STEP(X) { \
+                const int8 at = (int8)((f##X + t) * pitch + t) + g; \
+                const float8 p0 = GATHER8(P, at), p1 = GATHER8(P + plane, at), p2 = GATHER8(P + 2 * plane, at); \
+                STEP(X, i##X, p0, p1, p2) }
+            GATHER_STEP(A) GATHER_STEP(B) GATHER_STEP(C) GATHER_STEP(E)
+#undef GATHER_STEP
         }
     }
     const float8 cs = LD8(cself + j);

@@ -1,5 +1,5 @@
 /* Windowed distances of one tile for uniform time weights (w_t = w for every t), as sliding
- * diagonal sums (host: stmcl/engine/opencl.py:WindowSlideKernel; same result as window_distance.cl).
+ * diagonal sums (host: stmcl/engine/opencl_kernels.py:WindowSlideKernel; same result as window_distance.cl).
  *
  * With one weight, a_ij = w [Σ_t P0(f_i + t, g_j + t) + A_ij] (b, c likewise, P2 carrying the
  * height term), and along a diagonal (i + 1, j + 1) of one clip pair (consecutive extended
@@ -26,11 +26,6 @@
  * 3 Lx, 4 Lz, 5 δx, 6 δz, 7 … 7+T−1 dx_t, 7+T … 7+2T−1 dz_t; ce[OFF + j].
  * upper ≠ 0: strips whose every pair has i > j (i − j is constant along a lane) are skipped.
  */
-#define LD8(p) ((float8)((p)[0], (p)[1], (p)[2], (p)[3], (p)[4], (p)[5], (p)[6], (p)[7]))
-#define ST8(v, p) { (p)[0] = (v).s0; (p)[1] = (v).s1; (p)[2] = (v).s2; (p)[3] = (v).s3; \
-                    (p)[4] = (v).s4; (p)[5] = (v).s5; (p)[6] = (v).s6; (p)[7] = (v).s7; }
-#define IMIN(a, b) ((a) < (b) ? (a) : (b))
-#define IMAX(a, b) ((a) > (b) ? (a) : (b))
 #ifndef R
 #define R 16
 #endif
@@ -156,12 +151,8 @@ __kernel void window_slide(__global const float *P, const int poff, const int nf
                     SLIDE_P(LD8(pa), LD8(pa + plane), LD8(pa + 2 * plane), LD8(ps), LD8(ps + plane), LD8(ps + 2 * plane))
                 } else {
                     const int8 ia = (int8)((fi + T - 1) * pitch + T - 1) + g, is = (int8)((fi - 1) * pitch - 1) + g;
-                    float8 i0, i1, i2, o0, o1, o2;
-#define GS(s) i0.s = P[ia.s]; i1.s = P[plane + ia.s]; i2.s = P[2 * plane + ia.s]; \
-              o0.s = P[is.s]; o1.s = P[plane + is.s]; o2.s = P[2 * plane + is.s];
-                    GS(s0) GS(s1) GS(s2) GS(s3) GS(s4) GS(s5) GS(s6) GS(s7)
-#undef GS
-                    SLIDE_P(i0, i1, i2, o0, o1, o2)
+                    SLIDE_P(GATHER8(P, ia), GATHER8(P + plane, ia), GATHER8(P + 2 * plane, ia),
+                            GATHER8(P, is), GATHER8(P + plane, is), GATHER8(P + 2 * plane, is))
                 }
                 SLIDE_DX(rw + (i - 1) * 8, cw + jc - 1)
                 d0v = s0v; d1v = s1v; d2v = s2v; dac = ac; dbc = bc;
@@ -177,11 +168,7 @@ __kernel void window_slide(__global const float *P, const int poff, const int nf
                 } else {
                     for (int t = 0; t < T; ++t) {
                         const int8 at = (int8)((fi + t) * pitch + t) + g;
-                        float8 p0, p1, p2;
-#define GATHER(s) p0.s = P[at.s]; p1.s = P[plane + at.s]; p2.s = P[2 * plane + at.s];
-                        GATHER(s0) GATHER(s1) GATHER(s2) GATHER(s3) GATHER(s4) GATHER(s5) GATHER(s6) GATHER(s7)
-#undef GATHER
-                        s0v += p0; s1v += p1; s2v += p2;
+                        s0v += GATHER8(P, at); s1v += GATHER8(P + plane, at); s2v += GATHER8(P + 2 * plane, at);
                     }
                 }
                 s0v = m ? s0v : d0v; s1v = m ? s1v : d1v; s2v = m ? s2v : d2v;

@@ -76,13 +76,14 @@ def opencl_engine():
     import os
 
     from stmcl.engine.base import EngineError
-    from stmcl.engine import opencl
+    from stmcl.engine.opencl import OpenCLEngine
+    from stmcl.engine.opencl_devices import available
 
-    if not opencl.available():
+    if not available():
         pytest.skip("no OpenCL platform available (pyopencl or an ICD is missing)")
     device = None if os.environ.get("PYOPENCL_CTX") else "portable computing language"
     try:
-        return opencl.OpenCLEngine(device=device, poison=True)
+        return OpenCLEngine(device=device, poison=True)
     except EngineError as exc:
         pytest.skip(f"no PoCL OpenCL device: {exc}")
 

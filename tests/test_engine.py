@@ -496,14 +496,15 @@ def test_seeded_random_inputs(opencl_engine, h, joints, taper):
 # ---------------------------------------------------------------------------------------------- 9. bad input
 
 def test_unknown_device_names_the_devices():
-    from stmcl.engine import opencl
-    if not opencl.available():
+    from stmcl.engine.opencl import OpenCLEngine
+    from stmcl.engine.opencl_devices import available, list_devices
+    if not available():
         pytest.skip("no OpenCL platform")
     with pytest.raises(EngineError) as info:
-        opencl.OpenCLEngine(device="no-such-device-xyz")
+        OpenCLEngine(device="no-such-device-xyz")
     msg = str(info.value)
     assert "no-such-device-xyz" in msg
-    for d in opencl.list_devices():
+    for d in list_devices():
         assert d["device"] in msg and d["id"] in msg, msg
     with pytest.raises(EngineError):
         get_engine("opencl", device="no-such-device-xyz")
@@ -593,10 +594,10 @@ def _devices_command():
 
 
 def _check_devices_output(plain, as_json):
-    from stmcl.engine import opencl
+    from stmcl.engine.opencl_devices import list_devices
     assert plain.exit_code == 0, plain.output
     assert as_json.exit_code == 0, as_json.output
-    devices = opencl.list_devices()
+    devices = list_devices()
     pocl = [d for d in devices if "portable computing language" in d["platform"].lower()]
     if not pocl:
         pytest.skip("no PoCL device here")

@@ -20,8 +20,10 @@ from stmcl.engine.base import EngineError
 from stmcl.engine.numpy_engine import NumpyEngine
 from test_engine import assemble, check_bound, check_mixed_bound, offdiag_q01, random_corpus
 
-opencl = pytest.importorskip("stmcl.engine.opencl")
-if not opencl.available():
+from stmcl.engine import opencl, opencl_kernels
+from stmcl.engine.opencl_devices import available, cl, kernel_source
+
+if not available():
     pytest.skip("no OpenCL platform available (pyopencl or an ICD is missing)", allow_module_level=True)
 
 PATHS = ("register", "local")
@@ -170,11 +172,11 @@ def test_local_products_equal_register_products(engines, synth_data, shape):
     reg = e.products
     local = engines["local"].products
     if shape is not None:  # other compiled group shapes / register blocks, on the same context
-        cls = type("Shaped", (opencl.LocalFrameProductsKernel,), {"SHAPES": (shape,)})
+        cls = type("Shaped", (opencl_kernels.LocalFrameProductsKernel,), {"SHAPES": (shape,)})
         local = cls(e.ctx, e.cl_device)
         assert local.group == shape[:2] and local.block == (shape[1] * shape[2], shape[0] * shape[3])
     else:
-        local = opencl.LocalFrameProductsKernel(e.ctx, e.cl_device)
+        local = opencl_kernels.LocalFrameProductsKernel(e.ctx, e.cl_device)
     da = opencl._DeviceFeatures(e.ctx, f)
     T, J = f.spec.window, len(f.spec.joint_weights)
     n = f.count
@@ -199,8 +201,8 @@ def test_local_products_equal_register_products(engines, synth_data, shape):
 
 def test_auto_and_environment_choose_the_path(engines, monkeypatch):
     e = engines["register"]
-    gpu = bool(e.cl_device.type & opencl.cl.device_type.GPU)
-    pick = opencl.FrameProductsKernel.for_device
+    gpu = bool(e.cl_device.type & cl.device_type.GPU)
+    pick = opencl_kernels.FrameProductsKernel.for_device
     monkeypatch.delenv("STMCL_PRODUCTS", raising=False)
     assert pick(e.ctx, e.cl_device, "auto").path == ("local" if gpu else "register")
     assert pick(e.ctx, e.cl_device, None).path == ("local" if gpu else "register")
@@ -222,7 +224,7 @@ def _kernels(engine):
 
 def test_cpu_local_size_stays_16(engines):
     e = engines["register"]
-    if e.cl_device.type & opencl.cl.device_type.GPU:
+    if e.cl_device.type & cl.device_type.GPU:
         pytest.skip("the device under test is a GPU")
     for name, k in _kernels(e).items():
         assert k.shape == "cpu", name
@@ -239,7 +241,7 @@ def test_chosen_local_sizes_fit(engines):
             for local in (k.local_2d(), k.local_1d()):
                 assert np.prod(local) <= k.max_group, (name, local, k.max_group)
                 assert all(x <= m for x, m in zip(local, k.max_items)), (name, local, k.max_items)
-    choose = opencl._Kernel.choose_local
+    choose = opencl_kernels._Kernel.choose_local
     for max_group in (1, 3, 16, 64, 100, 128, 192, 256, 512, 1024, 4096):
         for multiple in (1, 4, 8, 16, 32, 64, 128):
             for items in ((1024, 1024, 64), (256, 256, 256), (64, 4, 1), (8, 8, 8)):
@@ -257,6 +259,26 @@ def test_chosen_local_sizes_fit(engines):
                                 (max_group, multiple, items, local)
     assert choose("gpu", 1024, 32, (1024, 1024, 64)) == (32, 8)  # NVIDIA-like
     assert choose("gpu", 256, 64, (1024, 1024, 1024)) == (64, 4)  # AMD-like
+
+
+def test_kernel_args_name_the_signatures(engines):
+    """Every wrapper's ARGS lists its entry's parameters in the .cl order, buffers as pointers and scalars
+    with their types: checked against the argument info of each program built with -cl-kernel-arg-info."""
+    e, pair = engines["register"], opencl_kernels.PairAlignmentKernel
+    cases = [(k.file, k.entry, k.ARGS) for k in (e.products, engines["local"].products, e.window, e.slide)]
+    cases += [(pair.file, entry, pair.ARGS) for entry in pair.ENTRIES.values()]
+    cases += [(e.scan_kernels.file, entry, args) for entry, args in e.scan_kernels.ARGS.items()]
+    programs, info = {}, cl.kernel_arg_info
+    for file, entry, args in cases:
+        if file not in programs:
+            programs[file] = cl.Program(e.ctx, kernel_source(file)).build(options=["-cl-kernel-arg-info"])
+        kernel = getattr(programs[file], entry)
+        got = [(kernel.get_arg_info(i, info.NAME), kernel.get_arg_info(i, info.TYPE_NAME))
+               for i in range(kernel.num_args)]
+        want = [p.partition(":")[::2] for p in args.split()]
+        assert [name for name, _ in got] == [name for name, _ in want], entry
+        for (name, cl_type), (_, kind) in zip(got, want):
+            assert cl_type == kind if kind else cl_type.endswith("*"), (entry, name, cl_type, kind)
 
 
 @pytest.mark.parametrize("multiple", [8, 32])
@@ -290,8 +312,8 @@ def test_pair_kernel_lanes_give_the_same_bits():
     f = _spec_features(pos, counts, [f"j{k}" for k in range(SYNTH_JOINTS)], "hann", 3)
     engines = {}
     for lanes in (1, 8):
-        engines[lanes] = opencl.OpenCLEngine(device=_device(), poison=True)
-        engines[lanes].pair = opencl.PairAlignmentKernel(engines[lanes].ctx, engines[lanes].cl_device, lanes=lanes)
+        e = engines[lanes] = opencl.OpenCLEngine(device=_device(), poison=True)
+        e.pair = opencl_kernels.PairAlignmentKernel(e.ctx, e.cl_device, lanes=lanes)
     assert engines[8].pair.entry == "pair_alignment8" and engines[1].pair.entry == "pair_alignment"
     for n in (1, 7, 9, 1001):
         rows, cols = rng.integers(0, f.count, n), rng.integers(0, f.count, n)

@@ -500,9 +500,9 @@ def _tile_runs(tmp_path, minima, *extra):
 
 
 def _opencl_or_skip():
-    from stmcl.engine import opencl
+    from stmcl.engine.opencl_devices import available
 
-    if not opencl.available():
+    if not available():
         pytest.skip("no OpenCL platform available")
 
 
@@ -621,7 +621,8 @@ def test_device_scan_gpu_shapes_on_this_device():
     one-pair kernel with its GPU shape give, here too, what the host scan and the CPU kernels give."""
     _opencl_or_skip()
     from stmcl.engine.minima import Matches, TileScan
-    from stmcl.engine.opencl import OpenCLEngine, PairAlignmentKernel, TileScanKernels
+    from stmcl.engine.opencl import OpenCLEngine
+    from stmcl.engine.opencl_kernels import PairAlignmentKernel, TileScanKernels
 
     cpu, gpu = OpenCLEngine(), OpenCLEngine(poison=True)
     gpu.scan_kernels = TileScanKernels(gpu.ctx, gpu.cl_device, rows=1)

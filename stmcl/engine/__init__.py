@@ -13,18 +13,19 @@ ENGINES = ("auto", "opencl", "numpy")
 
 def get_engine(name: str = "auto", device: str | None = None, **kw) -> Engine:
     """'auto': OpenCL when a platform exists, else numpy with a warning."""
-    from . import opencl
+    from .opencl import OpenCLEngine
+    from .opencl_devices import available
 
     if name not in ENGINES:
         raise EngineError(f"engine must be one of {', '.join(ENGINES)}, not {name!r}")
     if name == "numpy":
         return NumpyEngine(**kw)
-    if name == "auto" and not opencl.available():
+    if name == "auto" and not available():
         if device:
             raise EngineError(f"--device {device!r} given but no OpenCL platform is available")
         log.warning("no OpenCL platform found: using the numpy engine (same results, slower)")
         return NumpyEngine(**kw)
-    return opencl.OpenCLEngine(device=device, **kw)
+    return OpenCLEngine(device=device, **kw)
 
 
 __all__ = ["Engine", "EngineError", "NumpyEngine", "Tile", "get_engine", "tile_grid"]

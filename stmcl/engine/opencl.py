@@ -1,377 +1,19 @@
 """The OpenCL engine: per-frame products, then windowed sums, tile by tile, on any OpenCL device.
 
-Kernels live in ``kernels/*.cl`` (package ``stmcl.kernels``), are built once per context and
-kept as ``cl.Kernel`` objects (one small class each, named like its file). Every kernel is
-float32 only (f-suffixed literals), so devices without fp64 work.
-
-Device choice follows pyopencl: ``PYOPENCL_CTX`` (e.g. ``0:1``) when set, else ``--device``
-(``P:D`` indices or a case-insensitive substring of the device or platform name), else the
-first GPU of any platform, else the first CPU device (PoCL's ``pthread`` in tests and CI).
+The device and the kernel sources: opencl_devices.py; the kernels' host wrappers: opencl_kernels.py.
+Here: each corpus's features in the layouts the kernels read, and the engine's tile pipeline.
 """
 
 from __future__ import annotations
 
-import logging
-import os
-from importlib import resources
-
 import numpy as np
 
 from ..clouds import Features
-from .base import DEFAULT_HOST_BUDGET, Engine, EngineError, Tile, check_features, tile_side
+from .base import DEFAULT_HOST_BUDGET, Engine, Tile, check_features, tile_side
 from .minima import HALO, Matches, TileFindings, TileScan
-
-log = logging.getLogger(__name__)
-
-try:  # the engine is optional: no OpenCL at all means the numpy engine
-    import pyopencl as cl
-except Exception as exc:  # pragma: no cover - depends on the machine
-    cl = None
-    _IMPORT_ERROR = exc
-else:
-    _IMPORT_ERROR = None
-
-
-def available() -> bool:
-    if cl is None:
-        return False
-    try:
-        return any(p.get_devices() for p in cl.get_platforms())
-    except Exception:
-        return False
-
-
-def list_devices() -> list[dict]:
-    """Every platform's devices with memory and compute units (``stmcl devices``)."""
-    if cl is None:
-        return []
-    out = []
-    for pi, platform in enumerate(cl.get_platforms()):
-        for di, dev in enumerate(platform.get_devices()):
-            out.append({"id": f"{pi}:{di}", "platform": platform.name.strip(), "device": dev.name.strip(),
-                        "type": cl.device_type.to_string(dev.type), "compute_units": dev.max_compute_units,
-                        "global_memory_mib": dev.global_mem_size >> 20,
-                        "max_alloc_mib": dev.max_mem_alloc_size >> 20,
-                        "fp64": bool(dev.double_fp_config) if hasattr(dev, "double_fp_config") else False,
-                        "version": dev.version.strip()})
-    return out
-
-
-def select_device(choice: str | None = None):
-    """An OpenCL device by pyopencl's rules; raise EngineError for an unknown name."""
-    if cl is None:
-        raise EngineError(f"pyopencl is not usable here ({_IMPORT_ERROR})")
-    platforms = cl.get_platforms()
-    devices = [(pi, di, d) for pi, p in enumerate(platforms) for di, d in enumerate(p.get_devices())]
-    if not devices:
-        raise EngineError("no OpenCL device found")
-    if choice is None and os.environ.get("PYOPENCL_CTX"):
-        ctx = cl.create_some_context(interactive=False)
-        return ctx.devices[0]
-    if choice:
-        text = choice.strip()
-        if ":" in text or text.isdigit():
-            parts = text.split(":")
-            try:
-                pi = int(parts[0])
-                di = int(parts[1]) if len(parts) > 1 and parts[1] else 0
-                return platforms[pi].get_devices()[di]
-            except (ValueError, IndexError):
-                pass
-        low = text.lower()
-        for _, _, d in devices:
-            if low in d.name.lower() or low in d.platform.name.lower():
-                return d
-        known = ", ".join(f"{pi}:{di} {d.name.strip()}" for pi, di, d in devices)
-        raise EngineError(f"unknown OpenCL device {choice!r}; devices here: {known}")
-    for _, _, d in devices:
-        if d.type & cl.device_type.GPU:
-            return d
-    return devices[0][2]
-
-
-def kernel_source(name: str) -> str:
-    return resources.files("stmcl.kernels").joinpath(name).read_text(encoding="utf-8")
-
-
-def _kernel_dir() -> str:
-    return str(resources.files("stmcl.kernels"))
-
-
-def build_program(ctx, file: str, defines: dict | None = None):
-    opts = ["-I", _kernel_dir(), "-cl-mad-enable"] + [f"-D{k}={v}" for k, v in (defines or {}).items()]
-    return cl.Program(ctx, kernel_source(file)).build(options=opts)
-
-
-class _Kernel:
-    """Build one kernel file once, keep the cl.Kernel, and choose its work-group shapes from the
-    device and kernel queries (the one place every kernel class takes its local size from).
-
-    CPU (and any non-GPU) device: (16, 1) for the 2-D kernels, 64 for the 1-D one: measured best on
-    PoCL (bench/NOTES.md v1, v2: 1, 2, 4 were slower; PoCL runs a group's items as SIMD loops).
-    GPU: a 2-D group of up to GPU_ITEMS items, dimension 0 one preferred multiple wide (a warp
-    or wavefront of consecutive float8 column blocks), within CL_KERNEL_WORK_GROUP_SIZE and the
-    device's per-dimension limits. ``shape`` ("cpu" / "gpu") may be overridden (tests run the
-    GPU shapes on PoCL).
-    """
-
-    file = ""
-    entry = ""
-    CPU_LOCAL = 16  # 2-D kernels' dimension 0 on a CPU (dimension 1: 1)
-    CPU_LOCAL_1D = 64
-    GPU_ITEMS = 256  # 2-D groups on a GPU
-    GPU_ITEMS_1D = 128
-
-    def __init__(self, ctx, device, defines: dict | None = None, program=None):
-        """program: this file's program, already built (several entries of one file share one build)."""
-        if program is None:
-            program = build_program(ctx, self.file, defines)
-        self.kernel = getattr(program, self.entry)
-        info = cl.kernel_work_group_info
-        self.max_group = int(self.kernel.get_work_group_info(info.WORK_GROUP_SIZE, device))
-        try:
-            self.multiple = int(self.kernel.get_work_group_info(info.PREFERRED_WORK_GROUP_SIZE_MULTIPLE, device))
-        except Exception:  # pragma: no cover - OpenCL 1.0 devices
-            self.multiple = 1
-        self.max_items = tuple(int(x) for x in device.max_work_item_sizes)
-        self.shape = "gpu" if device.type & cl.device_type.GPU else "cpu"
-
-    @staticmethod
-    def choose_local(shape: str, max_group: int, multiple: int, max_items, dims: int = 2, cpu0: int | None = None,
-                     items: int | None = None) -> tuple[int, ...]:
-        """The local size for a kernel with these queries (pure: tests call it with made-up devices).
-
-        Always: every dimension ≤ max_items[d] and the product ≤ max_group."""
-        max_group, multiple = max(1, int(max_group)), max(1, int(multiple))
-        if shape != "gpu":
-            width = _Kernel.CPU_LOCAL if dims == 2 else _Kernel.CPU_LOCAL_1D
-            x = max(1, min(cpu0 or width, max_group, max_items[0]))
-            return (x, 1) if dims == 2 else (x,)
-        limit = min(items or (_Kernel.GPU_ITEMS if dims == 2 else _Kernel.GPU_ITEMS_1D), max_group)
-        if dims == 1:
-            x = limit // multiple * multiple if limit >= multiple else limit
-            return (max(1, min(x, max_items[0])),)
-        x = min(max(multiple, 16), max_items[0])
-        while x > limit:  # a preferred multiple wider than the group limit: largest power of two that fits
-            x = 1 << (x.bit_length() - 1) if x & (x - 1) else x // 2
-        y = 1
-        while x * y * 2 <= limit and y * 2 <= max_items[1]:
-            y *= 2
-        return (x, y)
-
-    def local_2d(self, preferred0: int | None = None) -> tuple[int, int]:
-        """(preferred0 or 16, 1) on a CPU, the device's 2-D shape on a GPU (see the class comment)."""
-        return self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 2, cpu0=preferred0)
-
-    def local_1d(self) -> tuple[int]:
-        return self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 1)
-
-
-def _round_up(n: int, m: int) -> int:
-    return (n + m - 1) // m * m
-
-
-class FrameProductsKernel(_Kernel):
-    """The register path (CPU default): each work-item 8 consecutive columns (one float8) × ROWS rows.
-
-    ``FrameProductsKernel.for_device`` picks this or LocalFrameProductsKernel (the GPU default)."""
-
-    file, entry = "frame_products.cl", "frame_products"
-    path = "register"
-    PATHS = ("auto", "register", "local")
-    ROWS = 4
-    COLS = 8
-
-    def __init__(self, ctx, device):
-        super().__init__(ctx, device, {"ROWS": self.ROWS})
-
-    @staticmethod
-    def for_device(ctx, device, products: str | None = None):
-        """products: "register", "local" or "auto" (local on a GPU device, register otherwise: on a CPU
-        the register path is faster, bench/NOTES.md); None: $STMCL_PRODUCTS, else "auto"."""
-        choice = (products if products is not None else os.environ.get("STMCL_PRODUCTS") or "auto").strip().lower()
-        if choice not in FrameProductsKernel.PATHS:
-            raise EngineError(f"unknown frame_products path {choice!r} (products= or STMCL_PRODUCTS): "
-                              f"one of {', '.join(FrameProductsKernel.PATHS)}")
-        if choice == "auto":
-            choice = "local" if device.type & cl.device_type.GPU else "register"
-        return LocalFrameProductsKernel(ctx, device) if choice == "local" else FrameProductsKernel(ctx, device)
-
-    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, poff, local0=None,
-                 upper=False):
-        """rows/cols: (ux, uz, v, centroid height) per extended frame; cstride: the column arrays' joint stride
-        (≥ G0 + ng + 8); pitch: P's row pitch (≥ ng rounded up to 8); P starts at out + poff.
-
-        upper: leave blocks with every frame f > g unwritten (symmetric tile, lower part mirrored)."""
-        local = self.local_2d(local0)
-        gsize = (_round_up((ng + self.COLS - 1) // self.COLS, local[0]),
-                 _round_up((nf + self.ROWS - 1) // self.ROWS, local[1]))
-        return self.kernel(queue, gsize, local, rows[0], rows[1], rows[2], rows[3], cols[0], cols[1], cols[2],
-                           cols[3], np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0), np.int32(ng),
-                           np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out, np.int32(poff))
-
-
-class LocalFrameProductsKernel(_Kernel):
-    """The local-memory tiled path (GPU default; frame_products_local.cl): a TX × TY work-group stages
-    KC joints of a BM × BN block's row and column features in __local memory per chunk, each item
-    accumulates RM × RN elements of P in registers. Same arguments and outputs as FrameProductsKernel.
-
-    The group shape is compiled in (reqd_work_group_size): the first of SHAPES that the device and
-    the built kernel allow (CL_KERNEL_WORK_GROUP_SIZE, max work-item sizes, local memory)."""
-
-    file, entry = "frame_products_local.cl", "frame_products_local"
-    path = "local"
-    KC = 8
-    SHAPES = ((16, 16, 4, 4), (16, 8, 4, 4), (8, 8, 4, 4), (4, 4, 4, 4), (1, 1, 4, 4))  # TX, TY, RM, RN
-
-    def __init__(self, ctx, device):
-        errors = []
-        for tx, ty, rm, rn in self.SHAPES:
-            items = device.max_work_item_sizes
-            local_bytes = 4 * 3 * self.KC * ((ty * rm + 4) + tx * rn)
-            if tx * ty > device.max_work_group_size or tx > items[0] or ty > items[1] \
-                    or local_bytes > device.local_mem_size:
-                continue
-            try:
-                super().__init__(ctx, device, {"TX": tx, "TY": ty, "RM": rm, "RN": rn, "KC": self.KC})
-            except cl.Error as exc:  # pragma: no cover - a device that rejects this shape
-                errors.append(f"{tx}x{ty}: {exc}")
-                continue
-            if tx * ty <= self.max_group:
-                self.group, self.block = (tx, ty), (ty * rm, tx * rn)  # block: (rows, columns) of P per group
-                return
-            errors.append(f"{tx}x{ty}: kernel work-group size {self.max_group}")
-        raise EngineError(f"frame_products_local: no work-group shape fits {device.name.strip()}: {errors}")
-
-    def local_2d(self, preferred0: int | None = None) -> tuple[int, int]:
-        return self.group
-
-    def __call__(self, queue, rows, cols, joints, F0, nf, G0, ng, cstride, pitch, out, poff, local0=None,
-                 upper=False):
-        """As FrameProductsKernel.__call__ (local0 is ignored: the group shape is compiled in)."""
-        (tx, ty), (bm, bn) = self.group, self.block
-        gsize = (tx * ((_round_up(ng, 8) + bn - 1) // bn), ty * ((nf + bm - 1) // bm))
-        return self.kernel(queue, gsize, self.group, rows[0], rows[1], rows[2], rows[3], cols[0], cols[1],
-                           cols[2], cols[3], np.int32(joints), np.int32(F0), np.int32(nf), np.int32(G0),
-                           np.int32(ng), np.int32(cstride), np.int32(pitch), np.int32(bool(upper)), out,
-                           np.int32(poff))
-
-
-class WindowDistanceKernel(_Kernel):
-    """Each work-item: 4 row windows × 8 consecutive column windows (one float8 each)."""
-
-    file, entry = "window_distance.cl", "window_distance"
-    ROWS, COLS = 4, 8
-
-    def __call__(self, queue, P, poff, nf, pitch, rwin, cwin, wt, T, r0, nr, F0, c0, nc, G0, ncols_total, out,
-                 dpitch, local0=16, upper=False):
-        """rwin/cwin: (extended start, dx, dz, self); ncols_total: the column arrays' stride (≥ c0 + nc + 7).
-
-        upper: leave 4×8 blocks with every pair i > j unwritten (the host mirrors them)."""
-        local = self.local_2d(local0)
-        gsize = (_round_up((nc + self.COLS - 1) // self.COLS, local[0]),
-                 _round_up((nr + self.ROWS - 1) // self.ROWS, local[1]))
-        return self.kernel(queue, gsize, local, P, np.int32(poff), np.int32(nf), np.int32(pitch), *rwin, *cwin, wt,
-                           np.int32(T),
-                           np.int32(r0), np.int32(nr), np.int32(F0), np.int32(c0), np.int32(nc), np.int32(G0),
-                           np.int32(ncols_total), out, np.int32(dpitch), np.int32(bool(upper)))
-
-
-class WindowSlideKernel(_Kernel):
-    """Uniform time weights: each work-item slides along R diagonal steps × 8 lanes (window_slide.cl)."""
-
-    file, entry = "window_slide.cl", "window_slide"
-    R, COLS, OFF = 16, 8, 32
-
-    def __init__(self, ctx, device):
-        super().__init__(ctx, device, {"R": self.R, "OFF": self.OFF})
-        self.left = (self.R + 6) // 8  # extra lane blocks left of the tile (a < 0)
-
-    def anchors(self, r0: int, c0: int) -> tuple[int, int]:
-        """First row and column whose frames P must hold for a tile at (r0, c0): the pairs' anchors."""
-        return r0 - r0 % self.R, max(0, c0 - (self.R - 1))
-
-    def __call__(self, queue, P, poff, nf, pitch, rs, cs, T, w, r0, nr, ra, F0, c0, nc, ca, G0, out, dpitch,
-                 local0=16, upper=False):
-        """rs: (extended starts, dx, dz, rw); cs: (extended starts, cw, cw stride), both from
-        _DeviceFeatures.slide_data; P holds rows from ra and columns from ca (anchors())."""
-        local = self.local_2d(local0)
-        gsize = (_round_up(self.left + (nc + self.COLS - 1) // self.COLS, local[0]),
-                 _round_up((r0 + nr - ra + self.R - 1) // self.R, local[1]))
-        return self.kernel(queue, gsize, local, P, np.int32(poff), np.int32(nf), np.int32(pitch), *rs,
-                           cs[0], cs[1], np.int32(cs[2]), np.int32(T), np.float32(w),
-                           np.int32(r0), np.int32(nr), np.int32(ra), np.int32(F0), np.int32(c0), np.int32(nc),
-                           np.int32(ca), np.int32(G0), out, np.int32(dpitch), np.int32(bool(upper)))
-
-
-class PairAlignmentKernel(_Kernel):
-    """D, θ, x0, z0 for a list of pairs (pair_alignment.cl). On a CPU each work-item takes 8 pairs, one
-    per float8 lane (1.7× faster on PoCL, bench/NOTES.md), with every lane's operations those of the
-    one-pair kernel (the GPU's), so both give the same bits. ``lanes`` (or $STMCL_PAIR_LANES) forces one."""
-
-    file = "pair_alignment.cl"
-    ENTRIES = {1: "pair_alignment", 8: "pair_alignment8"}
-
-    def __init__(self, ctx, device, lanes: int | None = None):
-        lanes = lanes or int(os.environ.get("STMCL_PAIR_LANES") or (1 if device.type & cl.device_type.GPU else 8))
-        if lanes not in self.ENTRIES:
-            raise EngineError(f"pair kernel lanes must be one of {sorted(self.ENTRIES)}, not {lanes}")
-        self.lanes, self.entry = lanes, self.ENTRIES[lanes]
-        super().__init__(ctx, device)
-
-    def __call__(self, queue, fa, fb, wt, T, wj, J, rows, cols, npairs, out):
-        local = self.local_1d()
-        items = -(-max(npairs, 1) // self.lanes)
-        return self.kernel(queue, (_round_up(items, local[0]),), local, *fa, *fb, wt, np.int32(T), wj,
-                           np.int32(J), rows, cols, np.int32(npairs), out)
-
-
-class TileScanKernels:
-    """tile_minima.cl: mirror a symmetric tile's lower pairs, find a core's match candidates, pool it
-    (one build, three kernels, each with its work-group shape from _Kernel). A tile_minima work-item
-    scans ROWS rows × 8 columns: 16 rows on a CPU (few items, each a float8 compare per row), 1 on a
-    GPU (many items)."""
-
-    file = "tile_minima.cl"
-
-    def __init__(self, ctx, device, rows: int | None = None):
-        """rows: tile_minima's rows per work-item (default by device type; tests force the GPU's on PoCL)."""
-        self.rows = rows or (1 if device.type & cl.device_type.GPU else 16)
-        program = build_program(ctx, self.file, {"ROWS": self.rows})
-        self._mirror, self._minima, self._pool = (_Entry(ctx, device, program, name)
-                                                 for name in ("mirror_lower", "tile_minima", "tile_pool"))
-
-    def mirror(self, queue, D, dpitch, ro, co, n):
-        return self._mirror.launch(queue, (n, n), D, np.int32(dpitch), np.int32(ro), np.int32(co), np.int32(n))
-
-    def minima(self, queue, D, dpitch, r0, c0, core, clip, frames, threshold, min_gap, mode2d, out, capacity,
-               count):
-        """Candidates of the core (cr0, cr1, cc0, cc1), in D and, off the diagonal, in Dᵀ."""
-        cr0, cr1, cc0, cc1 = core
-        size = (-(-(cc1 - cc0) // 8), -(-(cr1 - cr0) // self.rows))
-        return self._minima.launch(queue, size, D, np.int32(dpitch), np.int32(r0), np.int32(c0),
-                                   np.int32(cr0), np.int32(cr1), np.int32(cc0), np.int32(cc1),
-                                   np.int32(cr0 != cc0), clip, np.int32(frames), np.float32(threshold),
-                                   np.int32(max(1, min_gap)), np.int32(bool(mode2d)), out, np.int32(capacity), count)
-
-    def pool(self, queue, D, dpitch, r0, c0, core, p, out, shape):
-        cr0, cr1, cc0, cc1 = core
-        return self._pool.launch(queue, (shape[1], shape[0]), D, np.int32(dpitch), np.int32(r0), np.int32(c0),
-                                 np.int32(cr0), np.int32(cr1), np.int32(cc0), np.int32(cc1), np.int32(p), out,
-                                 np.int32(shape[1]))
-
-
-class _Entry(_Kernel):
-    """One entry of a shared program, launched over a 2-D range rounded up to its work-group shape
-    (the kernels return early outside the range)."""
-
-    def __init__(self, ctx, device, program, entry):
-        self.entry = entry
-        super().__init__(ctx, device, program=program)
-
-    def launch(self, queue, size, *args):
-        local = self.local_2d()
-        return self.kernel(queue, (_round_up(size[0], local[0]), _round_up(size[1], local[1])), local, *args)
+from .opencl_devices import cl, select_device
+from .opencl_kernels import (FrameProductsKernel, PairAlignmentKernel, TileScanKernels, WindowDistanceKernel,
+                             WindowSlideKernel, round_up)
 
 
 def _pad_cols(a: np.ndarray, width: int, dtype=np.float32) -> np.ndarray:
@@ -420,13 +62,13 @@ class _DeviceFeatures:
         quad[..., 0], quad[..., 1], quad[..., 2] = f.ux, f.uz, f.v
         self.pair_frames = (buf(quad),)
         # joint-major, extended (columns of frame_products), each joint padded so float8 loads stay inside
-        self.col_stride = _round_up(len(ext), 8) + 8
+        self.col_stride = round_up(len(ext), 8) + 8
         self.col_frames = (tuple(buf(_pad_cols(x[ext].T, self.col_stride)) for x in (f.ux, f.uz, f.v))
                            + (buf(_pad_cols(height[ext][None, :], self.col_stride)),))
         # window-major (rows, pairs) and time-major, padded (columns of window_distance)
         self.row_windows = (buf(f.frames, np.int32), buf(f.dx), buf(f.dz), buf(f.my), buf(f.self_term))
         self.win_rows = (buf(self.ext_start, np.int32), self.row_windows[1], self.row_windows[2], self.row_windows[4])
-        self.win_stride = _round_up(f.count, 8) + 8
+        self.win_stride = round_up(f.count, 8) + 8
         pad = lambda a: _pad_cols(np.asarray(a, dtype=np.float32).reshape(-1, f.count), self.win_stride)
         self.win_cols = (buf(_pad_cols(self.ext_start[None, :], self.win_stride, np.int32), np.int32),
                          buf(pad(f.dx.T)), buf(pad(f.dz.T)), buf(pad(f.self_term)))
@@ -445,7 +87,7 @@ class _DeviceFeatures:
             tx, tz = f.xbar[nxt] - f.xbar, f.zbar[nxt] - f.zbar
             rw = np.stack([f.self_term, ex, ez, lx, lz, T * tx, T * tz, np.zeros(n)], axis=1)
             rows = np.concatenate([np.stack([f.self_term, ex, ez, lx, lz, tx, tz]), f.dx.T, f.dz.T])
-            stride = off + _round_up(n, 8) + off
+            stride = off + round_up(n, 8) + off
             cw = np.empty((rows.shape[0], stride), dtype=np.float32)
             cw[:, off:off + n] = rows
             cw[:, :off] = rows[:, :1]
@@ -547,7 +189,7 @@ class OpenCLEngine(Engine):
         F0, F1 = int(da.ext_start[ra]), int(da.ext_start[r1 - 1]) + T
         G0, G1 = int(db.ext_start[ca]), int(db.ext_start[c1 - 1]) + T
         nf, ng = F1 - F0, G1 - G0
-        pitch = _round_up(ng, 16)
+        pitch = round_up(ng, 16)
         nr, nc = r1 - r0, c1 - c0
         P, D = self._buffers(nf, pitch, nr, nc, slot)
         if self.poison:
@@ -693,7 +335,7 @@ class OpenCLEngine(Engine):
 
     def _grow_candidates(self, need):
         """Room for ``need`` candidates in every slot from now on (a corpus with many matches per tile)."""
-        self._cand_capacity = max(self._cand_capacity, _round_up(need + need // 4, 1024))
+        self._cand_capacity = max(self._cand_capacity, round_up(need + need // 4, 1024))
 
     def _pooled(self, slot, cells):
         if self._pool[slot] is None or self._pool[slot][1] < cells:
