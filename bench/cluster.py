@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     from stmcl.clouds import make_spec
     from stmcl.corpus import load_corpus
     from stmcl.engine import get_engine
-    from stmcl.match import run_match
+    from stmcl.match import MatchOptions, run_match
 
     corpus_dir = args.corpus or next((str(p) for p in DEFAULT if p.is_dir()), None)
     if corpus_dir is None:
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
             for k in range(args.repeat):
                 run = os.path.join(tmp, f"run-{workers}-{k}")
                 t = time.perf_counter()
-                m = run_match(corpus, spec, engine, run, "q0.01", images=args.images, workers=workers)
+                m = run_match(corpus, spec, engine, run, MatchOptions("q0.01", images=args.images, workers=workers))
                 total = time.perf_counter() - t
                 text = Path(run, "matches.csv").read_bytes()
                 reference = reference or text

@@ -2,12 +2,13 @@
 
 import json
 import sys
+from dataclasses import fields
 
 import click
 
-from stmcl.match import MINIMA, run_match
+from stmcl.match import MINIMA, MatchOptions, run_match
 
-from .options import corpus_options, engine_options, load_from_options, make_engine, progress_bar
+from .options import ENGINE_PARAMS, corpus_options, engine_options, load_from_options, make_engine, progress_bar
 
 
 @click.command("match")
@@ -40,9 +41,7 @@ from .options import corpus_options, engine_options, load_from_options, make_eng
                                             "in RUN/.tiles instead of reusing them.")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
 @click.pass_context
-def command(ctx, corpus, threshold, run, fps, position_channels, skip_mismatched, joints, window_half, taper,
-            joint_weights, engine_name, device, tile, memory_budget, min_gap, minima, same_contacts, feet, images,
-            seed, force, workers, scheduler, connect_timeout, fresh, as_json):
+def command(ctx, corpus, run, as_json, **params):
     """Find match frames of every frame in CORPUS (BVH folders or files) and write the run folder RUN.
 
     Resumable: finished tiles are kept in RUN/.tiles until the run succeeds; the same command
@@ -51,16 +50,17 @@ def command(ctx, corpus, threshold, run, fps, position_channels, skip_mismatched
     import time
 
     quiet = ctx.obj.get("quiet", False) if ctx.obj else False
+    # the parameters fall into three groups: the match options (MatchOptions' fields, named as the
+    # options are), the engine options, and what is left, the corpus options
+    options = MatchOptions(**{f.name: params.pop(f.name) for f in fields(MatchOptions)})
+    engine_name, device, tile, memory_budget = (params.pop(name) for name in ENGINE_PARAMS)
     t = time.perf_counter()
-    data, spec = load_from_options(corpus, fps, position_channels, skip_mismatched, joints, window_half, taper,
-                                   joint_weights, quiet)
+    data, spec = load_from_options(corpus, quiet=quiet, **params)
     timings = {"load": time.perf_counter() - t}
     engine = make_engine(engine_name, device, tile, memory_budget)
     with progress_bar(None, "distance tiles", quiet) as wrap:
-        manifest = run_match(data, spec, engine, run, threshold, min_gap=min_gap, minima=minima,
-                             same_contacts=same_contacts, feet=feet, images=images, force=force, seed=seed,
-                             command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, timings=timings,
-                             workers=workers, scheduler=scheduler, connect_timeout=connect_timeout, fresh=fresh,
+        manifest = run_match(data, spec, engine, run, options, command=" ".join(["stmcl"] + sys.argv[1:]),
+                             progress=wrap, timings=timings,
                              engine_settings=(engine.name, device, int(memory_budget) << 20))
     th = manifest["threshold"]
     summary = {"run": run, "threshold": th["value"], "threshold_given": th["given"], "quantiles": th["quantiles"],

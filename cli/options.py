@@ -29,6 +29,9 @@ def corpus_options(f):
     return f
 
 
+ENGINE_PARAMS = ("engine_name", "device", "tile", "memory_budget")  # what engine_options adds, make_engine's order
+
+
 def engine_options(f):
     decorators = [
         click.option("--engine", "engine_name", type=click.Choice(ENGINES), default="auto", show_default=True,

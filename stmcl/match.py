@@ -9,13 +9,23 @@ matches.csv formatted by numpy a chunk at a time (:mod:`stmcl.numfmt`).
 
 from __future__ import annotations
 
+import contextlib
+import os
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .contacts import contact_model, contact_states, find_feet
+from . import __version__
+from .contacts import ContactModel, contact_model, contact_states, find_feet
 from .corpus import Corpus
 from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from .errors import RunError
+
+if TYPE_CHECKING:
+    from .images import Overview
+    from .tiles import TileJob
 
 QUANTILES_REPORTED = (0.001, 0.01, 0.05, 0.1, 0.25, 0.5)
 
@@ -116,120 +126,125 @@ def resolve_images(images: str, frames: int) -> str:
     return images
 
 
-def run_match(corpus: Corpus, spec, engine, run_path, threshold, *, min_gap=None, minima="row",
-              same_contacts=True, feet=None, images="auto", force=False, seed=0, command="",
-              progress=None, timings=None, workers=None, scheduler=None, connect_timeout=10.0, fresh=False,
-              engine_settings=None) -> dict:
+@dataclass(frozen=True)
+class MatchOptions:
+    """What a match run is asked for, one field per option of ``stmcl match`` (same names, same defaults);
+    the corpus, its cloud weights and the engine come apart, loaded as the other stages load them."""
+
+    threshold: str | float  # an absolute D (squared length units of the corpus) or a quantile such as "q0.01"
+    min_gap: int | None = None  # frames between a match and its own frame in one clip; None: the window, 2h+1
+    minima: str = "row"  # one of MINIMA: "row" (per-row local minima) or "2d" (2-D minima of each clip pair)
+    same_contacts: bool = True  # keep only matches whose foot-contact states agree
+    feet: str | None = None  # foot joints, "L=LeftFoot,LeftToe;R=RightFoot,RightToe"; None: found by name
+    images: str = "auto"  # one of IMAGES; "auto": every clip pair's EXR up to IMAGES_ALL_UP_TO frames
+    seed: int = 0  # seed of the pair sample that a quantile threshold is read from
+    force: bool = False  # replace a finished run in RUN
+    fresh: bool = False  # delete the tiles an interrupted run left in RUN/.tiles instead of reusing them
+    workers: int | None = None  # compute the tiles on a Dask LocalCluster of this many processes
+    scheduler: str | None = None  # or on the running Dask cluster at this address (tcp://HOST:PORT)
+    connect_timeout: float = 10.0  # seconds to reach the scheduler and for its first worker to appear
+
+    @property
+    def distributed(self) -> bool:
+        return self.workers is not None or bool(self.scheduler)
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """What the tiles depend on and the outputs report, made once the run lock is held."""
+
+    features: object  # clouds.Features of the whole corpus
+    model: ContactModel
+    contacts: np.ndarray  # every frame's contact state
+    threshold: dict  # resolve_threshold's report: given, value, quantiles
+    job: TileJob
+    overview: Overview | None  # None with images "none"
+    key: str  # which saved tiles fit this run (tiles.run_key)
+    key_params: dict  # what the key covers, saved beside the tiles
+
+
+def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, command="", progress=None,
+              timings=None, engine_settings=None) -> dict:
     """The match stage: tiles → matches, images; write RUN atomically; return the manifest.
 
-    Tiles run on ``engine`` in this process (default), on a LocalCluster of ``workers`` processes,
-    or on the Dask cluster at ``scheduler`` (:func:`cluster.compute_tiles`); each finished tile is
-    kept under ``RUN/.tiles/`` until the run succeeds, so a rerun after a crash computes only the
-    missing ones (``fresh``: none reused). ``RUN/.lock`` keeps a second run off RUN meanwhile.
-    ``engine_settings`` (name, device, host_budget) tells workers how to build their engines
-    (default: ``engine``'s kind on the default device).
+    Tiles run on ``engine`` in this process (default), on a LocalCluster of ``options.workers``
+    processes, or on the Dask cluster at ``options.scheduler`` (:func:`tiles.compute_tiles`); each
+    finished tile is kept under ``RUN/.tiles/`` until the run succeeds, so a rerun after a crash
+    computes only the missing ones (``options.fresh``: none reused). ``RUN/.lock`` keeps a second run
+    off RUN meanwhile. ``command`` is recorded in the lock and the manifest, ``progress`` wraps the
+    stream of tile results (a progress bar), ``timings`` (seconds, such as the corpus load) open the
+    manifest's. ``engine_settings`` (name, device, host_budget) tells workers how to build their
+    engines (default: ``engine``'s kind on the default device).
     """
-    import contextlib
-    import os
-    import time
+    from .cluster import open_client
+    from .lock import RunLock
+    from .run import RunFolder
+    from .tiles import TileStore, compute_tiles
 
-    from . import __version__
-    from .cluster import Merger, RunLock, TileStore, compute_tiles, open_client, run_key
-    from .images import BlockImages, preload_matplotlib
-    from .run import RunFolder, atomic_write_json
-
-    images = resolve_images(images, corpus.frames)
-    gap = spec.window if min_gap is None else int(min_gap)
-    if gap < 1:
-        raise MatchError(f"--min-gap must be at least 1, not {gap}")
-    if minima not in MINIMA:
-        raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {minima!r}")
-    parse_threshold(threshold)  # fail before any work
-    distributed = workers is not None or bool(scheduler)
-    cluster = open_client(workers, scheduler, connect_timeout) if distributed else None  # checks the options
-    RunFolder(run_path, force=force)  # a finished run without --force: refuse before taking the lock
+    images, gap = _checked_options(options, spec, corpus.frames)
+    cluster = (open_client(options.workers, options.scheduler, options.connect_timeout)
+               if options.distributed else None)  # checks the cluster options
+    RunFolder(run_path, force=options.force)  # a finished run without --force: refuse before taking the lock
     existed = os.path.isdir(run_path)
     lock = RunLock(run_path, command).acquire()
     ok = False
-    stack = contextlib.ExitStack()
     try:
-        folder = RunFolder(run_path, force=force)  # again, under the lock
-        timings = dict(timings or {})
-        handle = None
-        if distributed:  # first, so an unreachable scheduler fails fast
-            t = time.perf_counter()
-            handle = stack.enter_context(cluster)
-            timings["cluster_start"] = time.perf_counter() - t
-        features, model, contacts, resolved, job, overview = _prepare(
-            corpus, spec, engine, threshold, feet, seed, gap, minima, images, engine_settings, timings)
-        key, key_params = run_key(corpus, features, spec, engine.name, str(getattr(engine, "dtype", "")), job)
-        store = TileStore(run_path, key, key_params, fresh=fresh)
+        with contextlib.ExitStack() as stack:
+            folder = RunFolder(run_path, force=options.force)  # again, under the lock
+            timings = dict(timings or {})
+            handle = None
+            if cluster is not None:  # first, so an unreachable scheduler fails fast
+                t = time.perf_counter()
+                handle = stack.enter_context(cluster)
+                timings["cluster_start"] = time.perf_counter() - t
+            prepared = _prepare(corpus, spec, engine, options, images, gap, engine_settings, timings)
+            store = TileStore(run_path, prepared.key, prepared.key_params, fresh=options.fresh)
 
-        partial = folder.begin()
-        blocks = None
-        try:
-            provenance = {"stmcl_version": __version__, "fps": f"{corpus.fps:g}",
-                          "window_half": str(spec.window_half), "weights": spec.describe(),
-                          "units": "squared length units of the corpus"}
-            if images != "none":
-                os.makedirs(os.path.join(partial, "distances"))
-            if images == "all":
-                blocks = BlockImages(os.path.join(partial, "distances"), [c.name for c in corpus.clips],
-                                     corpus.clip_starts, provenance)
-            if overview is not None:
-                preload_matplotlib()  # for the preview, while the tiles run
-            merger = Merger(job, blocks, overview)
-            tiles = compute_tiles(engine, features, job, store, merger, handle, progress, timings)
-            stack.close()  # the cluster is done: stop it before the outputs are written
+            def tile_stage(merger) -> dict:
+                """Every tile into ``merger``; then the cluster stops, before the outputs are written."""
+                tiles = compute_tiles(engine, prepared.features, prepared.job, store, merger, handle, progress,
+                                      timings)
+                stack.close()
+                return tiles
 
-            t = time.perf_counter()
-            found = merger.matches()
-            if same_contacts:
-                codes = np.unique(contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
-                found = found.select(codes[found.rows] == codes[found.cols])
-            write_matches(os.path.join(partial, "matches.csv"), corpus, found,
-                          *engine.pairs(features, None, found.rows, found.cols)[1:], contacts)
-            timings["matches"] = time.perf_counter() - t
-
-            t = time.perf_counter()
-            image_list = write_images(partial, blocks, overview, corpus, found, resolved, provenance)
-            timings["images"] = time.perf_counter() - t
-
-            manifest = _manifest(corpus, spec, engine, command, resolved, gap, minima, same_contacts, model, timings,
-                                 found, job, tiles, image_list, key, workers, scheduler, overview is not None)
-            atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
-            folder.commit(["distances", "matches.csv", "overview.png", "manifest.json"])
-        except BaseException:
-            if blocks is not None:
-                blocks.close()
-            folder.abort()
-            raise
+            manifest = _write_run(folder, corpus, spec, engine, options, prepared, tile_stage, command, timings)
         store.remove()  # finished: the tiles are in the outputs now
         ok = True
     finally:
-        stack.close()
         lock.release()
         if not ok:
             _remove_if_unused(run_path, remove_folder=not existed)
     return manifest
 
 
-def _prepare(corpus: Corpus, spec, engine, threshold, feet, seed, gap, minima, images, engine_settings, timings):
-    """Features, contact model and states, the resolved threshold, the TileJob and the Overview (or None)."""
-    import time
+def _checked_options(options: MatchOptions, spec, frames: int) -> tuple[str, int]:
+    """(images, min_gap) resolved; MatchError for a bad option before any work is done or RUN is touched."""
+    images = resolve_images(options.images, frames)
+    gap = spec.window if options.min_gap is None else int(options.min_gap)
+    if gap < 1:
+        raise MatchError(f"--min-gap must be at least 1, not {gap}")
+    if options.minima not in MINIMA:
+        raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {options.minima!r}")
+    parse_threshold(options.threshold)
+    return images, gap
 
-    from .cluster import TileJob
+
+def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, gap: int, engine_settings,
+             timings: dict) -> _Prepared:
+    """Features, contact model and states, the threshold resolved from a sample, the TileJob, the Overview
+    and the tiles' key: all a tile's values depend on, so the key can tell which saved tiles still fit."""
     from .clouds import make_features
     from .images import Overview
+    from .tiles import TileJob, run_key
 
     t = time.perf_counter()
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
-    model = contact_model(corpus, find_feet(corpus.skeleton.names, feet))
+    model = contact_model(corpus, find_feet(corpus.skeleton.names, options.feet))
     contacts = contact_states(corpus, model)
     timings["features"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    resolved = resolve_threshold(threshold, sample_distances(engine, features, seed=seed))
+    resolved = resolve_threshold(options.threshold, sample_distances(engine, features, seed=options.seed))
     timings["threshold"] = time.perf_counter() - t
 
     side = engine.fixed_tile or engine.tile_size(features)
@@ -237,9 +252,60 @@ def _prepare(corpus: Corpus, spec, engine, threshold, feet, seed, gap, minima, i
     overview = Overview(corpus.frames) if images != "none" else None
     job = TileJob(engine=settings, side=int(side), frames=corpus.frames,
                   clip_starts=tuple(int(x) for x in corpus.clip_starts), threshold=float(resolved["value"]),
-                  min_gap=gap, minima=minima, images=images,
+                  min_gap=gap, minima=options.minima, images=images,
                   overview_factor=overview.factor if overview is not None else 1)
-    return features, model, contacts, resolved, job, overview
+    key, key_params = run_key(corpus, features, spec, engine.name, str(getattr(engine, "dtype", "")), job)
+    return _Prepared(features, model, contacts, resolved, job, overview, key, key_params)
+
+
+def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, tile_stage,
+               command: str, timings: dict) -> dict:
+    """Every output into RUN's partial folder, moved into RUN when all are complete (a failure leaves RUN
+    as it was); return the manifest. The clip-pair images are opened first: ``tile_stage`` fills them as
+    the tiles arrive, so no tile is kept until the end."""
+    from .images import BlockImages, preload_matplotlib
+    from .run import atomic_write_json
+    from .tiles import Merger
+
+    job, overview = prepared.job, prepared.overview
+    partial = folder.begin()
+    blocks = None
+    try:
+        provenance = {"stmcl_version": __version__, "fps": f"{corpus.fps:g}",
+                      "window_half": str(spec.window_half), "weights": spec.describe(),
+                      "units": "squared length units of the corpus"}
+        if job.images != "none":
+            os.makedirs(os.path.join(partial, "distances"))
+        if job.images == "all":
+            blocks = BlockImages(os.path.join(partial, "distances"), [c.name for c in corpus.clips],
+                                 corpus.clip_starts, provenance)
+        if overview is not None:
+            preload_matplotlib()  # for the preview, while the tiles run
+        merger = Merger(job, blocks, overview)
+        tiles = tile_stage(merger)
+
+        t = time.perf_counter()
+        found = merger.matches()
+        if options.same_contacts:
+            codes = np.unique(prepared.contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
+            found = found.select(codes[found.rows] == codes[found.cols])
+        write_matches(os.path.join(partial, "matches.csv"), corpus, found,
+                      *engine.pairs(prepared.features, None, found.rows, found.cols)[1:], prepared.contacts)
+        timings["matches"] = time.perf_counter() - t
+
+        t = time.perf_counter()
+        image_list = write_images(partial, blocks, overview, corpus, found, prepared.threshold, provenance)
+        timings["images"] = time.perf_counter() - t
+
+        manifest = _manifest(corpus, spec, engine, options, prepared, command, timings, found, tiles, image_list)
+        atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
+        folder.commit(["distances", "matches.csv", "overview.png", "manifest.json"])
+    except BaseException:
+        if blocks is not None:
+            blocks.close()
+        folder.abort()
+        raise
+    return manifest
 
 
 def write_matches(path, corpus: Corpus, found: Matches, theta, x0, z0, contacts) -> None:
@@ -270,10 +336,10 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, reso
     return image_list
 
 
-def _manifest(corpus, spec, engine, command, resolved, gap, minima, same_contacts, model, timings, found, job,
-              tiles, image_list, key, workers, scheduler, preview: bool) -> dict:
-    from . import __version__
-
+def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, command: str,
+              timings: dict, found: Matches, tiles: dict, image_list: list) -> dict:
+    """manifest.json: what later stages read from the run (run.check_manifest) and what the run did."""
+    job = prepared.job
     match_sets = int(np.count_nonzero(np.diff(found.rows)) + 1) if len(found) else 0  # rows are sorted
     return {
         "version": __version__,
@@ -284,11 +350,11 @@ def _manifest(corpus, spec, engine, command, resolved, gap, minima, same_contact
         "fps": corpus.fps,
         "window_half": spec.window_half,
         "weights": spec.describe(),
-        "threshold": resolved,
-        "min_gap": gap,
-        "minima": minima,
-        "same_contacts": same_contacts,
-        "contacts": model.describe(corpus.skeleton.names),
+        "threshold": prepared.threshold,
+        "min_gap": job.min_gap,
+        "minima": options.minima,
+        "same_contacts": options.same_contacts,
+        "contacts": prepared.model.describe(corpus.skeleton.names),
         "position_channels": corpus.position_channels,
         "device": engine.device,
         "engine": engine.name,
@@ -297,21 +363,23 @@ def _manifest(corpus, spec, engine, command, resolved, gap, minima, same_contact
                    "matches": int(len(found)), "match_sets": match_sets,
                    "tiles": len(job.cores()), "images": len(image_list)},
         "tiles": {"side": int(job.side), "count": len(job.cores()), "reused": int(tiles["reused"]),
-                  "computed": int(tiles["computed"]), "key": key,
-                  "where": ("scheduler " + scheduler if scheduler else
-                            f"{workers} local worker processes" if workers is not None else "this process"),
+                  "computed": int(tiles["computed"]), "key": prepared.key,
+                  "where": ("scheduler " + options.scheduler if options.scheduler else
+                            f"{options.workers} local worker processes" if options.workers is not None
+                            else "this process"),
                   "cluster": tiles["cluster"]},
         "images": image_list,
-        "outputs": {"matches": "matches.csv", "preview": "overview.png" if preview else None},
+        "outputs": {"matches": "matches.csv", "preview": "overview.png" if prepared.overview is not None else None},
     }
 
 
 def _remove_if_unused(run_path, remove_folder: bool) -> None:
     """A run that failed before its first tile leaves no tile folder, nor a run folder it created, behind."""
-    import os
     import shutil
 
-    tiles = os.path.join(os.fspath(run_path), ".tiles")
+    from .tiles import TILES_DIR
+
+    tiles = os.path.join(os.fspath(run_path), TILES_DIR)
     if os.path.isdir(tiles) and not any(n.endswith(".tile") for _, _, fs in os.walk(tiles) for n in fs):
         shutil.rmtree(tiles, ignore_errors=True)
     if remove_folder:

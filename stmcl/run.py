@@ -10,25 +10,38 @@ import tempfile
 
 
 def _umask() -> int:
-    """The process's umask (reading it means setting it: set back at once)."""
+    """The process's umask, read from /proc where it can be (Linux): elsewhere reading it means setting
+    it for a moment, and a file another thread creates in that moment (a tile saved while the images'
+    writer runs) would get the wrong permissions."""
+    try:
+        with open("/proc/self/status", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
 
 
 @contextlib.contextmanager
-def atomic_writer(path):
-    """A binary file to write in parts; it appears at ``path`` (fsynced) only when the block ends
-    without an error, and leaves nothing behind otherwise."""
+def atomic_writer(path, fsync: bool = True):
+    """A binary file to write in parts; it appears at ``path`` (fsynced unless ``fsync`` is False: for
+    files that are checked on reading anyway) only when the block ends without an error, and leaves
+    nothing behind otherwise."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(prefix=".tmp-", suffix="-" + os.path.basename(path), dir=folder)
+    # the name ends in random letters, never in path's own ending: a temporary file that a killed process
+    # left behind matches no pattern for the finished files (*.tile, *.csv)
+    fd, tmp = tempfile.mkstemp(prefix=f".tmp-{os.path.basename(path)}-", dir=folder)
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide outputs from the user's group
         with os.fdopen(fd, "wb") as fh:
             yield fh
-            fh.flush()
-            os.fsync(fh.fileno())
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
@@ -36,9 +49,9 @@ def atomic_writer(path):
         raise
 
 
-def atomic_write_bytes(path, data: bytes) -> None:
-    """Write to a temporary name in the same folder, fsync, then rename over ``path``."""
-    with atomic_writer(path) as fh:
+def atomic_write_bytes(path, data: bytes, fsync: bool = True) -> None:
+    """Write to a temporary name in the same folder, fsync (unless told not to), then rename over ``path``."""
+    with atomic_writer(path, fsync) as fh:
         fh.write(data)
 
 
@@ -78,7 +91,7 @@ class RunFolder:
         for name in os.listdir(self.path):  # partial folders of dead runs
             if name.startswith(".partial-"):
                 pid = name.split("-")[1]
-                if not (pid.isdigit() and _alive(int(pid))):
+                if not (pid.isdigit() and pid_alive(int(pid))):
                     shutil.rmtree(os.path.join(self.path, name), ignore_errors=True)
         self.partial = tempfile.mkdtemp(prefix=f".partial-{os.getpid()}-", dir=self.path)
         return self.partial
@@ -112,7 +125,8 @@ class RunFolder:
                 pass
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this pid lives on this host (one we may not signal counts as alive)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:

@@ -274,18 +274,18 @@ def _crash_after(k):
 def test_changed_parameters_and_fresh_invalidate_tiles(reference, tmp_path):
     """In-process: runs that die after 4 tiles; reruns with other parameters, with fresh, with the same."""
     _need_mini()
-    from stmcl.match import run_match
+    from stmcl.match import MatchOptions, run_match
 
     corpus, spec, engine = _load_mini()
     run = tmp_path / "RUN"
 
     def crash(threshold="q0.05", **kw):
         with pytest.raises(_Crash):
-            run_match(corpus, spec, engine, run, threshold, progress=_crash_after(4), **kw)
+            run_match(corpus, spec, engine, run, MatchOptions(threshold, **kw), progress=_crash_after(4))
         assert not (run / ".lock").exists()
 
     def tiles(**kw):
-        m = run_match(corpus, spec, engine, run, force=True, **{"threshold": "q0.05", **kw})
+        m = run_match(corpus, spec, engine, run, MatchOptions(force=True, **{"threshold": "q0.05", **kw}))
         assert m["tiles"]["reused"] + m["tiles"]["computed"] == TILES
         assert not (run / ".tiles").exists(), "a finished run keeps no tiles"
         return m["tiles"]["reused"]
@@ -325,8 +325,8 @@ def test_second_concurrent_run_refuses(reference, tmp_path):
 
 
 def test_lock_unit(tmp_path):
-    from stmcl.cluster import RunLock
     from stmcl.errors import RunError
+    from stmcl.lock import RunLock
 
     run = tmp_path / "RUN"
     first = RunLock(run, "first").acquire()
@@ -388,8 +388,8 @@ def test_external_scheduler_equal(reference, tmp_path):
 def _race_for_lock(run, barrier, out):
     import time as _time
 
-    from stmcl.cluster import RunLock
     from stmcl.errors import RunError
+    from stmcl.lock import RunLock
 
     barrier.wait()
     try:

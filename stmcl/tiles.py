@@ -1,0 +1,296 @@
+"""The distance stage's tiles: the unit of work, its result, resume, and the order-free merge.
+
+:func:`compute_tiles` is the one call: it reuses the tiles a crashed run left in ``RUN/.tiles``,
+computes the missing ones (in this process, or on the cluster of a :class:`stmcl.cluster.open_client`)
+and merges everything into a :class:`Merger`. The unit of work is one core tile of the symmetric
+grid (with a one-frame halo, so the minimum tests near its edges need no other tile); the
+engine's ``scan`` reduces it where it is computed (on the OpenCL device: only the candidates
+and the pooled overview come back) and :func:`tile_result` makes it a :class:`TileResult`: the
+tile's candidates (both views), its min-pooled overview pieces and, with images "all", its
+clip-pair image pieces (core values only, never a whole matrix). Results are merged independently
+of the order they finish in (candidates are sorted, image pieces are disjoint, the overview is a
+minimum), so outputs are byte-identical however the tiles were scheduled.
+
+Resume: every finished tile is written to ``RUN/.tiles/<key>/`` (:class:`TileStore`), one file
+per tile with a SHA-256 of its payload, by an atomic rename; ``key`` hashes the corpus contents
+and every parameter that affects a tile's values. A rerun of the same command reuses every valid
+tile file and computes only the missing ones; a finished run deletes ``RUN/.tiles``.
+
+Nothing here imports Dask or :mod:`stmcl.cluster`: a cluster comes in as an object with
+``describe``, ``warm_workers`` and ``compute`` (an entered ``open_client``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import os
+import shutil
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .engine.base import tile_grid
+from .engine.minima import HALO, Matches, TileScan, clip_index, tile_views
+from .images import clip_pair_pieces
+from .run import atomic_write_bytes
+
+log = logging.getLogger("stmcl")
+
+TILE_FORMAT = 2  # 2: int32 frames, raw arrays behind a JSON header
+TILE_MAGIC = b"STMCL-TILE\x01\n"
+TILES_DIR = ".tiles"
+TEST_DELAY_ENV = "STMCL_TEST_TILE_DELAY"  # seconds slept per tile (tests: make runs slow enough to interrupt)
+
+
+# --- the task unit ----------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class TileJob:
+    """Everything a tile needs besides the features: small, pickles cheaply to every task."""
+
+    engine: tuple  # (name, device, host_budget): how a worker builds its engine
+    side: int
+    frames: int
+    clip_starts: tuple  # corpus clip starts, len = clips + 1
+    threshold: float
+    min_gap: int
+    minima: str
+    images: str  # "all", "overview" or "none"
+    overview_factor: int
+    halo: int = HALO
+
+    def cores(self) -> list[tuple[int, int, int, int]]:
+        return tile_grid(self.frames, self.frames, self.side, True)
+
+    def scan(self) -> TileScan:
+        """What each tile keeps: candidates; the pooled overview unless images are off; the whole tile
+        (for the clip-pair images) only with images "all"."""
+        return TileScan(self.clip_starts, self.threshold, self.min_gap, self.minima,
+                        self.overview_factor if self.images != "none" else 0, self.images == "all")
+
+
+@dataclass
+class TileResult:
+    """One core tile's share of the outputs."""
+
+    index: int
+    rows: np.ndarray  # matches found in the core (both views), sorted by (row, col)
+    cols: np.ndarray
+    d: np.ndarray  # float32
+    overview: list = field(default_factory=list)  # [(pooled-row indices, pooled-col indices, float32 minima)]
+    blocks: list = field(default_factory=list)  # [(clip a, clip b, row0, col0 in the block, float32 values)]
+
+    def to_bytes(self) -> bytes:
+        """A JSON header (index, block positions, every array's dtype and shape) and the arrays' raw bytes
+        (no compression, no per-array CRC: the store's SHA-256 covers them)."""
+        arrays = [self.rows.astype(np.int32), self.cols.astype(np.int32), self.d.astype(np.float32)]
+        for gr, gc, v in self.overview:
+            arrays += [np.asarray(gr, np.int64), np.asarray(gc, np.int64), np.asarray(v, np.float32)]
+        arrays += [np.asarray(v, np.float32) for *_, v in self.blocks]
+        header = json.dumps({"index": int(self.index), "overview": len(self.overview),
+                             "blocks": [[int(x) for x in at] for *at, _ in self.blocks],
+                             "arrays": [[a.dtype.str, list(a.shape)] for a in arrays]}).encode()
+        return b"".join([len(header).to_bytes(8, "little"), header] + [np.ascontiguousarray(a).tobytes() for a in arrays])
+
+    @classmethod
+    def from_bytes(cls, data: bytes) -> "TileResult":
+        size = int.from_bytes(data[:8], "little")
+        head = json.loads(data[8:8 + size])
+        arrays, at = [], 8 + size
+        for dtype, shape in head["arrays"]:
+            n = int(np.prod(shape)) * np.dtype(dtype).itemsize
+            if at + n > len(data):
+                raise ValueError("tile data shorter than its header says")
+            arrays.append(np.frombuffer(data, dtype=dtype, count=int(np.prod(shape)), offset=at).reshape(shape))
+            at += n
+        if at != len(data):
+            raise ValueError("tile data longer than its header says")
+        k = 3 + 3 * head["overview"]
+        out = cls(int(head["index"]), *arrays[:3])
+        out.overview = [tuple(arrays[3 + 3 * i:6 + 3 * i]) for i in range(head["overview"])]
+        out.blocks = [(*at_, v) for at_, v in zip(head["blocks"], arrays[k:])]
+        return out
+
+
+def tile_result(found, job: TileJob, index: int) -> TileResult:
+    """A TileResult from one tile's TileFindings: its candidates, overview minima and clip-pair pieces."""
+    delay = float(os.environ.get(TEST_DELAY_ENV) or 0)
+    if delay > 0:
+        time.sleep(delay)
+    m = found.matches
+    res = TileResult(index, m.rows, m.cols, m.distance, list(found.pooled))
+    if found.tile is not None:
+        starts = np.asarray(job.clip_starts, dtype=np.int64)
+        clip_of = clip_index(job.clip_starts)
+        for d, r, c, rs, cs in tile_views(found.tile):
+            res.blocks += clip_pair_pieces(d[rs, cs], r[rs], c[cs], clip_of, starts)
+    return res
+
+
+def compute_tiles(engine, features, job: TileJob, store: "TileStore", merger: "Merger", cluster=None,
+                  progress=None, timings: dict | None = None) -> dict:
+    """Every tile of ``job`` into ``merger``: the valid ones saved in ``store`` reused, the others computed
+    on ``engine`` (this process) or on ``cluster`` (an entered :class:`stmcl.cluster.open_client`), each
+    saved as it comes.
+    Return {"reused", "computed", "cluster"} (the cluster's description, None here); ``timings`` gains
+    tiles_reused, cluster_engines and distances (seconds)."""
+    timings = {} if timings is None else timings
+    count = len(job.cores())
+    t = time.perf_counter()
+    missing = []
+    for index in range(count):
+        res = store.load(index)
+        if res is None:
+            missing.append(index)
+        else:
+            merger.add(res)
+    timings["tiles_reused"] = time.perf_counter() - t
+    if count - len(missing):
+        log.info("%d of %d tiles reused from %s, %d to compute", count - len(missing), count, store.folder,
+                 len(missing))
+    info = None
+    if cluster is not None and missing:
+        t = time.perf_counter()
+        info = dict(cluster.describe(), devices=sorted(set(cluster.warm_workers(job).values())))
+        timings["cluster_engines"] = time.perf_counter() - t
+    t = time.perf_counter()
+    if cluster is not None:
+        results = cluster.compute(job, features, missing)
+    else:
+        results = (tile_result(found, job, index) for index, found in stream_tiles(engine, features, job, missing))
+    for res in (progress(results, len(missing)) if progress else results):
+        store.save(res)
+        merger.add(res)
+    timings["distances"] = time.perf_counter() - t
+    if merger.count != count:
+        raise RuntimeError(f"{count - merger.count} of {count} tiles missing after the distance stage")
+    return {"reused": count - len(missing), "computed": len(missing), "cluster": info}
+
+
+def stream_tiles(engine, features, job: TileJob, indices):
+    """(index, TileFindings) for the listed core indices of the grid, in the order given (all of them,
+    or the missing ones of a resumed run), from the engine's own scan."""
+    indices = list(indices)
+    found = engine.scan(features, job.scan(), tile=job.side,
+                        only=None if indices == list(range(len(job.cores()))) else indices)
+    yield from zip(indices, found)
+
+
+# --- merging ---------------------------------------------------------------------------------
+
+class Merger:
+    """Puts tile results into the outputs; independent of the order results arrive in."""
+
+    def __init__(self, job: TileJob, blocks=None, overview=None):
+        self.job, self.blocks, self.overview = job, blocks, overview
+        self._matches: dict[int, tuple] = {}
+
+    def add(self, res: TileResult) -> None:
+        if res.index in self._matches:
+            return  # a tile computed twice (a retried task): identical, keep one
+        self._matches[res.index] = (res.rows, res.cols, res.d)
+        if self.overview is not None:
+            for gr, gc, v in res.overview:
+                self.overview.add_pooled(gr, gc, v)
+        if self.blocks is not None and self.job.images == "all":
+            for piece in res.blocks:
+                self.blocks.add_piece(*piece)
+
+    @property
+    def count(self) -> int:
+        return len(self._matches)
+
+    def matches(self) -> Matches:
+        """Every tile's candidates, sorted by (row, column); once (the tiles' own arrays are released)."""
+        parts = [Matches(*self._matches[k]) for k in sorted(self._matches)]
+        for k in self._matches:  # the merged copy is all that is kept: the tiles' arrays go (count stays)
+            self._matches[k] = ()
+        return Matches.concatenate(parts)
+
+
+# --- persistence -------------------------------------------------------------------------------
+
+def run_key(corpus, features, spec, engine_name: str, engine_dtype: str, job: TileJob) -> tuple[str, dict]:
+    """(hex key, the parameters it covers): corpus contents and everything that changes a tile."""
+    from . import __version__
+
+    h = hashlib.sha256()
+    for name in ("frames", "ux", "uz", "v", "dx", "dz", "my", "self_term"):
+        a = np.ascontiguousarray(getattr(features, name))
+        h.update(f"{name}{a.dtype}{a.shape}".encode())
+        h.update(a.data)
+    params = {
+        "format": TILE_FORMAT, "stmcl_version": __version__,
+        "clips": [c.sha256 for c in corpus.clips], "frame_counts": [int(x) for x in corpus.frame_counts],
+        "fps": float(corpus.fps), "joints": list(corpus.cloud_joint_names),
+        "position_channels": str(corpus.position_channels), "weights": spec.describe(),
+        "threshold": float(job.threshold).hex(), "min_gap": job.min_gap, "minima": job.minima,
+        "images": job.images, "overview_factor": job.overview_factor, "tile": job.side, "halo": job.halo,
+        "engine": engine_name, "engine_dtype": engine_dtype, "features_sha256": h.hexdigest(),
+    }
+    key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
+    return key, params
+
+
+class TileStore:
+    """``RUN/.tiles/<key>/NNNNNNNN.tile``: one checksummed file per finished tile.
+
+    Its files are written without fsync: a tile file is a cache that :meth:`load` checks against its
+    SHA-256, so one a crash left torn is merely recomputed, and an fsync per tile would make every tile
+    wait for the disk.
+    """
+
+    def __init__(self, run_path, key: str, params: dict, fresh: bool = False):
+        self.root = os.path.join(os.fspath(run_path), TILES_DIR)
+        self.folder = os.path.join(self.root, key)
+        self.key = key
+        if os.path.isdir(self.root):
+            for name in sorted(os.listdir(self.root)):
+                if fresh:
+                    log.info("--fresh: removing %s", os.path.join(self.root, name))
+                    shutil.rmtree(os.path.join(self.root, name), ignore_errors=True)
+                elif name != key:  # never used here; kept (a mistyped rerun must not cost a long run's tiles)
+                    log.info("ignoring %s: tiles of other inputs or parameters (removed when this run finishes)",
+                             os.path.join(self.root, name))
+        os.makedirs(self.folder, exist_ok=True)
+        info = os.path.join(self.folder, "key.json")
+        if not os.path.exists(info):
+            atomic_write_bytes(info, (json.dumps(params, indent=1) + "\n").encode(), fsync=False)
+
+    def path(self, index: int) -> str:
+        return os.path.join(self.folder, f"{index:08d}.tile")
+
+    def save(self, res: TileResult) -> None:
+        payload = res.to_bytes()
+        atomic_write_bytes(self.path(res.index), TILE_MAGIC + hashlib.sha256(payload).digest() + payload,
+                           fsync=False)
+
+    def load(self, index: int) -> TileResult | None:
+        """The stored result of tile ``index``; None when absent, torn or corrupt (then it is recomputed)."""
+        path = self.path(index)
+        try:
+            with open(path, "rb") as fh:
+                data = fh.read()
+        except FileNotFoundError:
+            return None
+        except OSError as exc:
+            log.warning("%s: unreadable (%s); recomputing that tile", path, exc)
+            return None
+        head = len(TILE_MAGIC)
+        payload = data[head + 32:]
+        if data[:head] != TILE_MAGIC or hashlib.sha256(payload).digest() != data[head:head + 32]:
+            log.warning("%s: checksum mismatch (a torn or damaged file); recomputing that tile", path)
+            return None
+        try:
+            res = TileResult.from_bytes(payload)
+        except Exception as exc:  # noqa: BLE001 - any decoding failure means: recompute
+            log.warning("%s: cannot decode (%s); recomputing that tile", path, exc)
+            return None
+        return res if res.index == index else None
+
+    def remove(self) -> None:
+        shutil.rmtree(self.root, ignore_errors=True)
+
