@@ -626,7 +626,7 @@ def test_usage_errors(bandai_match):
 
 def _line_sets(positions):
     """One frame per clip; frame 0's match set holds every frame; distance = |x_a - x_b|."""
-    from stmcl.graph import MatchSets
+    from stmcl.hubs import MatchSets
 
     n = len(positions)
     matches = {"clip_a": np.zeros(n - 1, np.int64), "frame_a": np.zeros(n - 1, np.int64),
@@ -636,7 +636,7 @@ def _line_sets(positions):
 
 
 def test_members_within_T_of_the_final_medoid():
-    from stmcl.graph import choose_hubs
+    from stmcl.hubs import choose_hubs
 
     sets, distance = _line_sets([0, 1, 2, 8, 9, 15, 19])  # medoid 8 drops 19; the rest tie 2 and 8, argmin takes 2
     hubs = choose_hubs(sets, distance, threshold=10, gap=1, min_members=3)
@@ -646,7 +646,7 @@ def test_members_within_T_of_the_final_medoid():
 
 
 def test_hand_picked_pose_stays_in_its_hub():
-    from stmcl.graph import choose_hubs
+    from stmcl.hubs import choose_hubs
 
     sets, distance = _line_sets([100, 0, 1, 2])  # the picked pose (frame 0) is far from the others
     hubs = choose_hubs(sets, distance, threshold=50, gap=1, min_members=1, by_hand=[0], hubs_only=True)
@@ -664,7 +664,7 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     from stmcl.clouds import make_features, spec_from_description
     from stmcl.corpus import load_corpus_from_manifest
     from stmcl.engine.alignment import pairs_from_features
-    from stmcl.graph import VELOCITY_WEIGHT
+    from stmcl.hubs import VELOCITY_WEIGHT
     from stmcl.contacts import ContactModel
     from stmcl.reference import apply_transform
     from stmcl.contacts import find_legs, planted_joints
