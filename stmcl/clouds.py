@@ -22,11 +22,12 @@ S_i = Σ_t w_t [dx² + dz² + Σ_k w_k (ux² + uz² + v²)]. No term is large, s
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 
 import numpy as np
+
 from .errors import StmclError
+from .run import read_json
 
 TAPERS = ("none", "linear", "hann")
 
@@ -90,13 +91,7 @@ def load_joint_weights(source, joint_names: list[str]) -> np.ndarray:
     if isinstance(source, dict):
         table = source
     else:
-        try:
-            with open(source, encoding="utf-8") as fh:
-                table = json.load(fh)
-        except OSError as exc:
-            raise CloudError(f"--joint-weights {source}: cannot read ({exc.strerror})") from None
-        except json.JSONDecodeError as exc:
-            raise CloudError(f"--joint-weights {source}: not valid JSON ({exc})") from None
+        table = read_json(source, CloudError, f"--joint-weights {source}")
     if not isinstance(table, dict):
         raise CloudError("--joint-weights must be a JSON object mapping joint name to weight")
     weights = np.ones(len(joint_names))

@@ -8,13 +8,13 @@ its motion disagrees with the others' (the cut through it would jump). Frames ar
 from __future__ import annotations
 
 import heapq
-import json
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import floor
 from .errors import RunError
+from .run import read_json
 
 
 class GraphError(RunError):
@@ -348,13 +348,7 @@ def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -
 
 def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:
     """Hand-picked poses → corpus frames. Entries: {"clip": name, "frame": n} or {"clip": name, "time": s}."""
-    try:
-        with open(path, encoding="utf-8") as fh:
-            data = json.load(fh)
-    except OSError as exc:
-        raise GraphError(f"--hubs {path}: cannot read ({exc.strerror})") from None
-    except json.JSONDecodeError as exc:
-        raise GraphError(f"--hubs {path}: not valid JSON ({exc})") from None
+    data = read_json(path, GraphError, f"--hubs {path}")
     if isinstance(data, dict) and "hubs" in data:
         data = data["hubs"]
     if not isinstance(data, list):

@@ -11,7 +11,6 @@ distance computation.
 from __future__ import annotations
 
 import collections
-import contextlib
 import errno
 import functools
 import json
@@ -20,6 +19,8 @@ import threading
 import weakref
 
 import numpy as np
+
+from .run import atomic_path
 
 OVERVIEW_MAX = 4096
 EXR_COMPRESSION = "NO_COMPRESSION"  # the OpenEXR constant every EXR is written with (lossless)
@@ -54,7 +55,7 @@ def _as_os_error(exc: BaseException, path: str):
 
 
 def write_exr(path, d: np.ndarray, attributes: dict, *, compression=None) -> None:
-    """Write D as an EXR (channel ``D``, float32) atomically: a temporary name, then os.replace.
+    """Write D as an EXR (channel ``D``, float32) atomically (run.atomic_path).
     ``compression``: an OpenEXR compression constant (default ``EXR_COMPRESSION``). I/O failures
     raise OSError (the temporary file is removed)."""
     OpenEXR = _openexr()
@@ -65,15 +66,11 @@ def write_exr(path, d: np.ndarray, attributes: dict, *, compression=None) -> Non
     for key, value in attributes.items():
         header[key] = value if isinstance(value, str) else json.dumps(value)
     pixels = np.ascontiguousarray(d, dtype=np.float32)
-    tmp = os.fspath(path) + ".tmp.exr"
     try:
-        with OpenEXR.File(header, {"D": pixels}) as f:
+        with atomic_path(path) as tmp, OpenEXR.File(header, {"D": pixels}) as f:
             f.write(tmp)
-        os.replace(tmp, path)
     except BaseException as exc:
-        with contextlib.suppress(OSError):
-            os.remove(tmp)
-        error = _as_os_error(exc, tmp)
+        error = _as_os_error(exc, os.fspath(path))
         if error is not None:
             raise error from exc
         raise

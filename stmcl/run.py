@@ -26,27 +26,36 @@ def _umask() -> int:
 
 
 @contextlib.contextmanager
-def atomic_writer(path, fsync: bool = True):
-    """A binary file to write in parts; it appears at ``path`` (fsynced unless ``fsync`` is False: for
-    files that are checked on reading anyway) only when the block ends without an error, and leaves
-    nothing behind otherwise."""
+def atomic_path(path):
+    """A temporary name in ``path``'s folder, for writers that take a file name (OpenEXR): it becomes
+    ``path`` only when the block ends without an error, and nothing is left behind otherwise."""
     path = os.fspath(path)
     folder = os.path.dirname(os.path.abspath(path))
     # the name ends in random letters, never in path's own ending: a temporary file that a killed process
-    # left behind matches no pattern for the finished files (*.tile, *.csv)
+    # left behind matches no pattern for the finished files (*.tile, *.csv, *.exr)
     fd, tmp = tempfile.mkstemp(prefix=f".tmp-{os.path.basename(path)}-", dir=folder)
     try:
         os.fchmod(fd, 0o666 & ~_umask())  # mkstemp's 0600 would hide outputs from the user's group
-        with os.fdopen(fd, "wb") as fh:
-            yield fh
-            if fsync:
-                fh.flush()
-                os.fsync(fh.fileno())
+        os.close(fd)
+        yield tmp
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
             os.unlink(tmp)
         raise
+
+
+@contextlib.contextmanager
+def atomic_writer(path, fsync: bool = True):
+    """A binary file to write in parts; it appears at ``path`` (fsynced unless ``fsync`` is False: for
+    files that are checked on reading anyway) only when the block ends without an error, and leaves
+    nothing behind otherwise."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            yield fh
+            if fsync:
+                fh.flush()
+                os.fsync(fh.fileno())
 
 
 def atomic_write_bytes(path, data: bytes, fsync: bool = True) -> None:
@@ -136,6 +145,18 @@ def pid_alive(pid: int) -> bool:
     return True
 
 
+def read_json(file, error, what: str):
+    """The JSON in ``file``; ``error`` (a StmclError class) with a message starting ``what`` when the file
+    cannot be read ("cannot read", with the reason) or is not UTF-8 JSON ("not valid JSON")."""
+    try:
+        with open(file, encoding="utf-8") as fh:
+            return json.load(fh)
+    except OSError as exc:
+        raise error(f"{what}: cannot read ({exc.strerror or exc})") from None
+    except ValueError as exc:  # not JSON, not UTF-8
+        raise error(f"{what}: not valid JSON ({exc})") from None
+
+
 def read_manifest(path) -> dict:
     """The manifest of a finished match run; RunError when RUN has none (or it does not parse)."""
     from .errors import RunError
@@ -146,13 +167,7 @@ def read_manifest(path) -> dict:
     file = os.path.join(path, RunFolder.MANIFEST)
     if not os.path.exists(file):
         raise RunError(f"{path}: no finished match stage here (no manifest.json); run `stmcl match … -o {path}` first")
-    try:
-        with open(file, encoding="utf-8") as fh:
-            manifest = json.load(fh)
-    except OSError as exc:
-        raise RunError(f"{file}: cannot read the manifest ({exc.strerror or exc})") from None
-    except ValueError as exc:  # not JSON, not UTF-8
-        raise RunError(f"{file}: not a manifest written by stmcl match ({exc})") from None
+    manifest = read_json(file, RunError, f"{file}: not a manifest written by stmcl match")
     check_manifest(manifest, file)
     return manifest
 
@@ -227,13 +242,7 @@ def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
     file = os.path.join(path, "graph.json")
     if not os.path.exists(file):
         raise RunError(f"{path}: no graph here (no graph.json); run `{needs} {path}` first")
-    try:
-        with open(file, encoding="utf-8") as fh:
-            graph = json.load(fh)
-    except OSError as exc:
-        raise RunError(f"{file}: cannot read the graph ({exc.strerror or exc})") from None
-    except ValueError as exc:  # not JSON, not UTF-8
-        raise RunError(f"{file}: cannot read the graph ({exc})") from None
+    graph = read_json(file, RunError, f"{file}: not a graph written by stmcl graph")
     if not isinstance(graph, dict) or not isinstance(graph.get("hubs"), list) or not isinstance(graph.get("edges"), list):
         raise RunError(f"{file}: not a graph written by stmcl graph (no hubs and edges lists); rerun `stmcl graph`")
     if clip_frames is not None:

@@ -15,7 +15,8 @@ os.environ.setdefault("POCL_CACHE_DIR", str(Path(__file__).resolve().parents[1] 
 os.environ.setdefault("PYOPENCL_COMPILER_OUTPUT", "0")
 
 # tests/conftest.py -> parents[0] = tests, [1] = the checkout, [2] = the folder holding shared/
-CORPUS_DIR = Path(__file__).resolve().parents[2] / "shared" / "corpus"
+# STMCL_TEST_CORPUS points elsewhere (a folder that does not exist: the suite as on a machine without the data)
+CORPUS_DIR = Path(os.environ.get("STMCL_TEST_CORPUS", Path(__file__).resolve().parents[2] / "shared" / "corpus"))
 MINI_DIR = CORPUS_DIR / "mini"
 BANDAI_DIR = CORPUS_DIR / "bandai-namco"
 VARIED_DIR = CORPUS_DIR / "bandai-namco-varied"  # not locomotion: a dance, sword slashes, calls, bows
@@ -117,6 +118,18 @@ def varied_snap(tmp_path_factory):
     run_ok("graph", run)
     p = stmcl("snap", run, "--strict", "--json")
     return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())
+
+
+def locomotion_match(folder: Path, *args) -> Path:
+    """FOLDER/RUN: a match run of the shared locomotion corpus (q0.01), or, where the shared data is absent,
+    of the synthetic example corpus (q0.05, as the README runs it), so graph and synth tests run anyway."""
+    run = folder / "RUN"
+    if BANDAI_DIR.is_dir():
+        run_ok("-q", "match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--images", "none", *args)
+    else:
+        run_ok("-q", "example-corpus", folder / "corpus")
+        run_ok("-q", "match", folder / "corpus", "--threshold", "q0.05", "-o", run, "--images", "none", *args)
+    return run
 
 
 @pytest.fixture(scope="session")

@@ -9,10 +9,7 @@ measured errors.
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -183,12 +180,6 @@ def tiling_subset(bandai):
 
 
 # ---------------------------------------------------------------------------------------------- 1. engine
-
-def test_opencl_engine_fixture_is_one_per_session(opencl_engine, request):
-    assert opencl_engine is request.getfixturevalue("opencl_engine")
-    assert opencl_engine.name == "opencl" and opencl_engine.poison
-    print(f"\n[opencl] device: {opencl_engine.device}")
-
 
 # ---------------------------------------------------------------------------------------------- 2. oracle
 
@@ -573,26 +564,6 @@ def test_mismatched_specs_rejected(tiling_subset, bandai):
 
 # ---------------------------------------------------------------------------------------------- 10. CLI
 
-def _cli_main():
-    try:
-        return importlib.import_module("stmcl.cli").main
-    except ImportError as exc:
-        pytest.xfail(f"stmcl.cli does not import: {exc} (cli/__init__.py registers subcommand modules that "
-                     "are not in the tree)")
-
-
-def _devices_command():
-    """cli/devices.py loaded on its own (it needs only click and stmcl.engine), so it is tested even when
-    stmcl.cli's package __init__ cannot import."""
-    path = Path(__file__).resolve().parents[1] / "cli" / "devices.py"
-    if not path.is_file():
-        pytest.skip("cli/devices.py is not in the tree")
-    spec = importlib.util.spec_from_file_location("_stmcl_cli_devices_under_test", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.command
-
-
 def _check_devices_output(plain, as_json):
     from stmcl.engine.opencl_devices import list_devices
     assert plain.exit_code == 0, plain.output
@@ -615,13 +586,13 @@ def _check_devices_output(plain, as_json):
 
 def test_devices_command_module():
     from click.testing import CliRunner
-    command = _devices_command()
+    from stmcl.cli.devices import command
     runner = CliRunner()
     _check_devices_output(runner.invoke(command, []), runner.invoke(command, ["--json"]))
 
 
 def test_stmcl_devices_cli():
     from click.testing import CliRunner
-    main = _cli_main()
+    from stmcl.cli import main
     runner = CliRunner()
     _check_devices_output(runner.invoke(main, ["devices"]), runner.invoke(main, ["devices", "--json"]))

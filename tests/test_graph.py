@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import BANDAI_DIR, run_ok, stmcl
+from conftest import locomotion_match, run_ok, stmcl
 
 
 
@@ -124,12 +124,8 @@ def synthetic_corpus(folder: Path):
 
 @pytest.fixture(scope="module")
 def bandai_match(tmp_path_factory):
-    """One match run of the bandai-namco corpus (no distance images: the graph stage does not read them)."""
-    if not BANDAI_DIR.is_dir():
-        pytest.skip("bandai-namco corpus absent")
-    run = tmp_path_factory.mktemp("bandai") / "RUN"
-    run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
-    return run
+    """One match run of the locomotion corpus (no distance images: the graph stage does not read them)."""
+    return locomotion_match(tmp_path_factory.mktemp("bandai"))
 
 
 @pytest.fixture(scope="module")

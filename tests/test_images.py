@@ -132,7 +132,7 @@ def test_close_without_finish_stops_the_thread_and_leaves_no_temporary_files(tmp
     assert blocks._writer.thread.is_alive()
     blocks.close()
     assert not blocks._writer.thread.is_alive()
-    assert not any(name.endswith(".tmp.exr") for name in os.listdir(tmp_path))
+    assert not any(name.startswith(".tmp") for name in os.listdir(tmp_path))
     assert len(os.listdir(tmp_path)) < len(expected_entries())  # the queued blocks were dropped
     written = sorted(os.listdir(tmp_path))
     time.sleep(0.1)
@@ -152,7 +152,7 @@ def test_context_manager_closes(tmp_path, monkeypatch):
                 blocks.add_piece(*piece)
             raise KeyError("a failing run")
     assert not blocks._writer.thread.is_alive()
-    assert not any(name.endswith(".tmp.exr") for name in os.listdir(tmp_path))
+    assert not any(name.startswith(".tmp") for name in os.listdir(tmp_path))
 
 
 def test_disabled_starts_no_thread(tmp_path):

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from conftest import BANDAI_DIR, fake_snap
+from conftest import BANDAI_DIR, fake_snap, locomotion_match
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -36,10 +36,7 @@ def ok(*args):
 
 @pytest.fixture(scope="module")
 def graph_run(tmp_path_factory):
-    if not BANDAI_DIR.is_dir():
-        pytest.skip("bandai-namco corpus absent")
-    run = tmp_path_factory.mktemp("synth") / "RUN"
-    ok("-q", "match", BANDAI_DIR, "--threshold", "q0.01", "-o", run, "--images", "none")
+    run = locomotion_match(tmp_path_factory.mktemp("synth"))
     ok("-q", "graph", run)
     return run
 
