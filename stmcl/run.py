@@ -259,10 +259,12 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
     from .errors import RunError
 
     for h in graph.get("hubs", []) if isinstance(graph, dict) else []:
-        values = [h.get("id")] + [v for m in h.get("members", []) if isinstance(m, dict)
-                                  for v in (m.get("clip"), m.get("frame"))]
+        if not isinstance(h, dict) or not isinstance(h.get("members"), list) or not h["members"]:
+            raise RunError(f"{file}: a hub must be an object with a list of members, not {json.dumps(h)[:60]}")
         medoid = h.get("medoid")
-        values += [medoid.get("clip"), medoid.get("frame")] if isinstance(medoid, dict) else [None]
+        values = [h.get("id")] + ([medoid.get("clip"), medoid.get("frame")] if isinstance(medoid, dict) else [None])
+        for m in h["members"]:
+            values += [m.get("clip"), m.get("frame")] if isinstance(m, dict) else [None]
         if not all(_is_index(v) for v in values):
             raise RunError(f"{file}: hub {h.get('id')!r}: malformed: ids, clips and frames must be integers ≥ 0")
     for e in graph.get("edges", []) if isinstance(graph, dict) else []:
