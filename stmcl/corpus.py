@@ -130,6 +130,43 @@ def parse_fps(value) -> float | None:
 
 MAX_COORDINATE = 1e9  # joint positions beyond this (any unit) are a broken file: their squares leave float32
 MAX_CLIP_FRAMES = 10_000_000  # 3.8 days at 30 fps: more is a unit mistake, and would not fit in memory
+MEMORY_ENV = "STMCL_CORPUS_MEMORY_MIB"  # the corpus's memory budget, MiB; default: half this machine's memory
+
+
+def memory_budget() -> tuple[int, str]:
+    """Bytes the corpus (channel values, joint positions, forward kinematics) may take, and where that number
+    comes from: STMCL_CORPUS_MEMORY_MIB, or half the machine's physical memory."""
+    value = os.environ.get(MEMORY_ENV)
+    if value:
+        try:
+            mib = float(value)
+        except ValueError:
+            raise CorpusError(f"{MEMORY_ENV}={value!r}: not a number of MiB") from None
+        if not (math.isfinite(mib) and mib > 0):
+            raise CorpusError(f"{MEMORY_ENV}={value!r}: not a positive number of MiB")
+        return int(mib * 2**20), MEMORY_ENV
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2, f"half this machine's memory; {MEMORY_ENV}"
+    except (ValueError, OSError, AttributeError):
+        return 8 << 30, f"a default; {MEMORY_ENV}"
+
+
+def clip_bytes(frames: float, joints: int, channels: int) -> float:
+    """Memory a clip takes while it is loaded: values (read and resampled), positions and the rotation
+    matrices of forward kinematics (float64), with numpy's temporaries."""
+    return frames * (4 * channels * 8 + joints * (3 + 2 * 9) * 8 * 2)
+
+
+def resampled_frames(motion: Motion, fps: float | None) -> float:
+    """How many frames the motion has at ``fps`` (None: native); CorpusError past MAX_CLIP_FRAMES."""
+    if fps is None:
+        return motion.frames
+    frames = (motion.frames - 1) * (fps / motion.fps) + 1
+    if not (math.isfinite(frames) and frames <= MAX_CLIP_FRAMES):
+        raise CorpusError(f"{motion.path}: {motion.frames} frames at {motion.fps:.6g} fps would be {frames:.3g} frames "
+                          f"at {fps:g} fps; a clip is limited to {MAX_CLIP_FRAMES:,} frames (check 'Frame Time' and "
+                          "--fps)")
+    return frames
 
 
 def resample(motion: Motion, fps: float) -> Motion:
@@ -145,10 +182,7 @@ def resample(motion: Motion, fps: float) -> Motion:
     if nearest >= 1 and abs(ratio - nearest) < 1e-4 * nearest:
         values = motion.values[::nearest].copy()
         return Motion(motion.skeleton, motion.frame_time * nearest, values, motion.path)
-    frames = (motion.frames - 1) / ratio + 1
-    if not (math.isfinite(frames) and frames <= MAX_CLIP_FRAMES):
-        raise CorpusError(f"{motion.path}: {motion.frames} frames at {native:.6g} fps would be {frames:.3g} frames at "
-                          f"{fps:g} fps; a clip is limited to {MAX_CLIP_FRAMES:,} frames (check 'Frame Time' and --fps)")
+    resampled_frames(motion, fps)
     count = int(np.floor((motion.frames - 1) / ratio + 1e-9)) + 1
     src = np.minimum(np.arange(count) * ratio, motion.frames - 1)
     i0 = np.floor(src).astype(np.int64)
@@ -257,6 +291,7 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
         ref = max(range(len(motions)), key=lambda k: (counts[shapes[k]], -k))
     skeleton = motions[ref].skeleton
     skipped = []
+    (budget, source), held = memory_budget(), 0.0
     for path, motion in zip(paths, motions):
         diff = _first_difference(skeleton, motion.skeleton)
         if diff:
@@ -268,6 +303,14 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
             raise CorpusError(msg + " (use --skip-mismatched to skip such files)")
         native = motion.fps
         rates.add(round(native, 4))
+        frames = resampled_frames(motion, target)
+        need = clip_bytes(frames, len(motion.skeleton.joints), motion.skeleton.channel_count)
+        if held + need > budget:  # checked before the allocation, not found by MemoryError minutes later
+            raise CorpusError(f"{path}: {frames:,.0f} frames of {len(motion.skeleton.joints)} joints need about "
+                              f"{need / 2**30:.3g} GiB in memory while loading, with {held / 2**30:.3g} GiB held by the "
+                              f"clips before it; the budget is {budget / 2**30:.3g} GiB ({source}); check "
+                              "'Frame Time' and --fps, or load fewer clips")
+        held += frames * (motion.skeleton.channel_count + 3 * len(motion.skeleton.joints)) * 8  # what stays
         resampled = resample(motion, target) if target else motion
         positions, _ = forward_kinematics(motion.skeleton, resampled.values, position_channels)
         bad = ~np.all(np.isfinite(positions) & (np.abs(positions) <= MAX_COORDINATE), axis=(1, 2))

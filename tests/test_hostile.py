@@ -85,6 +85,24 @@ def test_a_huge_frame_time_is_refused_before_resampling(tmp_path):
     assert_refused(p, s, "a.bvh")
 
 
+def test_a_corpus_over_the_memory_budget_is_refused_before_loading(tmp_path, monkeypatch):
+    """Clips whose values, positions and kinematics would pass the budget (STMCL_CORPUS_MEMORY_MIB, default half
+    the machine's memory) are refused before the allocation, naming the file, its frames and the budget."""
+    folder = tmp_path / "c"
+    folder.mkdir()
+    for n in ("a", "b", "c"):
+        (folder / f"{n}.bvh").write_text(bvh(frames=2000))
+    monkeypatch.setenv("STMCL_CORPUS_MEMORY_MIB", "2")
+    p, s = match(tmp_path, folder)
+    assert_refused(p, s, "a.bvh: 2,000 frames of 3 joints", "the budget is 0.00195 GiB (STMCL_CORPUS_MEMORY_MIB)")
+    monkeypatch.setenv("STMCL_CORPUS_MEMORY_MIB", "2.9")  # a and b fit, c does not with what they hold
+    p, s = match(tmp_path, folder)
+    assert_refused(p, s, "c.bvh: 2,000 frames", "held by the clips before it")
+    monkeypatch.setenv("STMCL_CORPUS_MEMORY_MIB", "lots")
+    p, s = match(tmp_path, folder)
+    assert_refused(p, s, "STMCL_CORPUS_MEMORY_MIB='lots': not a number of MiB")
+
+
 def test_channel_less_skeleton_with_a_trillion_frames(tmp_path):
     p, s = match(tmp_path, _corpus(tmp_path, bvh(frames=10 ** 12, channels=False)))
     assert_refused(p, s, "a.bvh", "Frames: 1000000000000")
