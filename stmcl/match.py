@@ -10,6 +10,8 @@ matches.csv formatted by numpy a chunk at a time (:mod:`stmcl.numfmt`).
 from __future__ import annotations
 
 import contextlib
+import errno
+import logging
 import os
 import time
 from dataclasses import dataclass
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
     from .images import Overview
     from .tiles import TileJob
 
+log = logging.getLogger(__name__)
 QUANTILES_REPORTED = (0.001, 0.01, 0.05, 0.1, 0.25, 0.5)
 
 
@@ -184,10 +187,12 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
     images, gap = _checked_options(options, spec, corpus.frames)
     cluster = (open_client(options.workers, options.scheduler, options.connect_timeout)
                if options.distributed else None)  # checks the cluster options
+    if not options.force and os.path.exists(os.path.join(run_path, RunFolder.MANIFEST)):
+        clean_leftovers(run_path)  # what a killed run left, even when this one is refused
     RunFolder(run_path, force=options.force)  # a finished run without --force: refuse before taking the lock
     existed = os.path.isdir(run_path)
     lock = RunLock(run_path, command).acquire()
-    ok = False
+    ok, store = False, None
     try:
         with contextlib.ExitStack() as stack:
             folder = RunFolder(run_path, force=options.force)  # again, under the lock
@@ -210,6 +215,10 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
             manifest = _write_run(folder, corpus, spec, engine, options, prepared, tile_stage, command, timings)
         store.remove()  # finished: the tiles are in the outputs now
         ok = True
+    except OSError as exc:
+        if exc.errno == errno.ENOSPC and store is not None:
+            log.error("%s", _space_needed(store, len(prepared.job.cores())))
+        raise
     finally:
         lock.release()
         if not ok:
@@ -371,6 +380,59 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
         "images": image_list,
         "outputs": {"matches": "matches.csv", "preview": "overview.png" if prepared.overview is not None else None},
     }
+
+
+def _space_needed(store, total: int) -> str:
+    """On a full disk: how much the saved tiles take and how much all of them would need."""
+    sizes = [e.stat().st_size for e in os.scandir(store.folder) if e.name.endswith(".tile")] \
+        if os.path.isdir(store.folder) else []
+    if not sizes:
+        return f"the disk filled before the first of {total} tiles was saved in {store.folder}"
+    need = np.mean(sizes) * total
+    return (f"{store.folder} holds {len(sizes)} of {total} tiles ({sum(sizes) / 2**20:.1f} MiB, kept for a resume); "
+            f"all {total} need about {need / 2**20:.1f} MiB, and the outputs (matches.csv, images) more: free that "
+            "much, or give -o on a larger disk")
+
+
+def clean_leftovers(run_path) -> list[str]:
+    """What killed runs left in a finished run folder that no live process holds: partial folders of dead
+    processes, a stale lock, and the tiles of the run that wrote the manifest (killed between the manifest and
+    its clean-up). Tiles of other inputs (an interrupted --force run) stay for its resume, and a warning says
+    so. Nothing is touched while a live process holds the lock. Returns what was removed."""
+    import json
+    import shutil
+
+    from .errors import RunError
+    from .lock import RunLock
+    from .run import RunFolder
+    from .tiles import TILES_DIR
+
+    try:
+        lock = RunLock(run_path, "stmcl match (cleaning up)").acquire()  # takes over a stale lock, and says so
+    except RunError:
+        return []  # a live run holds the folder: its files are not leftovers
+    try:
+        removed = RunFolder(run_path, force=True).remove_dead_partials()
+        tiles = os.path.join(run_path, TILES_DIR)
+        try:
+            with open(os.path.join(run_path, RunFolder.MANIFEST), encoding="utf-8") as fh:
+                key = json.load(fh).get("tiles", {}).get("key")
+        except (OSError, ValueError, AttributeError):
+            key = None
+        for name in sorted(os.listdir(tiles)) if os.path.isdir(tiles) else []:
+            if name == key:
+                shutil.rmtree(os.path.join(tiles, name), ignore_errors=True)
+                removed.append(os.path.join(tiles, name))
+            else:
+                log.warning("%s: tiles of an interrupted run with other inputs or parameters, kept (rerun it with "
+                            "--force to resume it, or delete them)", os.path.join(tiles, name))
+        if os.path.isdir(tiles) and not os.listdir(tiles):
+            os.rmdir(tiles)
+        for path in removed:
+            log.warning("removed %s, left by a run that was killed", path)
+        return removed
+    finally:
+        lock.release()
 
 
 def _remove_if_unused(run_path, remove_folder: bool) -> None:

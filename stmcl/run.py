@@ -93,17 +93,24 @@ class RunFolder:
         self.force = force
 
     def begin(self) -> str:
-        import shutil
-
         self.created = not os.path.exists(self.path)
         os.makedirs(self.path, exist_ok=True)
-        for name in os.listdir(self.path):  # partial folders of dead runs
+        self.remove_dead_partials()
+        self.partial = tempfile.mkdtemp(prefix=f".partial-{os.getpid()}-", dir=self.path)
+        return self.partial
+
+    def remove_dead_partials(self) -> list[str]:
+        """Remove the partial folders of runs whose process is gone; their paths."""
+        import shutil
+
+        gone = []
+        for name in sorted(os.listdir(self.path)) if os.path.isdir(self.path) else []:
             if name.startswith(".partial-"):
                 pid = name.split("-")[1]
                 if not (pid.isdigit() and pid_alive(int(pid))):
                     shutil.rmtree(os.path.join(self.path, name), ignore_errors=True)
-        self.partial = tempfile.mkdtemp(prefix=f".partial-{os.getpid()}-", dir=self.path)
-        return self.partial
+                    gone.append(os.path.join(self.path, name))
+        return gone
 
     def commit(self, names: list[str]) -> None:
         """Move the named outputs from the partial folder into RUN; manifest.json last."""

@@ -69,6 +69,7 @@ def test_full_disk_is_exit_2_and_leaves_nothing(tmp_path):
     try:
         p = stmcl("-q", "match", MINI_DIR, "--threshold", "q0.05", "-o", tiny / "run")
         assert p.returncode == 2 and "No space left on device" in p.stderr, p.stderr
+        assert " tiles" in p.stderr and ("need about" in p.stderr or "before the first of" in p.stderr), p.stderr
         assert "Traceback" not in p.stderr and "internal error" not in p.stderr
         assert list(tiny.iterdir()) == [] or [x.name for x in tiny.iterdir()] == ["run"] and \
             not [x for x in (tiny / "run").iterdir() if x.name == ".lock" or x.name.startswith(".partial")]

@@ -276,3 +276,37 @@ def test_fuzzed_manifest_raises_only_run_errors(small_run, tmp_path):
             read_manifest(run)
         except RunError:
             pass
+
+
+# --- what killed runs leave: the next run on the folder cleans what no live process holds, and says so ------
+
+def test_leftovers_of_killed_runs_are_cleaned_by_the_next_run(small_run, tmp_path):
+    """A kill right after the manifest lands leaves the lock and that run's tiles; a --force replace killed
+    midway leaves a partial folder and its own tiles. A plain rerun (refused: the run is finished) removes the
+    dead partial folder, the stale lock and the finished run's tiles, keeps the interrupted run's tiles for a
+    --force resume, and says so on stderr."""
+    import json
+    import shutil
+    import socket
+    import subprocess
+    import sys
+
+    run = tmp_path / "RUN"
+    shutil.copytree(small_run, run)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True,
+                          text=True).stdout.strip()
+    (run / ".lock").write_text(json.dumps({"pid": int(dead), "host": socket.gethostname(), "started": 0}))
+    (run / f".partial-{dead}-abc" / "distances").mkdir(parents=True)
+    key = json.loads((run / "manifest.json").read_text())["tiles"]["key"]
+    for k in (key, "0" * 32):
+        (run / ".tiles" / k).mkdir(parents=True)
+        (run / ".tiles" / k / "00000000.tile").write_bytes(b"x")
+    from conftest import MINI_DIR
+
+    p = stmcl("match", MINI_DIR, "--threshold", "q0.05", "-o", run, "--images", "none")
+    assert p.returncode == 2 and "holds a finished run" in p.stderr, p.stderr
+    assert "stale lock" in p.stderr and f".partial-{dead}-abc, left by a run that was killed" in p.stderr, p.stderr
+    assert f".tiles/{key}, left by a run that was killed" in p.stderr, p.stderr
+    assert "0" * 32 + ": tiles of an interrupted run" in p.stderr, p.stderr
+    left = sorted(str(x.relative_to(run)) for x in run.rglob("*") if x.name.startswith(".") or ".tiles" in str(x))
+    assert left == [".tiles", f".tiles/{'0' * 32}", f".tiles/{'0' * 32}/00000000.tile"], left
