@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import math
 import os
 import tempfile
 
@@ -23,6 +22,14 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+def temp_folder(prefix: str, where) -> str:
+    """A new hidden folder in ``where`` to build outputs in before one rename: permissions from the umask
+    (mkdtemp's 0700 would hide the renamed folder from the user's group)."""
+    folder = tempfile.mkdtemp(prefix=prefix, dir=where)
+    os.chmod(folder, 0o777 & ~_umask())
+    return folder
 
 
 @contextlib.contextmanager
@@ -96,7 +103,7 @@ class RunFolder:
         self.created = not os.path.exists(self.path)
         os.makedirs(self.path, exist_ok=True)
         self.remove_dead_partials()
-        self.partial = tempfile.mkdtemp(prefix=f".partial-{os.getpid()}-", dir=self.path)
+        self.partial = temp_folder(f".partial-{os.getpid()}-", self.path)
         return self.partial
 
     def remove_dead_partials(self) -> list[str]:
@@ -179,43 +186,12 @@ def read_manifest(path) -> dict:
     return manifest
 
 
-def _is_num(x, lo=-math.inf, hi=math.inf, integer=False) -> bool:
-    ok = isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) and lo <= x <= hi
-    return ok and (not integer or float(x).is_integer())
-
-
-def _numbers(x, lo=-math.inf) -> bool:
-    return isinstance(x, list) and len(x) > 0 and all(_is_num(v, lo) for v in x)
-
-
-# what later stages read from manifest.json, and what each value must be (one place for the whole file)
-_MANIFEST_FIELDS = {
-    "fps": (lambda v: _is_num(v, 1e-6, 1e6), "a frame rate (a positive number)"),
-    "window_half": (lambda v: _is_num(v, 0, 10_000, integer=True), "a whole number ≥ 0"),
-    "joints": (lambda v: isinstance(v, list) and len(v) > 0 and all(isinstance(j, str) for j in v)
-               and len(set(v)) == len(v), "a list of distinct joint names"),
-    "clips": (lambda v: isinstance(v, list) and len(v) > 0 and all(
-        isinstance(c, dict) and isinstance(c.get("name"), str) and isinstance(c.get("path"), str)
-        and _is_num(c.get("frames"), 1, 1e9, integer=True) for c in v), "a list of clips (name, path, frames ≥ 1)"),
-    "weights": (lambda v: isinstance(v, dict) and _is_num(v.get("window_half"), 0, 10_000, integer=True)
-                and _numbers(v.get("time_weights"), 0) and _numbers(v.get("joint_weight_values"), 0),
-                "the cloud weights (window_half, time_weights, joint_weight_values)"),
-    "threshold": (lambda v: isinstance(v, dict) and _is_num(v.get("value"), 0), "a threshold with a value ≥ 0"),
-}
-_OPTIONAL_FIELDS = {
-    "min_gap": (lambda v: _is_num(v, 1, 1e9, integer=True), "a whole number ≥ 1"),
-    "position_channels": (lambda v: v in ("replace", "add"), "'replace' or 'add'"),
-    "same_contacts": (lambda v: isinstance(v, bool), "true or false"),
-    "contacts": (lambda v: v is None or (isinstance(v, dict) and isinstance(v.get("feet"), dict)
-                                         and all(_is_num(v.get(k)) for k in ("floor", "height_limit", "speed_limit"))),
-                 "null or a contact model (feet, floor, height_limit, speed_limit)"),
-}
-
-
 def check_manifest(manifest, file) -> None:
-    """RunError naming the file and the field when manifest.json is not one this stmcl can read."""
+    """RunError naming the file and the field when manifest.json is not one this stmcl can read: its
+    version first, then its schema (stmcl/schemas/manifest.schema.json), then the window and its weights."""
     from . import __version__
     from .errors import RunError
+    from .schemas import validate
 
     if not isinstance(manifest, dict):
         raise RunError(f"{file}: not a manifest written by stmcl match (a JSON object was expected)")
@@ -224,14 +200,7 @@ def check_manifest(manifest, file) -> None:
     if major is None or not major.isdigit() or major != __version__.split(".")[0]:
         raise RunError(f"{file}: written by stmcl version {version!r}, which this stmcl {__version__} cannot read; "
                        "rerun `stmcl match`")
-    for key, (ok, what) in _MANIFEST_FIELDS.items():
-        if key not in manifest:
-            raise RunError(f"{file}: manifest has no {key!r}; was it written by stmcl match?")
-        if not ok(manifest[key]):
-            raise RunError(f"{file}: {key!r} must be {what}, not {json.dumps(manifest[key])[:80]}")
-    for key, (ok, what) in _OPTIONAL_FIELDS.items():
-        if key in manifest and not ok(manifest[key]):
-            raise RunError(f"{file}: {key!r} must be {what}, not {json.dumps(manifest[key])[:80]}")
+    validate(manifest, "manifest", file, RunError)
     if manifest["weights"]["window_half"] != manifest["window_half"]:
         raise RunError(f"{file}: 'window_half' {manifest['window_half']} disagrees with its weights' "
                        f"{manifest['weights']['window_half']}")
@@ -244,54 +213,33 @@ def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
     """RUN/graph.json; RunError naming the stage to run when it is missing or does not parse. With
     ``clip_frames`` (the manifest's frames per clip) its hubs and edges are checked against the corpus."""
     from .errors import RunError
+    from .schemas import validate
 
     path = os.fspath(path)
     file = os.path.join(path, "graph.json")
     if not os.path.exists(file):
         raise RunError(f"{path}: no graph here (no graph.json); run `{needs} {path}` first")
     graph = read_json(file, RunError, f"{file}: not a graph written by stmcl graph")
-    if not isinstance(graph, dict) or not isinstance(graph.get("hubs"), list) or not isinstance(graph.get("edges"), list):
-        raise RunError(f"{file}: not a graph written by stmcl graph (no hubs and edges lists); rerun `stmcl graph`")
+    validate(graph, "graph", file, RunError)  # stmcl/schemas/graph.schema.json
     if clip_frames is not None:
         check_graph(graph, clip_frames, file)
     return graph
 
 
-def _is_index(x) -> bool:
-    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
-
-
 def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -> None:
-    """A graph.json edited by hand into inconsistency gets a clear error naming the file, not a crash later."""
+    """A graph.json edited by hand into inconsistency gets a clear error naming the file, not a crash later:
+    hubs and edges (as graph.schema.json describes them) against each other and the corpus."""
     from .errors import RunError
 
-    for h in graph.get("hubs", []) if isinstance(graph, dict) else []:
-        if not isinstance(h, dict) or not isinstance(h.get("members"), list) or not h["members"]:
-            raise RunError(f"{file}: a hub must be an object with a list of members, not {json.dumps(h)[:60]}")
-        medoid = h.get("medoid")
-        values = [h.get("id")] + ([medoid.get("clip"), medoid.get("frame")] if isinstance(medoid, dict) else [None])
-        for m in h["members"]:
-            values += [m.get("clip"), m.get("frame")] if isinstance(m, dict) else [None]
-        if not all(_is_index(v) for v in values):
-            raise RunError(f"{file}: hub {h.get('id')!r}: malformed: ids, clips and frames must be integers ≥ 0")
-    for e in graph.get("edges", []) if isinstance(graph, dict) else []:
-        if not isinstance(e, dict) or not all(_is_index(e.get(k)) for k in ("id", "from", "to", "clip", "start", "end")):
-            which = e.get("id") if isinstance(e, dict) else e
-            raise RunError(f"{file}: edge {which!r}: malformed: id, from, to, clip, start and end must be "
-                           "integers ≥ 0")
-    try:
-        hubs = {h["id"]: h for h in graph["hubs"]}
-        edges = graph["edges"]
-    except (KeyError, TypeError) as exc:
-        raise RunError(f"{file}: lacks hubs/edges ({exc}); rerun stmcl graph") from None
+    hubs = {h["id"]: h for h in graph["hubs"]}
+    if len(hubs) != len(graph["hubs"]):
+        raise RunError(f"{file}: two hubs have one id")
+    edges = graph["edges"]
     if not hubs or not edges:
         raise RunError(f"{file}: has no hubs or no edges; rerun stmcl graph")
     for h in hubs.values():
-        try:
-            frames = {(m["clip"], m["frame"]) for m in h["members"]}
-            medoid = (h["medoid"]["clip"], h["medoid"]["frame"])
-        except (KeyError, TypeError) as exc:
-            raise RunError(f"{file}: hub {h.get('id')}: malformed ({exc})") from None
+        frames = {(m["clip"], m["frame"]) for m in h["members"]}
+        medoid = (h["medoid"]["clip"], h["medoid"]["frame"])
         if medoid not in frames:
             raise RunError(f"{file}: hub {h['id']}: its medoid {medoid} is not one of its members")
         for c, f in frames:
@@ -299,10 +247,7 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
                 raise RunError(f"{file}: hub {h['id']}: member (clip {c}, frame {f}) is not in the corpus")
     ids = set()
     for e in edges:
-        try:
-            eid, a, b, c, s, t = e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"]
-        except (KeyError, TypeError) as exc:
-            raise RunError(f"{file}: edge: malformed ({exc})") from None
+        eid, a, b, c, s, t = e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"]
         if eid in ids:
             raise RunError(f"{file}: edge id {eid} repeated")
         ids.add(eid)

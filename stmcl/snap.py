@@ -326,12 +326,12 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     import shutil
-    import tempfile
 
     from .bvh import Motion, write_bvh
+    from .run import temp_folder
 
     run_path, sk, fps = snapper.ctx.path, snapper.sk, snapper.fps
-    tmp_dir = tempfile.mkdtemp(prefix=".clips-partial-", dir=run_path)
+    tmp_dir = temp_folder(".clips-partial-", run_path)
     try:
         edge_report, written = [], []
         edges = graph["edges"]
