@@ -5,7 +5,7 @@ import sys
 
 import click
 
-from stmcl.graph import GraphOptions, run_graph, suggest_hubs
+from stmcl.graph import GraphOptions, export_format, export_graph, run_graph, suggest_hubs
 
 
 @click.command("graph")
@@ -22,9 +22,15 @@ from stmcl.graph import GraphOptions, run_graph, suggest_hubs
                    "frames), or is dropped and reported; 'inf' for no limit.")
 @click.option("--suggest", "suggest_count", type=int, default=None,
               help="Print the N best candidate hubs and exit without building.")
+@click.option("--force", is_flag=True,
+              help="Replace a graph that was already snapped: RUN/clips and RUN/view.html, made from the old graph, "
+                   "are removed (run `stmcl snap` again).")
+@click.option("--export", "export", type=click.Path(dir_okay=False), default=None, metavar="FILE.graphml|FILE.json",
+              help="Also write the graph for other tools: GraphML, or node-link JSON (networkx reads both as a "
+                   "MultiDiGraph: one node per hub, one edge per graph edge).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
 def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, suggest_count,
-            as_json):
+            force, export, as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
     if min_members < 1:
         raise click.BadParameter("must be at least 1", param_hint="--min-members")
@@ -47,8 +53,12 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
                            f"{s['clips_covered']:>6}")
         return
     options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds)
+                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds, force=force)
+    if export:
+        export_format(export)  # a bad name is refused before the graph is built
     result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
+    if export:
+        export_graph(result, export)
     s = result["summary"]
     if as_json:
         click.echo(json.dumps(dict(s, graph=f"{run}/graph.json", picture=f"{run}/graph.png",

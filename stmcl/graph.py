@@ -162,6 +162,7 @@ class GraphOptions:
     hubs_only: bool = False  # only the hand-picked hubs
     keep_outliers: bool = False  # keep members farther than T from their medoid or moving unlike the others
     max_edge_seconds: float = MAX_EDGE_SECONDS  # longer edges get hubs inside them, or go; inf: no limit
+    force: bool = False  # replace a graph that was snapped (its clips and page go with it)
 
     def check(self) -> None:
         if not self.max_edge_seconds > 0:
@@ -307,7 +308,7 @@ def _summary(ctx: RunContext, pruned: _Pruned, split: int, contacts, options: Gr
 def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> dict:
     def at(f):
         c, fr = _clip_frame(ctx, int(f))
-        return {"clip": c, "frame": fr}
+        return {"clip": c, "clip_name": ctx.clip_names[c], "frame": fr}
 
     members = [dict(at(f), distance_to_medoid=round(float(d), 6),
                     contacts=str(contacts[f]) if contacts is not None else None)
@@ -334,12 +335,14 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
                        else None},
         "summary": summary,
         "hubs": [_hub_json(ctx, h, new_id[h.id], contacts, options.keep_outliers) for h in pruned.kept_hubs],
-        "edges": [{"id": n, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip, "start": e.start,
-                   "end": e.end, "seconds": round((e.end - e.start) / fps, 6)} for n, e in enumerate(pruned.kept_edges)],
+        "edges": [{"id": n, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip,
+                   "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
+                   "seconds": round((e.end - e.start) / fps, 6)} for n, e in enumerate(pruned.kept_edges)],
         "pruned": {"hubs": [dict(_hub_json(ctx, h, None, contacts, options.keep_outliers), id=None, original_id=h.id)
                             for h in pruned.hubs if h.id not in pruned.keep],
-                   "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip, "start": e.start,
-                              "end": e.end, "reason": "too long" if e.id in pruned.too_long else "not in the core"}
+                   "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip,
+                              "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
+                              "reason": "too long" if e.id in pruned.too_long else "not in the core"}
                              for e in pruned.lost_edges],
                    "frames_lost": int(sum(e.end - e.start for e in pruned.lost_edges))},
     }
@@ -368,11 +371,15 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
     import os
     import time
 
-    from .run import atomic_write_json
+    from .run import atomic_write_json, later_outputs, remove_later_outputs
 
     t0 = time.perf_counter()
     options.check()
     ctx = _context(run)
+    later = later_outputs(ctx.path, "graph")
+    if later and not options.force:
+        raise GraphError(f"{ctx.path} holds what later stages made of its graph ({', '.join(map(os.path.basename, later))}"
+                         "): a new graph would drop them; rerun with --force to replace them (then `stmcl snap` again)")
     sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
     contacts, plants = _contacts(ctx)
     hubs, split, motion_bound = _choose(ctx, sets, options, plants)
@@ -385,5 +392,87 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
     except BaseException:
         os.unlink(ctx.file("graph.png"))
         raise
+    remove_later_outputs(ctx.path, "graph")  # --force: the old graph's clips and page do not fit this one
     summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph
+
+
+# --- export for other tools ------------------------------------------------------------------
+
+EXPORT_FORMATS = {".graphml": "graphml", ".json": "node-link"}
+
+
+def export_format(path) -> str:
+    """'graphml' or 'node-link' by the file's ending; GraphError for any other."""
+    import os
+
+    ending = os.path.splitext(os.fspath(path))[1].lower()
+    if ending not in EXPORT_FORMATS:
+        raise GraphError(f"--export {path}: write a .graphml or a .json (node-link) file")
+    return EXPORT_FORMATS[ending]
+
+
+def export_tables(graph: dict) -> tuple[list[dict], list[dict]]:
+    """graph.json as flat node and edge rows (scalars only): one node per hub, one edge per graph edge."""
+    fps = float(graph["parameters"]["fps"])
+    nodes = [{"id": h["id"], "clip": h["medoid"]["clip"], "clip_name": h["medoid"].get("clip_name", ""),
+              "frame": h["medoid"]["frame"], "time": round(h["medoid"]["frame"] / fps, 6),
+              "members": len(h["members"]), "by_hand": bool(h.get("by_hand", False))} for h in graph["hubs"]]
+    edges = [{"id": e["id"], "source": e["from"], "target": e["to"], "clip": e["clip"],
+              "clip_name": e.get("clip_name", ""), "start": e["start"], "end": e["end"], "seconds": e["seconds"]}
+             for e in graph["edges"]]
+    return nodes, edges
+
+
+def _graphml(nodes: list[dict], edges: list[dict]) -> str:
+    from xml.sax.saxutils import quoteattr
+
+    def kind(v):
+        return "boolean" if isinstance(v, bool) else "int" if isinstance(v, int) else \
+            "double" if isinstance(v, float) else "string"
+
+    def text(v):
+        return ("true" if v else "false") if isinstance(v, bool) else quoteattr(str(v))[1:-1]
+
+    keys = {}
+    lines = []
+    for where, rows, skip in (("node", nodes, {"id"}), ("edge", edges, {"id", "source", "target"})):
+        for name in rows[0] if rows else []:
+            if name not in skip:
+                keys[(where, name)] = f"{where[0]}_{name}"
+                lines.append(f'  <key id="{where[0]}_{name}" for="{where}" attr.name="{name}" '
+                             f'attr.type="{kind(rows[0][name])}"/>')
+    lines.append('  <graph edgedefault="directed">')
+    for n in nodes:
+        data = "".join(f'<data key="{keys[("node", k)]}">{text(v)}</data>' for k, v in n.items() if k != "id")
+        lines.append(f'    <node id="{n["id"]}">{data}</node>')
+    for e in edges:
+        data = "".join(f'<data key="{keys[("edge", k)]}">{text(v)}</data>' for k, v in e.items()
+                       if k not in ("id", "source", "target"))
+        lines.append(f'    <edge id="{e["id"]}" source="{e["source"]}" target="{e["target"]}">{data}</edge>')
+    return ("<?xml version='1.0' encoding='utf-8'?>\n"
+            '<graphml xmlns="http://graphml.graphdrawing.org/xmlns" '
+            'xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" '
+            'xsi:schemaLocation="http://graphml.graphdrawing.org/xmlns '
+            'http://graphml.graphdrawing.org/xmlns/1.0/graphml.xsd">\n' + "\n".join(lines) + "\n  </graph>\n</graphml>\n")
+
+
+def export_graph(graph: dict, path) -> str:
+    """Write graph.json's hubs and edges for other tools, atomically: GraphML (``networkx.read_graphml(path,
+    force_multigraph=True)``) or node-link JSON (``networkx.node_link_graph(data, edges="edges")``), both a
+    directed multigraph with one node per hub and one edge per graph edge, attributes as scalars (clip index
+    and name, start and end frame, seconds). Returns the format written."""
+    import json
+
+    from .run import atomic_write_text
+
+    fmt = export_format(path)
+    nodes, edges = export_tables(graph)
+    if fmt == "graphml":
+        atomic_write_text(path, _graphml(nodes, edges))
+    else:
+        links = [dict(e, key=e["id"]) for e in edges]
+        atomic_write_text(path, json.dumps({"directed": True, "multigraph": True,
+                                            "graph": {"fps": graph["parameters"]["fps"]},
+                                            "nodes": nodes, "edges": links}, indent=1) + "\n")
+    return fmt

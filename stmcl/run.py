@@ -79,6 +79,34 @@ def atomic_write_json(path, obj) -> None:
     atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=False) + "\n")
 
 
+# what each stage writes into RUN, in pipeline order: rewriting one stage's outputs makes the later ones stale
+STAGE_OUTPUTS = (("match", ("manifest.json", "matches.csv", "overview.png", "distances")),
+                 ("graph", ("graph.json", "graph.png")),
+                 ("snap", ("clips",)),
+                 ("view", ("view.html",)))
+
+
+def later_outputs(run_path, stage: str) -> list[str]:
+    """The outputs of the stages after ``stage`` that RUN holds (paths)."""
+    names = [n for s, outs in STAGE_OUTPUTS[[s for s, _ in STAGE_OUTPUTS].index(stage) + 1:] for n in outs]
+    return [os.path.join(os.fspath(run_path), n) for n in names if os.path.lexists(os.path.join(os.fspath(run_path), n))]
+
+
+def remove_later_outputs(run_path, stage: str) -> list[str]:
+    """Remove what later stages made from ``stage``'s old outputs (rerun with --force), and say so."""
+    import logging
+    import shutil
+
+    gone = later_outputs(run_path, stage)
+    for path in gone:
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.unlink(path)
+        logging.getLogger(__name__).warning("removed %s: made from the %s outputs this run replaces", path, stage)
+    return gone
+
+
 class RunFolder:
     """A run folder: outputs are built in ``RUN/.partial-<pid>/`` and moved in when complete.
 
@@ -126,6 +154,7 @@ class RunFolder:
         manifest = os.path.join(self.path, self.MANIFEST)
         if os.path.exists(manifest):
             os.unlink(manifest)  # from here on the old run no longer looks finished
+            remove_later_outputs(self.path, "match")  # a graph of the old run would not fit the new one
         for name in [n for n in names if n != self.MANIFEST] + [self.MANIFEST]:
             src, dst = os.path.join(self.partial, name), os.path.join(self.path, name)
             if os.path.isdir(dst) and not os.path.islink(dst):

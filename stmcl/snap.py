@@ -309,8 +309,8 @@ def _drop_edges(graph: dict, dropped: dict, edges: list, corpus_frames: int) -> 
     kept_hubs = {e["from"] for e in edges} | {e["to"] for e in edges}
     lost = [e for e in graph["edges"] if e["id"] in dropped]
     graph["pruned"].setdefault("edges", []).extend(
-        {"from_original": e["from"], "to_original": e["to"], "clip": e["clip"], "start": e["start"],
-         "end": e["end"], "reason": dropped[e["id"]], "by": "snap"} for e in lost)
+        {"from_original": e["from"], "to_original": e["to"], "clip": e["clip"], "clip_name": e.get("clip_name"),
+         "start": e["start"], "end": e["end"], "reason": dropped[e["id"]], "by": "snap"} for e in lost)
     graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + sum(e["end"] - e["start"] for e in lost)
     graph["hubs"] = [h for h in graph["hubs"] if h["id"] in kept_hubs]
     graph["edges"] = edges
