@@ -46,9 +46,11 @@ def atomic_path(path):
         os.close(fd)
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         if os.path.exists(tmp):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.filename is None and exc.errno:  # a failed write names no file
+            raise OSError(exc.errno, exc.strerror, path) from exc
         raise
 
 

@@ -75,3 +75,43 @@ def test_full_disk_is_exit_2_and_leaves_nothing(tmp_path):
             not [x for x in (tiny / "run").iterdir() if x.name == ".lock" or x.name.startswith(".partial")]
     finally:
         subprocess.run(["umount", str(tiny)], capture_output=True)
+
+
+def test_graph_on_a_full_disk_leaves_neither_half(tmp_path):
+    """graph.png and graph.json go together: on a disk with room for graph.png but not graph.json, neither is
+    left (no graph.png without its graph.json, no temporary file), exit 2."""
+    import os
+    import shutil
+    import subprocess
+
+    if not MINI_DIR.is_dir():
+        pytest.skip(f"{MINI_DIR} absent")
+    run = tmp_path / "run"
+    p = stmcl("-q", "match", MINI_DIR, "--threshold", "q0.05", "-o", run, "--images", "none")
+    assert p.returncode == 0, p.stderr
+    tiny = tmp_path / "tiny"
+    tiny.mkdir()
+    size = sum(f.stat().st_size for f in run.rglob("*") if f.is_file())
+    probe = tmp_path / "probe"  # how large graph.png and graph.json are for this run
+    shutil.copytree(run, probe)
+    assert stmcl("-q", "graph", probe).returncode == 0
+    png = (probe / "graph.png").stat().st_size
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={2 * size // 1024 + 512}k", "tmpfs", str(tiny)],
+                      capture_output=True).returncode:
+        pytest.skip("cannot mount a small tmpfs here (not root, or a container without mounts)")
+    try:
+        shutil.copytree(run, tiny / "run")
+        with open(tiny / "filler", "wb", buffering=0) as fh:  # then leave room for graph.png, not for graph.json
+            try:
+                while True:
+                    fh.write(b"\0" * 4096)
+            except OSError:
+                pass
+        pages = -(-png // 4096) + 1  # graph.png's pages and one more: graph.json needs two
+        os.truncate(tiny / "filler", max((tiny / "filler").stat().st_size - pages * 4096, 0))
+        p = stmcl("-q", "graph", tiny / "run")
+        assert p.returncode == 2 and "No space left on device" in p.stderr and "graph.json" in p.stderr, p.stderr
+        left = sorted(x.name for x in (tiny / "run").iterdir())
+        assert "graph.json" not in left and "graph.png" not in left and not [n for n in left if "tmp" in n], left
+    finally:
+        subprocess.run(["umount", str(tiny)], capture_output=True)
