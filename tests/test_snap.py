@@ -804,7 +804,7 @@ def varied_kept(varied_snap, tmp_path_factory):
 
     run = tmp_path_factory.mktemp("kept") / "RUN"
     shutil.copytree(varied_snap[0], run)
-    run_ok("graph", run)
+    run_ok("graph", run, "--force")  # the graph before snap dropped anything (the clips go with --force)
     p = stmcl("snap", run, "--strict", "--json", "--keep-failing-cuts")
     return run, p, json.loads(p.stdout), json.loads((run / "graph.json").read_text())
 

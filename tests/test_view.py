@@ -77,7 +77,7 @@ def _write(path, text):
 def graph_only_run(example_run, tmp_path_factory):
     run = tmp_path_factory.mktemp("unsnapped") / "RUN"
     shutil.copytree(example_run, run)
-    run_ok("-q", "graph", run)  # a fresh graph.json: no snap section
+    run_ok("-q", "graph", run, "--force")  # a fresh graph.json: no snap section (and no clips)
     return run
 
 

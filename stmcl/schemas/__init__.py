@@ -68,7 +68,7 @@ def validate(obj, name: str, file, error) -> None:
         if bad.validator == "required":
             missing = bad.message.split("'")[1] if "'" in bad.message else bad.message
             where = _where(path)
-            raise error(f"{file}: {where + ' ' if where else ''}has no {missing!r}"
+            raise error(f"{file}: {where + ' is malformed: it ' if where else ''}has no {missing!r}"
                         f"{'; was it written by stmcl?' if not path else ''}")
         raise error(f"{file}: {_where(path) or 'the file'}: {bad.message[:200]}")
     where = _non_finite(obj)
