@@ -2,13 +2,12 @@
 
 import json
 import sys
-from dataclasses import fields
 
 import click
 
-from stmcl.match import MINIMA, MatchOptions, run_match
+from stmcl.match import MINIMA, match_corpus, match_settings
 
-from .options import ENGINE_PARAMS, corpus_options, engine_options, load_from_options, make_engine, progress_bar
+from .options import corpus_options, engine_options, progress_bar
 
 
 @click.command("match")
@@ -47,21 +46,16 @@ def command(ctx, corpus, run, as_json, **params):
     Resumable: finished tiles are kept in RUN/.tiles until the run succeeds; the same command
     after a crash computes only the missing ones. RUN/.lock keeps a second run off RUN (exit 2).
     """
-    import time
-
     quiet = ctx.obj.get("quiet", False) if ctx.obj else False
-    # the parameters fall into three groups: the match options (MatchOptions' fields, named as the
-    # options are), the engine options, and what is left, the corpus options
-    options = MatchOptions(**{f.name: params.pop(f.name) for f in fields(MatchOptions)})
-    engine_name, device, tile, memory_budget = (params.pop(name) for name in ENGINE_PARAMS)
-    t = time.perf_counter()
-    data, spec = load_from_options(corpus, quiet=quiet, **params)
-    timings = {"load": time.perf_counter() - t}
-    engine = make_engine(engine_name, device, tile, memory_budget)
-    with progress_bar(None, "distance tiles", quiet) as wrap:
-        manifest = run_match(data, spec, engine, run, options, command=" ".join(["stmcl"] + sys.argv[1:]),
-                             progress=wrap, timings=timings,
-                             engine_settings=(engine.name, device, int(memory_budget) << 20))
+    # the parameters fall into three groups, each named as its options are: the match options, the corpus
+    # options and the engine options (--engine's is engine_name here)
+    params["engine"] = params.pop("engine_name")
+    options, corpus_settings, engine_settings = match_settings(**params)
+    if engine_settings.tile is not None and engine_settings.tile < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--tile")
+    with progress_bar(None, "loading clips", quiet) as loading, progress_bar(None, "distance tiles", quiet) as wrap:
+        manifest = match_corpus(corpus, run, options, corpus_settings, engine_settings,
+                                command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, load_progress=loading)
     th = manifest["threshold"]
     summary = {"run": run, "threshold": th["value"], "threshold_given": th["given"], "quantiles": th["quantiles"],
                "counts": manifest["counts"], "tiles": manifest["tiles"], "timings": manifest["timings"],

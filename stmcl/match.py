@@ -14,7 +14,7 @@ import errno
 import logging
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -150,6 +150,81 @@ class MatchOptions:
     @property
     def distributed(self) -> bool:
         return self.workers is not None or bool(self.scheduler)
+
+
+@dataclass(frozen=True)
+class CorpusOptions:
+    """How ``stmcl match`` reads its corpus and makes the clouds, one field per corpus option (same names,
+    same defaults)."""
+
+    fps: str | float = "30"  # resample every clip to this many frames per second, or "native"
+    position_channels: str = "replace"  # position channels "replace" the OFFSET (most exporters) or "add" to it
+    skip_mismatched: bool = False  # skip files whose skeleton differs from most files', with a warning
+    joints: str | list[str] | None = None  # cloud joints, comma-separated or a list; None: all but End Sites
+    window_half: int | None = None  # window half-width h in frames; None: round(fps / 6)
+    taper: str = "none"  # time weights over the window, one of clouds.TAPERS
+    joint_weights: str | dict | None = None  # a JSON file or a {joint: weight} mapping; unlisted joints weigh 1
+
+    def load(self, corpus_paths, progress=None):
+        """(corpus, cloud spec) of BVH folders or files; ``progress`` wraps the files as they are read."""
+        from .clouds import make_spec
+        from .corpus import load_corpus
+
+        joints = self.joints
+        if isinstance(joints, str):
+            joints = [j.strip() for j in joints.split(",") if j.strip()]
+        corpus = load_corpus(corpus_paths, fps=self.fps, position_channels=self.position_channels,
+                             skip_mismatched=self.skip_mismatched, joints=joints or None, progress=progress)
+        spec = make_spec(corpus.cloud_joint_names, corpus.fps, window_half=self.window_half, taper=self.taper,
+                         joint_weights=self.joint_weights)
+        return corpus, spec
+
+
+@dataclass(frozen=True)
+class EngineOptions:
+    """Which engine computes the distances, one field per engine option of ``stmcl match``."""
+
+    engine: str = "auto"  # one of engine.ENGINES: "auto" (OpenCL when a platform exists, else numpy), "opencl", "numpy"
+    device: str | None = None  # OpenCL device: "P:D" indices or a name substring; None: PYOPENCL_CTX or the default
+    tile: int | None = None  # tile side in frames; None: from the memory budget
+    memory_budget: int = 512  # MiB the engine may use for one tile's buffers
+
+    def make(self):
+        """The engine (OpenCL imported only here); EngineError for a bad choice."""
+        from .engine import EngineError, get_engine
+
+        if self.tile is not None and self.tile < 1:
+            raise EngineError(f"--tile must be at least 1, not {self.tile}")
+        return get_engine(self.engine, device=self.device, host_budget=int(self.memory_budget) << 20, tile=self.tile)
+
+    def settings(self, engine) -> tuple:
+        """What workers build their engines from (run_match's ``engine_settings``): the kind ``engine`` is."""
+        return engine.name, self.device, int(self.memory_budget) << 20
+
+
+def match_settings(**settings) -> tuple[MatchOptions, CorpusOptions, EngineOptions]:
+    """``stmcl match``'s options by name (its long option names with '_' for '-') sorted into their three
+    groups; TypeError naming an option that none of them has."""
+    groups = (MatchOptions, CorpusOptions, EngineOptions)
+    names = [{f.name for f in fields(cls)} for cls in groups]
+    unknown = sorted(set(settings) - set().union(*names))
+    if unknown:
+        raise TypeError(f"match() got unknown options {', '.join(unknown)}; it takes "
+                        f"{', '.join(sorted(set().union(*names)))}")
+    return tuple(cls(**{k: v for k, v in settings.items() if k in n}) for cls, n in zip(groups, names))
+
+
+def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: CorpusOptions = CorpusOptions(),
+                 engine_options: EngineOptions = EngineOptions(), *, command: str = "", progress=None,
+                 load_progress=None) -> dict:
+    """``stmcl match`` from BVH paths: load the corpus, make the engine, :func:`run_match`; return the manifest.
+    ``load_progress`` wraps the files as they load, ``progress`` the tiles as they arrive."""
+    t = time.perf_counter()
+    corpus, spec = corpus_options.load(corpus_paths, load_progress)
+    timings = {"load": time.perf_counter() - t}
+    engine = engine_options.make()
+    return run_match(corpus, spec, engine, run_path, options, command=command, progress=progress, timings=timings,
+                     engine_settings=engine_options.settings(engine))
 
 
 @dataclass(frozen=True)
@@ -449,3 +524,8 @@ def _remove_if_unused(run_path, remove_folder: bool) -> None:
             os.rmdir(run_path)  # only when empty
         except OSError:
             pass
+
+
+__all__ = ["CorpusOptions", "EngineOptions", "IMAGES", "MATCH_HEADER", "MINIMA", "MatchError", "MatchOptions",
+           "Matches", "clean_leftovers", "format_matches", "match_corpus", "match_settings", "parse_threshold",
+           "resolve_threshold", "run_match", "sample_distances", "write_matches"]
