@@ -1,3 +1,42 @@
-"""stmcl: snap-together motion graphs from motion capture, with OpenCL distance kernels."""
+"""stmcl: snap-together motion graphs from motion capture, with OpenCL distance kernels.
+
+The stages as Python functions, with the command line's options by the same names (``--min-gap`` is
+``min_gap``), writing the same run folder::
+
+    import stmcl
+
+    stmcl.example_corpus("example/corpus")
+    stmcl.match("example/corpus", "example/run", threshold="q0.05")
+    stmcl.graph("example/run")
+    stmcl.snap("example/run")
+    summary = stmcl.synth("example/run", seconds=10, output="example/walk.bvh")
+
+Lengths are in corpus units, times in seconds, D and the threshold in squared corpus units; see
+:mod:`stmcl.api` for the functions and their units, README.md ("Python API") for an example.
+"""
 
 __version__ = "0.1.0"
+
+# after __version__ (the stage modules read it); the functions replace their modules' names here
+from .api import (Corpus, CorpusOptions, EngineOptions, GraphOptions, MatchOptions, RunContext,  # noqa: E402
+                  SynthOptions, example_corpus, graph, load_corpus, match, open_run, snap, suggest_hubs, synth,
+                  view)
+from .bvh import BvhError  # noqa: E402
+from .corpus import CorpusError  # noqa: E402
+from .errors import RunError, StmclError  # noqa: E402
+from .hubs import GraphError  # noqa: E402
+from .match import MatchError  # noqa: E402
+from .snap import SnapError  # noqa: E402
+from .synth.common import SynthError  # noqa: E402
+from .view import ViewError  # noqa: E402
+
+__all__ = [
+    "__version__",
+    # the stages
+    "example_corpus", "load_corpus", "match", "graph", "suggest_hubs", "snap", "synth", "view", "open_run",
+    # their options and what they return or take
+    "CorpusOptions", "EngineOptions", "MatchOptions", "GraphOptions", "SynthOptions", "Corpus", "RunContext",
+    # errors: StmclError is the base of every one (the command line's exit code 2)
+    "StmclError", "RunError", "BvhError", "CorpusError", "MatchError", "GraphError", "SnapError", "SynthError",
+    "ViewError",
+]

@@ -358,3 +358,7 @@ def write_bvh(path, motion: Motion, precision: int = 9) -> None:
     from .run import atomic_write_text
 
     atomic_write_text(path, format_bvh(motion, precision))
+
+
+__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "format_bvh", "read_bvh", "write_bvh", "ALL_CHANNELS",
+           "POSITION_CHANNELS", "ROTATION_CHANNELS"]

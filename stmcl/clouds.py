@@ -190,3 +190,7 @@ def make_features(positions: np.ndarray, clip_lengths, spec: CloudSpec) -> Featu
     frame_spread = np.einsum("k,nk->n", wj, ux * ux + uz * uz + v * v)
     self_term = (dx * dx + dz * dz + frame_spread[frames]) @ wt
     return Features(spec, frames, ux, uz, v, centroid, dx, dz, my, self_term, xbar, zbar)
+
+
+__all__ = ["CloudError", "CloudSpec", "Features", "TAPERS", "default_window_half", "load_joint_weights",
+           "make_features", "make_spec", "spec_from_description", "time_taper", "window_clouds", "window_frames"]

@@ -104,3 +104,6 @@ class RunContext:
 
     def file(self, *parts) -> str:
         return os.path.join(self.path, *parts)
+
+
+__all__ = ["RunContext"]

@@ -276,7 +276,14 @@ def default_cloud_joints(skeleton: Skeleton, motion_root: int) -> list[int]:
 
 def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", skip_mismatched: bool = False,
                 joints: list[str] | None = None, progress=None) -> Corpus:
-    """Load clips of one skeleton; raise CorpusError/BvhError on bad input."""
+    """Load BVH clips of one skeleton; raise CorpusError/BvhError on bad input.
+
+    ``source``: a folder (searched recursively, sorted), a BVH file, or a list of them. ``fps``: frames per
+    second every clip is resampled to (integer ratios keep every r-th frame, others slerp), or "native".
+    ``position_channels``: "replace" (position channels replace the OFFSET) or "add". ``joints``: names of
+    the point-cloud joints (default: all but End Sites and static helpers above the motion root).
+    ``progress`` wraps the list of files as they are read. Joint positions are in the files' units.
+    """
     target = parse_fps(fps)
     paths = list_bvh_files(source)
     clips: list[Clip] = []

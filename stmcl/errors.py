@@ -11,3 +11,6 @@ class RunError(StmclError):
 
 
 USER_ERRORS = (StmclError,)
+
+
+__all__ = ["RunError", "StmclError", "USER_ERRORS"]

@@ -80,3 +80,6 @@ def align_frames(target: np.ndarray, moving: np.ndarray, weights=None) -> tuple[
     w = np.full(k, 1.0 / k) if weights is None else np.asarray(weights) / np.sum(weights)
     _, theta, x0, z0 = align(target, moving, w)
     return float(theta), float(x0), float(z0)
+
+
+__all__ = ["align", "align_frames", "apply_points", "apply_xz", "compose", "identity", "invert"]

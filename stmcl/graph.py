@@ -387,3 +387,7 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
         raise
     summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph
+
+
+__all__ = ["GraphError", "GraphOptions", "MAX_EDGE_SECONDS", "core_edges", "draw_graph", "largest_strong_component",
+           "run_graph", "step_seconds", "suggest_hubs"]

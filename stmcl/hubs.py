@@ -381,3 +381,7 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
                              f"(frames 0–{frames - 1}, times 0–{(frames - 1) / fps:.3f} s)")
         out.append(int(clip_starts[c] + frame))
     return out
+
+
+__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MotionAgreement", "build_edges", "choose_hubs",
+           "medoid_of", "parse_hubs_file", "suggest"]

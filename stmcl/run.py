@@ -361,3 +361,7 @@ def read_matches(path, clip_frames=None) -> dict:
             bad((out[c] < 0) | (out[c] >= len(frames)), f"{c} is not a clip of the manifest's {len(frames)}")
             bad((out[f] < 0) | (out[f] >= frames[out[c]]), f"{f} is past the end of its clip")
     return out
+
+
+__all__ = ["RunFolder", "atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_text", "atomic_writer",
+           "check_graph", "check_manifest", "read_graph", "read_json", "read_manifest", "read_matches"]

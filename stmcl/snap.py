@@ -409,3 +409,7 @@ def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:
     out = one.copy()
     out.helper_values = clip.helper_values[frame:frame + 1].copy()
     return out
+
+
+__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "displacement_weights", "run_snap",
+           "skate_checks", "snap_edge"]

@@ -186,3 +186,6 @@ def write_view(run, output=None, motions=()) -> dict:
     return {"output": output, "bytes": len(page.encode("utf-8")), "edges": len(data["edges"]),
             "hubs": len(data["hubs"]), "frames": int(arrays["positions"].shape[0]),
             "motions": [m["name"] for m in data["motions"]], "overview": data["overview"] is not None}
+
+
+__all__ = ["ViewError", "render_page", "view_data", "write_view"]

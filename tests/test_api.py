@@ -1,0 +1,152 @@
+"""The Python API (``import stmcl``), ``python -m stmcl``, shell completion and the package's files."""
+
+from __future__ import annotations
+
+import configparser
+import importlib
+import inspect
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import stmcl
+
+ROOT = Path(__file__).resolve().parents[1]
+PUBLIC_MODULES = ["bvh", "corpus", "clouds", "match", "context", "hubs", "graph", "snap", "synth", "view", "floor",
+                  "errors", "run", "api"]
+STAGES = ["example_corpus", "load_corpus", "match", "graph", "suggest_hubs", "snap", "synth", "view", "open_run"]
+
+
+def _python(*args, env=None, cwd=None):
+    return subprocess.run([sys.executable, *args], capture_output=True, text=True, env=env, cwd=cwd, timeout=120)
+
+
+def test_python_m_stmcl_help_and_version():
+    help_ = _python("-m", "stmcl", "--help")
+    assert help_.returncode == 0, help_.stderr
+    assert help_.stdout.startswith("Usage: stmcl [OPTIONS] COMMAND [ARGS]...")
+    for command in ("match", "graph", "snap", "synth", "view", "example-corpus"):
+        assert re.search(rf"^\s+{command}\b", help_.stdout, re.M), command
+    version = _python("-m", "stmcl", "--version")
+    assert version.returncode == 0, version.stderr
+    assert version.stdout.strip() == f"stmcl, version {stmcl.__version__}"
+    sub = _python("-m", "stmcl", "match", "--help")
+    assert sub.stdout.startswith("Usage: stmcl match [OPTIONS] CORPUS...")
+    bad = _python("-m", "stmcl", "no-such-command")
+    assert bad.returncode == 2 and "Usage: stmcl " in bad.stderr
+
+
+def test_import_stmcl_loads_no_heavy_module():
+    out = _python("-c", "import stmcl, sys; print(*(m in sys.modules for m in "
+                        "('pyopencl', 'matplotlib', 'scipy', 'dask', 'distributed')))")
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False"] * 5
+
+
+def test_stage_names_stay_functions_once_their_modules_are_imported():
+    # the functions share their modules' names: importing a module (as the stages do) must not replace them
+    code = ("import stmcl.match, stmcl.graph, stmcl.snap, stmcl.synth.stage, stmcl.view, stmcl.cli, stmcl\n"
+            "from stmcl.match import MatchOptions\n"
+            "from stmcl.synth import SynthOptions\n"
+            "print(all(callable(getattr(stmcl, n)) and not isinstance(getattr(stmcl, n), type(stmcl))\n"
+            "          for n in ('match', 'graph', 'snap', 'synth', 'view')), MatchOptions.__module__)")
+    out = _python("-c", code)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["True", "stmcl.match"]
+
+
+def test_public_names_exist_and_are_documented():
+    assert len(set(stmcl.__all__)) == len(stmcl.__all__)
+    for name in stmcl.__all__:
+        assert hasattr(stmcl, name), name
+    for name in STAGES:
+        fn = getattr(stmcl, name)
+        assert inspect.isfunction(fn), name
+        assert fn.__doc__ and len(fn.__doc__) > 80, name
+    for error in ("BvhError", "CorpusError", "MatchError", "GraphError", "SnapError", "SynthError", "ViewError",
+                  "RunError"):
+        assert issubclass(getattr(stmcl, error), stmcl.StmclError), error
+    for name in PUBLIC_MODULES:
+        module = importlib.import_module(f"stmcl.{name}")
+        assert isinstance(module.__all__, list), name
+        missing = [n for n in module.__all__ if not hasattr(module, n)]
+        assert not missing, (name, missing)
+        assert len(set(module.__all__)) == len(module.__all__), name
+
+
+def test_match_takes_the_command_lines_options_by_name():
+    from stmcl.match import match_settings
+
+    options, corpus, engine = match_settings(threshold="q0.05", fps="native", joints="Hips,Head", min_gap=4,
+                                             engine="numpy", memory_budget=64)
+    assert (options.threshold, options.min_gap, options.images) == ("q0.05", 4, "auto")
+    assert (corpus.fps, corpus.joints, corpus.window_half) == ("native", "Hips,Head", None)
+    assert (engine.engine, engine.memory_budget, engine.tile) == ("numpy", 64, None)
+    with pytest.raises(TypeError, match="no_such_option"):
+        stmcl.match("corpus", "run", threshold="q0.05", no_such_option=1)
+    with pytest.raises(stmcl.StmclError, match="--tile must be at least 1"):
+        stmcl.EngineOptions(engine="numpy", tile=0).make()
+
+
+def test_bad_input_raises_stmcl_errors(tmp_path):
+    with pytest.raises(stmcl.CorpusError, match="no such file or folder"):
+        stmcl.match(tmp_path / "missing", tmp_path / "run", threshold="q0.05", engine="numpy")
+    with pytest.raises(stmcl.StmclError, match="not a directory|exists and is not a directory"):
+        (tmp_path / "file").write_text("x")
+        stmcl.example_corpus(tmp_path / "file")
+    with pytest.raises(stmcl.RunError):
+        stmcl.open_run(tmp_path)
+
+
+def _readme_python_api_block() -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    section = re.search(r"^## Python API\n(.*?)(?=^## )", text, re.S | re.M)
+    assert section, "README.md has no '## Python API' section"
+    blocks = re.findall(r"^```python\n(.*?)^```", section.group(1), re.S | re.M)
+    assert len(blocks) == 1, "the Python API section should hold one python code block"
+    return blocks[0]
+
+
+def test_readme_python_api_example_runs_as_written(tmp_path, monkeypatch, capsys):
+    code = _readme_python_api_block()
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, "README.md (Python API)", "exec"), {"__name__": "__readme__"})
+    printed = capsys.readouterr().out
+    assert "8 hubs, 63 edges, coverage 49%" in printed
+    assert "C0, C1 and foot skate within their bounds: True" in printed
+    assert re.search(r"^10\.0 s walk, \d+ edges, .*ok: True$", printed, re.M)
+    assert (tmp_path / "example" / "walk.bvh").is_file()
+    for name in ("manifest.json", "matches.csv", "graph.json", "graph.png", "clips"):
+        assert (tmp_path / "example" / "run" / name).exists(), name
+    manifest = (tmp_path / "example" / "run" / "manifest.json").read_text()
+    assert '"command": "stmcl.match(\'example/corpus\', \'example/run\', threshold=\'q0.05\', force=True)"' in manifest
+
+
+def test_shell_completion_scripts():
+    env = dict(os.environ, _STMCL_COMPLETE="bash_source")
+    out = _python("-m", "stmcl", env=env)
+    assert out.returncode == 0, out.stderr
+    assert "_stmcl_completion()" in out.stdout and "complete -o nosort -F _stmcl_completion stmcl" in out.stdout
+    for shell in ("zsh", "fish"):
+        out = _python("-m", "stmcl", env=dict(os.environ, _STMCL_COMPLETE=f"{shell}_source"))
+        assert out.returncode == 0 and "_stmcl_completion" in out.stdout, shell
+    words = _python("-m", "stmcl", env=dict(os.environ, _STMCL_COMPLETE="bash_complete", COMP_WORDS="stmcl ma",
+                                            COMP_CWORD="1"))
+    assert words.stdout.split() == ["plain,match"]
+
+
+def test_package_files():
+    assert (ROOT / "stmcl" / "py.typed").is_file()
+    assert (ROOT / "stmcl" / "__main__.py").is_file()
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "setup.cfg")
+    assert "py.typed" in [p.strip() for p in cfg["options.package_data"]["stmcl"].split(",")]
+    assert cfg["metadata"]["license"] == "MIT"
+    license_text = (ROOT / "LICENSE").read_text()
+    assert license_text.startswith("MIT License") and "Copyright (c) 2026 the stmcl authors" in license_text
+    changelog = (ROOT / "CHANGELOG.md").read_text()
+    assert "## [Unreleased]" in changelog
