@@ -476,3 +476,7 @@ def export_graph(graph: dict, path) -> str:
                                             "graph": {"fps": graph["parameters"]["fps"]},
                                             "nodes": nodes, "edges": links}, indent=1) + "\n")
     return fmt
+
+
+__all__ = ["GraphError", "GraphOptions", "MAX_EDGE_SECONDS", "core_edges", "draw_graph", "export_graph", "largest_strong_component",
+           "run_graph", "step_seconds", "suggest_hubs"]
