@@ -165,6 +165,11 @@ class GraphOptions:
     force: bool = False  # replace a graph that was snapped (its clips and page go with it)
 
     def check(self) -> None:
+        """GraphError for options no graph can be built with (the CLI says the same as a usage error)."""
+        if not (isinstance(self.min_members, int) and self.min_members >= 1):
+            raise GraphError(f"--min-members must be at least 1, not {self.min_members!r}")
+        if self.max_hubs is not None and not (isinstance(self.max_hubs, int) and self.max_hubs >= 1):
+            raise GraphError(f"--max-hubs must be at least 1, not {self.max_hubs!r}")
         if not self.max_edge_seconds > 0:
             raise GraphError(f"--max-edge-seconds must be positive, not {self.max_edge_seconds}")
         if self.hubs_only and not self.hubs_file:
