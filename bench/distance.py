@@ -1,13 +1,12 @@
-"""Benchmark harness: ``python bench/distance.py [--sizes 4000,8000] [--json out.json]`` (also ``stmcl bench``).
+"""Benchmark harness: ``python bench/distance.py [--sizes 4000,8000] [--json-out out.json]`` (also ``stmcl bench``:
+the same command and options, ``--help`` lists them).
 
 Runs the OpenCL engine, the numpy engine and the direct float64 reference in one run on the
 shared corpus (when ../shared is there) and on synthetic corpora of growing size, and prints a
 table. See stmcl/bench.py for what each column means.
 """
 
-import sys
-
-from stmcl.bench import main
+from stmcl.cli.bench import command
 
 if __name__ == "__main__":
-    sys.exit(main())
+    command(prog_name="bench/distance.py")

@@ -1,4 +1,4 @@
-"""End-to-end benchmark: ``python bench/match.py [--corpora shared,x8,120fps] [--repeat N] [--json FILE]``.
+"""End-to-end benchmark: ``python bench/match.py [--corpora shared,x8,120fps] [--repeat N] [--json-out FILE.json]``.
 
 Times ``stmcl match`` as a user runs it (a fresh process per run, ``--images none`` and
 ``--images all``) beside, in the same run, the OpenCL engine's tile stream alone, the numpy

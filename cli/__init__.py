@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import logging
 import signal
-import sys
 import threading
 
 import click
 
 from stmcl.errors import USER_ERRORS
+
+from .verbosity import configure_logging, count_options, verbosity, verbosity_options
 
 log = logging.getLogger("stmcl")
 
@@ -38,7 +39,7 @@ class StmclGroup(click.Group):
         except OSError as exc:  # the user's environment (a path, permissions, a full disk), not a bug
             where = " -> ".join(repr(f) for f in (exc.filename, exc.filename2) if f is not None)
             click.echo(f"stmcl: error: {where + ': ' if where else ''}{exc.strerror or exc}", err=True)
-            if log.isEnabledFor(logging.DEBUG):
+            if log.isEnabledFor(logging.INFO):  # -v
                 log.exception("environment error")
             ctx.exit(2)
         except Terminated:
@@ -48,7 +49,7 @@ class StmclGroup(click.Group):
             click.echo("stmcl: interrupted", err=True)
             ctx.exit(130)
         except Exception as exc:  # a bug: say so, keep the traceback for -v
-            if log.isEnabledFor(logging.DEBUG):
+            if log.isEnabledFor(logging.INFO):  # -v
                 log.exception("internal error")
             click.echo(f"stmcl: internal error: {type(exc).__name__}: {exc} (rerun with -v for the traceback)",
                        err=True)
@@ -56,18 +57,15 @@ class StmclGroup(click.Group):
 
 
 @click.group(cls=StmclGroup, context_settings={"help_option_names": ["-h", "--help"]})
-@click.option("-v", "--verbose", count=True, help="More log output on stderr (repeatable).")
-@click.option("-q", "--quiet", count=True, help="Less output on stderr: no progress bars, warnings only.")
+@count_options
 @click.version_option(package_name="stmcl")
 @click.pass_context
-def main(ctx, verbose, quiet):
-    """Snap-together motion graphs from motion capture."""
-    level = max(logging.INFO - 10 * verbose + 10 * quiet, logging.DEBUG)
-    # stmcl's own messages at the chosen level; other libraries' (pyopencl, matplotlib) only from -vv
-    logging.basicConfig(level=logging.WARNING if verbose < 2 else logging.DEBUG, stream=sys.stderr,
-                        format="stmcl: %(levelname)s: %(message)s")
-    logging.getLogger("stmcl").setLevel(level)
-    ctx.obj = {"quiet": quiet > 0, "verbose": verbose}
+def main(ctx):
+    """Snap-together motion graphs from motion capture.
+
+    -q and -v work here and after any subcommand (stmcl -q match … or stmcl match … -q); their counts add up.
+    """
+    configure_logging(verbosity(ctx))  # again in each subcommand, with its own -q/-v added
     if threading.current_thread() is threading.main_thread():  # signal handlers live on the main thread
         signal.signal(signal.SIGTERM, _on_sigterm)
 
@@ -76,7 +74,7 @@ def _register():
     from . import bench, devices, example_corpus, graph, match, snap, synth, view  # noqa: F401
 
     for module in (example_corpus, devices, match, graph, snap, synth, view, bench):
-        main.add_command(module.command)
+        main.add_command(verbosity_options(module.command))
 
 
 _register()

@@ -1,12 +1,59 @@
-"""``stmcl bench``: the distance benchmark harness (bench/distance.py) as a subcommand."""
+"""``stmcl bench``: the distance benchmark harness (also ``python bench/distance.py``)."""
+
+import json
 
 import click
 
+from .verbosity import is_quiet
 
-@click.command("bench", context_settings={"ignore_unknown_options": True, "allow_extra_args": True})
+
+def _names(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _sizes(ctx, param, value: str) -> list[int]:
+    try:
+        sizes = [int(t) for t in _names(value)]
+    except ValueError:
+        raise click.BadParameter(f"frame counts separated by commas, not {value!r}") from None
+    if any(n < 1 for n in sizes):
+        raise click.BadParameter("every size must be at least 1 frame")
+    return sizes
+
+
+def _engines(ctx, param, value: str) -> list[str]:
+    engines = _names(value)
+    unknown = [e for e in engines if e not in ("opencl", "numpy", "reference")]
+    if unknown:
+        raise click.BadParameter(f"unknown engine {', '.join(unknown)} (opencl, numpy, reference)")
+    return engines
+
+
+@click.command("bench")
+@click.option("--sizes", default="4000,8000,16000", show_default=True, metavar="N[,N…]", callback=_sizes,
+              help="Frames of each synthetic corpus, comma-separated (empty: none).")
+@click.option("--engines", default="opencl,numpy,reference", show_default=True, metavar="ENGINE[,ENGINE…]",
+              callback=_engines, help="Engines to time: opencl, numpy, reference (the float64 direct one).")
+@click.option("--no-shared", is_flag=True, help="Skip the shared corpus (../shared/corpus/bandai-namco).")
+@click.option("--repeat", type=click.IntRange(min=1), default=3, show_default=True, metavar="N",
+              help="Full sweeps per measurement, after a warm-up; the median is reported.")
+@click.option("--sample-rows", type=click.IntRange(min=0), default=8, show_default=True, metavar="N",
+              help="Rows for the reference's timing and the error (0: no reference, e.g. for a peak-RSS run).")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON on stdout (the table goes to stderr).")
+@click.option("--json-out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
+              help="Also write the results as JSON to FILE.json.")
 @click.pass_context
-def command(ctx):
-    """Time the OpenCL engine, the numpy engine and the reference (options as bench/distance.py)."""
-    from stmcl.bench import main as bench_main
+def command(ctx, sizes, engines, no_shared, repeat, sample_rows, as_json, json_out):
+    """Time the OpenCL engine, the numpy engine and the float64 reference on the shared corpus and on
+    synthetic corpora; print a table (seconds, pairs/s, errors against the reference, peak RSS in MiB)."""
+    from stmcl.bench import run_benchmark, table
+    from stmcl.run import atomic_write_json
 
-    raise SystemExit(bench_main(ctx.args))
+    say = None if is_quiet(ctx) else (lambda text: click.echo(text, err=True))
+    report = run_benchmark(sizes, engines, shared=not no_shared, repeat=repeat, sample_rows=sample_rows, progress=say)
+    if json_out:
+        atomic_write_json(json_out, report)
+    text = f"machine: {report['machine']} ({report['date']})\n{table(report['results'])}"
+    click.echo(text, err=as_json)
+    if as_json:
+        click.echo(json.dumps(report, indent=2))

@@ -1,26 +1,35 @@
 """``stmcl graph RUN``: hubs (automatic or by hand), edges, pruned to a strongly connected core."""
 
 import json
+import logging
 import sys
+import time
 
 import click
 
 from stmcl.graph import GraphOptions, run_graph, suggest_hubs
 
+from .verbosity import format_number, is_quiet
+
+log = logging.getLogger("stmcl")
+
 
 @click.command("graph")
 @click.argument("run", type=click.Path())
-@click.option("--min-members", type=int, default=3, show_default=True,
+@click.option("--min-members", type=int, default=3, show_default=True, metavar="N",
               help="A hub needs at least this many members.")
-@click.option("--max-hubs", type=int, default=None, help="Stop after this many hubs.")
-@click.option("--hubs", "hubs_file", type=click.Path(dir_okay=False), default=None,
-              help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": s}.')
+@click.option("--max-hubs", type=int, default=None, metavar="N", help="Stop after this many hubs.")
+@click.option("--hubs", "hubs_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
+              help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": '
+                   'seconds}.')
 @click.option("--hubs-only", is_flag=True, help="Use only the hand-picked hubs.")
-@click.option("--keep-outliers", is_flag=True, help="Keep members farther than T from their hub's medoid, and those whose motion disagrees.")
+@click.option("--keep-outliers", is_flag=True,
+              help="Keep members farther than the match threshold from their hub's medoid, and those whose motion "
+                   "disagrees.")
 @click.option("--max-edge-seconds", type=float, default=2.0, show_default=True, metavar="SECONDS",
               help="Responsive graphs: an edge longer than this gets extra hubs inside it (at its best-matching "
                    "frames), or is dropped and reported; 'inf' for no limit.")
-@click.option("--suggest", "suggest_count", type=int, default=None,
+@click.option("--suggest", "suggest_count", type=int, default=None, metavar="N",
               help="Print the N best candidate hubs and exit without building.")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
 def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, suggest_count,
@@ -48,20 +57,39 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
         return
     options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
                            keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds)
+    t = time.perf_counter()
     result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
     s = result["summary"]
+    _log_details(result, time.perf_counter() - t)
     if as_json:
         click.echo(json.dumps(dict(s, graph=f"{run}/graph.json", picture=f"{run}/graph.png",
                                    pruned={"hubs": len(result["pruned"]["hubs"]),
                                            "edges": len(result["pruned"]["edges"]),
                                            "frames_lost": result["pruned"]["frames_lost"]}), indent=2))
-    else:
-        e = s["edge_seconds"]
-        c = s["choices_per_hub"]
-        click.echo(f"{s['hubs']} hubs, {s['edges']} edges ({s['self_loops']} self-loops, "
-                   f"{s['self_loops_shorter_than_a_step']} shorter than a step of {s['step_seconds']:.2f} s, not counted "
-                   f"as choices; choices per hub {c['min']}/{c['median']:g}/{c['max']}), coverage "
-                   f"{s['coverage']:.1%}; edges {e['min']:.2f}/{e['median']:.2f}/{e['max']:.2f} s (min/median/max); "
-                   f"{s['hubs_added_for_long_edges']} hubs added inside long edges, {s['long_edges_dropped']} long "
-                   f"edges dropped; pruned {len(result['pruned']['hubs'])} hubs, {len(result['pruned']['edges'])} edges, "
-                   f"{result['pruned']['frames_lost']} frames; wrote {run}/graph.json", err=True)
+    elif not is_quiet():
+        _print_summary(result, run)
+
+
+def _print_summary(result: dict, run) -> None:
+    s, pruned = result["summary"], result["pruned"]
+    e, c = s["edge_seconds"], s["choices_per_hub"]
+    click.echo(f"{s['hubs']} hubs, {s['edges']} edges ({s['self_loops']} self-loops, "
+               f"{s['self_loops_shorter_than_a_step']} shorter than a step of {s['step_seconds']:.2f} s, not counted "
+               f"as choices; choices per hub {c['min']}/{c['median']:g}/{c['max']} (min/median/max)), coverage "
+               f"{s['coverage']:.1%} of the corpus frames; edges {e['min']:.2f}/{e['median']:.2f}/{e['max']:.2f} s "
+               f"(min/median/max); {s['hubs_added_for_long_edges']} hubs added inside long edges, "
+               f"{s['long_edges_dropped']} long edges dropped; pruned {len(pruned['hubs'])} hubs, "
+               f"{len(pruned['edges'])} edges, {pruned['frames_lost']} frames; wrote {run}/graph.json", err=True)
+
+
+def _log_details(result: dict, seconds: float) -> None:
+    """-v: the graph's parameters and what was dropped."""
+    s, p = result["summary"], result["parameters"]
+    longest = s["longest_edge"]
+    log.info("threshold %.6g squared corpus units, min gap %s frames, %s fps, motion bound %.4g corpus units/frame; "
+             "max edge %s s", p["threshold"], p["min_gap"], format_number(p["fps"]), p["motion_bound"],
+             format_number(p["max_edge_seconds"]) if p["max_edge_seconds"] is not None else "unlimited")
+    log.info("outliers dropped: %d (%d for their motion); longest edge %.2f s (clip %d, frames %d-%d)",
+             s["outliers_dropped"], s["motion_outliers_dropped"], longest["seconds"], longest["clip"],
+             longest["start"], longest["end"])
+    log.info("timings: graph %.3g s", seconds)

@@ -1,6 +1,7 @@
 """``stmcl match CORPUS --threshold T -o RUN``: match frames, match sets, distance images."""
 
 import json
+import logging
 import sys
 from dataclasses import fields
 
@@ -9,33 +10,39 @@ import click
 from stmcl.match import MINIMA, MatchOptions, run_match
 
 from .options import ENGINE_PARAMS, corpus_options, engine_options, load_from_options, make_engine, progress_bar
+from .verbosity import format_number, format_timings, is_quiet
+
+log = logging.getLogger("stmcl")
 
 
 @click.command("match")
 @click.argument("corpus", nargs=-1, required=True, type=click.Path())
-@click.option("--threshold", "-t", required=True,
-              help="Match threshold: an absolute D (squared length units) or a quantile such as q0.01.")
-@click.option("-o", "--output", "run", required=True, type=click.Path(), help="Run folder to write.")
+@click.option("--threshold", "-t", required=True, metavar="D|qQUANTILE",
+              help="Match threshold: an absolute D (squared corpus units, e.g. cm²) or a quantile of the "
+                   "distances such as q0.01.")
+@click.option("-o", "--output", "run", required=True, type=click.Path(), metavar="RUN", help="Run folder to write.")
 @corpus_options
 @engine_options
-@click.option("--min-gap", type=int, default=None, help="Inside a frame's own clip, matches lie at least this "
-                                                        "many frames away (default: the window length 2h+1).")
+@click.option("--min-gap", type=int, default=None, metavar="FRAMES",
+              help="Inside a frame's own clip, matches lie at least this many frames away (default: the window "
+                   "length 2h+1).")
 @click.option("--minima", type=click.Choice(MINIMA), default="row", show_default=True,
               help="row: the seed's per-row local minima; 2d: Kovar's 2-D minima of each clip-pair block.")
 @click.option("--same-contacts/--no-same-contacts", default=True, show_default=True,
               help="Keep only matches whose foot-contact states agree.")
-@click.option("--feet", default=None, help="Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' "
-                                           "(default: found by name).")
+@click.option("--feet", default=None, metavar="L=JOINT,…;R=JOINT,…",
+              help="Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' (default: found by name).")
 @click.option("--images", type=click.Choice(["auto", "all", "overview", "none"]), default="auto",
               show_default=True, help="Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the pair sample for quantiles.")
+@click.option("--seed", type=int, default=0, show_default=True, metavar="N",
+              help="Seed of the pair sample for quantiles.")
 @click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
-@click.option("--workers", type=int, default=None,
+@click.option("--workers", type=int, default=None, metavar="N",
               help="Compute the tiles on a Dask LocalCluster of N worker processes on this machine "
                    "(needs the cluster extra: pip install 'stmcl[cluster]').")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
               help="Compute the tiles on the running Dask cluster with this scheduler.")
-@click.option("--connect-timeout", type=float, default=10.0, show_default=True,
+@click.option("--connect-timeout", type=float, default=10.0, show_default=True, metavar="SECONDS",
               help="Seconds to reach --scheduler and for its first worker to appear; then exit 2.")
 @click.option("--fresh", is_flag=True, help="Ignore (and delete) the finished tiles an interrupted run left "
                                             "in RUN/.tiles instead of reusing them.")
@@ -49,7 +56,7 @@ def command(ctx, corpus, run, as_json, **params):
     """
     import time
 
-    quiet = ctx.obj.get("quiet", False) if ctx.obj else False
+    quiet = is_quiet(ctx)
     # the parameters fall into three groups: the match options (MatchOptions' fields, named as the
     # options are), the engine options, and what is left, the corpus options
     options = MatchOptions(**{f.name: params.pop(f.name) for f in fields(MatchOptions)})
@@ -68,15 +75,29 @@ def command(ctx, corpus, run, as_json, **params):
                "device": manifest["device"],
                "paths": {"manifest": f"{run}/manifest.json", "matches": f"{run}/matches.csv",
                          "preview": f"{run}/overview.png" if manifest["outputs"]["preview"] else None}}
+    _log_details(manifest)
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     elif not quiet:
-        qs = ", ".join(f"{k} {v:.4g}" for k, v in th["quantiles"].items())
-        click.echo(f"threshold {th['given']} = {th['value']:.6g} (distance quantiles: {qs})", err=True)
-        c = manifest["counts"]
-        click.echo(f"{c['frames']} frames in {c['clips']} clips: {c['matches']} matches, {c['match_sets']} frames "
-                   f"with matches; {c['images']} images; wrote {run}", err=True)
-        tl = manifest["tiles"]
-        if tl["reused"]:
-            click.echo(f"tiles: {tl['reused']} of {tl['count']} reused from an interrupted run, "
-                       f"{tl['computed']} computed", err=True)
+        _print_summary(manifest, run)
+
+
+def _print_summary(manifest: dict, run) -> None:
+    th, c, tl = manifest["threshold"], manifest["counts"], manifest["tiles"]
+    qs = ", ".join(f"{k} {v:.4g}" for k, v in th["quantiles"].items())
+    click.echo(f"threshold {th['given']} = {th['value']:.6g} squared corpus units (distance quantiles: {qs})",
+               err=True)
+    click.echo(f"{c['frames']} frames in {c['clips']} clips: {c['matches']} matches, {c['match_sets']} frames "
+               f"with matches; {c['images']} images; wrote {run}", err=True)
+    if tl["reused"]:
+        click.echo(f"tiles: {tl['reused']} of {tl['count']} reused from an interrupted run, "
+                   f"{tl['computed']} computed", err=True)
+
+
+def _log_details(manifest: dict) -> None:
+    """-v: where and how the work was done."""
+    tl = manifest["tiles"]
+    log.info("device: %s; tiles of %d frames: %d (%s)", manifest["device"], tl["side"], tl["count"], tl["where"])
+    log.info("%s fps, window half-width %d frames; %d frame pairs", format_number(manifest["fps"]),
+             manifest["window_half"], manifest["counts"]["pairs"])
+    log.info("timings: %s", format_timings(manifest["timings"]))

@@ -11,17 +11,20 @@ from stmcl.engine import ENGINES
 def corpus_options(f):
     """--fps, --position-channels, --skip-mismatched, --joints, window and weights."""
     decorators = [
-        click.option("--fps", default="30", show_default=True, help="Resample every clip to N fps, or 'native'."),
+        click.option("--fps", default="30", show_default=True, metavar="FPS|native",
+                     help="Resample every clip to FPS frames per second, or keep the files' rate: 'native'."),
         click.option("--position-channels", type=click.Choice(["replace", "add"]), default="replace",
                      show_default=True, help="Whether position channels replace OFFSET (most exporters) or add to it."),
         click.option("--skip-mismatched", is_flag=True, help="Skip files whose skeleton differs, with a warning."),
-        click.option("--joints", default=None, help="Comma-separated cloud joints (default: all but End Sites "
-                                                    "and static helpers above the motion root)."),
-        click.option("--window-half", type=int, default=None, help="Window half-width h in frames "
-                                                                    "(default round(fps/6): 11 frames at 30 fps)."),
+        click.option("--joints", default=None, metavar="JOINT[,JOINT…]",
+                     help="Comma-separated cloud joints (default: all but End Sites and static helpers above the "
+                          "motion root)."),
+        click.option("--window-half", type=int, default=None, metavar="FRAMES",
+                     help="Window half-width h in frames; the window is 2h+1 frames (default round(fps/6): h = 5, "
+                          "an 11-frame window, at 30 fps)."),
         click.option("--taper", type=click.Choice(TAPERS), default="none", show_default=True,
                      help="Time weights over the window."),
-        click.option("--joint-weights", type=click.Path(dir_okay=False), default=None,
+        click.option("--joint-weights", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
                      help="JSON file {joint name: weight}; unlisted joints weigh 1."),
     ]
     for d in reversed(decorators):
@@ -36,11 +39,13 @@ def engine_options(f):
     decorators = [
         click.option("--engine", "engine_name", type=click.Choice(ENGINES), default="auto", show_default=True,
                      help="Distance engine: OpenCL when a platform exists, else numpy."),
-        click.option("--device", default=None, help="OpenCL device: P:D indices (see `stmcl devices`) or a name "
-                                                    "substring; PYOPENCL_CTX is honoured."),
-        click.option("--tile", type=int, default=None, help="Tile side in frames (default: from memory budget)."),
-        click.option("--memory-budget", type=int, default=512, show_default=True,
-                     help="MiB the engine may use for one tile's buffers."),
+        click.option("--device", default=None, metavar="P:D|NAME",
+                     help="OpenCL device: P:D indices (see `stmcl devices`) or a name substring; PYOPENCL_CTX is "
+                          "honoured."),
+        click.option("--tile", type=int, default=None, metavar="FRAMES",
+                     help="Tile side in frames (default: from --memory-budget)."),
+        click.option("--memory-budget", type=int, default=512, show_default=True, metavar="MiB",
+                     help="Memory the engine may use for one tile's buffers, in MiB."),
     ]
     for d in reversed(decorators):
         f = d(f)

@@ -1,6 +1,7 @@
 """``stmcl snap RUN``: common poses, C0/C1 displacement maps, foot-plant cleanup; RUN/clips/<id>.bvh."""
 
 import json
+import logging
 import sys
 
 import click
@@ -9,6 +10,9 @@ from stmcl.cuts import failed_checks
 from stmcl.snap import run_snap
 
 from .options import progress_bar
+from .verbosity import format_percent, is_quiet
+
+log = logging.getLogger("stmcl")
 
 
 @click.command("snap")
@@ -21,40 +25,48 @@ from .options import progress_bar
 @click.pass_context
 def command(ctx, run, as_json, strict, keep_failing_cuts):
     """Snap every edge of RUN's graph so any in-edge can be followed by any out-edge with a plain cut."""
-    quiet = ctx.obj.get("quiet", False) if ctx.obj else False
-    with progress_bar(None, "snapping edges", quiet) as wrap:
+    with progress_bar(None, "snapping edges", is_quiet(ctx)) as wrap:
         report = run_snap(run, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap,
                           keep_failing_cuts=keep_failing_cuts)
     c = report["checks"]
+    log.info("timings: snap %.3g s for %d hubs and %d edges", report["seconds"], len(report["hubs"]),
+             len(report["edges"]))
     if as_json:
         click.echo(json.dumps(report, indent=2))
-    elif not quiet:
-        moved = max((h["max_joint_move_fraction_of_height"] for h in report["hubs"]), default=0)
-        click.echo(f"snapped {report['clips']} edge clips into {run}/clips; members moved at most "
-                   f"{moved:.1%} of body height", err=True)
-        click.echo(f"C0: max {c['c0_max']:.2e} (limit {c['c0_limit']:.2e}) {'ok' if c['c0_ok'] else 'FAILED'}, "
-                   f"over {c['pairs']} in/out pairs", err=True)
-        click.echo(f"C1: velocity discontinuity max {c['c1_max_discontinuity']:.3g} (limit {c['c1_limit']:.3g}, the "
-                   f"corpus's median velocity change per frame; {c['c1_pairs_discontinuity_over_limit']} pairs above) "
-                   f"{'ok' if c['c1_ok'] else 'FAILED'}; raw velocity change across the cut median "
-                   f"{c['c1_median_jump']:.3g}, max {c['c1_max_jump']:.3g} ({c['c1_pairs_over_limit']} pairs above)",
-                   err=True)
-        click.echo(f"foot skate (largest step of a planted foot per frame): {c['foot_skate_max_before']:.3g} before "
-                   f"cleanup, {c['foot_skate_max_after']:.3g} after, median edge {c['foot_skate_median_after']:.3g}; "
-                   f"{c['edges_within_skate_limit']:.0%} of edges within {c['foot_skate_limit']:.3g} "
-                   f"{'ok' if c['foot_skate_ok'] else 'FAILED'}", err=True)
-        if c["edges_cleanup_fallback"]:
-            click.echo(f"foot cleanup: {c['edges_cleanup_fallback']} edges kept as displaced (the cleanup would have "
-                       "made their skate worse)", err=True)
+    elif not is_quiet(ctx):
+        _print_summary(report, run)
     dropped = report["dropped_edges"]
     if dropped:  # the graph changed: on stderr with --json and -q too
-        n = c["edges_dropped_for_c1"]
+        n, g = c["edges_dropped_for_c1"], report["graph"]
+        off = f" and {len(dropped) - n} left off the core" if len(dropped) > n else ""
         click.echo(f"stmcl: warning: dropped {n} edge{'s' if n != 1 else ''} whose cuts stay over the C1 bound "
-                   f"({dropped[0]['reason']}){' and ' + str(len(dropped) - n) + ' left off the core' if len(dropped) > n else ''}"
-                   f"; the graph now has {report['graph']['hubs']} hubs, {report['graph']['edges']} edges, coverage "
-                   f"{report['graph']['coverage']:.1%}", err=True)
+                   f"({dropped[0]['reason']}){off}; the graph now has {g['hubs']} hubs, {g['edges']} edges, coverage "
+                   f"{format_percent(g['coverage'])}", err=True)
     failed = failed_checks(c)
     if failed:  # always on stderr, --json and -q too: a failed check is never silent
         click.echo(f"stmcl: warning: snap checks FAILED: {failed}", err=True)
         if strict:
             ctx.exit(3)
+
+
+def _print_summary(report: dict, run) -> None:
+    """The checks, lengths in corpus units (the BVH's), velocities in corpus units per frame."""
+    c = report["checks"]
+    moved = max((h["max_joint_move_fraction_of_height"] for h in report["hubs"]), default=0)
+    click.echo(f"snapped {report['clips']} edge clips into {run}/clips in {report['seconds']:.1f} s; members moved "
+               f"at most {moved:.1%} of body height", err=True)
+    click.echo(f"C0: max {c['c0_max']:.2e} corpus units (limit {c['c0_limit']:.2e}, 1e-4 of body height) "
+               f"{'ok' if c['c0_ok'] else 'FAILED'}, over {c['pairs']} in/out pairs", err=True)
+    click.echo(f"C1: velocity discontinuity max {c['c1_max_discontinuity']:.3g} corpus units/frame (limit "
+               f"{c['c1_limit']:.3g}, the corpus's median velocity change per frame; "
+               f"{c['c1_pairs_discontinuity_over_limit']} pairs above) {'ok' if c['c1_ok'] else 'FAILED'}; raw "
+               f"velocity change across the cut median {c['c1_median_jump']:.3g}, max {c['c1_max_jump']:.3g} corpus "
+               f"units/frame ({c['c1_pairs_over_limit']} pairs above)", err=True)
+    click.echo(f"foot skate (largest step of a planted foot per frame, corpus units): "
+               f"{c['foot_skate_max_before']:.3g} before cleanup, {c['foot_skate_max_after']:.3g} after, median edge "
+               f"{c['foot_skate_median_after']:.3g}; "
+               f"{c['edges_within_skate_limit']:.0%} of edges within {c['foot_skate_limit']:.3g} "
+               f"{'ok' if c['foot_skate_ok'] else 'FAILED'}", err=True)
+    if c["edges_cleanup_fallback"]:
+        click.echo(f"foot cleanup: {c['edges_cleanup_fallback']} edges kept as displaced (the cleanup would have "
+                   "made their skate worse)", err=True)

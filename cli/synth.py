@@ -1,37 +1,50 @@
 """``stmcl synth RUN``: motions planned on the snapped graph, written as one BVH."""
 
 import json
+import logging
 
 import click
 
 from stmcl.synth import SynthError, SynthOptions, synth
 
+from .verbosity import format_timings, is_quiet
+
+log = logging.getLogger("stmcl")
+
 
 @click.command("synth")
 @click.argument("run", type=click.Path())
-@click.option("--walk", "walk_seconds", type=float, default=None, help="Random walk of this many seconds.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of --walk: same seed, same file.")
-@click.option("--path", "path_file", type=click.Path(dir_okay=False), default=None,
-              help="Follow the floor polyline in FILE.csv (x,z rows, corpus units; header 'x,z' optional).")
-@click.option("--target", default=None, help="Reach X,Z[,HEADING_DEG] (heading 0 = facing +Z, 90 = +X) from the "
-                                             "origin, facing +Z, as soon as the graph allows.")
-@click.option("--commands", "commands_file", type=click.Path(dir_okay=False), default=None,
-              help="Steering script FILE.csv: time,heading / time,speed / time,heading,speed rows.")
-@click.option("--duration", type=float, default=None, help="Length of a --commands motion (default: last "
-                                                           "command + 3 s).")
-@click.option("--start", type=int, default=None, help="Start hub (default: chosen by the planner / the seed).")
-@click.option("--tolerance", type=float, default=None, help="--target: arrival tolerance in corpus units "
-                                                            "(default 6 %% of the skeleton's height).")
-@click.option("--heading-tolerance", type=float, default=15.0, show_default=True,
+@click.option("--walk", "walk_seconds", type=float, default=None, metavar="SECONDS",
+              help="Random walk of this many seconds.")
+@click.option("--seed", type=int, default=0, show_default=True, metavar="N", help="Seed of --walk: same seed, same "
+                                                                                    "file.")
+@click.option("--path", "path_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
+              help="Follow the floor polyline in FILE.csv (x,z rows in corpus units, the BVH's, usually cm; header "
+                   "'x,z' optional), from the origin facing +Z.")
+@click.option("--target", default=None, metavar="X,Z[,DEG]",
+              help="Reach X,Z (corpus units), facing DEG degrees if given (0 = facing +Z, 90 = +X), from the origin "
+                   "facing +Z, as soon as the graph allows.")
+@click.option("--commands", "commands_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
+              help="Steering script: time,heading / time,speed / time,heading,speed rows (seconds, degrees, corpus "
+                   "units per second).")
+@click.option("--duration", type=float, default=None, metavar="SECONDS",
+              help="Length of a --commands motion in seconds (default: last command + 3 s).")
+@click.option("--start", type=int, default=None, metavar="HUB",
+              help="Start hub id (default: chosen by the planner / the seed).")
+@click.option("--tolerance", type=float, default=None, metavar="LENGTH",
+              help="--target: arrival tolerance in corpus units (default 6 % of the skeleton's height).")
+@click.option("--heading-tolerance", type=float, default=15.0, show_default=True, metavar="DEG",
               help="--target: arrival heading tolerance in degrees.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, help="Write the motion to FILE.bvh.")
-@click.option("--preview", type=click.Path(dir_okay=False), default=None,
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, metavar="FILE.bvh",
+              help="Write the motion to FILE.bvh.")
+@click.option("--preview", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
               help="PNG: top-down root trajectory and a filmstrip of poses.")
-@click.option("--gif", type=click.Path(dir_okay=False), default=None, help="Animated stick figure (needs pillow).")
+@click.option("--gif", type=click.Path(dir_okay=False), default=None, metavar="FILE.gif",
+              help="Animated stick figure (needs pillow).")
 @click.option("--clips", default=None, metavar="GLOB[,GLOB]",
               help="Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; the graph is "
                    "pruned again to a strongly connected core).")
-@click.option("--beam", type=click.IntRange(1, 100_000), default=192, show_default=True,
+@click.option("--beam", type=click.IntRange(1, 100_000), default=192, show_default=True, metavar="N",
               help="--path: states the search keeps per step (wider: closer to the path, slower).")
 @click.option("--labels", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Only edges from the clips this clip,label CSV lists (clip names as in the run's manifest).")
@@ -61,28 +74,32 @@ def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, dura
     if unknown:  # a labels file for a larger library is normal, but a typo must not pass unseen
         click.echo(f"stmcl: warning: {len(unknown)} clip{'s' if len(unknown) != 1 else ''} of {labels} not in {run}: "
                    f"{', '.join(unknown[:5])}{' …' if len(unknown) > 5 else ''}", err=True)
+    log.info("timings: %s; %d of the graph's edges usable", format_timings(s["timings"]), s["graph_edges_used"])
     if as_json:
         click.echo(json.dumps(s, indent=2))
-    else:
+    elif not is_quiet(ctx):
         _print_summary(s, mode, output)
     if not s["ok"]:  # never silent: on stderr with --json too, and exit 3
-        what = (f"the motion ends {m['distance_left']:.1f} units of path short of the end ({m['path_length']:.1f} long; "
-                f"end error {m['end_error']:.1f})" if mode == "path" else
-                f"the target was not reached (final error {m['final_error']:.1f}, tolerance {m['tolerance']:.1f})")
+        what = (f"the motion ends {m['distance_left']:.1f} corpus units of path short of the end "
+                f"({m['path_length']:.1f} long; end error {m['end_error']:.1f})" if mode == "path" else
+                f"the target was not reached (final error {m['final_error']:.1f} corpus units, tolerance "
+                f"{m['tolerance']:.3g})")
         click.echo(f"stmcl: error: {what}{'; wrote ' + output + ' anyway' if output else ''}", err=True)
         ctx.exit(3)
 
 
 def _print_summary(s: dict, mode: str, output) -> None:
+    """One line (lengths in corpus units, times in seconds, angles in degrees), and one per steering command."""
     m = s["metrics"]
     line = (f"{mode}: {s['duration']:.2f} s, {s['frames']} frames, {s['edge_count']} edges from hub {s['start_hub']}; "
-            f"planning {s['timings']['planning'] * 1000:.1f} ms")
+            f"planning {s['timings']['planning']:.3f} s")
     if mode == "path":
-        line += (f"; deviation mean {m['mean_deviation']:.1f} max {m['max_deviation']:.1f}, end error "
-                 f"{m['end_error']:.1f}{'' if m['reached_end'] else ' (end not reached)'}")
+        line += (f"; deviation mean {m['mean_deviation']:.1f}, max {m['max_deviation']:.1f}, end error "
+                 f"{m['end_error']:.1f} corpus units{'' if m['reached_end'] else ' (end not reached)'}")
     elif mode == "target":
-        line += f"; {'reached' if m['reached'] else 'NOT reached'} in {m['time']:.2f} s, final error {m['final_error']:.1f}"
-        if "final_heading_error_deg" in m:
+        line += (f"; {'reached' if m['reached'] else 'NOT reached'} in {m['time']:.2f} s, final error "
+                 f"{m['final_error']:.1f} corpus units")
+        if m.get("final_heading_error_deg") is not None:
             line += f", heading error {m['final_heading_error_deg']:.1f}°"
     elif mode == "commands":
         lat = [c["latency"] for c in m["commands"] if c["latency"] is not None]
@@ -90,5 +107,15 @@ def _print_summary(s: dict, mode: str, output) -> None:
     click.echo(line + (f"; wrote {output}" if output else ""), err=True)
     if mode == "commands":
         for c in m["commands"]:
-            click.echo(f"  t={c['time']:>7.2f}  heading {c['heading']}  speed {c['speed']}  latency {c['latency']}  "
-                       f"settle {c['settle']}", err=True)
+            click.echo("  " + _command_row(c), err=True)
+
+
+def _command_row(c: dict) -> str:
+    """A steering command and how the motion answered it; a missing value (null in --json) said in words."""
+    heading = "heading free" if c["heading"] is None else f"heading {c['heading']:g}°"
+    speed = "speed free" if c["speed"] is None else f"speed {c['speed']:g} corpus units/s"
+    latency = ("no clip chosen under it (the next command came first)" if c["latency"] is None
+               else f"latency {c['latency']:.2f} s")
+    settle = ("not settled before the next command or the end" if c["settle"] is None
+              else f"settled in {c['settle']:.2f} s")
+    return f"t={c['time']:>7.2f} s  {heading}  {speed}  {latency}  {settle}"

@@ -7,12 +7,14 @@ import click
 
 from stmcl.view import write_view
 
+from .verbosity import is_quiet
+
 
 @click.command("view")
 @click.argument("run", type=click.Path())
-@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None,
+@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, metavar="FILE.html",
               help="Write the page to FILE.html (default RUN/view.html).")
-@click.option("--motion", "motions", type=click.Path(dir_okay=False), multiple=True,
+@click.option("--motion", "motions", type=click.Path(dir_okay=False), multiple=True, metavar="FILE.bvh",
               help="Also play this BVH file (e.g. from `stmcl synth`), its root path drawn on the floor; repeatable.")
 @click.option("--json", "as_json", is_flag=True, help="Print a summary as JSON on stdout.")
 @click.pass_context
@@ -22,8 +24,7 @@ def command(ctx, run, output, motions, as_json):
     s = write_view(run, output, motions)
     if as_json:
         click.echo(json.dumps(s, indent=2))
-    quiet = ctx.obj.get("quiet", False) if ctx.obj else False
-    if not quiet:
+    elif not is_quiet(ctx):
         click.echo(f"wrote {s['output']} ({s['bytes'] / 1e6:.1f} MB: {s['hubs']} hubs, {s['edges']} edges, "
                    f"{len(s['motions'])} motions); open it in a browser: file://{os.path.abspath(s['output'])}",
                    err=True)

@@ -13,7 +13,6 @@ the final sum: 20·K flops, K = (2h+1)·J points.
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
@@ -147,43 +146,38 @@ def table(results: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(prog="stmcl bench", description=__doc__.splitlines()[0])
-    p.add_argument("--sizes", default="4000,8000,16000", help="synthetic corpus sizes (frames), comma-separated")
-    p.add_argument("--engines", default="opencl,numpy,reference")
-    p.add_argument("--no-shared", action="store_true", help="skip the shared corpus")
-    p.add_argument("--repeat", type=int, default=3)
-    p.add_argument("--sample-rows", type=int, default=8,
-                   help="rows for the reference timing and error (0: no reference, e.g. for a peak-RSS run)")
-    p.add_argument("--json", dest="json_path", default=None, help="also write the results as JSON here")
-    p.add_argument("--one", default=None, help=argparse.SUPPRESS)
-    a = p.parse_args(argv)
-    if a.one:
-        args = json.loads(a.one)
-        r = measure_one(args["kind"], args.get("frames"), args["engine"], args["repeat"], args["sample_rows"])
-        print(json.dumps(r))
-        return 0
-    configs = []
+def shared_corpus_present() -> bool:
     here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    if not a.no_shared and os.path.isdir(os.path.join(here, "..", "shared", "corpus", "bandai-namco")):
-        configs.append(("shared", None, "bandai-namco"))
-    configs += [("synthetic", int(s), f"synthetic {int(s)}") for s in a.sizes.split(",") if s.strip()]
+    return os.path.isdir(os.path.join(here, "..", "shared", "corpus", "bandai-namco"))
+
+
+def run_benchmark(sizes=(4000, 8000, 16000), engines=("opencl", "numpy", "reference"), shared: bool = True,
+                  repeat: int = 3, sample_rows: int = 8, progress=None) -> dict:
+    """Every (corpus, engine) measurement, each in a child process: the shared corpus (when ``shared``
+    and ../shared is there), then synthetic corpora of ``sizes`` frames. ``progress(text)`` before each."""
+    configs = [("shared", None, "bandai-namco")] if shared and shared_corpus_present() else []
+    configs += [("synthetic", int(n), f"synthetic {int(n)}") for n in sizes]
     results = []
     for kind, frames, label in configs:
-        for engine in [e.strip() for e in a.engines.split(",") if e.strip()]:
-            print(f"bench: {label} / {engine} …", file=sys.stderr, flush=True)
-            r = _child({"kind": kind, "frames": frames, "engine": engine, "repeat": a.repeat,
-                        "sample_rows": a.sample_rows})
+        for engine in engines:
+            if progress:
+                progress(f"bench: {label} / {engine} …")
+            r = _child({"kind": kind, "frames": frames, "engine": engine, "repeat": repeat,
+                        "sample_rows": sample_rows})
             r["corpus"] = label
             results.append(r)
-    report = {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "results": results}
-    print(f"machine: {report['machine']} ({report['date']})")
-    print(table(results))
-    if a.json_path:
-        with open(a.json_path, "w") as fh:
-            json.dump(report, fh, indent=2)
+    return {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "results": results}
+
+
+def _measure_child(arg: str) -> int:
+    """``python -m stmcl.bench --one JSON``: one measurement (what _child starts), its JSON on stdout."""
+    args = json.loads(arg)
+    print(json.dumps(measure_one(args["kind"], args.get("frames"), args["engine"], args["repeat"],
+                                 args["sample_rows"])))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    if len(sys.argv) != 3 or sys.argv[1] != "--one":
+        sys.exit("usage: python -m stmcl.bench --one JSON (one measurement; the harness is `stmcl bench`)")
+    sys.exit(_measure_child(sys.argv[2]))

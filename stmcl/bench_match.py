@@ -1,6 +1,6 @@
 """End-to-end benchmark: ``stmcl match`` as a user runs it, beside the engine alone and numpy baselines.
 
-``python bench/match.py [--corpora shared,x8,120fps] [--repeat N] [--json FILE]``
+``python bench/match.py [--corpora shared,x8,120fps] [--repeat N] [--json-out FILE.json]``
 
 Rows per corpus, each measured in its own fresh child process (peak RSS is that process's own
 maximum resident set, from ``os.wait4``):
@@ -324,7 +324,8 @@ def main(argv=None) -> int:
                    help="rows: gemm, numpy, engine, none (match --images none), all (match --images all)")
     p.add_argument("--all-max-frames", type=int, default=20_000,
                    help="skip `match --images all` above this many frames (0: never skip)")
-    p.add_argument("--json", dest="json_path", default=None, help="also write the results as JSON here")
+    p.add_argument("--json-out", "--json", dest="json_path", default=None, metavar="FILE.json",
+                   help="also write the results as JSON to FILE.json (as stmcl bench --json-out; --json: its old name)")
     p.add_argument("--one", default=None, help=argparse.SUPPRESS)
     a = p.parse_args(argv)
     if a.one:

@@ -455,6 +455,35 @@ def make_example_corpus(directory, seed: int = 0) -> list[str]:
     return sorted(paths)
 
 
+# Sample inputs of `stmcl synth --path` and `--commands` on the example graph, written beside the clips
+# (`stmcl match DIR` reads only the .bvh files of a folder). Lengths in cm, as the clips.
+EXAMPLE_PATH = {"forward": 800.0, "aside": 200.0, "points": 33}  # a lane change: 2 m to +X over 8 m along +Z
+EXAMPLE_STEERING = [(0, 0, 120), (3, 60, None), (6, -30, None), (9, 30, 150)]  # time s, heading °, speed cm/s
+
+
+def example_path() -> np.ndarray:
+    """x,z points of a gentle S-curve from the origin along +Z (the way `stmcl synth` starts): x rises from
+    0 to ``aside`` as (1 − cos(π z / forward)) / 2, flat at both ends."""
+    z = np.linspace(0.0, EXAMPLE_PATH["forward"], EXAMPLE_PATH["points"])
+    return np.column_stack([EXAMPLE_PATH["aside"] * (1.0 - np.cos(np.pi * z / EXAMPLE_PATH["forward"])) / 2.0, z])
+
+
+def write_example_inputs(directory) -> dict[str, str]:
+    """``<directory>/path.csv`` (x,z rows) and ``steer.csv`` (time,heading,speed rows; an empty cell keeps
+    the previous value), as `stmcl synth --path` and `--commands` read them; their paths."""
+    directory = os.fspath(directory)
+    path, steer = os.path.join(directory, "path.csv"), os.path.join(directory, "steer.csv")
+    rows = "".join(f"{x:.1f},{z:.1f}\n" for x, z in example_path())
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write("# stmcl synth RUN --path path.csv: a floor path in cm (the clips' units), from the origin "
+                 "along +Z\nx,z\n" + rows)
+    with open(steer, "w", encoding="utf-8") as fh:
+        fh.write("# stmcl synth RUN --commands steer.csv: time in s, heading in degrees (0 = +Z, 90 = +X), speed "
+                 "in cm/s; an empty cell keeps the previous value\ntime,heading,speed\n")
+        fh.write("".join(",".join("" if v is None else f"{v:g}" for v in row) + "\n" for row in EXAMPLE_STEERING))
+    return {"path": path, "commands": steer}
+
+
 def synthetic_motions(total_frames: int, seed: int = 0, fps: float = 30) -> list[tuple[str, Motion]]:
     """Random walk/run/stand clips of 4–12 s, exactly ``total_frames`` frames in all (last clip cut).
 

@@ -100,6 +100,21 @@ def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
                           stdin=subprocess.DEVNULL, **kw)
 
 
+def cli(*args):
+    """`stmcl ARGS` in this process, through click's test runner (stdout and stderr apart); exceptions raise."""
+    from click.testing import CliRunner
+
+    from stmcl.cli import main
+
+    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
+
+
+def cli_ok(*args):
+    r = cli(*args)
+    assert r.exit_code == 0, f"stmcl {' '.join(map(str, args))}: exit {r.exit_code}\n{r.output}"
+    return r
+
+
 def run_ok(*args, **kw) -> subprocess.CompletedProcess:
     p = stmcl(*args, **kw)
     assert p.returncode == 0, f"stmcl {' '.join(map(str, args))} failed ({p.returncode}):\n{p.stderr[-3000:]}"

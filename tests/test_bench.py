@@ -1,22 +1,52 @@
-"""The benchmark harness runs end to end (speed itself is measured in bench/, not asserted here)."""
+"""The benchmark harnesses run end to end (speed itself is measured in bench/, not asserted here)."""
 
 import json
+import subprocess
+import sys
+from pathlib import Path
 
-from stmcl.bench import main
+from conftest import cli
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
-def test_harness_smoke(tmp_path, capsys):
+def bench(*args):
+    return cli("bench", *args)
+
+
+def test_harness_smoke(tmp_path):
+    """`stmcl bench --json` prints the report on stdout (the table on stderr), --json-out writes the same."""
     out = tmp_path / "bench.json"
-    assert main(["--no-shared", "--sizes", "300", "--repeat", "1", "--sample-rows", "2",
-                 "--engines", "opencl,numpy,reference", "--json", str(out)]) == 0
-    report = json.loads(out.read_text())
+    r = bench("--no-shared", "--sizes", "300", "--repeat", "1", "--sample-rows", "2",
+              "--engines", "opencl,numpy,reference", "--json", "--json-out", out)
+    assert r.exit_code == 0, r.output
+    report = json.loads(r.stdout)  # stdout is exactly the JSON document
+    assert json.loads(out.read_text()) == report
     engines = {r["engine"].split()[0]: r for r in report["results"]}
     assert set(engines) == {"opencl", "numpy", "reference"}, report
-    for r in report["results"]:
-        assert "error" not in r, r
-        assert r["frames"] == 300 and r["seconds"] > 0
+    for res in report["results"]:
+        assert "error" not in res, res
+        assert res["frames"] == 300 and res["seconds"] > 0
     assert engines["opencl"]["error_q01"] <= 1e-3 and engines["numpy"]["error_q01"] <= 1e-3
-    assert "| synthetic 300 |" in capsys.readouterr().out
+    assert "| synthetic 300 |" in r.stderr and "bench: synthetic 300 / numpy" in r.stderr
+
+
+def test_bench_is_a_click_command_like_the_others(tmp_path):
+    """Its options in --help (also as bench/distance.py), -q silences the progress lines, the table goes to
+    stdout without --json, and --json takes no file name (that is --json-out's)."""
+    text = bench("--help").stdout
+    for part in ("--sizes N[,N…]", "--engines ENGINE[,ENGINE…]", "--no-shared", "--repeat N", "--sample-rows N",
+                 "--json ", "--json-out FILE.json", "-q, --quiet"):
+        assert part in text, (part, text)
+    p = subprocess.run([sys.executable, str(ROOT / "bench" / "distance.py"), "--help"], capture_output=True,
+                       text=True, cwd=ROOT)
+    assert p.returncode == 0 and "--json-out FILE.json" in p.stdout, p.stderr
+    r = bench("--no-shared", "--sizes", "200", "--repeat", "1", "--sample-rows", "0", "--engines", "numpy", "-q")
+    assert r.exit_code == 0 and r.stderr == "" and "| synthetic 200 |" in r.stdout, r.output
+    r = bench("--no-shared", "--sizes", "200", "--engines", "numpy", "--json", tmp_path / "x.json")
+    assert r.exit_code == 2 and "unexpected extra argument" in r.stderr, r.output
+    r = bench("--sizes", "4k", "--engines", "numpy")
+    assert r.exit_code == 2 and "--sizes" in r.stderr, r.output
 
 
 def test_gemm_baseline_is_the_same_distance():
@@ -47,7 +77,7 @@ def test_match_harness_smoke(tmp_path, capsys):
     from stmcl.bench_match import main as match_main
 
     out = tmp_path / "match.json"
-    assert match_main(["--corpora", "400@30", "--what", "gemm,engine,none", "--json", str(out)]) == 0
+    assert match_main(["--corpora", "400@30", "--what", "gemm,engine,none", "--json-out", str(out)]) == 0
     rows = json.loads(out.read_text())["results"]
     assert [r["what"].split()[0] for r in rows] == ["plain", "opencl", "stmcl"], rows
     assert all("error" not in r and r["seconds"] > 0 for r in rows), rows

@@ -1,11 +1,17 @@
 """The command line's exit codes for the user's environment: a path that cannot be made is exit 2 with a
-one-line message naming it, not an internal error (1)."""
+one-line message naming it, not an internal error (1). And the habits every command shares: -q/-v before or
+after the subcommand, help texts with real metavars and units, summary lines with units and no None, the
+example corpus's synth inputs."""
 
 from __future__ import annotations
 
+import json
+import re
+import shutil
+
 import pytest
 
-from conftest import MINI_DIR, stmcl
+from conftest import MINI_DIR, cli_ok, stmcl
 
 
 @pytest.mark.parametrize("where", ["under-a-file", "empty"])
@@ -75,3 +81,130 @@ def test_full_disk_is_exit_2_and_leaves_nothing(tmp_path):
             not [x for x in (tiny / "run").iterdir() if x.name == ".lock" or x.name.startswith(".partial")]
     finally:
         subprocess.run(["umount", str(tiny)], capture_output=True)
+
+
+# --- habits every command shares (issue 17): -q/-v anywhere, help texts, summaries, example inputs --------------
+
+@pytest.fixture
+def run_copy(example_run, tmp_path):
+    """A copy of the example run (graph and snap rewrite graph.json; the session's run stays as it is)."""
+    run = tmp_path / "RUN"
+    shutil.copytree(example_run, run)
+    return run
+
+
+def test_every_subcommand_takes_q_and_v():
+    from stmcl.cli import main
+
+    for name, command in main.commands.items():
+        opts = {o for p in command.params for o in p.opts}
+        assert {"-q", "--quiet", "-v", "--verbose"} <= opts, (name, sorted(opts))
+
+
+def test_q_and_v_after_the_subcommand_add_to_the_group_s(run_copy):
+    r = cli_ok("graph", run_copy, "-q")
+    assert r.stderr == "" and r.stdout == "", r.output  # -q: warnings only
+    r = cli_ok("graph", run_copy)
+    assert " hubs, " in r.stderr and "INFO" not in r.stderr and "DEBUG" not in r.stderr, r.stderr
+    r = cli_ok("graph", run_copy, "-v")  # the stage's details
+    assert "stmcl: INFO: timings: graph " in r.stderr and "DEBUG" not in r.stderr, r.stderr
+    r = cli_ok("-q", "graph", run_copy, "-v")  # the counts add up: back to the default
+    assert " hubs, " in r.stderr and "INFO" not in r.stderr, r.stderr
+    r = cli_ok("-v", "graph", run_copy, "-v")  # -vv: stmcl's debug lines
+    assert "stmcl: DEBUG: graph: run=" in r.stderr, r.stderr
+
+
+def test_v_shows_the_match_stage_s_device_and_timings(example_run, tmp_path):
+    corpus = example_run.parent / "corpus"
+    r = cli_ok("match", corpus, "-t", "q0.05", "-o", tmp_path / "RUN", "--images", "none", "-v")
+    assert "stmcl: INFO: device: " in r.stderr and "stmcl: INFO: timings: load " in r.stderr, r.stderr
+    assert "squared corpus units" in r.stderr
+
+
+def test_vv_is_stmcl_s_debug_only_vvv_lets_other_libraries_through(run_copy):
+    """A fresh process, as a user runs it: graph draws graph.png with matplotlib, whose font manager
+    logs hundreds of debug lines."""
+    p = stmcl("graph", run_copy, "-vv")
+    assert p.returncode == 0, p.stderr
+    assert "stmcl: DEBUG: graph: run=" in p.stderr and "stmcl: INFO: " in p.stderr, p.stderr
+    assert "matplotlib" not in p.stderr and "PIL" not in p.stderr and "font" not in p.stderr, p.stderr[:3000]
+    p = stmcl("-v", "graph", run_copy, "-vv")
+    assert p.returncode == 0, p.stderr
+    assert "stmcl: DEBUG: matplotlib" in p.stderr, p.stderr[:3000]
+
+
+def test_help_texts_name_their_values_and_units():
+    """No click default metavar (FLOAT, TEXT, INTEGER, PATH) in any --help, no literal %%, the window
+    half-width as what it is, and units where a number has one."""
+    from stmcl.cli import main
+
+    helps = {name: cli_ok(name, "--help").stdout for name in main.commands}
+    helps["stmcl"] = cli_ok("--help").stdout
+    for name, text in helps.items():
+        assert not re.search(r"\b(FLOAT|TEXT|INTEGER|PATH|FILENAME)\b", text), (name, text)
+        assert "%%" not in text, (name, text)
+        for option in ("-q, --quiet", "-v, --verbose"):
+            assert option in text, (name, option)
+    match = " ".join(helps["match"].split())
+    assert "--window-half FRAMES" in match and "2h+1" in match and "h = 5, an 11-frame window" in match, match
+    assert "--memory-budget MiB" in match and "--connect-timeout SECONDS" in match and "squared corpus units" in match
+    synth = " ".join(helps["synth"].split())
+    for part in ("--walk SECONDS", "--target X,Z[,DEG]", "--path FILE.csv", "--commands FILE.csv",
+                 "--tolerance LENGTH", "(default 6 % of the skeleton's height)", "--heading-tolerance DEG",
+                 "-o, --output FILE.bvh", "--beam N", "corpus units"):
+        assert part in synth, (part, synth)
+    assert "--hubs FILE.json" in helps["graph"] and "--max-edge-seconds SECONDS" in helps["graph"]
+
+
+def test_summary_lines_give_units_and_never_print_none(run_copy, tmp_path):
+    """graph, snap and every synth mode on the example run: each human line on stderr has its units and no
+    Python None (a command no clip answered, a settle time past the next command: said in words)."""
+    lines = []
+    r = cli_ok("graph", run_copy)
+    assert " s (min/median/max)" in r.stderr and "% of the corpus frames" in r.stderr, r.stderr
+    lines += r.stderr.splitlines()
+    r = cli_ok("snap", run_copy)
+    assert "corpus units/frame" in r.stderr and "corpus units (limit" in r.stderr, r.stderr
+    lines += r.stderr.splitlines()
+    inputs = _example_inputs(tmp_path)
+    for mode, value, unit in (("--walk", "5", " s, "), ("--path", inputs["path"], "corpus units"),
+                              ("--target", "300,200,90", "corpus units, heading error"),
+                              ("--commands", inputs["commands"], "corpus units/s")):
+        r = cli_ok("synth", run_copy, mode, value, "-o", tmp_path / "m.bvh")
+        assert unit in r.stderr and "planning " in r.stderr and " ms" not in r.stderr, r.stderr
+        lines += r.stderr.splitlines()
+    assert lines and not [line for line in lines if "None" in line], lines
+
+
+def test_a_steering_row_without_values_is_said_in_words():
+    from stmcl.cli.synth import _command_row
+
+    row = _command_row({"time": 6.0, "heading": None, "speed": None, "latency": None, "settle": None})
+    assert "None" not in row and "heading free" in row and "speed free" in row and "not settled" in row, row
+    row = _command_row({"time": 3.0, "heading": 60.0, "speed": 120.0, "latency": 0.333, "settle": 2.467})
+    assert row == "t=   3.00 s  heading 60°  speed 120 corpus units/s  latency 0.33 s  settled in 2.47 s", row
+
+
+def _example_inputs(folder):
+    r = cli_ok("example-corpus", folder / "corpus", "--json")
+    return json.loads(r.stdout)["synth_inputs"]
+
+
+def test_example_corpus_writes_synth_inputs_that_match_skips_and_synth_follows(example_run, tmp_path):
+    """path.csv and steer.csv beside the clips: not read by `stmcl match DIR` (.bvh only), accepted by
+    `stmcl synth` on the example run, the path's end reached."""
+    from stmcl.corpus import list_bvh_files
+
+    corpus = example_run.parent / "corpus"  # written by the example-corpus command, as the README says
+    path, steer = corpus / "path.csv", corpus / "steer.csv"
+    assert path.is_file() and steer.is_file()
+    assert all(f.endswith(".bvh") for f in list_bvh_files(corpus)) and len(list_bvh_files(corpus)) == 8
+    r = cli_ok("synth", example_run, "--path", path, "-o", tmp_path / "path.bvh", "--json")
+    s = json.loads(r.stdout)
+    assert s["ok"] and s["metrics"]["reached_end"] and s["metrics"]["path_length"] > 500, s["metrics"]
+    r = cli_ok("synth", example_run, "--commands", steer, "-o", tmp_path / "steer.bvh", "--json")
+    commands = json.loads(r.stdout)["metrics"]["commands"]
+    assert [c["time"] for c in commands] == [0, 3, 6, 9] and commands[-1]["speed"] == 150, commands
+    assert (tmp_path / "path.bvh").is_file() and (tmp_path / "steer.bvh").is_file()
+    assert _example_inputs(tmp_path) == {"path": str(tmp_path / "corpus" / "path.csv"),
+                                         "commands": str(tmp_path / "corpus" / "steer.csv")}

@@ -15,23 +15,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
-from conftest import BANDAI_DIR, fake_snap, locomotion_match
+from conftest import BANDAI_DIR, cli, fake_snap, locomotion_match
+from conftest import cli_ok as ok
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def cli(*args):
-    from stmcl.cli import main
-
-    return CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-
-
-def ok(*args):
-    r = cli(*args)
-    assert r.exit_code == 0, f"stmcl {' '.join(map(str, args))}: {r.exit_code}\n{r.output}"
-    return r
 
 
 @pytest.fixture(scope="module")
@@ -342,7 +330,7 @@ def test_impossible_circle_on_walk_only_corpus(tmp_path):
     assert s["timings"]["planning"] < 10
     assert not s["ok"] and not m["reached_end"] and 0 < m["distance_left"] <= m["path_length"], m
     assert m["path_max_deviation"] > m["max_deviation"] / 2  # the whole path counts: a part not walked too
-    assert f"{m['distance_left']:.1f} units of path short of the end" in r.stderr
+    assert f"{m['distance_left']:.1f} corpus units of path short of the end" in r.stderr
     assert (tmp_path / "c.bvh").is_file()  # the best walk is still written
 
 
