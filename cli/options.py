@@ -32,9 +32,6 @@ def corpus_options(f):
     return f
 
 
-ENGINE_PARAMS = ("engine_name", "device", "tile", "memory_budget")  # what engine_options adds, make_engine's order
-
-
 def engine_options(f):
     decorators = [
         click.option("--engine", "engine_name", type=click.Choice(ENGINES), default="auto", show_default=True,
@@ -50,30 +47,6 @@ def engine_options(f):
     for d in reversed(decorators):
         f = d(f)
     return f
-
-
-def load_from_options(corpus_paths, fps, position_channels, skip_mismatched, joints, window_half, taper,
-                      joint_weights, quiet=False):
-    """(corpus, spec) from the shared options; errors propagate as library user errors."""
-    from stmcl.clouds import make_spec
-    from stmcl.corpus import load_corpus
-
-    with progress_bar(None, "loading clips", quiet) as wrap:
-        corpus = load_corpus(list(corpus_paths), fps=fps, position_channels=position_channels,
-                             skip_mismatched=skip_mismatched,
-                             joints=[j.strip() for j in joints.split(",") if j.strip()] if joints else None,
-                             progress=wrap)
-    spec = make_spec(corpus.cloud_joint_names, corpus.fps, window_half=window_half, taper=taper,
-                     joint_weights=joint_weights)
-    return corpus, spec
-
-
-def make_engine(engine_name, device, tile, memory_budget):
-    from stmcl.engine import get_engine
-
-    if tile is not None and tile < 1:
-        raise click.BadParameter("must be at least 1", param_hint="--tile")
-    return get_engine(engine_name, device=device, host_budget=int(memory_budget) << 20, tile=tile)
 
 
 class progress_bar:
