@@ -127,9 +127,10 @@ def test_graph_on_a_full_disk_leaves_neither_half(tmp_path):
 
 @pytest.fixture
 def run_copy(example_run, tmp_path):
-    """A copy of the example run (graph and snap rewrite graph.json; the session's run stays as it is)."""
+    """A copy of the example run before snap (graph and snap rewrite graph.json; the session's run stays as it
+    is; without the snapped clips a new graph needs no --force)."""
     run = tmp_path / "RUN"
-    shutil.copytree(example_run, run)
+    shutil.copytree(example_run, run, ignore=shutil.ignore_patterns("clips", "view.html"))
     return run
 
 

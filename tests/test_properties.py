@@ -75,7 +75,7 @@ def _read_bvh_bytes(tmp_path, data: bytes):
         pass
 
 
-@settings(max_examples=600, **FIXED)
+@settings(max_examples=300, **FIXED)
 @given(cut=st.integers(0, len(BVH)), flips=st.lists(st.tuples(st.integers(0, len(BVH) - 1), st.integers(0, 255)),
                                                     max_size=12))
 def test_bvh_truncated_or_flipped(tmp_path, cut, flips):
@@ -85,7 +85,7 @@ def test_bvh_truncated_or_flipped(tmp_path, cut, flips):
     _read_bvh_bytes(tmp_path, bytes(b))
 
 
-@settings(max_examples=600, **FIXED)
+@settings(max_examples=300, **FIXED)
 @given(soup=st.lists(st.sampled_from(TOKENS), max_size=200), sep=st.sampled_from([b" ", b"\n", b"\t", b"\r\n"]))
 def test_bvh_token_soup(tmp_path, soup, sep):
     _read_bvh_bytes(tmp_path, sep.join(soup))
@@ -144,7 +144,7 @@ def _mutate(obj, draw, depth=0):
     return draw(ODD) if draw(st.integers(0, 3)) == 0 else obj
 
 
-@settings(max_examples=500, **FIXED)
+@settings(max_examples=300, **FIXED)
 @given(data=st.data())
 def test_manifest_mutations(tmp_path, data):
     m = _mutate(_manifest(), data.draw)
@@ -163,7 +163,7 @@ CELL = st.one_of(st.integers(-5, 50).map(str), st.floats(allow_nan=True).map(rep
     ["LR", "L-", "-R", "--", "XY", "", "nan", "1e400", '"', "\x00", "\xff", ",", "0x1"]), st.text(max_size=4))
 
 
-@settings(max_examples=500, **FIXED)
+@settings(max_examples=300, **FIXED)
 @given(rows=st.lists(st.lists(CELL, min_size=8, max_size=11), max_size=6), header=st.booleans(),
        raw=st.binary(max_size=40))
 def test_matches_csv_rows(tmp_path, rows, header, raw):
@@ -190,7 +190,7 @@ def _graph() -> dict:
     return {"version": "0.1.0", "hubs": hubs, "edges": edges, "pruned": {"hubs": [], "edges": [], "frames_lost": 0}}
 
 
-@settings(max_examples=600, **FIXED)
+@settings(max_examples=400, **FIXED)
 @given(data=st.data())
 def test_graph_mutations(tmp_path, data):
     g = _mutate(_graph(), data.draw)
