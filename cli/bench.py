@@ -46,11 +46,12 @@ def _engines(ctx, param, value: str) -> list[str]:
 def command(ctx, sizes, engines, no_shared, repeat, sample_rows, as_json, json_out):
     """Time the OpenCL engine, the numpy engine and the float64 reference on the shared corpus and on
     synthetic corpora; print a table (seconds, pairs/s, errors against the reference, peak RSS in MiB)."""
-    from stmcl.bench import run_benchmark, table
+    from stmcl.bench import json_safe, run_benchmark, table
     from stmcl.run import atomic_write_json
 
     say = None if is_quiet(ctx) else (lambda text: click.echo(text, err=True))
-    report = run_benchmark(sizes, engines, shared=not no_shared, repeat=repeat, sample_rows=sample_rows, progress=say)
+    report = json_safe(run_benchmark(sizes, engines, shared=not no_shared, repeat=repeat, sample_rows=sample_rows,
+                                     progress=say))
     if json_out:
         atomic_write_json(json_out, report)
     text = f"machine: {report['machine']} ({report['date']})\n{table(report['results'])}"

@@ -25,6 +25,19 @@ import numpy as np
 FLOPS_PER_POINT = 20
 
 
+
+def json_safe(obj):
+    """obj with NaN and infinities as null: JSON has no such numbers (an error not measured is null)."""
+    import math
+
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    return obj
+
 def _corpus(kind: str, frames: int | None):
     from .clouds import make_spec, make_features
     from .corpus import load_corpus
@@ -124,6 +137,11 @@ def machine() -> str:
     return f"{cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}"
 
 
+def _error(value) -> str:
+    """The error column: not measured (no reference rows) is blank."""
+    return "" if value is None or value != value else f"{value:.2g}"
+
+
 def table(results: list[dict]) -> str:
     head = ("| corpus | frames | pairs | engine | seconds | pairs/s | useful GFLOP/s | × numpy | × reference "
             "| max err / q01 | peak RSS MiB | device |")
@@ -141,7 +159,7 @@ def table(results: list[dict]) -> str:
         vs_ref = f"{ref['seconds'] / r['seconds']:.0f}" if ref else ""
         secs = f"{r['seconds']:.2f}" + (" (extrap.)" if r["extrapolated"] else "")
         lines.append(f"| {r['corpus']} | {r['frames']} | {r['pairs']:.3g} | {r['engine']} | {secs} | {rate:.3g} | "
-                     f"{rate * r['k'] * FLOPS_PER_POINT / 1e9:.1f} | {vs_np} | {vs_ref} | {r['error_q01']:.2g} | "
+                     f"{rate * r['k'] * FLOPS_PER_POINT / 1e9:.1f} | {vs_np} | {vs_ref} | {_error(r['error_q01'])} | "
                      f"{r['peak_rss_mib']:.0f} | {r.get('device', '')} |")
     return "\n".join(lines)
 

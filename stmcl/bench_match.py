@@ -376,8 +376,10 @@ def main(argv=None) -> int:
           f"median of {a.repeat}; total {report['seconds_total']:.0f} s")
     print(table(results, a.engine))
     if a.json_path:
-        with open(a.json_path, "w", encoding="utf-8") as fh:
-            json.dump(report, fh, indent=2)
+        from .bench import json_safe
+        from .run import atomic_write_json
+
+        atomic_write_json(a.json_path, json_safe(report))
     return 0 if not any("error" in r for r in results) else 1
 
 

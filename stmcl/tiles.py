@@ -253,7 +253,7 @@ class TileStore:
                     log.info("--fresh: removing %s", os.path.join(self.root, name))
                     shutil.rmtree(os.path.join(self.root, name), ignore_errors=True)
                 elif name != key:  # never used here; kept (a mistyped rerun must not cost a long run's tiles)
-                    log.info("ignoring %s: tiles of other inputs or parameters (removed when this run finishes)",
+                    log.warning("ignoring %s: tiles of other inputs or parameters (removed when this run finishes)",
                              os.path.join(self.root, name))
         os.makedirs(self.folder, exist_ok=True)
         info = os.path.join(self.folder, "key.json")

@@ -43,6 +43,13 @@ def test_bench_is_a_click_command_like_the_others(tmp_path):
     assert p.returncode == 0 and "--json-out FILE.json" in p.stdout, p.stderr
     r = bench("--no-shared", "--sizes", "200", "--repeat", "1", "--sample-rows", "0", "--engines", "numpy", "-q")
     assert r.exit_code == 0 and r.stderr == "" and "| synthetic 200 |" in r.stdout, r.output
+    r = bench("--no-shared", "--sizes", "200", "--repeat", "1", "--sample-rows", "0", "--engines", "numpy", "--json")
+
+    def strict(text):  # JSON has no NaN: an error not measured is null
+        raise ValueError(f"{text} in --json output")
+
+    report = json.loads(r.stdout, parse_constant=strict)
+    assert [x["error_q01"] for x in report["results"]] == [None], report["results"]
     r = bench("--no-shared", "--sizes", "200", "--engines", "numpy", "--json", tmp_path / "x.json")
     assert r.exit_code == 2 and "unexpected extra argument" in r.stderr, r.output
     r = bench("--sizes", "4k", "--engines", "numpy")
