@@ -23,7 +23,7 @@ def get_engine(name: str = "auto", device: str | None = None, **kw) -> Engine:
     if name == "auto" and not available():
         if device:
             raise EngineError(f"--device {device!r} given but no OpenCL platform is available")
-        log.warning("no OpenCL platform found: using the numpy engine (same results, slower)")
+        log.warning("no OpenCL platform found: using the numpy engine (the same distances within float32 rounding, slower)")
         return NumpyEngine(**kw)
     return OpenCLEngine(device=device, **kw)
 
