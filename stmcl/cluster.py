@@ -100,7 +100,8 @@ class open_client:
         import dask
         from distributed import Client, LocalCluster
 
-        if not log.isEnabledFor(logging.DEBUG):  # Dask's INFO lines would drown stmcl's own (-v shows them)
+        # Dask's INFO lines would drown stmcl's own: other libraries speak only from -vvv (root logger at DEBUG)
+        if not logging.getLogger().isEnabledFor(logging.DEBUG):
             for name in ("distributed", "dask"):
                 if logging.getLogger(name).level in (logging.NOTSET, logging.INFO):
                     logging.getLogger(name).setLevel(logging.WARNING)
