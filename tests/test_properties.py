@@ -216,3 +216,41 @@ def test_run_files_random_bytes(tmp_path, data):
             read()
         except RunError:
             pass
+
+
+@pytest.fixture(scope="module")
+def real_files(tmp_path_factory) -> list[bytes]:
+    """Real BVH files: the shared mini corpus where present, else the example corpus (another exporter's
+    layout: ours)."""
+    from conftest import MINI_DIR
+    from stmcl.synthetic import make_example_corpus
+
+    paths = sorted(MINI_DIR.glob("*.bvh")) if MINI_DIR.is_dir() else \
+        make_example_corpus(tmp_path_factory.mktemp("example"))
+    return [open(p, "rb").read() for p in paths]
+
+
+@settings(max_examples=300, **FIXED)
+@given(data=st.data())
+def test_real_files_mutated(tmp_path, real_files, data):
+    """Real files cut short, with lines dropped or repeated, or bytes changed: a BvhError or a sound motion."""
+    src = data.draw(st.sampled_from(real_files))
+    lines = src.split(b"\n")
+    kind = data.draw(st.sampled_from(["cut", "lines", "bytes"]))
+    if kind == "cut":
+        out = src[:data.draw(st.integers(0, len(src)))]
+    elif kind == "lines":
+        for _ in range(data.draw(st.integers(1, 6))):
+            k = data.draw(st.integers(0, len(lines) - 1))
+            if data.draw(st.booleans()):
+                del lines[k]
+            else:
+                lines.insert(k, lines[data.draw(st.integers(0, len(lines) - 1))])
+        out = b"\n".join(lines)
+    else:
+        b = bytearray(src)
+        for at, value in data.draw(st.lists(st.tuples(st.integers(0, len(b) - 1), st.integers(0, 255)), min_size=1,
+                                            max_size=8)):
+            b[at] = value
+        out = bytes(b)
+    _read_bvh_bytes(tmp_path, out)
