@@ -477,6 +477,8 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     the search's start-up."""
     from stmcl.synth import SynthOptions, shape_paths, synth
 
+    if graph == "shared" and not BANDAI_DIR.is_dir():  # its run falls back to the example graph: covered below
+        pytest.skip(f"{BANDAI_DIR} absent")
     run = {"shared": lambda: request.getfixturevalue("snapped_run"),
            "shared+varied": lambda: request.getfixturevalue("varied_snap")[0],
            "example": lambda: request.getfixturevalue("example_run")}[graph]()
