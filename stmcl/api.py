@@ -136,7 +136,7 @@ def view(run, output=None, motions=()) -> dict:
     """``stmcl view RUN``: write one self-contained HTML page (default RUN/view.html) that plays and steers
     RUN's snapped graph, with the BVH files ``motions`` to play beside it; return the summary ``--json``
     prints (``output``, ``bytes``, ``hubs``, ``edges``, ``frames``, ``motions``)."""
-    return write_view(_path(run), output, motions)
+    return write_view(run, output, motions)
 
 
 def open_run(run) -> RunContext:

@@ -22,6 +22,11 @@ class RunContext:
         self.path = os.fspath(path)
         self.manifest = read_manifest(self.path)
 
+    @classmethod
+    def of(cls, run) -> "RunContext":
+        """``run`` itself when it is a context already (what it derived is kept), else the folder opened."""
+        return run if isinstance(run, cls) else cls(run)
+
     # --- what the manifest says ---------------------------------------------------------------
 
     @property

@@ -176,10 +176,6 @@ class GraphOptions:
             raise GraphError("--hubs-only needs --hubs FILE.json")
 
 
-def _context(run) -> RunContext:
-    return run if isinstance(run, RunContext) else RunContext(run)
-
-
 def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
     """A corpus-wide frame as (clip index, frame in that clip)."""
     starts = ctx.corpus.clip_starts
@@ -189,7 +185,7 @@ def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
 
 def suggest_hubs(run, count: int) -> list[dict]:
     """The ``count`` best candidate hubs of RUN (most clips covered, then members), nothing written."""
-    ctx = _context(run)
+    ctx = RunContext.of(run)
     sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
     out = []
     for f in suggest(sets, count, ctx.min_gap):
@@ -380,7 +376,7 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
 
     t0 = time.perf_counter()
     options.check()
-    ctx = _context(run)
+    ctx = RunContext.of(run)
     later = later_outputs(ctx.path, "graph")
     if later and not options.force:
         raise GraphError(f"{ctx.path} holds what later stages made of its graph ({', '.join(map(os.path.basename, later))}"

@@ -380,7 +380,7 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
     from .run import atomic_write_json
 
     t0 = time.perf_counter()
-    ctx = run if isinstance(run, RunContext) else RunContext(run)
+    ctx = RunContext.of(run)
     graph = ctx.graph()
     snapper = _Snapper(ctx)
     common, transform_of, hub_report = snapper.common_poses(graph["hubs"])

@@ -32,7 +32,7 @@ def _b64(a: np.ndarray) -> str:
 
 
 def _hub_members(ctx: RunContext, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
-    """Per hub: the common pose (the snapped first frame of an edge leaving it, or arriving at it) and
+    """Per hub: the common pose (the snapped first frame of an edge leaving it) and
     each member's original pose from the corpus, all rigidly aligned (about y, on the floor) onto the
     medoid; [rows, J, 3] and per hub its slice and member labels."""
     corpus = ctx.corpus
@@ -41,11 +41,10 @@ def _hub_members(ctx: RunContext, g, graph: dict) -> tuple[np.ndarray, list[dict
     start = 0
     for h in graph["hubs"]:
         med = corpus.clips[h["medoid"]["clip"]].positions[h["medoid"]["frame"]]
-        leaving = [n for n in range(len(g.edge_ids)) if g.src[n] == h["id"]]
-        arriving = [n for n in range(len(g.edge_ids)) if g.dst[n] == h["id"]]
-        if not leaving and not arriving:
+        leaving = g.out_edges.get(h["id"])  # every hub of the graph's edges has one (load_graph checks)
+        if leaving is None:
             continue
-        common = g.positions[leaving[0]][0] if leaving else g.positions[arriving[0]][-1]
+        common = g.positions[leaving[0]][0]
         poses = [common] + [corpus.clips[m["clip"]].positions[m["frame"]] for m in h["members"]]
         for p in poses:
             th, x0, z0 = floor.align_frames(med[g.body], p[g.body])
@@ -108,10 +107,10 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
     """The page's data: a JSON-able description and the float32 arrays it refers to (by name)."""
     from .synth import load_graph
 
-    ctx = RunContext(run)
+    ctx = RunContext.of(run)
     run, manifest = ctx.path, ctx.manifest
     g = load_graph(ctx)
-    graph = ctx.graph()
+    graph = g.document
     names = ctx.clip_names
     by_id = {e["id"]: e for e in graph["edges"]}
     offsets = np.concatenate([[0], np.cumsum(g.frames)]).astype(int)
@@ -169,15 +168,17 @@ def render_page(data: dict, arrays: dict) -> str:
 
 
 def write_view(run, output=None, motions=()) -> dict:
-    """Write RUN's page (default RUN/view.html) atomically; a summary of what it holds."""
+    """Write RUN's page (default RUN/view.html; RUN a folder or a RunContext) atomically; a summary of what
+    it holds."""
     from .run import atomic_write_text
 
-    run = os.fspath(run)
-    output = os.fspath(output) if output else os.path.join(run, "view.html")
+    run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
+    output = os.fspath(output) if output else os.path.join(run_path, "view.html")
     folder = os.path.dirname(os.path.abspath(output))
-    if not os.path.isdir(folder):
+    if not os.path.isdir(folder):  # before the run is opened: a typo in -o costs no loading
         raise ViewError(f"-o {output}: folder {folder} does not exist")
-    data, arrays = view_data(run, motions)
+    ctx = RunContext.of(run)
+    data, arrays = view_data(ctx, motions)
     page = render_page(data, arrays)
     try:
         atomic_write_text(output, page)

@@ -42,6 +42,8 @@ class SnappedGraph:
     succ_M: list[np.ndarray]  # edge index → [k, 3] M(e, e') for succ[e]
     succ_A: list[np.ndarray]  # edge index → [k, 3] A(e, e') (native alignment)
     positions: list[np.ndarray] = field(repr=False, default_factory=list)  # native FK positions per edge
+    selection: dict | None = None  # how --clips / --labels chose the edges (None: all of them)
+    document: dict = field(repr=False, default_factory=dict)  # graph.json as read
 
     @property
     def seconds(self) -> np.ndarray:
@@ -241,7 +243,7 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     graph's ``selection`` says how."""
     from ..corpus import find_motion_root
 
-    ctx = run if isinstance(run, RunContext) else RunContext(run)
+    ctx = RunContext.of(run)
     gfile = ctx.file("graph.json")
     # hubs and edges consistent with each other and the corpus (an edge from hub 999 is an error)
     graph = ctx.graph(needs=f"stmcl graph {ctx.path} && stmcl snap")
@@ -273,6 +275,5 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     succ, succ_M, succ_A = _junctions(positions, body, first, inv_first, out_edges, dst)
     g = SnappedGraph(ctx.path, ctx.fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
                      np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
-                     succ, succ_M, succ_A, positions)
-    g.selection = selection
+                     succ, succ_M, succ_A, positions, selection, graph)
     return g
