@@ -74,18 +74,9 @@ def shape_table(run, clips=None) -> None:
                   f"{10 * s['timings']['planning'] / max(s['duration'], 1e-9):>11.3f}")
 
 
-def _cut_at_end(g, walk, fp):
-    """Frames to keep: up to the last clip's frame nearest the path's end, as `stmcl synth --path` does."""
-    from stmcl.synth import root_track, synthesize
-
-    xz = root_track(g, synthesize(g, walk))[0]
-    tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
-    return int(tail[int(np.argmin(np.hypot(*(xz[tail] - fp.points[-1]).T)))]) + 1
-
-
 def main(argv):
-    from stmcl.synth import FloorPath, plan_path, load_graph, plan_random_walk, plan_target, synthesize, \
-        root_track
+    from stmcl.synth import FloorPath, frames_to_path_end, plan_path, load_graph, plan_random_walk, plan_target, \
+        root_track, synthesize
 
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(argv[0]) if argv else make_run(Path(tmp))
@@ -109,8 +100,8 @@ def main(argv):
                     cold = dt
                 else:
                     best = min(best, dt)
-            walk.frames = _cut_at_end(g, walk, fp)
             xz = root_track(g, synthesize(g, walk))[0]
+            xz = xz[:frames_to_path_end(g, walk, xz, fp.points[-1])]  # as `stmcl synth --path` ends it
             dev = fp.distance(xz)
             print(f"{'path ' + name:<22} {(len(xz) - 1) / g.fps:>9.1f} {len(walk.edges):>6} {cold:>7.3f} {best:>7.3f} "
                   f"{dev.mean():>9.1f} {dev.max():>8.1f}")

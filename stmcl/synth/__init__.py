@@ -34,7 +34,7 @@ from .paths import (FloorPath, PathSearch, path_progress, plan_path, read_path_c
 from .pictures import draw_gif, draw_preview, gif_timing, image_format, preview_title  # noqa: F401
 from .stage import MODES, SynthOptions, synth  # noqa: F401
 from .target import parse_target, plan_target  # noqa: F401
-from .walks import (Walk, junction_frames, placements, plan_random_walk, root_track, synthesize,  # noqa: F401
+from .walks import (Walk, frames_to_path_end, junction_frames, placements, plan_random_walk, root_track, synthesize,  # noqa: F401
                     walk_frames)
 
 __all__ = ["MODES", "FloorPath", "PathSearch", "SnappedGraph", "SynthError", "SynthOptions", "Walk", "clips_by_label",

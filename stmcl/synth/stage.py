@@ -9,10 +9,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bvh import write_bvh
+from ..bvh import Motion, write_bvh
 from .common import _round, _wrap, SynthError
 from .graph import load_graph
-from .walks import junction_frames, plan_random_walk, root_track, synthesize
+from .walks import frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
 from .paths import FloorPath, path_progress, plan_path, read_path_csv
 from .target import parse_target, plan_target
 from .commands import command_report, plan_commands, read_commands_csv
@@ -149,15 +149,13 @@ def synth(run, options: SynthOptions) -> dict:
     t_plan = time.perf_counter() - t_plan
 
     t_syn = time.perf_counter()
-    if options.mode == "path":  # end at the frame nearest the path's end once the walk got there
-        full = synthesize(g, walk)
-        xz, _, _ = root_track(g, full)
-        lastn = int(g.frames[walk.edges[-1]])
-        tail = np.arange(max(0, len(xz) - lastn), len(xz))
-        dend = np.hypot(*(xz[tail] - fpath.points[-1]).T)
-        walk.frames = int(tail[int(np.argmin(dend))]) + 1
     motion = synthesize(g, walk)
     xz, psi, positions = root_track(g, motion)
+    if options.mode == "path":  # end at the frame nearest the path's end once the walk got there
+        # a prefix of the motion is the motion of the shorter walk (every step looks only backwards)
+        walk.frames = n = frames_to_path_end(g, walk, xz, fpath.points[-1])
+        motion = Motion(motion.skeleton, motion.frame_time, motion.values[:n], motion.path)
+        xz, psi, positions = xz[:n], psi[:n], positions[:n]
     t_syn = time.perf_counter() - t_syn
     metrics = _metrics(g, options, inputs, walk, info, fpath, xz, psi)
     output, preview, gif = options.output, options.preview, options.gif

@@ -69,6 +69,13 @@ def root_track(g: SnappedGraph, motion: Motion):
     return p[:, g.motion_root][:, [0, 2]], np.unwrap(np.arctan2(f[:, 0], f[:, 2])), p
 
 
+def frames_to_path_end(g: SnappedGraph, walk: Walk, xz: np.ndarray, end) -> int:
+    """How many frames of the walk's motion (root track ``xz``) to keep so that it ends where its last clip
+    comes nearest the path's end point ``end``: a path is followed to its end, not past it."""
+    tail = np.arange(max(0, len(xz) - int(g.frames[walk.edges[-1]])), len(xz))
+    return int(tail[int(np.argmin(np.hypot(*(xz[tail] - end).T)))]) + 1
+
+
 def junction_frames(g: SnappedGraph, walk: Walk) -> list[int]:
     """Output frame index of each hub visit (the frame shared by consecutive clips), start and end included."""
     out, n = [0], 0
