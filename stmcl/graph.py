@@ -137,14 +137,9 @@ def draw_graph(path, hubs, edges, labels, title=""):
     ax.set_aspect("equal")
     ax.axis("off")
     ax.set_title(title, fontsize=9)
-    import io
+    from .run import atomic_save_figure
 
-    from .run import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save_figure(fig, path, format="png", bbox_inches="tight")
 
 
 # --- the stage ------------------------------------------------------------------------------

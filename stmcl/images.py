@@ -357,11 +357,6 @@ def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, ma
     else:
         ax.set_xlabel(f"frame ({pooled})")
         ax.set_ylabel("frame")
-    import io
+    from .run import atomic_save_figure
 
-    from .run import atomic_write_bytes
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save_figure(fig, path, format="png", bbox_inches="tight")

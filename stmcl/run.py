@@ -67,6 +67,18 @@ def atomic_writer(path, fsync: bool = True):
                 os.fsync(fh.fileno())
 
 
+def atomic_save_figure(fig, path, **savefig) -> None:
+    """A matplotlib figure written to ``path`` atomically, as every output is (``savefig``: its options, e.g.
+    ``format``), then closed."""
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_writer(path) as fh:
+            fig.savefig(fh, **savefig)
+    finally:
+        plt.close(fig)
+
+
 def atomic_write_bytes(path, data: bytes, fsync: bool = True) -> None:
     """Write to a temporary name in the same folder, fsync (unless told not to), then rename over ``path``."""
     with atomic_writer(path, fsync) as fh:

@@ -79,13 +79,9 @@ def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, ta
         a.set_xlabel("along travel", fontsize=7)
         a.set_title(f"{n + 1}: {f / g.fps:.1f} s", fontsize=8)
     fig.tight_layout()
-    from ..run import atomic_write_bytes
-    import io
+    from ..run import atomic_save_figure
 
-    buf = io.BytesIO()
-    fig.savefig(buf, format=image_format(path, "--preview"))
-    plt.close(fig)
-    atomic_write_bytes(path, buf.getvalue())
+    atomic_save_figure(fig, path, format=image_format(path, "--preview"))
 
 
 IMAGE_FORMATS = {".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg"}
