@@ -6,7 +6,9 @@ Frames of all clips are numbered together in clip order ("corpus frame index");
 
 from __future__ import annotations
 
+import collections
 import hashlib
+import itertools
 import logging
 import math
 import os
@@ -274,6 +276,29 @@ def default_cloud_joints(skeleton: Skeleton, motion_root: int) -> list[int]:
     return [n for n, j in enumerate(skeleton.joints) if not j.end_site and n not in ancestors]
 
 
+def _read_files(paths: list[str], progress, skip_mismatched: bool):
+    """The reference skeleton's file and skeleton, and (path, Motion) of every file in order, read one at a
+    time as they are taken: the first file's skeleton, or with ``skip_mismatched`` the one most files share
+    (so one odd file first does not make every good one "mismatched"; every file is then read first, and
+    each let go once taken)."""
+    files = iter(progress(paths) if progress else paths)
+    if not skip_mismatched:
+        first = next(files)
+        motion = read_bvh(first)
+        return first, motion.skeleton, itertools.chain([(first, motion)], ((p, read_bvh(p)) for p in files))
+    motions = [read_bvh(path) for path in files]
+    shapes = [tuple(m.skeleton.topology()) for m in motions]
+    counts = collections.Counter(shapes)
+    ref = max(range(len(motions)), key=lambda k: (counts[shapes[k]], -k))
+
+    def taken():
+        for k, path in enumerate(paths):
+            motion, motions[k] = motions[k], None
+            yield path, motion
+
+    return paths[ref], motions[ref].skeleton, taken()
+
+
 def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", skip_mismatched: bool = False,
                 joints: list[str] | None = None, progress=None) -> Corpus:
     """Load BVH clips of one skeleton; raise CorpusError/BvhError on bad input.
@@ -288,24 +313,14 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     paths = list_bvh_files(source)
     clips: list[Clip] = []
     rates = set()
-    motions = [read_bvh(path) for path in (progress(paths) if progress else paths)]
-    # the skeleton of the clips: the first file's, or with --skip-mismatched the one most files share (so one
-    # odd file first does not make every good one "mismatched")
-    ref = 0
-    if skip_mismatched:
-        shapes = [tuple(m.skeleton.topology()) for m in motions]
-        counts = {t: shapes.count(t) for t in shapes}
-        ref = max(range(len(motions)), key=lambda k: (counts[shapes[k]], -k))
-    skeleton = motions[ref].skeleton
-    skipped = []
-    (budget, source), held = memory_budget(), 0.0
-    for path, motion in zip(paths, motions):
+    ref_path, skeleton, motions = _read_files(paths, progress, skip_mismatched)
+    (budget, budget_from), held = memory_budget(), 0.0
+    for path, motion in motions:
         diff = _first_difference(skeleton, motion.skeleton)
         if diff:
-            msg = f"{path}: skeleton differs from {paths[ref]}: {diff}"
+            msg = f"{path}: skeleton differs from {ref_path}: {diff}"
             if skip_mismatched:
                 log.warning("skipping %s", msg)
-                skipped.append(path)
                 continue
             raise CorpusError(msg + " (use --skip-mismatched to skip such files)")
         native = motion.fps
@@ -315,7 +330,7 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
         if held + need > budget:  # checked before the allocation, not found by MemoryError minutes later
             raise CorpusError(f"{path}: {frames:,.0f} frames of {len(motion.skeleton.joints)} joints need about "
                               f"{need / 2**30:.3g} GiB in memory while loading, with {held / 2**30:.3g} GiB held by the "
-                              f"clips before it; the budget is {budget / 2**30:.3g} GiB ({source}); check "
+                              f"clips before it; the budget is {budget / 2**30:.3g} GiB ({budget_from}); check "
                               "'Frame Time' and --fps, or load fewer clips")
         held += frames * (motion.skeleton.channel_count + 3 * len(motion.skeleton.joints)) * 8  # what stays
         resampled = resample(motion, target) if target else motion
