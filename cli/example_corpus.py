@@ -5,6 +5,7 @@ import os
 
 import click
 
+from stmcl.errors import StmclError
 from stmcl.synthetic import make_example_corpus, write_example_inputs
 
 from .verbosity import is_quiet
@@ -19,7 +20,7 @@ def command(directory, seed, as_json):
     floor path (path.csv) and steering script (steer.csv) for `stmcl synth --path` and `--commands`."""
     try:
         paths = make_example_corpus(directory, seed=seed)
-    except ValueError as exc:
+    except StmclError as exc:
         raise click.BadParameter(str(exc), param_hint="DIRECTORY") from None
     inputs = write_example_inputs(directory)
     if as_json:

@@ -56,13 +56,9 @@ def example_corpus(directory, seed: int = 0) -> list[str]:
     """``stmcl example-corpus DIR``: write the synthetic example corpus (8 humanoid clips of walks, turns,
     stops and runs, 30 fps, 1,620 frames, lengths in cm) into ``directory`` as BVH files; return their
     paths, sorted. The same seed writes the same files."""
-    from .errors import StmclError
     from .synthetic import make_example_corpus
 
-    try:
-        return make_example_corpus(directory, seed=seed)
-    except ValueError as exc:
-        raise StmclError(str(exc)) from None
+    return make_example_corpus(directory, seed=seed)
 
 
 def match(corpus, run, threshold, *, progress=None, **settings) -> dict:

@@ -23,6 +23,9 @@ import time
 import numpy as np
 
 FLOPS_PER_POINT = 20
+# the shared corpus beside the checkout (../shared/corpus/bandai-namco)
+SHARED_CORPUS = os.path.normpath(os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "..", "shared",
+                                             "corpus", "bandai-namco"))
 
 
 
@@ -43,9 +46,7 @@ def _corpus(kind: str, frames: int | None):
     from .corpus import load_corpus
 
     if kind == "shared":
-        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-        path = os.path.join(here, "..", "shared", "corpus", "bandai-namco")
-        corpus = load_corpus(path, fps=30)
+        corpus = load_corpus(SHARED_CORPUS, fps=30)
     else:
         import tempfile
 
@@ -165,8 +166,7 @@ def table(results: list[dict]) -> str:
 
 
 def shared_corpus_present() -> bool:
-    here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    return os.path.isdir(os.path.join(here, "..", "shared", "corpus", "bandai-namco"))
+    return os.path.isdir(SHARED_CORPUS)
 
 
 def run_benchmark(sizes=(4000, 8000, 16000), engines=("opencl", "numpy", "reference"), shared: bool = True,

@@ -66,8 +66,8 @@ import time
 
 import numpy as np
 
-HERE = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-SHARED = os.path.normpath(os.path.join(HERE, "..", "shared", "corpus", "bandai-namco"))
+from .bench import SHARED_CORPUS as SHARED
+
 GEMM_TILE = 4096
 STAGES = ("load", "features", "threshold", "distances", "matches", "images")
 

@@ -36,6 +36,8 @@ import os
 import numpy as np
 
 from .bvh import Joint, Motion, Skeleton, write_bvh
+from .errors import StmclError
+from .run import atomic_write_text
 from .skeleton import axis_matrices, euler_from_matrix
 
 ROOT_CHANNELS = ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
@@ -445,7 +447,7 @@ def make_example_corpus(directory, seed: int = 0) -> list[str]:
     """Write ``<directory>/<name>.bvh`` for every example clip (overwriting); return the paths sorted."""
     directory = os.fspath(directory)
     if os.path.exists(directory) and not os.path.isdir(directory):
-        raise ValueError(f"{directory!r} exists and is not a directory; cannot write the example corpus there")
+        raise StmclError(f"{directory!r} exists and is not a directory; cannot write the example corpus there")
     os.makedirs(directory, exist_ok=True)
     paths = []
     for name, motion in example_clips(seed):
@@ -474,13 +476,11 @@ def write_example_inputs(directory) -> dict[str, str]:
     directory = os.fspath(directory)
     path, steer = os.path.join(directory, "path.csv"), os.path.join(directory, "steer.csv")
     rows = "".join(f"{x:.1f},{z:.1f}\n" for x, z in example_path())
-    with open(path, "w", encoding="utf-8") as fh:
-        fh.write("# stmcl synth RUN --path path.csv: a floor path in cm (the clips' units), from the origin "
-                 "along +Z\nx,z\n" + rows)
-    with open(steer, "w", encoding="utf-8") as fh:
-        fh.write("# stmcl synth RUN --commands steer.csv: time in s, heading in degrees (0 = +Z, 90 = +X), speed "
-                 "in cm/s; an empty cell keeps the previous value\ntime,heading,speed\n")
-        fh.write("".join(",".join("" if v is None else f"{v:g}" for v in row) + "\n" for row in EXAMPLE_STEERING))
+    atomic_write_text(path, "# stmcl synth RUN --path path.csv: a floor path in cm (the clips' units), from the "
+                            "origin along +Z\nx,z\n" + rows)
+    atomic_write_text(steer, "# stmcl synth RUN --commands steer.csv: time in s, heading in degrees (0 = +Z, 90 = +X), "
+                             "speed in cm/s; an empty cell keeps the previous value\ntime,heading,speed\n"
+                      + "".join(",".join("" if v is None else f"{v:g}" for v in row) + "\n" for row in EXAMPLE_STEERING))
     return {"path": path, "commands": steer}
 
 
