@@ -3,7 +3,6 @@
 import json
 import logging
 import sys
-import time
 
 import click
 
@@ -65,12 +64,11 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
                            keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds, force=force)
     if export:
         export_format(export)  # a bad name is refused before the graph is built
-    t = time.perf_counter()
     result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
     if export:
         export_graph(result, export)
     s = result["summary"]
-    _log_details(result, time.perf_counter() - t)
+    _log_details(result)
     if as_json:
         click.echo(json.dumps(dict(s, graph=f"{run}/graph.json", picture=f"{run}/graph.png",
                                    pruned={"hubs": len(result["pruned"]["hubs"]),
@@ -92,7 +90,7 @@ def _print_summary(result: dict, run) -> None:
                f"{len(pruned['edges'])} edges, {pruned['frames_lost']} frames; wrote {run}/graph.json", err=True)
 
 
-def _log_details(result: dict, seconds: float) -> None:
+def _log_details(result: dict) -> None:
     """-v: the graph's parameters and what was dropped."""
     s, p = result["summary"], result["parameters"]
     longest = s["longest_edge"]
@@ -102,4 +100,4 @@ def _log_details(result: dict, seconds: float) -> None:
     log.info("outliers dropped: %d (%d for their motion); longest edge %.2f s (clip %d, frames %d-%d)",
              s["outliers_dropped"], s["motion_outliers_dropped"], longest["seconds"], longest["clip"],
              longest["start"], longest["end"])
-    log.info("timings: graph %.3g s", seconds)
+    log.info("timings: graph %.3g s", s["seconds"])

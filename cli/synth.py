@@ -5,7 +5,7 @@ import logging
 
 import click
 
-from stmcl.synth import SynthError, SynthOptions, synth
+from stmcl.synth import SynthOptions, synth
 
 from .verbosity import format_timings, is_quiet
 
@@ -63,8 +63,6 @@ def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, dura
     mode = chosen[0]
     if duration is not None and mode != "commands":
         raise click.UsageError("--duration goes with --commands")
-    if mode == "walk" and not walk_seconds > 0:  # also NaN
-        raise SynthError(f"--walk: duration must be a positive number of seconds, not {walk_seconds}")
     s = synth(run, SynthOptions(mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
                                 commands_file=commands_file, duration=duration, start=start, output=output,
                                 preview=preview, gif=gif, tolerance=tolerance, heading_tolerance=heading_tolerance,

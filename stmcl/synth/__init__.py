@@ -26,7 +26,7 @@ synthesis, random walks), ``paths`` (path following), ``target``, ``commands`` (
 """
 
 from .commands import command_report, plan_commands, read_commands_csv  # noqa: F401
-from .common import SynthError, _wrap  # noqa: F401
+from .common import SynthError  # noqa: F401
 from .graph import (SnappedGraph, clips_by_label, clips_by_pattern, load_graph, read_labels_csv,  # noqa: F401
                     restrict_edges)
 from .paths import (FloorPath, PathSearch, path_progress, plan_path, read_path_csv,  # noqa: F401

@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import csv
 import math
 
 import numpy as np
 
 from .. import floor
-from .common import _numeric, _round, _start_hub, _wrap, SynthError
+from .common import _csv_rows, _numeric, _round, _start_hub, _wrap, SynthError
 from .graph import SnappedGraph
 from .walks import Walk
 
@@ -16,13 +15,7 @@ from .walks import Walk
 def read_commands_csv(path) -> dict:
     """time, heading (degrees) and/or speed per row: header ``time,heading[,speed]`` or ``time,speed``;
     without a header two columns are time,heading. An empty cell keeps the previous value."""
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as fh:
-            rows = [[c.strip() for c in r] for r in csv.reader(fh)]
-    except OSError as exc:
-        raise SynthError(f"--commands {path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise SynthError(f"--commands {path}: not a UTF-8 text CSV file") from None
+    rows = [[c.strip() for c in r] for r in _csv_rows(path, "--commands")]
     rows = [(n, r) for n, r in enumerate(rows, 1) if any(r) and not r[0].startswith("#")]
     if not rows:
         raise SynthError(f"--commands {path}: no data rows")

@@ -47,8 +47,6 @@ def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, ta
     for n, f in enumerate(shown):
         ax.annotate(str(n + 1), (xz[f, 0], xz[f, 1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
     ax.set_aspect("equal", adjustable="datalim")
-    ax.set_xlabel("x")
-    ax.set_ylabel("z")
     ax.legend(loc="best", fontsize=8)
     ax.set_xlabel("x (corpus units)")
     ax.set_ylabel("z (corpus units)")

@@ -27,10 +27,6 @@
     const c = Math.cos(t[0]), s = Math.sin(t[0]);
     return [-t[0], -(c * t[1] - s * t[2]), -(s * t[1] + c * t[2])];
   };
-  const applyXZ = (t, x, z) => {
-    const c = Math.cos(t[0]), s = Math.sin(t[0]);
-    return [c * x + s * z + t[1], -s * x + c * z + t[2]];
-  };
 
   // --- the graph's clips --------------------------------------------------------------------
   const edges = D.edges;
