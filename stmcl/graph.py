@@ -242,7 +242,7 @@ class _Pruned:
     edges: list[Edge]  # every edge along the clips
     too_long: set[int]  # ids of edges over --max-edge-seconds
     keep: set[int]  # ids of the hubs in the core
-    new_id: dict[int, int] = field(default_factory=dict)  # hub id → its id in graph.json
+    new_id: dict[int, int] = field(init=False)  # hub id → its id in graph.json (the kept hubs in order)
 
     def __post_init__(self):
         self.new_id = {h.id: n for n, h in enumerate(self.kept_hubs)}

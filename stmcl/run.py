@@ -102,8 +102,9 @@ STAGE_OUTPUTS = (("match", ("manifest.json", "matches.csv", "overview.png", "dis
 
 def later_outputs(run_path, stage: str) -> list[str]:
     """The outputs of the stages after ``stage`` that RUN holds (paths)."""
-    names = [n for s, outs in STAGE_OUTPUTS[[s for s, _ in STAGE_OUTPUTS].index(stage) + 1:] for n in outs]
-    return [os.path.join(os.fspath(run_path), n) for n in names if os.path.lexists(os.path.join(os.fspath(run_path), n))]
+    stages = [s for s, _ in STAGE_OUTPUTS]
+    later = [os.path.join(os.fspath(run_path), n) for _, outs in STAGE_OUTPUTS[stages.index(stage) + 1:] for n in outs]
+    return [path for path in later if os.path.lexists(path)]
 
 
 def remove_later_outputs(run_path, stage: str) -> list[str]:
@@ -280,8 +281,9 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
     edges = graph["edges"]
     if not hubs or not edges:
         raise RunError(f"{file}: has no hubs or no edges; rerun stmcl graph")
+    members = {}  # hub id → its members' (clip, frame)
     for h in hubs.values():
-        frames = {(m["clip"], m["frame"]) for m in h["members"]}
+        frames = members[h["id"]] = {(m["clip"], m["frame"]) for m in h["members"]}
         medoid = (h["medoid"]["clip"], h["medoid"]["frame"])
         if medoid not in frames:
             raise RunError(f"{file}: hub {h['id']}: its medoid {medoid} is not one of its members")
@@ -298,9 +300,9 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
             raise RunError(f"{file}: edge {eid}: hub {a if a not in hubs else b} does not exist")
         if not (0 <= c < len(clip_frames) and 0 <= s < t < clip_frames[c]):
             raise RunError(f"{file}: edge {eid}: frames {s}..{t} are not a piece of clip {c}")
-        if (c, s) not in {(m["clip"], m["frame"]) for m in hubs[a]["members"]}:
+        if (c, s) not in members[a]:
             raise RunError(f"{file}: edge {eid}: it starts at (clip {c}, frame {s}), not a member of hub {a}")
-        if (c, t) not in {(m["clip"], m["frame"]) for m in hubs[b]["members"]}:
+        if (c, t) not in members[b]:
             raise RunError(f"{file}: edge {eid}: it ends at (clip {c}, frame {t}), not a member of hub {b}")
 
 

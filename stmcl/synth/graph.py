@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -45,12 +46,14 @@ class SnappedGraph:
     selection: dict | None = None  # how --clips / --labels chose the edges (None: all of them)
     document: dict = field(repr=False, default_factory=dict)  # graph.json as read
 
-    @property
+    @cached_property
     def seconds(self) -> np.ndarray:
+        """[E] each edge's length in seconds."""
         return (self.frames - 1) / self.fps
 
-    @property
+    @cached_property
     def speed(self) -> np.ndarray:
+        """[E] each edge's floor displacement per second (corpus units / s)."""
         return np.hypot(self.disp[:, 1], self.disp[:, 2]) / np.maximum(self.seconds, 1e-9)
 
     def index_of(self, edge_id: int) -> int:
@@ -164,7 +167,7 @@ def _read_clips(ctx: RunContext, edges: dict, files: dict, ids: list[int]):
         e = edges[eid]
         if eid not in files:
             raise _not_snapped(ctx.path, f"edge {eid} has no clip in graph.json's 'snap'")
-        path = ctx.file(files[eid].get("file", f"clips/{eid}.bvh"))
+        path = ctx.file(files[eid]["file"])
         if not os.path.isfile(path):
             raise _not_snapped(ctx.path, f"clip file {path} of edge {eid} is missing")
         m = read_bvh(path)
@@ -197,6 +200,13 @@ def _facing_axis(positions, rots, root: int) -> np.ndarray:
     return axes[int(np.argmax(score))]
 
 
+def root_floor_track(positions, rotations, root: int, forward: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The root's floor positions [F, 2] (x, z) and heading [F] (radians, unwrapped: the facing axis
+    ``forward`` of the root's rotation, projected on the floor) over a clip's FK positions and rotations."""
+    f = rotations[:, root] @ forward
+    return positions[:, root][:, [0, 2]], np.unwrap(np.arctan2(f[:, 0], f[:, 2]))
+
+
 def _floor_frames(positions, rots, root: int, forward: np.ndarray):
     """Per edge its first and last floor frame (θ, x, z), its root track and heading in its first frame's
     coordinates, and its displacement D_e (first frame → last frame)."""
@@ -204,9 +214,7 @@ def _floor_frames(positions, rots, root: int, forward: np.ndarray):
     first, last = np.zeros((E, 3)), np.zeros((E, 3))
     local_xz, local_heading = [], []
     for n, (p, r) in enumerate(zip(positions, rots)):
-        f = r[:, root] @ forward
-        psi = np.unwrap(np.arctan2(f[:, 0], f[:, 2]))
-        xz = p[:, root][:, [0, 2]]
+        xz, psi = root_floor_track(p, r, root, forward)
         first[n] = psi[0], xz[0, 0], xz[0, 1]
         last[n] = psi[-1], xz[-1, 0], xz[-1, 1]
         inv = floor.invert(tuple(first[n]))
@@ -247,11 +255,11 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     gfile = ctx.file("graph.json")
     # hubs and edges consistent with each other and the corpus (an edge from hub 999 is an error)
     graph = ctx.graph(needs=f"stmcl graph {ctx.path} && stmcl snap")
-    snap = graph.get("snap")
-    if not isinstance(snap, dict) or not isinstance(snap.get("edges"), list):
+    snap = graph.get("snap")  # graph.schema.json: when there, an object with a list of {id, file}
+    if snap is None:
         raise _not_snapped(ctx.path, "graph.json has no 'snap' section")
-    edges = {e["id"]: e for e in graph.get("edges", [])}
-    files = {s["id"]: s for s in snap["edges"] if isinstance(s, dict) and "id" in s}
+    edges = {e["id"]: e for e in graph["edges"]}
+    files = {s["id"]: s for s in snap["edges"]}
     if not edges:
         raise SynthError(f"{gfile}: the graph has no edges")
     edges, selection = _select_edges(ctx, edges, clips, labels, label, gfile)

@@ -12,7 +12,7 @@ from ..bvh import Motion
 from ..pose import PoseCodec, apply_floor_transform
 from ..skeleton import forward_kinematics
 from .common import _start_hub, SynthError
-from .graph import SnappedGraph
+from .graph import SnappedGraph, root_floor_track
 
 
 @dataclass
@@ -65,8 +65,7 @@ def synthesize(g: SnappedGraph, walk: Walk) -> Motion:
 def root_track(g: SnappedGraph, motion: Motion):
     """Root floor positions [F, 2] and headings [F] (radians, unwrapped) of a motion."""
     p, r = forward_kinematics(motion.skeleton, motion.values, g.position_channels)
-    f = r[:, g.motion_root] @ g.forward_axis
-    return p[:, g.motion_root][:, [0, 2]], np.unwrap(np.arctan2(f[:, 0], f[:, 2])), p
+    return (*root_floor_track(p, r, g.motion_root, g.forward_axis), p)
 
 
 def frames_to_path_end(g: SnappedGraph, walk: Walk, xz: np.ndarray, end) -> int:
