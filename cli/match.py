@@ -58,8 +58,6 @@ def command(ctx, corpus, run, as_json, **params):
     # options and the engine options (--engine's is engine_name here)
     params["engine"] = params.pop("engine_name")
     options, corpus_settings, engine_settings = match_settings(**params)
-    if engine_settings.tile is not None and engine_settings.tile < 1:
-        raise click.BadParameter("must be at least 1", param_hint="--tile")
     with progress_bar(None, "loading clips", quiet) as loading, progress_bar(None, "distance tiles", quiet) as wrap:
         manifest = match_corpus(corpus, run, options, corpus_settings, engine_settings,
                                 command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, load_progress=loading)

@@ -39,7 +39,7 @@ def engine_options(f):
         click.option("--device", default=None, metavar="P:D|NAME",
                      help="OpenCL device: P:D indices (see `stmcl devices`) or a name substring; PYOPENCL_CTX is "
                           "honoured."),
-        click.option("--tile", type=int, default=None, metavar="FRAMES",
+        click.option("--tile", type=click.IntRange(min=1), default=None, metavar="FRAMES",
                      help="Tile side in frames (default: from --memory-budget)."),
         click.option("--memory-budget", type=int, default=512, show_default=True, metavar="MiB",
                      help="Memory the engine may use for one tile's buffers, in MiB."),

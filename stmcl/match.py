@@ -151,6 +151,16 @@ class MatchOptions:
     def distributed(self) -> bool:
         return self.workers is not None or bool(self.scheduler)
 
+    def check(self) -> None:
+        """MatchError for an option no run can have: checked before the corpus loads."""
+        if self.min_gap is not None and int(self.min_gap) < 1:
+            raise MatchError(f"--min-gap must be at least 1, not {int(self.min_gap)}")
+        if self.minima not in MINIMA:
+            raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {self.minima!r}")
+        if self.images not in IMAGES:
+            raise MatchError(f"--images must be one of {', '.join(IMAGES)}, not {self.images!r}")
+        parse_threshold(self.threshold)
+
 
 @dataclass(frozen=True)
 class CorpusOptions:
@@ -189,12 +199,18 @@ class EngineOptions:
     tile: int | None = None  # tile side in frames; None: from the memory budget
     memory_budget: int = 512  # MiB the engine may use for one tile's buffers
 
-    def make(self):
-        """The engine (OpenCL imported only here); EngineError for a bad choice."""
-        from .engine import EngineError, get_engine
+    def check(self) -> None:
+        """EngineError for a tile side no engine can use: checked before the corpus loads."""
+        from .engine import EngineError
 
         if self.tile is not None and self.tile < 1:
             raise EngineError(f"--tile must be at least 1, not {self.tile}")
+
+    def make(self):
+        """The engine (OpenCL imported only here); EngineError for a bad choice."""
+        from .engine import get_engine
+
+        self.check()
         return get_engine(self.engine, device=self.device, host_budget=int(self.memory_budget) << 20, tile=self.tile)
 
     def settings(self, engine) -> tuple:
@@ -219,6 +235,8 @@ def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: 
                  load_progress=None) -> dict:
     """``stmcl match`` from BVH paths: load the corpus, make the engine, :func:`run_match`; return the manifest.
     ``load_progress`` wraps the files as they load, ``progress`` the tiles as they arrive."""
+    options.check()  # a typo in an option costs no loading
+    engine_options.check()
     t = time.perf_counter()
     corpus, spec = corpus_options.load(corpus_paths, load_progress)
     timings = {"load": time.perf_counter() - t}
@@ -303,14 +321,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
 
 def _checked_options(options: MatchOptions, spec, frames: int) -> tuple[str, int]:
     """(images, min_gap) resolved; MatchError for a bad option before any work is done or RUN is touched."""
-    images = resolve_images(options.images, frames)
-    gap = spec.window if options.min_gap is None else int(options.min_gap)
-    if gap < 1:
-        raise MatchError(f"--min-gap must be at least 1, not {gap}")
-    if options.minima not in MINIMA:
-        raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {options.minima!r}")
-    parse_threshold(options.threshold)
-    return images, gap
+    options.check()
+    return resolve_images(options.images, frames), spec.window if options.min_gap is None else int(options.min_gap)
 
 
 def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, gap: int, engine_settings,
