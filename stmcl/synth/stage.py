@@ -33,7 +33,7 @@ class SynthOptions:
     seconds: float | None = None  # walk: how long
     seed: int = 0  # walk: the random choices
     path_file: str | None = None  # path: x,z rows
-    target: str | tuple | None = None  # target: "x,z[,heading]"
+    target: str | None = None  # target: "x,z[,heading]" (corpus units, degrees)
     commands_file: str | None = None  # commands: time,heading / time,speed rows
     duration: float | None = None  # commands: how long (default: past the last command)
     start: int | None = None  # start hub (default: chosen by the mode)
