@@ -35,7 +35,8 @@ def corpus_options(f):
 def engine_options(f):
     decorators = [
         click.option("--engine", "engine_name", type=click.Choice(ENGINES), default="auto", show_default=True,
-                     help="Distance engine: OpenCL when a platform exists, else numpy."),
+                     help="Distance engine: auto is OpenCL on the first device whose compiler builds the kernels "
+                          "(GPUs first; `stmcl devices`), else numpy with a warning; opencl never falls back."),
         click.option("--device", default=None, metavar="P:D|NAME",
                      help="OpenCL device: P:D indices (see `stmcl devices`) or a name substring; PYOPENCL_CTX is "
                           "honoured."),

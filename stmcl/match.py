@@ -194,7 +194,7 @@ class CorpusOptions:
 class EngineOptions:
     """Which engine computes the distances, one field per engine option of ``stmcl match``."""
 
-    engine: str = "auto"  # one of engine.ENGINES: "auto" (OpenCL when a platform exists, else numpy), "opencl", "numpy"
+    engine: str = "auto"  # "auto" (OpenCL on a device that builds the kernels, else numpy), "opencl", "numpy"
     device: str | None = None  # OpenCL device: "P:D" indices or a name substring; None: PYOPENCL_CTX or the default
     tile: int | None = None  # tile side in frames; None: from the memory budget
     memory_budget: int = 512  # MiB the engine may use for one tile's buffers

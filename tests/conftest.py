@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -13,6 +14,8 @@ import pytest
 # PoCL caches compiled kernels; keep that cache inside the workspace (CI's home may be read-only or shared)
 os.environ.setdefault("POCL_CACHE_DIR", str(Path(__file__).resolve().parents[1] / ".pocl-cache"))
 os.environ.setdefault("PYOPENCL_COMPILER_OUTPUT", "0")
+# stmcl's verdicts on which OpenCL devices build its kernels: one fresh cache per test session (subprocesses too)
+os.environ.setdefault("STMCL_CACHE_DIR", tempfile.mkdtemp(prefix="stmcl-test-cache-"))
 
 # tests/conftest.py -> parents[0] = tests, [1] = the checkout, [2] = the folder holding shared/
 # STMCL_TEST_CORPUS points elsewhere (a folder that does not exist: the suite as on a machine without the data)
@@ -67,26 +70,50 @@ def bandai_dir() -> Path:
     return _need(BANDAI_DIR)
 
 
-@pytest.fixture(scope="session")
-def opencl_engine():
-    """One OpenCL engine (context, queue, built kernels) per test session, poisoning its outputs with NaN.
+_BUILDING: list[str] | None = None
 
-    Honours PYOPENCL_CTX when set; otherwise PoCL (the CPU platform of tests and CI). Skips when no
-    OpenCL platform (or, without PYOPENCL_CTX, no PoCL device) is usable here.
-    """
-    import os
 
-    from stmcl.engine.base import EngineError
+def opencl_devices_that_build() -> list[str]:
+    """The OpenCL devices the kernel tests run on: PYOPENCL_CTX's device when it is set, else every device
+    ("P:D") whose compiler builds stmcl's kernels (each built once per session; PyPI's PoCL on a CPU newer
+    than its LLVM does not, Debian's PoCL then does). [] without pyopencl or a platform."""
+    global _BUILDING
+    if _BUILDING is None:
+        from stmcl.engine import opencl_devices
+
+        if not opencl_devices.available():
+            _BUILDING = []
+        elif os.environ.get("PYOPENCL_CTX"):
+            _BUILDING = ["PYOPENCL_CTX"]
+        else:
+            from stmcl.engine.opencl import probe_build
+
+            _BUILDING = [i for i, d in opencl_devices.all_devices() if probe_build(d) is None]
+    return _BUILDING
+
+
+def opencl_device(param: str) -> str | None:
+    """An OpenCLEngine's ``device`` for a param of :func:`opencl_device_params`."""
+    return None if param == "PYOPENCL_CTX" else param
+
+
+def opencl_device_params() -> list:
+    """pytest.param per OpenCL device that builds (id cl0:0 …), or one skipped param saying why there is none."""
+    devices = opencl_devices_that_build()
+    if not devices:
+        return [pytest.param(None, id="no-opencl", marks=pytest.mark.skip(
+            reason="no OpenCL device here builds stmcl's kernels (see `stmcl devices`; Debian: apt-get install "
+                   "pocl-opencl-icd)"))]
+    return [pytest.param(d, id=f"cl{d}") for d in devices]
+
+
+@pytest.fixture(scope="session", params=opencl_device_params())
+def opencl_engine(request):
+    """One OpenCL engine (context, queue, built kernels) per device that builds and test session, poisoning
+    its outputs with NaN: the kernel-against-oracle tests run on each of those devices."""
     from stmcl.engine.opencl import OpenCLEngine
-    from stmcl.engine.opencl_devices import available
 
-    if not available():
-        pytest.skip("no OpenCL platform available (pyopencl or an ICD is missing)")
-    device = None if os.environ.get("PYOPENCL_CTX") else "portable computing language"
-    try:
-        return OpenCLEngine(device=device, poison=True)
-    except EngineError as exc:
-        pytest.skip(f"no PoCL OpenCL device: {exc}")
+    return OpenCLEngine(device=opencl_device(request.param), poison=True)
 
 
 STMCL = Path(sys.executable).parent / "stmcl"  # the console script of the installed package

@@ -524,7 +524,7 @@ def test_tile_budget_too_small(opencl_engine):
     rng = np.random.default_rng(1)
     pos, lengths = random_corpus(rng, 4, lengths=[40, 50])
     f = make_features(pos, lengths, make_spec([f"j{k}" for k in range(4)], 30, window_half=2))
-    small = OpenCLEngine(device=_device_choice(), host_budget=1000)
+    small = OpenCLEngine(device=opencl_engine.cl_device, host_budget=1000)
     with pytest.raises(EngineError, match="too small"):
         small.tile_size(f)
     with pytest.raises(EngineError, match="too small"):
@@ -536,13 +536,6 @@ def test_tile_budget_too_small(opencl_engine):
     # an explicit tile size needs no budget
     d, cover, _ = assemble(small, f, tile=64)
     assert np.isfinite(d).all() and np.all(cover[np.triu_indices(f.count)] == 1)
-
-
-def _device_choice() -> str | None:
-    import os
-    if os.environ.get("PYOPENCL_CTX"):
-        return None
-    return "portable computing language"
 
 
 def test_get_engine():

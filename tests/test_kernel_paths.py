@@ -10,14 +10,13 @@ float32's absolute reach). Also: work-group shapes (device queries, CPU stays 16
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import pytest
 
 from stmcl.clouds import make_features, make_spec
 from stmcl.engine.base import EngineError
 from stmcl.engine.numpy_engine import NumpyEngine
+from conftest import opencl_device, opencl_device_params
 from test_engine import assemble, check_bound, check_mixed_bound, offdiag_q01, random_corpus
 
 from stmcl.engine import opencl, opencl_kernels
@@ -33,17 +32,10 @@ SYNTH_LENGTHS = (57, 91, 33, 129)  # odd clip lengths, 310 frames
 SYNTH_JOINTS = 23  # 8 + 8 + 7: the local path's last joint chunk is partial
 
 
-def _device():
-    return None if os.environ.get("PYOPENCL_CTX") else "portable computing language"
-
-
-@pytest.fixture(scope="module")
-def engines():
-    """One poisoned engine per frame_products path."""
-    try:
-        return {p: opencl.OpenCLEngine(device=_device(), poison=True, products=p) for p in PATHS}
-    except EngineError as exc:
-        pytest.skip(f"no PoCL OpenCL device: {exc}")
+@pytest.fixture(scope="module", params=opencl_device_params())
+def engines(request):
+    """One poisoned engine per frame_products path, on each OpenCL device that builds the kernels."""
+    return {p: opencl.OpenCLEngine(device=opencl_device(request.param), poison=True, products=p) for p in PATHS}
 
 
 class _Counting:
@@ -301,7 +293,8 @@ def test_gpu_shapes_run_on_this_device(engines, synth_data, multiple):
         assert float(np.max(np.abs(d - base))) <= 1e-5 * q01
 
 
-def test_pair_kernel_lanes_give_the_same_bits():
+@pytest.mark.parametrize("device", opencl_device_params())
+def test_pair_kernel_lanes_give_the_same_bits(device):
     """The 8-lane pair kernel (the CPU default) and the one-pair kernel (the GPU default) give identical
     D, θ, x0, z0 on every pair (poisoned outputs, pair counts that are not multiples of 8), and agree with
     the float64 alignment of the features."""
@@ -312,7 +305,7 @@ def test_pair_kernel_lanes_give_the_same_bits():
     f = _spec_features(pos, counts, [f"j{k}" for k in range(SYNTH_JOINTS)], "hann", 3)
     engines = {}
     for lanes in (1, 8):
-        e = engines[lanes] = opencl.OpenCLEngine(device=_device(), poison=True)
+        e = engines[lanes] = opencl.OpenCLEngine(device=opencl_device(device), poison=True)
         e.pair = opencl_kernels.PairAlignmentKernel(e.ctx, e.cl_device, lanes=lanes)
     assert engines[8].pair.entry == "pair_alignment8" and engines[1].pair.entry == "pair_alignment"
     for n in (1, 7, 9, 1001):

@@ -21,7 +21,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import BANDAI_DIR, MINI_DIR, STMCL, requires_corpus, run_ok, stmcl
+from conftest import (BANDAI_DIR, MINI_DIR, STMCL, opencl_device, opencl_device_params, opencl_devices_that_build,
+                      requires_corpus, run_ok, stmcl)
 
 MANIFEST_KEYS = ("version", "command", "clips", "joints", "fps", "window_half", "weights", "threshold",
                  "device", "timings", "counts", "images")
@@ -500,10 +501,8 @@ def _tile_runs(tmp_path, minima, *extra):
 
 
 def _opencl_or_skip():
-    from stmcl.engine.opencl_devices import available
-
-    if not available():
-        pytest.skip("no OpenCL platform available")
+    if not opencl_devices_that_build():
+        pytest.skip("no OpenCL device here builds the kernels")
 
 
 @pytest.mark.parametrize("engine", ["default", "numpy"])
@@ -579,8 +578,9 @@ def _scan_cases():
     return cases
 
 
+@pytest.mark.parametrize("device", opencl_device_params())
 @pytest.mark.parametrize("tile", [64, 100])
-def test_device_scan_equals_host_scan(tile):
+def test_device_scan_equals_host_scan(tile, device):
     """OpenCL: the device's candidates (both minima modes), pooled overview (factors 1 and 3) and kept
     tiles equal the host scan of the same tiles, outputs poisoned; and equal the whole-matrix scan."""
     _opencl_or_skip()
@@ -588,7 +588,7 @@ def test_device_scan_equals_host_scan(tile):
     from stmcl.engine.opencl import OpenCLEngine
     from stmcl.match import matches_from_matrix
 
-    engine = OpenCLEngine(poison=True)
+    engine = OpenCLEngine(device=opencl_device(device), poison=True)
     for name, f, starts in _scan_cases():
         D = engine.matrix(f)
         clip_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
@@ -616,7 +616,8 @@ def test_device_scan_equals_host_scan(tile):
                 np.testing.assert_array_equal(got.distance, want.distance[order])
 
 
-def test_device_scan_gpu_shapes_on_this_device():
+@pytest.mark.parametrize("device", opencl_device_params())
+def test_device_scan_gpu_shapes_on_this_device(device):
     """The scan kernels as a GPU runs them (one row per tile_minima item, GPU work-group shapes) and the
     one-pair kernel with its GPU shape give, here too, what the host scan and the CPU kernels give."""
     _opencl_or_skip()
@@ -624,7 +625,7 @@ def test_device_scan_gpu_shapes_on_this_device():
     from stmcl.engine.opencl import OpenCLEngine
     from stmcl.engine.opencl_kernels import PairAlignmentKernel, TileScanKernels
 
-    cpu, gpu = OpenCLEngine(), OpenCLEngine(poison=True)
+    cpu, gpu = OpenCLEngine(device=opencl_device(device)), OpenCLEngine(device=opencl_device(device), poison=True)
     gpu.scan_kernels = TileScanKernels(gpu.ctx, gpu.cl_device, rows=1)
     for entry in (gpu.scan_kernels._mirror, gpu.scan_kernels._minima, gpu.scan_kernels._pool):
         entry.shape = "gpu"
@@ -647,18 +648,19 @@ def test_device_scan_gpu_shapes_on_this_device():
                 np.testing.assert_array_equal(x, y)
 
 
-def test_device_scan_grows_its_candidate_list():
+@pytest.mark.parametrize("device", opencl_device_params())
+def test_device_scan_grows_its_candidate_list(device):
     """More candidates in a tile than the list holds: found again with room, none lost."""
     _opencl_or_skip()
     from stmcl.engine.minima import Matches, TileScan
     from stmcl.engine.opencl import OpenCLEngine
 
-    engine = OpenCLEngine(poison=True)
+    engine = OpenCLEngine(device=opencl_device(device), poison=True)
     engine.CANDIDATES = 4
     name, f, starts = _scan_cases()[-1]
     scan = TileScan(starts, 1e30, 1, "row")  # every row minimum is a candidate
     small = Matches.concatenate(x.matches for x in engine.scan(f, scan, tile=64))
-    roomy = OpenCLEngine()
+    roomy = OpenCLEngine(device=opencl_device(device))
     want = Matches.concatenate(x.matches for x in roomy.scan(f, scan, tile=64))
     assert len(want) > 4 * 10 and engine._cand_capacity > 4
     for k in ("rows", "cols", "distance"):

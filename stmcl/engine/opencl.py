@@ -11,7 +11,8 @@ import numpy as np
 from ..clouds import Features
 from .base import DEFAULT_HOST_BUDGET, Engine, Tile, check_features, tile_side
 from .minima import HALO, Matches, TileFindings, TileScan
-from .opencl_devices import cl, select_device
+from .opencl_devices import (DeviceBuildError, cached_failure, cl, default_order, device_label, record_verdict,
+                             select_device)
 from .opencl_kernels import (FrameProductsKernel, PairAlignmentKernel, TileScanKernels, WindowDistanceKernel,
                              WindowSlideKernel, round_up)
 
@@ -102,6 +103,38 @@ class _DeviceFeatures:
         return self.slide
 
 
+def first_building_engine(**kw) -> tuple[OpenCLEngine | None, list[DeviceBuildError]]:
+    """The engine on the first device of ``default_order`` that builds the kernels, and the devices
+    passed over on the way (each build tried once: a failure is kept in the verdict cache and later
+    runs skip that device without trying)."""
+    failures = []
+    for _, dev in default_order():
+        reason = cached_failure(dev)
+        if reason is not None:
+            failures.append(DeviceBuildError(device_label(dev), reason, cached=True))
+            continue
+        try:
+            engine = OpenCLEngine(device=dev, **kw)
+        except DeviceBuildError as exc:
+            record_verdict(dev, False, exc.reason)
+            failures.append(exc)
+            continue
+        return engine, failures
+    return None, failures
+
+
+def probe_build(device) -> str | None:
+    """Build every kernel on ``device`` now (``stmcl devices``): None when they build, else the reason;
+    the verdict cache is brought up to date either way (a device that builds again is used again)."""
+    try:
+        OpenCLEngine(device=device)
+    except DeviceBuildError as exc:
+        record_verdict(device, False, exc.reason)
+        return exc.reason
+    record_verdict(device, True)
+    return None
+
+
 class OpenCLEngine(Engine):
     name = "opencl"
 
@@ -112,15 +145,18 @@ class OpenCLEngine(Engine):
         self.poison = poison
         dev = select_device(device)
         self.cl_device = dev
-        self.ctx = cl.Context([dev])
-        self.queue = cl.CommandQueue(self.ctx)
         self.device = f"{dev.platform.name.strip()} / {dev.name.strip()}"
-        self.products = FrameProductsKernel.for_device(self.ctx, dev, products)  # "auto"/"register"/"local"
-        self.window = WindowDistanceKernel(self.ctx, dev)
-        self.slide = WindowSlideKernel(self.ctx, dev)
+        try:  # a device that cannot be set up or build a kernel is the machine's problem, not a bug (exit 2)
+            self.ctx = cl.Context([dev])
+            self.queue = cl.CommandQueue(self.ctx)
+            self.products = FrameProductsKernel.for_device(self.ctx, dev, products)  # "auto"/"register"/"local"
+            self.window = WindowDistanceKernel(self.ctx, dev)
+            self.slide = WindowSlideKernel(self.ctx, dev)
+            self.pair = PairAlignmentKernel(self.ctx, dev)
+            self.scan_kernels = TileScanKernels(self.ctx, dev)
+        except cl.Error as exc:
+            raise DeviceBuildError(device_label(dev), f"{type(exc).__name__}: {exc}") from None
         self.use_slide = True  # uniform time weights: sliding diagonal sums (window_slide.cl)
-        self.pair = PairAlignmentKernel(self.ctx, dev)
-        self.scan_kernels = TileScanKernels(self.ctx, dev)
         self._features = {}
 
     def tile_size(self, a: Features) -> int:
