@@ -34,6 +34,9 @@ def _engines(ctx, param, value: str) -> list[str]:
               help="Frames of each synthetic corpus, comma-separated (empty: none).")
 @click.option("--engines", default="opencl,numpy,reference", show_default=True, metavar="ENGINE[,ENGINE…]",
               callback=_engines, help="Engines to time: opencl, numpy, reference (the float64 direct one).")
+@click.option("--devices", default="all", show_default=True, metavar="all|default|P:D[,P:D…]",
+              help="OpenCL devices to time the opencl engine on: all (every device whose kernels build), "
+                   "default (the one --engine auto takes) or ids from `stmcl devices`.")
 @click.option("--no-shared", is_flag=True, help="Skip the shared corpus (../shared/corpus/bandai-namco).")
 @click.option("--repeat", type=click.IntRange(min=1), default=3, show_default=True, metavar="N",
               help="Full sweeps per measurement, after a warm-up; the median is reported.")
@@ -43,7 +46,7 @@ def _engines(ctx, param, value: str) -> list[str]:
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
               help="Also write the results as JSON to FILE.json.")
 @click.pass_context
-def command(ctx, sizes, engines, no_shared, repeat, sample_rows, as_json, json_out):
+def command(ctx, sizes, engines, devices, no_shared, repeat, sample_rows, as_json, json_out):
     """Time the OpenCL engine, the numpy engine and the float64 reference on the shared corpus and on
     synthetic corpora; print a table (seconds, pairs/s, errors against the reference, peak RSS in MiB)."""
     from stmcl.bench import json_safe, run_benchmark, table
@@ -51,7 +54,7 @@ def command(ctx, sizes, engines, no_shared, repeat, sample_rows, as_json, json_o
 
     say = None if is_quiet(ctx) else (lambda text: click.echo(text, err=True))
     report = json_safe(run_benchmark(sizes, engines, shared=not no_shared, repeat=repeat, sample_rows=sample_rows,
-                                     progress=say))
+                                     progress=say, devices=devices))
     if json_out:
         atomic_write_json(json_out, report)
     text = f"machine: {report['machine']} ({report['date']})\n{table(report['results'])}"

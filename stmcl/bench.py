@@ -68,9 +68,10 @@ def _peak_rss_mib() -> float:
 
 
 def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sample_rows: int,
-                loaded=None) -> dict:
+                loaded=None, device: str | None = None) -> dict:
     """One (corpus, engine) measurement; run in a child process. ``loaded``: (corpus, spec, features)
-    to measure instead of the ``kind`` corpus (bench/match.py's corpora)."""
+    to measure instead of the ``kind`` corpus (bench/match.py's corpora); ``device``: the OpenCL device
+    ("P:D"; None: the default choice)."""
     from .engine import get_engine
     from .reference import Reference
 
@@ -88,7 +89,7 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
         dt = (time.perf_counter() - t) * pairs / (len(rows) * n)
         return {"engine": "reference (float64, direct)", "device": "numpy", "frames": n, "pairs": pairs, "k": k,
                 "seconds": dt, "extrapolated": True, "error_q01": 0.0, "peak_rss_mib": _peak_rss_mib()}
-    engine = get_engine(engine_name)
+    engine = get_engine(engine_name, device=device)
     row_min = np.full(n, np.inf, dtype=np.float32)
     sampled = {int(i): np.full(n, np.nan) for i in rows}
 
@@ -115,16 +116,43 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
         off = exact[exact > 0]
         q01 = float(np.quantile(off, 0.01)) if len(off) else 1.0
         error = float(np.nanmax(np.abs(got - exact)) / q01)
-    return {"engine": engine.name, "device": engine.device, "frames": n, "pairs": pairs, "k": k,
+    return {"engine": engine.name, "device": _device_text(engine), "frames": n, "pairs": pairs, "k": k,
             "seconds": float(np.median(times)), "extrapolated": False,
             "error_q01": error, "peak_rss_mib": _peak_rss_mib()}
+
+
+def _device_text(engine) -> str:
+    """The table's device column: for OpenCL its id and platform release too (two PoCLs share a name)."""
+    if engine.name != "opencl":
+        return engine.device
+    from .engine.opencl_devices import device_id, platform_release
+
+    dev = engine.cl_device
+    return f"{device_id(dev)} {engine.device} ({platform_release(dev.platform)})"
+
+
+def opencl_devices_to_bench(choice: str = "all") -> list[str | None]:
+    """The OpenCL devices to time: "all" = every device whose kernels build (the build tried here),
+    "default" = the default choice, else the listed "P:D" ids (a device that cannot build fails its row)."""
+    if choice == "default":
+        return [None]
+    if choice != "all":
+        return [t.strip() for t in choice.split(",") if t.strip()]
+    from .engine.opencl import probe_build
+    from .engine.opencl_devices import all_devices, default_order
+
+    if not all_devices():
+        return [None]  # no platform: one row that says so
+    building = [i for i, d in default_order() if probe_build(d) is None]
+    return building or [None]
 
 
 def _child(args) -> dict:
     cmd = [sys.executable, "-m", "stmcl.bench", "--one", json.dumps(args)]
     out = subprocess.run(cmd, capture_output=True, text=True, check=False)
     if out.returncode != 0:
-        return {"engine": args["engine"], "frames": args.get("frames"), "error": out.stderr.strip()[-500:]}
+        return {"engine": args["engine"], "frames": args.get("frames"), "device": args.get("device") or "",
+                "error": out.stderr.strip()[-500:]}
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -149,8 +177,8 @@ def table(results: list[dict]) -> str:
     lines = [head, "|" + "---|" * 12]
     for r in results:
         if "error" in r:
-            lines.append(f"| {r.get('corpus')} | {r.get('frames')} | | {r['engine']} | failed: {r['error'][:80]} "
-                         "| | | | | | | |")
+            lines.append(f"| {r.get('corpus')} | {r.get('frames')} | | {r['engine']} | failed: {r['error'][-120:]} "
+                         f"| | | | | | | {r.get('device', '')} |")
             continue
         rate = r["pairs"] / r["seconds"]
         base = {x["engine"]: x for x in results if x.get("corpus") == r["corpus"] and "error" not in x}
@@ -170,18 +198,20 @@ def shared_corpus_present() -> bool:
 
 
 def run_benchmark(sizes=(4000, 8000, 16000), engines=("opencl", "numpy", "reference"), shared: bool = True,
-                  repeat: int = 3, sample_rows: int = 8, progress=None) -> dict:
+                  repeat: int = 3, sample_rows: int = 8, progress=None, devices: str = "all") -> dict:
     """Every (corpus, engine) measurement, each in a child process: the shared corpus (when ``shared``
-    and ../shared is there), then synthetic corpora of ``sizes`` frames. ``progress(text)`` before each."""
+    and ../shared is there), then synthetic corpora of ``sizes`` frames; "opencl" once per device of
+    ``devices`` (see :func:`opencl_devices_to_bench`). ``progress(text)`` before each."""
     configs = [("shared", None, "bandai-namco")] if shared and shared_corpus_present() else []
     configs += [("synthetic", int(n), f"synthetic {int(n)}") for n in sizes]
+    runs = [(e, d) for e in engines for d in (opencl_devices_to_bench(devices) if e == "opencl" else [None])]
     results = []
     for kind, frames, label in configs:
-        for engine in engines:
+        for engine, device in runs:
             if progress:
-                progress(f"bench: {label} / {engine} …")
+                progress(f"bench: {label} / {engine}{' ' + device if device else ''} …")
             r = _child({"kind": kind, "frames": frames, "engine": engine, "repeat": repeat,
-                        "sample_rows": sample_rows})
+                        "sample_rows": sample_rows, "device": device})
             r["corpus"] = label
             results.append(r)
     return {"machine": machine(), "date": time.strftime("%Y-%m-%d"), "results": results}
@@ -191,7 +221,7 @@ def _measure_child(arg: str) -> int:
     """``python -m stmcl.bench --one JSON``: one measurement (what _child starts), its JSON on stdout."""
     args = json.loads(arg)
     print(json.dumps(measure_one(args["kind"], args.get("frames"), args["engine"], args["repeat"],
-                                 args["sample_rows"])))
+                                 args["sample_rows"], device=args.get("device"))))
     return 0
 
 

@@ -5,7 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from conftest import cli
+from conftest import cli, opencl_devices_that_build
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,6 +29,20 @@ def test_harness_smoke(tmp_path):
         assert res["frames"] == 300 and res["seconds"] > 0
     assert engines["opencl"]["error_q01"] <= 1e-3 and engines["numpy"]["error_q01"] <= 1e-3
     assert "| synthetic 300 |" in r.stderr and "bench: synthetic 300 / numpy" in r.stderr
+    # the opencl engine once per device that builds the kernels (default --devices all), side by side
+    building = opencl_devices_that_build()
+    if building and building != ["PYOPENCL_CTX"]:
+        rows = [x for x in report["results"] if x["engine"] == "opencl"]
+        assert [x["device"].split()[0] for x in rows] == building, rows
+        assert all(x["error_q01"] <= 1e-3 for x in rows)
+
+
+def test_bench_devices_option():
+    r = bench("--no-shared", "--sizes", "200", "--repeat", "1", "--sample-rows", "0", "--engines", "opencl",
+              "--devices", "9:9", "--json")
+    assert r.exit_code == 0, r.output  # a device that does not exist fails its row, not the run
+    [row] = json.loads(r.stdout)["results"]
+    assert row["device"] == "9:9" and "9:9" in row["error"], row
 
 
 def test_bench_is_a_click_command_like_the_others(tmp_path):

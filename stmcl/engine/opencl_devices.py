@@ -12,6 +12,7 @@ a small cache file (``build_verdicts``) so the default choice skips that device 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import logging
@@ -193,12 +194,16 @@ def verdicts_file() -> str:
 def verdict_key(device) -> str:
     """What a verdict holds for: this device under this driver and platform version, this pyopencl, these
     kernel sources (an upgraded PoCL or changed kernels are tried again)."""
-    sources = "".join(_read_kernel_file(p.name) for p in sorted(resources.files("stmcl.kernels").iterdir(),
-                                                                  key=lambda p: p.name)
-                      if p.name.endswith((".cl", ".h")))
     parts = (device.platform.name, device.platform.version, device.name, device.version, device.driver_version,
-             cl.VERSION_TEXT, sources)
+             cl.VERSION_TEXT, _sources_digest())
     return hashlib.sha256("\0".join(parts).encode("utf-8")).hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def _sources_digest() -> str:
+    """sha256 of every kernel file (.cl, .h) in name order."""
+    files = sorted(p.name for p in resources.files("stmcl.kernels").iterdir() if p.name.endswith((".cl", ".h")))
+    return hashlib.sha256("\0".join(_read_kernel_file(name) for name in files).encode("utf-8")).hexdigest()
 
 
 def _read_verdicts() -> dict:
