@@ -51,6 +51,7 @@ def failing(monkeypatch, tmp_path):
             ident = opencl_devices.device_id(self._context.devices[0])
             tries[ident] += 1
             if ident in fail:
+                os.write(2, b"1 error generated.\n")  # what PoCL's clang writes to fd 2 beside the log
                 raise cl.RuntimeError(cl._cl._ErrorRecord(msg=POCL_LOG, code=-11, routine="clBuildProgram"))
             return super().build(*args, **kw)
 
@@ -96,6 +97,15 @@ def test_default_passes_over_a_device_that_cannot_build(failing, caplog):
     assert tries[ids[0]] == 1
     assert not [r for r in caplog.records if r.levelno >= logging.WARNING]
     assert any("found earlier" in r.getMessage() for r in caplog.records)
+
+
+def test_compiler_output_goes_to_the_debug_log_not_stderr(failing, capfd, caplog):
+    fail, _ = failing
+    fail.update(_ids())
+    with caplog.at_level(logging.DEBUG, logger="stmcl"):
+        get_engine("auto")
+    assert "1 error generated." not in capfd.readouterr().err
+    assert any("1 error generated." in r.getMessage() for r in caplog.records if r.levelno == logging.DEBUG)
 
 
 def test_no_device_builds_auto_falls_back_to_numpy(failing, caplog):

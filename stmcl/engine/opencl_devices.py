@@ -12,12 +12,16 @@ a small cache file (``build_verdicts``) so the default choice skips that device 
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import json
 import logging
 import os
 import re
+import sys
+import tempfile
+import threading
 import time
 from importlib import resources
 
@@ -171,10 +175,38 @@ def build_program(ctx, file: str, defines: dict | None = None):
     """``file``'s program built for ctx's device; DeviceBuildError (the compiler's reason) if it fails."""
     opts = ["-cl-mad-enable"] + [f"-D{k}={v}" for k, v in (defines or {}).items()]
     try:
-        return cl.Program(ctx, kernel_source(file)).build(options=opts)
+        with _compiler_output_to_debug():
+            return cl.Program(ctx, kernel_source(file)).build(options=opts)
     except cl.Error as exc:
         device = ctx.devices[0]
         raise DeviceBuildError(device_label(device), f"{file}: {compiler_reason(str(exc))}") from None
+
+
+_BUILD_LOCK = threading.Lock()
+
+
+@contextlib.contextmanager
+def _compiler_output_to_debug():
+    """PoCL's clang writes its diagnostics straight to file descriptor 2 as well as into the build log
+    ("1 error generated.", or a list of every CPU name it knows): hold them while building and pass them
+    to the debug log (-vv), so a failed build reaches the user once, as stmcl's own message."""
+    with _BUILD_LOCK, tempfile.TemporaryFile() as held:
+        try:
+            sys.stderr.flush()
+            saved = os.dup(2)
+        except (OSError, ValueError, AttributeError):  # no fd 2 (or no sys.stderr): build as it is
+            yield
+            return
+        os.dup2(held.fileno(), 2)
+        try:
+            yield
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+            held.seek(0)
+            text = held.read().decode("utf-8", "replace").strip()
+            if text:
+                log.debug("OpenCL compiler output: %s", text)
 
 
 # --- the verdict cache: which devices cannot build the kernels ---------------------------------------
