@@ -63,6 +63,12 @@ def _ids() -> list[str]:
     return [i for i, _ in opencl_devices.default_order()]
 
 
+def _listings() -> Counter:
+    """How often each device is listed (two ICD files naming one library list one device twice; device_id
+    gives its first id). With the verdict cache a device is tried once however often it is listed."""
+    return Counter(opencl_devices.device_id(d) for _, d in opencl_devices.default_order())
+
+
 def _need_building():
     if not opencl_devices_that_build():
         pytest.skip("no OpenCL device here builds the kernels")
@@ -116,11 +122,11 @@ def test_no_device_builds_auto_falls_back_to_numpy(failing, caplog):
     assert isinstance(engine, NumpyEngine)
     text = " ".join(r.getMessage() for r in caplog.records)
     assert "using the numpy engine" in text and "pocl-opencl-icd" in text and REASON in text
-    assert all(tries[i] == 1 for i in _ids())
+    assert tries == Counter(dict.fromkeys(_listings(), 1))
     caplog.clear()
     with caplog.at_level(logging.WARNING, logger="stmcl"):
         assert isinstance(get_engine("auto"), NumpyEngine)  # cached: no build tried, the warning stays
-    assert all(tries[i] == 1 for i in _ids())
+    assert tries == Counter(dict.fromkeys(_listings(), 1))
     assert "using the numpy engine" in " ".join(r.getMessage() for r in caplog.records)
     with pytest.raises(EngineError, match="pocl-opencl-icd"):
         get_engine("opencl")
@@ -180,7 +186,8 @@ def test_devices_command_says_what_builds(failing):
     fail.clear()
     data = json.loads(cli("devices", "--json").stdout)
     assert all(d["builds"] for d in data["devices"] if d["id"] in opencl_devices_that_build())
-    assert json.loads(open(opencl_devices.verdicts_file()).read()) == {}
+    left = json.loads(open(opencl_devices.verdicts_file()).read())
+    assert all(REASON not in v["reason"] for v in left.values()), left  # only devices that really cannot build
 
 
 def test_verdict_cache_is_keyed_by_kernels_and_driver_and_survives_damage(failing):
@@ -203,7 +210,7 @@ def test_unwritable_cache_only_costs_the_cache(failing, monkeypatch, tmp_path):
     fail.update(_ids())
     assert isinstance(get_engine("auto"), NumpyEngine)
     assert isinstance(get_engine("auto"), NumpyEngine)
-    assert all(tries[i] == 2 for i in _ids())  # no cache: tried each time
+    assert tries == Counter({i: 2 * n for i, n in _listings().items()})  # no cache: every listing, each time
 
 
 def test_ci_has_an_opencl_device_that_builds():
