@@ -28,6 +28,9 @@ log = logging.getLogger("stmcl")
 @click.option("--max-edge-seconds", type=float, default=2.0, show_default=True, metavar="SECONDS",
               help="Responsive graphs: an edge longer than this gets extra hubs inside it (at its best-matching "
                    "frames), or is dropped and reported; 'inf' for no limit.")
+@click.option("--component", type=click.IntRange(min=0), default=None, metavar="N",
+              help="Keep strongly connected component N (0: the one whose edges carry the most frames, the "
+                   "default; graph.json's summary.components lists them).")
 @click.option("--suggest", "suggest_count", type=int, default=None, metavar="N",
               help="Print the N best candidate hubs and exit without building.")
 @click.option("--force", is_flag=True,
@@ -37,8 +40,8 @@ log = logging.getLogger("stmcl")
               help="Also write the graph for other tools: GraphML, or node-link JSON (networkx reads both as a "
                    "MultiDiGraph: one node per hub, one edge per graph edge).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
-def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, suggest_count,
-            force, export, as_json):
+def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, component,
+            suggest_count, force, export, as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
     if min_members < 1:
         raise click.BadParameter("must be at least 1", param_hint="--min-members")
@@ -61,7 +64,8 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
                            f"{s['clips_covered']:>6}")
         return
     options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds, force=force)
+                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds, component=component,
+                           force=force)
     if export:
         export_format(export)  # a bad name is refused before the graph is built
     result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
@@ -88,6 +92,17 @@ def _print_summary(result: dict, run) -> None:
                f"(min/median/max); {s['hubs_added_for_long_edges']} hubs added inside long edges, "
                f"{s['long_edges_dropped']} long edges dropped; pruned {len(pruned['hubs'])} hubs, "
                f"{len(pruned['edges'])} edges, {pruned['frames_lost']} frames; wrote {run}/graph.json", err=True)
+    components = s["components"]
+    if len(components) > 1:
+        click.echo(f"{len(components)} strongly connected components (--component N keeps another): "
+                   + "; ".join(_component_text(c) for c in components[:6])
+                   + (f"; {len(components) - 6} more in graph.json" if len(components) > 6 else ""), err=True)
+
+
+def _component_text(c: dict) -> str:
+    families = ", ".join(f["family"] for f in c["families"][:3]) + (" …" if len(c["families"]) > 3 else "")
+    return (f"{c['index']}{' (kept)' if c['kept'] else ''}: {c['hubs']} hubs, {c['edges']} edges, "
+            f"{c['share']:.1%} of the frames ({families})")
 
 
 def _log_details(result: dict) -> None:

@@ -3,8 +3,9 @@
 A hub is a chosen match set (later replaced by one common pose). Along each clip, the hub
 frames in time order cut the clip into edges: frame f of hub A to the next hub frame g > f
 (of hub B) is the directed edge A→B carrying frames f…g. Pieces before a clip's first hub frame
-and after its last are not edges. The graph is pruned to its largest strongly connected
-component so that every walk can go on forever.
+and after its last are not edges. The graph is pruned to one strongly connected component so
+that every walk can go on forever: by default the one whose edges carry the most frames; every
+component is listed in graph.json, and one dropped with a large share of the frames is warned about.
 """
 
 from __future__ import annotations
@@ -42,27 +43,55 @@ def step_seconds(contacts: np.ndarray | None, clip_starts: np.ndarray, fps: floa
     return float(np.median(gaps)) / fps, "median time between foot strikes"
 
 
-def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
-    """Hub ids of the largest strongly connected component that has an edge (most hubs, then most edges)."""
+@dataclass(frozen=True)
+class Component:
+    """A strongly connected component of the hub graph with at least one edge inside it."""
+
+    hubs: frozenset  # hub ids
+    edges: tuple  # ids of the edges inside it (both ends in hubs)
+    frames: int  # frames those edges carry: what a character can play inside it
+
+    @property
+    def key(self) -> tuple:
+        """The one kept by default comes first: most frames (what the user has), then hubs, edges."""
+        return (self.frames, len(self.hubs), len(self.edges), -min(self.hubs))
+
+
+def strong_components(hub_count: int, edges: list[Edge]) -> list[Component]:
+    """Every strongly connected component that has an edge inside, the default one first (``Component.key``)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     if not edges:
-        return set()
+        return []
     src = np.array([e.source for e in edges])
     dst = np.array([e.target for e in edges])
     g = coo_matrix((np.ones(len(edges)), (src, dst)), shape=(hub_count, hub_count)).tocsr()
     _, labels = connected_components(g, directed=True, connection="strong")
-    best, best_key = None, None
-    for lab in np.unique(labels):
-        hubs = set(np.nonzero(labels == lab)[0].tolist())
-        inner = sum(1 for e in edges if e.source in hubs and e.target in hubs)
-        if inner == 0:
-            continue
-        key = (len(hubs), inner, -min(hubs))
-        if best_key is None or key > best_key:
-            best, best_key = hubs, key
-    return best or set()
+    inner: dict[int, list[Edge]] = {}
+    for e in edges:
+        if labels[e.source] == labels[e.target]:
+            inner.setdefault(int(labels[e.source]), []).append(e)
+    found = [Component(frozenset(np.nonzero(labels == lab)[0].tolist()), tuple(e.id for e in inside),
+                       sum(e.end - e.start for e in inside)) for lab, inside in inner.items()]
+    return sorted(found, key=lambda c: c.key, reverse=True)
+
+
+def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
+    """Hub ids of the component kept by default (:func:`strong_components`'s first), or an empty set."""
+    found = strong_components(hub_count, edges)
+    return set(found[0].hubs) if found else set()
+
+
+def clip_family(name: str) -> str:
+    """A clip name without its take number and its last word (the style, in names such as
+    ``dataset-2_walk_active_001`` → ``dataset-2_walk``); names of one or two words lose only trailing digits."""
+    words = [w for w in name.split("_") if w]
+    while len(words) > 1 and words[-1].isdigit():
+        words.pop()
+    if len(words) >= 3:
+        return "_".join(words[:-1])
+    return "_".join(words).rstrip("0123456789-. ") or name
 
 
 def core_edges(edges: list[dict]) -> list[dict]:
@@ -157,6 +186,7 @@ class GraphOptions:
     hubs_only: bool = False  # only the hand-picked hubs
     keep_outliers: bool = False  # keep members farther than T from their medoid or moving unlike the others
     max_edge_seconds: float = MAX_EDGE_SECONDS  # longer edges get hubs inside them, or go; inf: no limit
+    component: int | None = None  # which strongly connected component to keep (0: most frames, the default)
     force: bool = False  # replace a graph that was snapped (its clips and page go with it)
 
     def check(self) -> None:
@@ -167,6 +197,8 @@ class GraphOptions:
             raise GraphError(f"--max-hubs must be at least 1, not {self.max_hubs!r}")
         if not self.max_edge_seconds > 0:
             raise GraphError(f"--max-edge-seconds must be positive, not {self.max_edge_seconds}")
+        if self.component is not None and not (isinstance(self.component, int) and self.component >= 0):
+            raise GraphError(f"--component must be 0 or more, not {self.component!r}")
         if self.hubs_only and not self.hubs_file:
             raise GraphError("--hubs-only needs --hubs FILE.json")
 
@@ -242,6 +274,8 @@ class _Pruned:
     edges: list[Edge]  # every edge along the clips
     too_long: set[int]  # ids of edges over --max-edge-seconds
     keep: set[int]  # ids of the hubs in the core
+    components: list[Component] = field(default_factory=list)  # every component with an edge, default first
+    chosen: int = 0  # the index in ``components`` of the one kept
     new_id: dict[int, int] = field(init=False)  # hub id → its id in graph.json (the kept hubs in order)
 
     def __post_init__(self):
@@ -267,11 +301,49 @@ def _prune(ctx: RunContext, sets: MatchSets, hubs: list[Hub], options: GraphOpti
     edges = build_edges(hubs, sets.clip_of, ctx.corpus.clip_starts)
     max_frames = _max_frames(ctx, options)
     too_long = {e.id for e in edges if max_frames is not None and e.end - e.start > max_frames}
-    keep = largest_strong_component(len(hubs), [e for e in edges if e.id not in too_long])
-    if not keep:
+    components = strong_components(len(hubs), [e for e in edges if e.id not in too_long])
+    if not components:
         raise GraphError(f"the graph of {len(hubs)} hubs and {len(edges)} edges has no cycle, so it prunes to nothing:"
                          " use a higher match threshold or fewer --min-members so that hubs recur within clips")
-    return _Pruned(hubs, edges, too_long, keep)
+    chosen = options.component or 0
+    if chosen >= len(components):
+        raise GraphError(f"--component {chosen}: the graph has {len(components)} strongly connected components "
+                         f"(0 … {len(components) - 1}, most frames first)")
+    return _Pruned(hubs, edges, too_long, set(components[chosen].hubs), components, chosen)
+
+
+COMPONENT_WARN_SHARE = 0.05  # a component dropped with at least this share of the corpus's frames is warned about
+
+
+def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
+    """graph.json's ``summary.components``: each strongly connected component (default order), what it
+    holds (hubs, edges, frames, its share of the corpus's frames, clip families) and whether it was kept."""
+    by_id = {e.id: e for e in pruned.edges}
+    out = []
+    for n, c in enumerate(pruned.components):
+        families: dict[str, set[int]] = {}
+        for i in c.edges:
+            families.setdefault(clip_family(ctx.clip_names[by_id[i].clip]), set()).add(by_id[i].clip)
+        ranked = sorted(families.items(), key=lambda kv: (-len(kv[1]), kv[0]))
+        out.append({"index": n, "kept": n == pruned.chosen, "hubs": len(c.hubs), "edges": len(c.edges),
+                    "frames": int(c.frames), "share": round(c.frames / ctx.corpus.frames, 6),
+                    "clips": len({by_id[i].clip for i in c.edges}),
+                    "families": [{"family": f, "clips": len(clips)} for f, clips in ranked]})
+    return out
+
+
+def warn_dropped_components(components: list[dict]) -> list[dict]:
+    """A warning for every dropped component holding ≥ COMPONENT_WARN_SHARE of the frames; those components."""
+    import logging
+
+    big = [c for c in components if not c["kept"] and c["share"] >= COMPONENT_WARN_SHARE]
+    for c in big:
+        names = ", ".join(f["family"] for f in c["families"][:4]) + (" …" if len(c["families"]) > 4 else "")
+        logging.getLogger("stmcl").warning(
+            "graph: component %d dropped: %d hubs, %d edges, %.1f%% of the corpus's frames in %d clips (%s); no "
+            "edge joins it to the kept one both ways; keep it instead with --component %d", c["index"], c["hubs"],
+            c["edges"], 100 * c["share"], c["clips"], names, c["index"])
+    return big
 
 
 def _summary(ctx: RunContext, pruned: _Pruned, split: int, contacts, options: GraphOptions) -> dict:
@@ -295,6 +367,7 @@ def _summary(ctx: RunContext, pruned: _Pruned, split: int, contacts, options: Gr
                                 "max": int(choices.max()), "hubs_without_choice": int(np.sum(choices <= 1))},
             "outliers_dropped": 0 if options.keep_outliers else len(outliers),
             "motion_outliers_dropped": 0 if options.keep_outliers else sum(1 for o in outliers if o[2] == "motion"),
+            "components": component_summaries(ctx, pruned),
             "hubs_added_for_long_edges": split,
             "long_edges_dropped": len(pruned.too_long),
             "longest_edge": max(({"seconds": round((e.end - e.start) / fps, 4), "clip": e.clip, "start": e.start,
@@ -320,12 +393,13 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
     from . import __version__
 
     new_id, fps = pruned.new_id, ctx.fps
+    component_of = {i: n for n, c in enumerate(pruned.components) for i in c.edges}
     return {
         "version": __version__,
         "command": command,
         "parameters": {"min_members": options.min_members, "max_hubs": options.max_hubs,
                        "hubs_file": options.hubs_file, "hubs_only": options.hubs_only,
-                       "keep_outliers": options.keep_outliers, "threshold": ctx.threshold, "min_gap": ctx.min_gap,
+                       "keep_outliers": options.keep_outliers, "component": pruned.chosen, "threshold": ctx.threshold, "min_gap": ctx.min_gap,
                        "fps": fps, "motion_bound": round(motion_bound, 6),
                        "max_edge_seconds": options.max_edge_seconds if np.isfinite(options.max_edge_seconds)
                        else None},
@@ -338,7 +412,8 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
                             for h in pruned.hubs if h.id not in pruned.keep],
                    "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip,
                               "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
-                              "reason": "too long" if e.id in pruned.too_long else "not in the core"}
+                              "reason": "too long" if e.id in pruned.too_long else "not in the core",
+                              "component": component_of.get(e.id)}
                              for e in pruned.lost_edges],
                    "frames_lost": int(sum(e.end - e.start for e in pruned.lost_edges))},
     }
@@ -381,6 +456,7 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
     hubs, split, motion_bound = _choose(ctx, sets, options, plants)
     pruned = _prune(ctx, sets, hubs, options)
     summary = _summary(ctx, pruned, split, contacts, options)
+    warn_dropped_components(summary["components"])
     graph = _graph_json(ctx, pruned, summary, contacts, options, motion_bound, command)
     _draw(ctx, pruned, summary)
     try:  # graph.png and graph.json go together: no picture of a graph that was not written

@@ -730,3 +730,71 @@ def test_step_seconds_from_foot_strikes():
     assert step_seconds(two, np.array([0, len(gait)]), 30.0)[0] == pytest.approx(7 / 30)
     assert step_seconds(np.array(["LR"] * 50), np.array([0]), 30.0)[0] == DEFAULT_STEP_SECONDS
     assert step_seconds(None, np.array([0]), 30.0) == (DEFAULT_STEP_SECONDS, "default (no foot contacts)")
+
+
+# --- components: every one reported, the kept one by frames, none dropped silently (issue 22) -------------
+
+def test_strong_components_ranked_by_frames_not_hubs():
+    from stmcl.graph import strong_components
+    from stmcl.hubs import Edge
+
+    # hubs 0-1-2 in a cycle of short edges (3 hubs, 30 frames); hubs 3-4 in a cycle of long edges (2 hubs,
+    # 200 frames); 2 → 3 joins them one way only; hub 5 has no edge inside any cycle
+    edges = [Edge(0, 0, 1, 0, 0, 10), Edge(1, 1, 2, 0, 10, 20), Edge(2, 2, 0, 0, 20, 30),
+             Edge(3, 2, 3, 1, 0, 50), Edge(4, 3, 4, 1, 50, 150), Edge(5, 4, 3, 1, 150, 250), Edge(6, 4, 5, 2, 0, 9)]
+    found = strong_components(6, edges)
+    assert [sorted(c.hubs) for c in found] == [[3, 4], [0, 1, 2]]
+    assert [c.frames for c in found] == [200, 30] and [sorted(c.edges) for c in found] == [[4, 5], [0, 1, 2]]
+    assert strong_components(6, []) == []
+
+
+@pytest.mark.parametrize("name, family", [("dataset-2_walk_active_001", "dataset-2_walk"),
+                                          ("dataset-2_walk-turn-left_elderly_012", "dataset-2_walk-turn-left"),
+                                          ("run_fast_3", "run_fast"), ("walk01", "walk"), ("jog", "jog"), ("007", "007")])
+def test_clip_family(name, family):
+    from stmcl.graph import clip_family
+
+    assert clip_family(name) == family
+
+
+def test_components_reported_and_chosen(bandai_graph, bandai_match, manifest, tmp_path):
+    """summary.components lists every component (most frames first, exactly one kept, the kept one is the
+    graph); --component N keeps another, and a bad N is exit 2 before anything is written."""
+    run, graph, summary = bandai_graph
+    comps = graph["summary"]["components"]
+    assert summary["components"] == comps and graph["parameters"]["component"] == 0
+    assert [c["kept"] for c in comps] == [True] + [False] * (len(comps) - 1)
+    assert [c["frames"] for c in comps] == sorted((c["frames"] for c in comps), reverse=True)
+    assert comps[0]["hubs"] == len(graph["hubs"]) and comps[0]["edges"] == len(graph["edges"])
+    assert comps[0]["frames"] == sum(e["end"] - e["start"] for e in graph["edges"])
+    for c in comps:
+        assert c["families"] and sum(f["clips"] for f in c["families"]) >= c["clips"] >= 1
+        assert c["share"] == pytest.approx(c["frames"] / sum(clip["frames"] for clip in manifest["clips"]), abs=1e-6)
+    lost = [e for e in graph["pruned"]["edges"] if e["reason"] == "not in the core"]
+    assert {e["component"] for e in lost} - {None} <= set(range(1, len(comps)))
+    if len(comps) < 2:
+        pytest.skip("this corpus's graph has one strongly connected component")
+    other = copy_run(bandai_match, tmp_path / "OTHER")
+    p = run_ok("graph", other, "--component", "1", "--json")
+    chosen = read_graph(other)
+    assert chosen["parameters"]["component"] == 1 and json.loads(p.stdout)["components"][1]["kept"]
+    assert len(chosen["hubs"]) == comps[1]["hubs"] and len(chosen["edges"]) == comps[1]["edges"]
+    bad = copy_run(bandai_match, tmp_path / "BAD")
+    p = stmcl("graph", bad, "--component", str(len(comps)))
+    assert p.returncode == 2 and "--component" in p.stderr and "Traceback" not in p.stderr
+    assert not (bad / "graph.json").exists()
+
+
+def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
+    """A component dropped with ≥ 5 % of the corpus's frames is named on stderr (and in --json's summary)."""
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    p = run_ok("graph", run)
+    comps = read_graph(run)["summary"]["components"]
+    big = [c for c in comps if not c["kept"] and c["share"] >= 0.05]
+    for c in big:
+        assert f"component {c['index']} dropped" in p.stderr and f"--component {c['index']}" in p.stderr
+    small = [c for c in comps if not c["kept"] and c["share"] < 0.05]
+    for c in small:
+        assert f"component {c['index']} dropped" not in p.stderr
+    if len(comps) > 1:
+        assert f"{len(comps)} strongly connected components" in p.stderr
