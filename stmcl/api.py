@@ -81,13 +81,14 @@ def match(corpus, run, threshold, *, progress=None, **settings) -> dict:
 
 
 def graph(run, options: GraphOptions | None = None, **changes) -> dict:
-    """``stmcl graph RUN``: choose hubs, build the graph of clip pieces between them, prune it to its
-    strongly connected core; write RUN/graph.json and RUN/graph.png; return graph.json's content
+    """``stmcl graph RUN``: choose hubs, build the graph of clip pieces between them, prune it to one
+    strongly connected component; write RUN/graph.json and RUN/graph.png; return graph.json's content
     (``["summary"]``: hubs, edges, coverage as a fraction of the corpus's frames, edge lengths in seconds).
 
     ``options`` (default :class:`GraphOptions`) and ``changes``, its fields by name: ``min_members``,
     ``max_hubs``, ``hubs_file`` (JSON list of {"clip", "frame"} or {"clip", "time" in seconds}),
-    ``hubs_only``, ``keep_outliers``, ``max_edge_seconds`` (seconds; ``math.inf``: no limit).
+    ``hubs_only``, ``keep_outliers``, ``max_edge_seconds`` (seconds; ``math.inf``: no limit), ``component``
+    (which strongly connected component to keep, an index into ``["summary"]["components"]``; 0: most frames).
     ``run``: a finished match run's folder, or an :func:`open_run` context (the corpus loaded once).
     """
     options = _options(GraphOptions, options, changes)
