@@ -6,7 +6,7 @@ import sys
 
 import click
 
-from stmcl.graph import GraphOptions, export_format, export_graph, run_graph, suggest_hubs
+from stmcl.graph import GraphOptions, component_families, export_format, export_graph, run_graph, suggest_hubs
 
 from .verbosity import format_number, is_quiet
 
@@ -28,6 +28,9 @@ log = logging.getLogger("stmcl")
 @click.option("--max-edge-seconds", type=float, default=2.0, show_default=True, metavar="SECONDS",
               help="Responsive graphs: an edge longer than this gets extra hubs inside it (at its best-matching "
                    "frames), or is dropped and reported; 'inf' for no limit.")
+@click.option("--join-components/--no-join-components", default=True, show_default=True,
+              help="Give hubs members inside the edges of other strongly connected components, where their "
+                   "match sets reach there, so that the components join.")
 @click.option("--component", type=click.IntRange(min=0), default=None, metavar="N",
               help="Keep strongly connected component N (0: the one whose edges carry the most frames, the "
                    "default; graph.json's summary.components lists them).")
@@ -40,8 +43,8 @@ log = logging.getLogger("stmcl")
               help="Also write the graph for other tools: GraphML, or node-link JSON (networkx reads both as a "
                    "MultiDiGraph: one node per hub, one edge per graph edge).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
-def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, component,
-            suggest_count, force, export, as_json):
+def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, join_components,
+            component, suggest_count, force, export, as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
     if min_members < 1:
         raise click.BadParameter("must be at least 1", param_hint="--min-members")
@@ -64,8 +67,8 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
                            f"{s['clips_covered']:>6}")
         return
     options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds, component=component,
-                           force=force)
+                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds,
+                           join_components=join_components, component=component, force=force)
     if export:
         export_format(export)  # a bad name is refused before the graph is built
     result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
@@ -90,6 +93,7 @@ def _print_summary(result: dict, run) -> None:
                f"as choices; choices per hub {c['min']}/{c['median']:g}/{c['max']} (min/median/max)), coverage "
                f"{s['coverage']:.1%} of the corpus frames; edges {e['min']:.2f}/{e['median']:.2f}/{e['max']:.2f} s "
                f"(min/median/max); {s['hubs_added_for_long_edges']} hubs added inside long edges, "
+               f"{s['members_added_to_join_components']} members added to join components, "
                f"{s['long_edges_dropped']} long edges dropped; pruned {len(pruned['hubs'])} hubs, "
                f"{len(pruned['edges'])} edges, {pruned['frames_lost']} frames; wrote {run}/graph.json", err=True)
     components = s["components"]
@@ -100,9 +104,8 @@ def _print_summary(result: dict, run) -> None:
 
 
 def _component_text(c: dict) -> str:
-    families = ", ".join(f["family"] for f in c["families"][:3]) + (" …" if len(c["families"]) > 3 else "")
     return (f"{c['index']}{' (kept)' if c['kept'] else ''}: {c['hubs']} hubs, {c['edges']} edges, "
-            f"{c['share']:.1%} of the frames ({families})")
+            f"{c['share']:.1%} of the frames ({component_families(c, 3)})")
 
 
 def _log_details(result: dict) -> None:

@@ -16,8 +16,8 @@ import numpy as np
 
 from .context import RunContext
 
-from .hubs import (Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, VELOCITY_WEIGHT, build_edges, parse_hubs_file,
-                   suggest)
+from .hubs import (Component, Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, VELOCITY_WEIGHT, build_edges,
+                   parse_hubs_file, strong_components, suggest)
 
 
 DEFAULT_STEP_SECONDS = 0.5  # a walking step, where the feet say nothing (no feet found, too few strikes)
@@ -41,40 +41,6 @@ def step_seconds(contacts: np.ndarray | None, clip_starts: np.ndarray, fps: floa
     if len(gaps) < 8:
         return DEFAULT_STEP_SECONDS, f"default (only {len(gaps)} foot-strike intervals)"
     return float(np.median(gaps)) / fps, "median time between foot strikes"
-
-
-@dataclass(frozen=True)
-class Component:
-    """A strongly connected component of the hub graph with at least one edge inside it."""
-
-    hubs: frozenset  # hub ids
-    edges: tuple  # ids of the edges inside it (both ends in hubs)
-    frames: int  # frames those edges carry: what a character can play inside it
-
-    @property
-    def key(self) -> tuple:
-        """The one kept by default comes first: most frames (what the user has), then hubs, edges."""
-        return (self.frames, len(self.hubs), len(self.edges), -min(self.hubs))
-
-
-def strong_components(hub_count: int, edges: list[Edge]) -> list[Component]:
-    """Every strongly connected component that has an edge inside, the default one first (``Component.key``)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
-    if not edges:
-        return []
-    src = np.array([e.source for e in edges])
-    dst = np.array([e.target for e in edges])
-    g = coo_matrix((np.ones(len(edges)), (src, dst)), shape=(hub_count, hub_count)).tocsr()
-    _, labels = connected_components(g, directed=True, connection="strong")
-    inner: dict[int, list[Edge]] = {}
-    for e in edges:
-        if labels[e.source] == labels[e.target]:
-            inner.setdefault(int(labels[e.source]), []).append(e)
-    found = [Component(frozenset(np.nonzero(labels == lab)[0].tolist()), tuple(e.id for e in inside),
-                       sum(e.end - e.start for e in inside)) for lab, inside in inner.items()]
-    return sorted(found, key=lambda c: c.key, reverse=True)
 
 
 def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
@@ -187,6 +153,7 @@ class GraphOptions:
     keep_outliers: bool = False  # keep members farther than T from their medoid or moving unlike the others
     max_edge_seconds: float = MAX_EDGE_SECONDS  # longer edges get hubs inside them, or go; inf: no limit
     component: int | None = None  # which strongly connected component to keep (0: most frames, the default)
+    join_components: bool = True  # hubs get members inside other components' edges, which joins them
     force: bool = False  # replace a graph that was snapped (its clips and page go with it)
 
     def check(self) -> None:
@@ -234,9 +201,9 @@ def _contacts(ctx: RunContext):
     return contact_states(ctx.corpus, model), plants  # matches ignoring contacts (--no-same-contacts): hubs too
 
 
-def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> tuple[list[Hub], int, float]:
-    """Hubs (hand-picked, greedy, then inside long edges), how many were added inside long edges, and the
-    motion bound their members' cuts were held to."""
+def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> tuple[list[Hub], int, int, float]:
+    """Hubs (hand-picked, greedy, then inside long edges, then members that join components), how many hubs
+    were added inside long edges and members to join components, and the motion bound of their cuts."""
     by_hand = []
     if options.hubs_file:
         by_hand = parse_hubs_file(options.hubs_file, ctx.clip_names, ctx.clip_frames, ctx.fps, ctx.corpus.clip_starts)
@@ -249,15 +216,17 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> 
                          options.keep_outliers, agreement, motion_bound)
     hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only)
     max_frames = _max_frames(ctx, options)
-    split = 0
+    split = joined = 0
     if hubs and max_frames is not None and not options.hubs_only:
         split = chooser.split_long_edges(max_frames, options.max_hubs)
+    if hubs and options.join_components and not options.hubs_only:
+        joined = chooser.join_components(max_frames)
     if not hubs:
         best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)
         raise GraphError(f"no hub found at threshold {ctx.threshold:.4g} with --min-members {options.min_members} "
                          f"(the largest match set has {best} members): rerun `stmcl match` with a higher threshold, "
                          "or lower --min-members")
-    return hubs, split, motion_bound
+    return hubs, split, joined, motion_bound
 
 
 def _max_frames(ctx: RunContext, options: GraphOptions) -> int | None:
@@ -333,20 +302,25 @@ def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
 
 
 def warn_dropped_components(components: list[dict]) -> list[dict]:
-    """A warning for every dropped component holding ≥ COMPONENT_WARN_SHARE of the frames; those components."""
+    """One warning naming every dropped component with ≥ COMPONENT_WARN_SHARE of the frames; those components."""
     import logging
 
     big = [c for c in components if not c["kept"] and c["share"] >= COMPONENT_WARN_SHARE]
-    for c in big:
-        names = ", ".join(f["family"] for f in c["families"][:4]) + (" …" if len(c["families"]) > 4 else "")
+    if big:
         logging.getLogger("stmcl").warning(
-            "graph: component %d dropped: %d hubs, %d edges, %.1f%% of the corpus's frames in %d clips (%s); no "
-            "edge joins it to the kept one both ways; keep it instead with --component %d", c["index"], c["hubs"],
-            c["edges"], 100 * c["share"], c["clips"], names, c["index"])
+            "graph: dropped, with %.0f%% of the corpus's frames or more each (no edges join them to the kept one both "
+            "ways; --component N keeps one instead): %s", 100 * COMPONENT_WARN_SHARE,
+            "; ".join(f"{c['index']}: {c['hubs']} hubs, {c['edges']} edges, {100 * c['share']:.1f}% of the frames in "
+                      f"{c['clips']} clips ({component_families(c)})" for c in big))
     return big
 
 
-def _summary(ctx: RunContext, pruned: _Pruned, split: int, contacts, options: GraphOptions) -> dict:
+def component_families(c: dict, most: int = 4) -> str:
+    """A component's clip families in short (the CLI line and the warning)."""
+    return ", ".join(f["family"] for f in c["families"][:most]) + (" …" if len(c["families"]) > most else "")
+
+
+def _summary(ctx: RunContext, pruned: _Pruned, split: int, joined: int, contacts, options: GraphOptions) -> dict:
     """graph.json's summary: size, coverage, edge lengths, choices per hub, what was dropped."""
     fps, kept_hubs, kept_edges = ctx.fps, pruned.kept_hubs, pruned.kept_edges
     seconds = np.array([(e.end - e.start) / fps for e in kept_edges])
@@ -369,6 +343,7 @@ def _summary(ctx: RunContext, pruned: _Pruned, split: int, contacts, options: Gr
             "motion_outliers_dropped": 0 if options.keep_outliers else sum(1 for o in outliers if o[2] == "motion"),
             "components": component_summaries(ctx, pruned),
             "hubs_added_for_long_edges": split,
+            "members_added_to_join_components": joined,
             "long_edges_dropped": len(pruned.too_long),
             "longest_edge": max(({"seconds": round((e.end - e.start) / fps, 4), "clip": e.clip, "start": e.start,
                                   "end": e.end} for e in kept_edges), key=lambda d: d["seconds"])}
@@ -383,7 +358,7 @@ def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> di
                     contacts=str(contacts[f]) if contacts is not None else None)
                for f, d in zip(h.members, h.distance_to_medoid)]
     return {"id": hid, "medoid": at(h.medoid), "seed": at(h.seed), "by_hand": h.by_hand,
-            "splits_long_edge": h.splits_long_edge, "members": members,
+            "splits_long_edge": h.splits_long_edge, "joins_components": h.joins_components, "members": members,
             "outliers": [dict(at(f), distance_to_medoid=round(d, 6), reason=why, kept=keep_outliers)
                          for f, d, why in h.outliers]}
 
@@ -453,9 +428,9 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
                          "): a new graph would drop them; rerun with --force to replace them (then `stmcl snap` again)")
     sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
     contacts, plants = _contacts(ctx)
-    hubs, split, motion_bound = _choose(ctx, sets, options, plants)
+    hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants)
     pruned = _prune(ctx, sets, hubs, options)
-    summary = _summary(ctx, pruned, split, contacts, options)
+    summary = _summary(ctx, pruned, split, joined, contacts, options)
     warn_dropped_components(summary["components"])
     graph = _graph_json(ctx, pruned, summary, contacts, options, motion_bound, command)
     _draw(ctx, pruned, summary)

@@ -8,6 +8,7 @@ its motion disagrees with the others' (the cut through it would jump). Frames ar
 from __future__ import annotations
 
 import heapq
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -60,6 +61,7 @@ class Hub:
     outliers: list = field(default_factory=list)  # [(frame, distance to the medoid, reason)] dropped
     by_hand: bool = False
     splits_long_edge: bool = False  # added inside an edge that was too long (two members suffice)
+    joins_components: int = 0  # members added to join strongly connected components (HubChooser.join_components)
 
 
 def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
@@ -297,6 +299,74 @@ class HubChooser:
         return added
 
 
+    JOIN_TRIES = 64  # candidates tried per component and join (each a motion-agreement check)
+
+    def join_components(self, max_frames: int | None = None) -> int:
+        """Join strongly connected components: a hub of one gets a member inside an edge of another, at a
+        frame that matched one of its members (it is in that member's match set), lies within T of its
+        medoid, is available (the min gap from every hub frame) and moves like its members (the rules every
+        member meets). That member splits the other component's edge, so each reaches the other and they
+        become one. The first component (most frames) is joined with the others, the largest first; edges
+        longer than ``max_frames`` count for nothing (pruning drops them). Returns how many members joined."""
+        sets, added, rejected = self.sets, 0, set()  # rejected: (hub, frame) pairs whose motion disagreed
+        while True:
+            edges = [e for e in build_edges(self.hubs, sets.clip_of, sets.clip_starts)
+                     if max_frames is None or e.end - e.start <= max_frames]
+            components = strong_components(len(self.hubs), edges)
+            if len(components) < 2 or not self._join_one(components, edges, rejected):
+                return added
+            added += 1
+
+    def _join_one(self, components: list, edges: list, rejected: set) -> bool:
+        """Add the best joining member to a hub (see join_components); False when no candidate passes."""
+        sets, available = self.sets, self.available
+        inside = np.full(len(sets.members), -1, dtype=np.int64)  # frame → the component whose edge holds it
+        by_id = {e.id: e for e in edges}
+        comp_of = np.full(len(self.hubs), -1, dtype=np.int64)
+        for n, c in enumerate(components):
+            comp_of[list(c.hubs)] = n
+            for i in c.edges:
+                e = by_id[i]
+                c0 = int(sets.clip_starts[e.clip])
+                inside[c0 + e.start + 1:c0 + e.end] = n
+        hubs, frames = [], []
+        for hub in self.hubs:
+            k = int(comp_of[hub.id])
+            if k < 0:
+                continue
+            near = np.unique(np.concatenate([sets.members[f] for f in hub.members]))
+            near = near[available[near] & (inside[near] >= 0) & (inside[near] != k)]
+            near = near[(inside[near] == 0) | (k == 0)]  # every join involves the first component
+            hubs += [hub.id] * len(near)
+            frames.append(near)
+        if not hubs:
+            return False
+        hubs, frames = np.array(hubs), np.concatenate(frames)
+        d = np.asarray(self.distance(np.array([self.hubs[i].medoid for i in hubs]), frames), dtype=np.float64)
+        other = np.maximum(comp_of[hubs], inside[frames])  # the component joined to the first
+        order = [i for i in np.lexsort((frames, d, other)) if d[i] <= self.threshold
+                 and (int(hubs[i]), int(frames[i])) not in rejected]
+        tries = Counter()
+        for i in order:
+            if tries[other[i]] >= self.JOIN_TRIES:
+                continue
+            tries[other[i]] += 1
+            hub, g = self.hubs[int(hubs[i])], int(frames[i])
+            members = np.append(hub.members, g)
+            if (not self.keep_outliers and self.disagreement is not None
+                    and float(np.max(self.disagreement(members, hub.medoid))) > self.motion_bound):
+                rejected.add((hub.id, g))
+                continue
+            keep = np.argsort(members)
+            hub.members = members[keep]
+            hub.distance_to_medoid = np.append(hub.distance_to_medoid, d[i])[keep]
+            hub.joins_components += 1
+            available[g] = False
+            available[block_frames(np.array([g]), sets.clip_of, sets.clip_starts, self.gap)] = False
+            return True
+        return False
+
+
 def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,
                 max_hubs: int | None = None, by_hand: list[int] | None = None, hubs_only: bool = False,
                 keep_outliers: bool = False, disagreement=None, motion_bound: float = float("inf")) -> list[Hub]:
@@ -344,6 +414,40 @@ def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -
         edges.append(Edge(len(edges), hub_of[int(a)], hub_of[int(b)], c, int(a - clip_starts[c]),
                           int(b - clip_starts[c])))
     return edges
+
+
+@dataclass(frozen=True)
+class Component:
+    """A strongly connected component of the hub graph with at least one edge inside it."""
+
+    hubs: frozenset  # hub ids
+    edges: tuple  # ids of the edges inside it (both ends in hubs)
+    frames: int  # frames those edges carry: what a character can play inside it
+
+    @property
+    def key(self) -> tuple:
+        """The one kept by default comes first: most frames (what the user has), then hubs, edges."""
+        return (self.frames, len(self.hubs), len(self.edges), -min(self.hubs))
+
+
+def strong_components(hub_count: int, edges: list[Edge]) -> list[Component]:
+    """Every strongly connected component that has an edge inside, the default one first (``Component.key``)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    if not edges:
+        return []
+    src = np.array([e.source for e in edges])
+    dst = np.array([e.target for e in edges])
+    g = coo_matrix((np.ones(len(edges)), (src, dst)), shape=(hub_count, hub_count)).tocsr()
+    _, labels = connected_components(g, directed=True, connection="strong")
+    inner: dict[int, list[Edge]] = {}
+    for e in edges:
+        if labels[e.source] == labels[e.target]:
+            inner.setdefault(int(labels[e.source]), []).append(e)
+    found = [Component(frozenset(np.nonzero(labels == lab)[0].tolist()), tuple(e.id for e in inside),
+                       sum(e.end - e.start for e in inside)) for lab, inside in inner.items()]
+    return sorted(found, key=lambda c: c.key, reverse=True)
 
 
 def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:

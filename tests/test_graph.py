@@ -790,11 +790,63 @@ def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
     run = copy_run(bandai_match, tmp_path / "RUN")
     p = run_ok("graph", run)
     comps = read_graph(run)["summary"]["components"]
+    warned = [line for line in p.stderr.splitlines() if line.startswith("stmcl: WARNING: graph: dropped")]
     big = [c for c in comps if not c["kept"] and c["share"] >= 0.05]
-    for c in big:
-        assert f"component {c['index']} dropped" in p.stderr and f"--component {c['index']}" in p.stderr
-    small = [c for c in comps if not c["kept"] and c["share"] < 0.05]
-    for c in small:
-        assert f"component {c['index']} dropped" not in p.stderr
+    assert len(warned) == (1 if big else 0), p.stderr  # one warning names them all
+    named = warned[0] if warned else ""
+    for c in comps:
+        text = f"{c['index']}: {c['hubs']} hubs, {c['edges']} edges, {100 * c['share']:.1f}% of the frames"
+        assert (text in named) == (c in big), (text, named)
+    if big:
+        assert "--component N" in named
     if len(comps) > 1:
         assert f"{len(comps)} strongly connected components" in p.stderr
+
+
+def _two_loops(reach_frame: int = 220):
+    """Two clip pieces that never meet: hub 0 loops in clip 0 (frames 10 → 50), hub 1 in clip 2 (210 → 230);
+    frame 10's match set reaches ``reach_frame``."""
+    from stmcl.hubs import Hub, HubChooser, MatchSets
+
+    starts = np.arange(0, 401, 100)
+    members = [np.array([f]) for f in range(400)]
+    members[10] = np.array(sorted({10, reach_frame}))
+    members[reach_frame] = np.array(sorted({10, reach_frame}))
+    sets = MatchSets(members, np.repeat(np.arange(4), 100), starts)
+    return sets, Hub, HubChooser
+
+
+@pytest.mark.parametrize("case", ["joins", "too far", "moves unlike", "outside every edge"])
+def test_join_components_gives_a_hub_a_member_in_the_other(case):
+    from stmcl.hubs import build_edges, strong_components
+
+    sets, Hub, HubChooser = _two_loops(reach_frame=300 if case == "outside every edge" else 220)
+    far = case == "too far"
+    chooser = HubChooser(sets, lambda rows, cols: np.full(len(cols), 2.0 if far else 0.5), 1.0, 5,
+                         disagreement=(lambda m, medoid: np.full(len(m), 9.0)) if case == "moves unlike" else None,
+                         motion_bound=1.0)
+    for hid, frames in enumerate(([10, 50], [210, 230])):
+        chooser.take(Hub(hid, frames[0], np.array(frames), frames[0], np.zeros(2)))
+    assert len(strong_components(2, build_edges(chooser.hubs, sets.clip_of, sets.clip_starts))) == 2
+    added = chooser.join_components()
+    after = strong_components(2, build_edges(chooser.hubs, sets.clip_of, sets.clip_starts))
+    if case == "joins":
+        assert added == 1 and chooser.hubs[0].joins_components == 1
+        assert list(chooser.hubs[0].members) == [10, 50, 220] and len(chooser.hubs[0].distance_to_medoid) == 3
+        assert len(after) == 1 and after[0].hubs == {0, 1}
+        assert not chooser.available[216:225].any()  # the new member's min gap is taken
+    else:
+        assert added == 0 and len(after) == 2 and list(chooser.hubs[0].members) == [10, 50]
+
+
+def test_join_components_option(bandai_graph, bandai_match, tmp_path):
+    _, graph, _ = bandai_graph
+    s = graph["summary"]
+    assert s["members_added_to_join_components"] == sum(h["joins_components"] for h in graph["hubs"]) \
+        + sum(h["joins_components"] for h in graph["pruned"]["hubs"])
+    run = copy_run(bandai_match, tmp_path / "RUN")
+    run_ok("graph", run, "--no-join-components")
+    plain = read_graph(run)
+    assert plain["summary"]["members_added_to_join_components"] == 0
+    assert not any(h["joins_components"] for h in plain["hubs"])
+    assert s["coverage"] >= plain["summary"]["coverage"]
