@@ -10,6 +10,7 @@ component is listed in graph.json, and one dropped with a large share of the fra
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -19,6 +20,8 @@ from .context import RunContext
 from .hubs import (Component, Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, VELOCITY_WEIGHT, build_edges,
                    parse_hubs_file, strong_components, suggest)
 
+
+log = logging.getLogger("stmcl")
 
 DEFAULT_STEP_SECONDS = 0.5  # a walking step, where the feet say nothing (no feet found, too few strikes)
 
@@ -303,11 +306,9 @@ def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
 
 def warn_dropped_components(components: list[dict]) -> list[dict]:
     """One warning naming every dropped component with ≥ COMPONENT_WARN_SHARE of the frames; those components."""
-    import logging
-
     big = [c for c in components if not c["kept"] and c["share"] >= COMPONENT_WARN_SHARE]
     if big:
-        logging.getLogger("stmcl").warning(
+        log.warning(
             "graph: dropped, with %.0f%% of the corpus's frames or more each (no edges join them to the kept one both "
             "ways; --component N keeps one instead): %s", 100 * COMPONENT_WARN_SHARE,
             "; ".join(f"{c['index']}: {c['hubs']} hubs, {c['edges']} edges, {100 * c['share']:.1f}% of the frames in "
@@ -374,7 +375,8 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
         "command": command,
         "parameters": {"min_members": options.min_members, "max_hubs": options.max_hubs,
                        "hubs_file": options.hubs_file, "hubs_only": options.hubs_only,
-                       "keep_outliers": options.keep_outliers, "component": pruned.chosen, "threshold": ctx.threshold, "min_gap": ctx.min_gap,
+                       "keep_outliers": options.keep_outliers, "component": pruned.chosen,
+                       "threshold": ctx.threshold, "min_gap": ctx.min_gap,
                        "fps": fps, "motion_bound": round(motion_bound, 6),
                        "max_edge_seconds": options.max_edge_seconds if np.isfinite(options.max_edge_seconds)
                        else None},

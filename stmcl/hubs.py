@@ -298,7 +298,6 @@ class HubChooser:
             added += 1
         return added
 
-
     JOIN_TRIES = 64  # candidates tried per component and join (each a motion-agreement check)
 
     def join_components(self, max_frames: int | None = None) -> int:

@@ -113,26 +113,29 @@ def first_building_engine(**kw) -> tuple[OpenCLEngine | None, list[DeviceBuildEr
         if reason is not None:
             failures.append(DeviceBuildError(device_label(dev), reason, cached=True))
             continue
-        try:
-            engine = OpenCLEngine(device=dev, **kw)
-        except DeviceBuildError as exc:
-            record_verdict(dev, False, exc.reason)
-            failures.append(exc)
-            continue
-        return engine, failures
+        engine, failure = _built(dev, **kw)
+        if engine is not None:
+            return engine, failures
+        failures.append(failure)
     return None, failures
 
 
 def probe_build(device) -> str | None:
-    """Build every kernel on ``device`` now (``stmcl devices``): None when they build, else the reason;
-    the verdict cache is brought up to date either way (a device that builds again is used again)."""
+    """Build every kernel on ``device`` now (``stmcl devices``): None when they build, else the reason."""
+    _, failure = _built(device)
+    return None if failure is None else failure.reason
+
+
+def _built(device, **kw) -> tuple[OpenCLEngine | None, DeviceBuildError | None]:
+    """The engine on ``device``, or the reason it cannot be built; the verdict cache brought up to date
+    either way (a device that builds again is used again)."""
     try:
-        OpenCLEngine(device=device)
+        engine = OpenCLEngine(device=device, **kw)
     except DeviceBuildError as exc:
         record_verdict(device, False, exc.reason)
-        return exc.reason
+        return None, exc
     record_verdict(device, True)
-    return None
+    return engine, None
 
 
 class OpenCLEngine(Engine):
