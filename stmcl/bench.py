@@ -138,13 +138,13 @@ def opencl_devices_to_bench(choice: str = "all") -> list[str | None]:
         return [None]
     if choice != "all":
         return [t.strip() for t in choice.split(",") if t.strip()]
-    from .engine.opencl import probe_build
-    from .engine.opencl_devices import all_devices, default_order
+    from .engine.opencl_devices import available
 
-    if not all_devices():
+    if not available():
         return [None]  # no platform: one row that says so
-    building = [i for i, d in default_order() if probe_build(d) is None]
-    return building or [None]
+    from .engine.opencl import building_devices
+
+    return building_devices() or [None]
 
 
 def _child(args) -> dict:

@@ -86,9 +86,9 @@ def opencl_devices_that_build() -> list[str]:
         elif os.environ.get("PYOPENCL_CTX"):
             _BUILDING = ["PYOPENCL_CTX"]
         else:
-            from stmcl.engine.opencl import probe_build
+            from stmcl.engine.opencl import building_devices
 
-            _BUILDING = [i for i, d in opencl_devices.all_devices() if probe_build(d) is None]
+            _BUILDING = building_devices()
     return _BUILDING
 
 

@@ -126,6 +126,11 @@ def probe_build(device) -> str | None:
     return None if failure is None else failure.reason
 
 
+def building_devices() -> list[str]:
+    """The "P:D" of every device whose kernels build, in the default choice's order (each built now)."""
+    return [ident for ident, dev in default_order() if probe_build(dev) is None]
+
+
 def _built(device, **kw) -> tuple[OpenCLEngine | None, DeviceBuildError | None]:
     """The engine on ``device``, or the reason it cannot be built; the verdict cache brought up to date
     either way (a device that builds again is used again)."""

@@ -7,7 +7,8 @@ device, GPUs before the others, whose compiler builds stmcl's kernels. A device 
 not build anything: the PoCL that PyPI ships (3.0, LLVM 14) refuses CPUs newer than its LLVM ("unknown
 target CPU 'generic'"), while Debian's PoCL builds on the same machine. A build that fails raises
 :class:`DeviceBuildError` (a user error, exit 2) with the compiler's reason, and the verdict is kept in
-a small cache file (``build_verdicts``) so the default choice skips that device without trying again.
+a small cache file (``verdicts_file``: ``cached_failure``, ``record_verdict``) so the default choice skips
+that device without trying again.
 """
 
 from __future__ import annotations
