@@ -6,7 +6,7 @@ import sys
 
 import click
 
-from stmcl.match import MINIMA, match_corpus, match_settings
+from stmcl.match import CSV_AUTO_MAX_ROWS, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
 
 from .options import corpus_options, engine_options, progress_bar
 from .verbosity import format_number, format_timings, is_quiet
@@ -33,6 +33,9 @@ log = logging.getLogger("stmcl")
               help="Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' (default: found by name).")
 @click.option("--images", type=click.Choice(["auto", "all", "overview", "none"]), default="auto",
               show_default=True, help="Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.")
+@click.option("--matches-format", type=click.Choice(MATCHES_FORMATS), default="auto", show_default=True,
+              help="matches.parquet (what graph reads) always; matches.csv too: both, or auto (up to "
+                   f"{CSV_AUTO_MAX_ROWS:,} matches, ~0.5 GB of text).")
 @click.option("--seed", type=int, default=0, show_default=True, metavar="N",
               help="Seed of the pair sample for quantiles.")
 @click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
@@ -65,7 +68,8 @@ def command(ctx, corpus, run, as_json, **params):
     summary = {"run": run, "threshold": th["value"], "threshold_given": th["given"], "quantiles": th["quantiles"],
                "counts": manifest["counts"], "tiles": manifest["tiles"], "timings": manifest["timings"],
                "device": manifest["device"],
-               "paths": {"manifest": f"{run}/manifest.json", "matches": f"{run}/matches.csv",
+               "paths": {"manifest": f"{run}/manifest.json", "matches": f"{run}/matches.parquet",
+                         "matches_csv": f"{run}/matches.csv" if manifest["outputs"]["matches_csv"] else None,
                          "preview": f"{run}/overview.png" if manifest["outputs"]["preview"] else None}}
     _log_details(manifest)
     if as_json:

@@ -99,9 +99,10 @@ class RunContext:
 
     # --- the files later stages wrote ----------------------------------------------------------
 
-    def matches(self) -> dict:
-        """matches.csv, checked against the manifest's clips."""
-        return read_matches(self.path, self.clip_frames)
+    def matches(self, columns=None) -> dict:
+        """The run's matches (matches.parquet, or an older run's matches.csv), checked against the manifest's
+        clips; ``columns``: only these."""
+        return read_matches(self.path, self.clip_frames, columns)
 
     def graph(self, needs: str = "stmcl graph") -> dict:
         """graph.json, checked against the manifest's clips (``needs``: the command that makes it)."""

@@ -17,8 +17,9 @@ import numpy as np
 
 from .context import RunContext
 
-from .hubs import (Component, Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, VELOCITY_WEIGHT, build_edges,
-                   parse_hubs_file, strong_components, suggest)
+from .hubs import (VELOCITY_WEIGHT, Component, Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, PairMemo,
+                   build_edges, parse_hubs_file, strong_components, suggest)
+from .run import MATCH_INTS as MATCH_FRAMES  # the columns of the matches the hubs are chosen from
 
 
 log = logging.getLogger("stmcl")
@@ -183,7 +184,7 @@ def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
 def suggest_hubs(run, count: int) -> list[dict]:
     """The ``count`` best candidate hubs of RUN (most clips covered, then members), nothing written."""
     ctx = RunContext.of(run)
-    sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
+    sets = MatchSets.from_matches(ctx.matches(MATCH_FRAMES), ctx.corpus.clip_starts)
     out = []
     for f in suggest(sets, count, ctx.min_gap):
         c, fr = _clip_frame(ctx, f)
@@ -212,11 +213,12 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> 
         by_hand = parse_hubs_file(options.hubs_file, ctx.clip_names, ctx.clip_frames, ctx.fps, ctx.corpus.clip_starts)
     if options.hubs_only and not by_hand:
         raise GraphError(f"--hubs-only: {options.hubs_file} lists no poses")
-    agreement = MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts,
-                                lambda rows, cols: ctx.alignments(rows, cols)[1], VELOCITY_WEIGHT / ctx.window, plants)
+    pairs = PairMemo(ctx.alignments)
+    agreement = MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts, pairs.rotation,
+                                VELOCITY_WEIGHT / ctx.window, plants)
     motion_bound = ctx.corpus.median_velocity_change()
-    chooser = HubChooser(sets, lambda rows, cols: ctx.alignments(rows, cols)[0], ctx.threshold, ctx.min_gap,
-                         options.keep_outliers, agreement, motion_bound)
+    chooser = HubChooser(sets, pairs.distance, ctx.threshold, ctx.min_gap, options.keep_outliers, agreement,
+                         motion_bound, pairs.prepare)
     hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only)
     max_frames = _max_frames(ctx, options)
     split = joined = 0
@@ -428,7 +430,7 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
     if later and not options.force:
         raise GraphError(f"{ctx.path} holds what later stages made of its graph ({', '.join(map(os.path.basename, later))}"
                          "): a new graph would drop them; rerun with --force to replace them (then `stmcl snap` again)")
-    sets = MatchSets.from_matches(ctx.matches(), ctx.corpus.clip_starts)
+    sets = MatchSets.from_matches(ctx.matches(MATCH_FRAMES), ctx.corpus.clip_starts)
     contacts, plants = _contacts(ctx)
     hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants)
     pruned = _prune(ctx, sets, hubs, options)

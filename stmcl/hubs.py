@@ -64,6 +64,54 @@ class Hub:
     joins_components: int = 0  # members added to join strongly connected components (HubChooser.join_components)
 
 
+class PairMemo:
+    """D and θ of every pair of one frame set, from a few large calls of ``alignments(rows, cols)``.
+
+    Choosing a hub asks for pairs of the same candidate set again and again (the seed's closeness, the
+    medoid after each dropped member, the motion check's rotations), a few hundred at a time; each small
+    call pays the window loop's fixed cost, which made those calls most of graph's time on a library.
+    :meth:`prepare` computes the whole set once; a call whose frames all lie in it is a lookup (D is
+    symmetric and θ antisymmetric in the pair, to the bit: the formulas are), any other is computed.
+    """
+
+    CHUNK = 1 << 17  # pairs per alignments call: its temporaries are [pairs, joints] float64
+
+    def __init__(self, alignments):
+        self.alignments = alignments
+        self.frames = np.zeros(0, dtype=np.int64)
+        self.d = self.theta = np.zeros((0, 0))
+
+    def prepare(self, frames) -> None:
+        f = np.unique(np.asarray(frames, dtype=np.int64))
+        n = len(f)
+        ii, jj = np.triu_indices(n)  # the diagonal too: a frame's pair with itself is asked for
+        d, theta = np.zeros(len(ii)), np.zeros(len(ii))
+        for lo in range(0, len(ii), self.CHUNK):
+            part = slice(lo, lo + self.CHUNK)
+            d[part], theta[part] = self.alignments(f[ii[part]], f[jj[part]])[:2]
+        self.frames, self.d, self.theta = f, np.zeros((n, n)), np.zeros((n, n))
+        self.d[ii, jj] = self.d[jj, ii] = d
+        self.theta[ii, jj], self.theta[jj, ii] = theta, -theta
+
+    def __call__(self, rows, cols) -> tuple[np.ndarray, np.ndarray]:
+        """(D, θ) of the pairs (rows[k], cols[k]), corpus frames."""
+        rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+        n = len(self.frames)
+        if n:
+            i = np.minimum(np.searchsorted(self.frames, rows), n - 1)
+            j = np.minimum(np.searchsorted(self.frames, cols), n - 1)
+            if np.array_equal(self.frames[i], rows) and np.array_equal(self.frames[j], cols):
+                return self.d[i, j], self.theta[i, j]
+        d, theta = self.alignments(rows, cols)[:2]
+        return d, theta
+
+    def distance(self, rows, cols) -> np.ndarray:
+        return self(rows, cols)[0]
+
+    def rotation(self, rows, cols) -> np.ndarray:
+        return self(rows, cols)[1]
+
+
 def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
     """Index (into frames) of the member with the least total distance to the others, and its row."""
     n = len(frames)
@@ -124,19 +172,30 @@ class MotionAgreement:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
         where a clip end leaves k no frames before or m none after (no such edge)."""
 
-        th = self.align(np.full(len(members), medoid), members)
-        zero = np.zeros(len(members))
-
-        def turned(a):
-            return floor.apply_points((th, zero, zero), a[members])
-
-        centre, before, after, v = (turned(a) for a in (self.centre, self.before, self.after, self.velocity))
+        centre, before, after, v = self._turned(members, medoid)
         if np.all(np.isnan(centre[:, 0, 0])):
             return np.full((len(members), len(members)), np.nan)
         mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
         jump = np.linalg.norm(mean - 0.5 * (before[:, None] + after[None, :]), axis=3).max(axis=2)
         off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
         return jump + off[:, None] + off[None, :]
+
+    def _turned(self, members: np.ndarray, medoid: int) -> list[np.ndarray]:
+        """centre, before, after and velocity of each member, turned into the medoid's frame. The last
+        set's are kept: a hub drops its disagreeing members one at a time, mostly around one medoid."""
+        last = getattr(self, "_last", None)
+        if last is not None and last[0] == medoid:
+            frames = last[1]
+            at = np.minimum(np.searchsorted(frames, members), len(frames) - 1)
+            if np.array_equal(frames[at], members):
+                return [a[at] for a in last[2]]
+        frames = np.unique(members)
+        th, zero = self.align(np.full(len(frames), medoid), frames), np.zeros(len(frames))
+        turned = [floor.apply_points((th, zero, zero), a[frames])
+                  for a in (self.centre, self.before, self.after, self.velocity)]
+        self._last = (medoid, frames, turned)
+        at = np.searchsorted(frames, members)
+        return [a[at] for a in turned]
 
     def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
@@ -174,12 +233,15 @@ class HubChooser:
     available; members farther than T from the set's medoid are dropped unless keep_outliers, and
     so, one at a time, is the member whose motion disagrees most with the others
     (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
+    ``prepare(frames)``, when given, is told each candidate set before its pairs are asked for
+    (:meth:`PairMemo.prepare`).
     """
 
     def __init__(self, sets: MatchSets, distance, threshold: float, gap: int, keep_outliers: bool = False,
-                 disagreement=None, motion_bound: float = float("inf")):
+                 disagreement=None, motion_bound: float = float("inf"), prepare=None):
         self.sets, self.distance, self.threshold, self.gap = sets, distance, threshold, gap
         self.keep_outliers, self.disagreement, self.motion_bound = keep_outliers, disagreement, motion_bound
+        self.prepare = prepare
         self.available = np.ones(len(sets.members), dtype=bool)
         self.hubs: list[Hub] = []
 
@@ -190,6 +252,8 @@ class HubChooser:
         m = m[available[m]]
         if not available[seed]:
             return None
+        if self.prepare is not None:
+            self.prepare(m)
         # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
         kept = []
         closeness = distance(np.full(len(m), seed), m)
@@ -486,5 +550,5 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
     return out
 
 
-__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MotionAgreement", "build_edges", "choose_hubs",
+__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MotionAgreement", "PairMemo", "build_edges", "choose_hubs",
            "medoid_of", "parse_hubs_file", "suggest"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import logging
 import os
 import time
@@ -91,14 +92,15 @@ MATCH_HEADER = "clip_a,frame_a,clip_b,frame_b,distance,theta,x0,z0,contacts_a,co
 CSV_CHUNK = 65_536  # rows formatted at a time: bounded memory, cache-sized temporaries
 
 
-def matches_csv(corpus: Corpus, m: Matches, theta, x0, z0, contacts, chunk: int = CSV_CHUNK):
+def matches_csv(corpus: Corpus, m: Matches, theta, x0, z0, contacts, chunk: int = CSV_CHUNK, header: bool = True):
     """matches.csv as byte chunks, sorted by (clip_a, frame_a, clip_b, frame_b); fixed float formats
     (byte-stable): D '.6g', θ (radians) '.6f', x0 and z0 '.4f'. Formatted by numpy, a chunk at a time."""
     from . import numfmt
 
     starts = np.asarray(corpus.clip_starts, dtype=np.int64)
     words = np.frombuffer(np.asarray(contacts).astype("S2").tobytes(), dtype=np.uint8).reshape(-1, 2)
-    yield (MATCH_HEADER + "\n").encode()
+    if header:
+        yield (MATCH_HEADER + "\n").encode()
     for k in range(0, len(m), chunk):
         rows, cols = m.rows[k:k + chunk].astype(np.int64), m.cols[k:k + chunk].astype(np.int64)
         ca = np.searchsorted(starts, rows, side="right") - 1
@@ -108,6 +110,59 @@ def matches_csv(corpus: Corpus, m: Matches, theta, x0, z0, contacts, chunk: int 
             numfmt.integers(cols - starts[cb]), numfmt.general6(m.distance[k:k + chunk]),
             numfmt.fixed(theta[k:k + chunk], 6), numfmt.fixed(x0[k:k + chunk], 4), numfmt.fixed(z0[k:k + chunk], 4),
             numfmt.table(rows, words), numfmt.table(cols, words)])
+
+
+# --- matches.parquet -----------------------------------------------------------------------------
+
+MATCHES_FORMATS = ("auto", "both", "parquet")
+CSV_AUTO_MAX_ROWS = 10_000_000  # --matches-format auto: matches.csv too up to this many matches (~0.5 GB of text)
+ROW_GROUP = 1 << 20  # matches per Parquet row group and per alignment call: bounded memory
+
+
+def matches_schema(clip_names: list[str], provenance: dict):
+    """The Arrow schema of matches.parquet: the CSV's columns, typed (clip and frame int32, the alignment float32,
+    contacts a dictionary of the 4 codes); the clip names and the run's provenance in the file's metadata, so
+    pandas, polars or DuckDB users need no manifest to read it."""
+    import pyarrow as pa
+
+    codes = pa.dictionary(pa.int8(), pa.string())
+    fields = [(k, pa.int32()) for k in ("clip_a", "frame_a", "clip_b", "frame_b")]
+    fields += [(k, pa.float32()) for k in ("distance", "theta", "x0", "z0")] + [("contacts_a", codes), ("contacts_b", codes)]
+    meta = {"stmcl": json.dumps({**provenance, "clips": clip_names, "theta": "radians", "sorted_by": MATCH_HEADER.split(",")[:4]})}
+    return pa.schema(fields, metadata=meta)
+
+
+def matches_tables(corpus: Corpus, m: Matches, alignment, contacts, schema, chunk: int = ROW_GROUP):
+    """matches.parquet's row groups in the CSV's order; ``alignment(rows, cols)`` → (θ, x0, z0), asked a
+    chunk at a time (the alignments of every match at once would be the largest allocation of the run)."""
+    import pyarrow as pa
+
+    starts = np.asarray(corpus.clip_starts, dtype=np.int64)
+    names, codes = np.unique(np.asarray(contacts).astype(str), return_inverse=True)
+    dictionary = pa.array(names.tolist(), pa.string())
+    codes = codes.astype(np.int8)
+    for k in range(0, max(len(m), 1), chunk):
+        rows, cols = m.rows[k:k + chunk].astype(np.int64), m.cols[k:k + chunk].astype(np.int64)
+        ca = np.searchsorted(starts, rows, side="right") - 1
+        cb = np.searchsorted(starts, cols, side="right") - 1
+        theta, x0, z0 = alignment(rows, cols) if len(rows) else (np.zeros(0),) * 3
+        columns = [ca, rows - starts[ca], cb, cols - starts[cb]]
+        columns = [pa.array(np.asarray(c, dtype=np.int32)) for c in columns]
+        columns += [pa.array(np.asarray(c, dtype=np.float32)) for c in (m.distance[k:k + chunk], theta, x0, z0)]
+        columns += [pa.DictionaryArray.from_arrays(pa.array(codes[f]), dictionary) for f in (rows, cols)]
+        yield pa.Table.from_arrays(columns, schema=schema)
+
+
+def write_matches_parquet(path, corpus: Corpus, found: Matches, alignment, contacts, provenance: dict) -> None:
+    """matches.parquet (zstd), a row group at a time, to a temporary name renamed when complete."""
+    import pyarrow.parquet as pq
+
+    from .run import atomic_writer
+
+    schema = matches_schema([c.name for c in corpus.clips], provenance)
+    with atomic_writer(path) as fh, pq.ParquetWriter(fh, schema, compression="zstd") as writer:
+        for table in matches_tables(corpus, found, alignment, contacts, schema):
+            writer.write_table(table)
 
 
 def format_matches(corpus: Corpus, m: Matches, theta, x0, z0, contacts) -> str:
@@ -140,6 +195,7 @@ class MatchOptions:
     same_contacts: bool = True  # keep only matches whose foot-contact states agree
     feet: str | None = None  # foot joints, "L=LeftFoot,LeftToe;R=RightFoot,RightToe"; None: found by name
     images: str = "auto"  # one of IMAGES; "auto": every clip pair's EXR up to IMAGES_ALL_UP_TO frames
+    matches_format: str = "auto"  # one of MATCHES_FORMATS: matches.parquet always; matches.csv too ("auto": small runs)
     seed: int = 0  # seed of the pair sample that a quantile threshold is read from
     force: bool = False  # replace a finished run in RUN
     fresh: bool = False  # delete the tiles an interrupted run left in RUN/.tiles instead of reusing them
@@ -159,6 +215,9 @@ class MatchOptions:
             raise MatchError(f"--minima must be one of {', '.join(MINIMA)}, not {self.minima!r}")
         if self.images not in IMAGES:
             raise MatchError(f"--images must be one of {', '.join(IMAGES)}, not {self.images!r}")
+        if self.matches_format not in MATCHES_FORMATS:
+            raise MatchError(f"--matches-format must be one of {', '.join(MATCHES_FORMATS)}, "
+                             f"not {self.matches_format!r}")
         parse_threshold(self.threshold)
 
 
@@ -385,17 +444,24 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         if options.same_contacts:
             codes = np.unique(prepared.contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
             found = found.select(codes[found.rows] == codes[found.cols])
-        write_matches(os.path.join(partial, "matches.csv"), corpus, found,
-                      *engine.pairs(prepared.features, None, found.rows, found.cols)[1:], prepared.contacts)
+        def alignment(rows, cols):
+            return engine.pairs(prepared.features, None, rows, cols)[1:]
+
+        write_matches_parquet(os.path.join(partial, "matches.parquet"), corpus, found, alignment,
+                              prepared.contacts, provenance)
+        with_csv = csv_wanted(options.matches_format, len(found))
+        if with_csv:
+            write_matches(os.path.join(partial, "matches.csv"), corpus, found, alignment, prepared.contacts)
         timings["matches"] = time.perf_counter() - t
 
         t = time.perf_counter()
         image_list = write_images(partial, blocks, overview, corpus, found, prepared.threshold, provenance)
         timings["images"] = time.perf_counter() - t
 
-        manifest = _manifest(corpus, spec, engine, options, prepared, command, timings, found, tiles, image_list)
+        manifest = _manifest(corpus, spec, engine, options, prepared, command, timings, found, tiles, image_list,
+                             with_csv)
         atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
-        folder.commit(["distances", "matches.csv", "overview.png", "manifest.json"])
+        folder.commit(["distances", "matches.parquet", "matches.csv", "overview.png", "manifest.json"])
     except BaseException:
         if blocks is not None:
             blocks.close()
@@ -404,13 +470,22 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
     return manifest
 
 
-def write_matches(path, corpus: Corpus, found: Matches, theta, x0, z0, contacts) -> None:
-    """matches.csv, written a chunk at a time to a temporary name and renamed when complete."""
+def csv_wanted(matches_format: str, count: int) -> bool:
+    """Whether matches.csv is written beside matches.parquet (``--matches-format``)."""
+    return matches_format == "both" or (matches_format == "auto" and count <= CSV_AUTO_MAX_ROWS)
+
+
+def write_matches(path, corpus: Corpus, found: Matches, alignment, contacts) -> None:
+    """matches.csv, written a chunk at a time to a temporary name and renamed when complete;
+    ``alignment(rows, cols)`` → (θ, x0, z0), asked a row group at a time."""
     from .run import atomic_writer
 
     with atomic_writer(path) as fh:
-        for part in matches_csv(corpus, found, theta, x0, z0, contacts):
-            fh.write(part)
+        fh.write((MATCH_HEADER + "\n").encode())
+        for k in range(0, len(found), ROW_GROUP):
+            part = found.select(slice(k, k + ROW_GROUP))
+            for text in matches_csv(corpus, part, *alignment(part.rows, part.cols), contacts, header=False):
+                fh.write(text)
 
 
 def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, resolved: dict, provenance: dict) -> list:
@@ -433,7 +508,7 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, reso
 
 
 def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, command: str,
-              timings: dict, found: Matches, tiles: dict, image_list: list) -> dict:
+              timings: dict, found: Matches, tiles: dict, image_list: list, with_csv: bool) -> dict:
     """manifest.json: what later stages read from the run (run.check_manifest) and what the run did."""
     job = prepared.job
     match_sets = int(np.count_nonzero(np.diff(found.rows)) + 1) if len(found) else 0  # rows are sorted
@@ -465,7 +540,7 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
                             else "this process"),
                   "cluster": tiles["cluster"]},
         "images": image_list,
-        "outputs": {"matches": "matches.csv", "preview": "overview.png" if prepared.overview is not None else None},
+        "outputs": {"matches": "matches.parquet", "matches_csv": "matches.csv" if with_csv else None, "preview": "overview.png" if prepared.overview is not None else None},
     }
 
 

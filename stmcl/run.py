@@ -94,7 +94,7 @@ def atomic_write_json(path, obj) -> None:
 
 
 # what each stage writes into RUN, in pipeline order: rewriting one stage's outputs makes the later ones stale
-STAGE_OUTPUTS = (("match", ("manifest.json", "matches.csv", "overview.png", "distances")),
+STAGE_OUTPUTS = (("match", ("manifest.json", "matches.parquet", "matches.csv", "overview.png", "distances")),
                  ("graph", ("graph.json", "graph.png")),
                  ("snap", ("clips",)),
                  ("view", ("view.html",)))
@@ -306,15 +306,72 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
             raise RunError(f"{file}: edge {eid}: it ends at (clip {c}, frame {t}), not a member of hub {b}")
 
 
-def read_matches(path, clip_frames=None) -> dict:
-    """matches.csv as columns: clip_a, frame_a, clip_b, frame_b (int), distance, theta, x0, z0 (float), contacts.
+MATCH_INTS = ("clip_a", "frame_a", "clip_b", "frame_b")
+MATCH_FLOATS = ("distance", "theta", "x0", "z0")
+
+
+def read_matches(path, clip_frames=None, columns=None) -> dict:
+    """RUN's matches as columns: clip_a, frame_a, clip_b, frame_b (int64), distance, theta, x0, z0 (float64),
+    contacts_a, contacts_b (lists of codes); from matches.parquet, or from matches.csv in runs that have no
+    Parquet file (made before it existed). ``columns``: only these (the Parquet file reads no others).
     With ``clip_frames`` (the manifest's frames per clip) every row must name frames of those clips; distances
     must be finite and ≥ 0, alignments finite, contact codes two of 'L'/'R'/'-'."""
+    folder = os.fspath(path)
+    if os.path.exists(os.path.join(folder, "matches.parquet")):
+        file = os.path.join(folder, "matches.parquet")
+        out = _read_matches_parquet(file, columns)
+    else:
+        file = os.path.join(folder, "matches.csv")
+        out = _read_matches_csv(file)
+    _check_matches(file, out, clip_frames)
+    return out if columns is None else {k: out[k] for k in columns}
+
+
+def _read_matches_parquet(file: str, columns) -> dict:
+    import numpy as np
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from .errors import RunError
+
+    wanted = list(columns) if columns is not None else [*MATCH_INTS, *MATCH_FLOATS, "contacts_a", "contacts_b"]
+    try:
+        schema = pq.read_schema(file)
+        missing = [k for k in wanted if k not in schema.names]
+        if missing:
+            raise RunError(f"{file}: not a stmcl matches file (no column {missing[0]!r}); rerun `stmcl match`")
+        table = pq.read_table(file, columns=wanted)
+    except OSError as exc:
+        if exc.strerror:
+            raise RunError(f"{file}: cannot read ({exc.strerror})") from None
+        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+    except pa.ArrowException as exc:
+        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+    out = {}
+    for k in wanted:
+        column = table.column(k)
+        kind = column.type
+        if pa.types.is_dictionary(kind):
+            kind = kind.value_type
+        ok = (pa.types.is_integer(kind) if k in MATCH_INTS else pa.types.is_floating(kind) if k in MATCH_FLOATS
+              else pa.types.is_string(kind) or pa.types.is_large_string(kind))
+        if not ok or column.null_count:
+            raise RunError(f"{file}: not a stmcl matches file (column {k!r} is {column.type}"
+                           f"{' with nulls' if column.null_count else ''}); rerun `stmcl match`")
+        if k in MATCH_INTS:
+            out[k] = column.to_numpy().astype(np.int64)
+        elif k in MATCH_FLOATS:
+            out[k] = column.to_numpy().astype(np.float64)
+        else:
+            out[k] = column.to_pylist()
+    return out
+
+
+def _read_matches_csv(file: str) -> dict:
     import csv
 
     from .errors import RunError
 
-    file = os.path.join(os.fspath(path), "matches.csv")
     try:
         with open(file, encoding="utf-8", newline="") as fh:
             rows = list(csv.DictReader(fh))
@@ -324,34 +381,47 @@ def read_matches(path, clip_frames=None) -> dict:
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
     import numpy as np
 
-    ints = ("clip_a", "frame_a", "clip_b", "frame_b")
-    floats = ("distance", "theta", "x0", "z0")
     try:
-        out = {k: np.array([int(r[k]) for r in rows], dtype=np.int64) for k in ints}
-        out.update({k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in floats})
+        out = {k: np.array([int(r[k]) for r in rows], dtype=np.int64) for k in MATCH_INTS}
+        out.update({k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in MATCH_FLOATS})
         out["contacts_a"] = [r["contacts_a"] for r in rows]
         out["contacts_b"] = [r["contacts_b"] for r in rows]
     except (KeyError, ValueError, TypeError) as exc:
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+    return out
+
+
+def _check_matches(file: str, out: dict, clip_frames) -> None:
+    """RunError naming the first bad row (1-based rows of data; the CSV's line numbers count its header)."""
+    import numpy as np
+
+    from .errors import RunError
+
+    first = 2 if file.endswith(".csv") else 1
 
     def bad(mask, what):
         if np.any(mask):
             row = int(np.argmax(mask))
-            raise RunError(f"{file}, row {row + 2}: {what}; rerun `stmcl match`")
+            raise RunError(f"{file}, row {row + first}: {what}; rerun `stmcl match`")
 
-    for k in floats:
-        bad(~np.isfinite(out[k]), f"{k} is not a finite number")
-    bad(out["distance"] < 0, "a negative distance")
-    codes = {"LR", "L-", "-R", "--"}
-    bad(np.array([a not in codes or b not in codes for a, b in zip(out["contacts_a"], out["contacts_b"])], bool),
-        "contacts must be LR, L-, -R or --")
+    for k in MATCH_FLOATS:
+        if k in out:
+            bad(~np.isfinite(out[k]), f"{k} is not a finite number")
+    if "distance" in out:
+        bad(out["distance"] < 0, "a negative distance")
+    if "contacts_a" in out and "contacts_b" in out:
+        codes = {"LR", "L-", "-R", "--"}
+        bad(np.array([a not in codes or b not in codes for a, b in zip(out["contacts_a"], out["contacts_b"])],
+                     bool), "contacts must be LR, L-, -R or --")
     if clip_frames is not None:
         frames = np.asarray(clip_frames, dtype=np.int64)
         for c, f in (("clip_a", "frame_a"), ("clip_b", "frame_b")):
-            bad((out[c] < 0) | (out[c] >= len(frames)), f"{c} is not a clip of the manifest's {len(frames)}")
-            bad((out[f] < 0) | (out[f] >= frames[out[c]]), f"{f} is past the end of its clip")
-    return out
+            if c in out and f in out:
+                bad((out[c] < 0) | (out[c] >= len(frames)), f"{c} is not a clip of the manifest's {len(frames)}")
+                bad((out[f] < 0) | (out[f] >= frames[np.clip(out[c], 0, len(frames) - 1)]),
+                    f"{f} is past the end of its clip")
 
 
 __all__ = ["RunFolder", "atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_text", "atomic_writer",
-           "check_graph", "check_manifest", "read_graph", "read_json", "read_manifest", "read_matches"]
+           "check_graph", "check_manifest", "read_graph", "read_json", "read_manifest", "read_matches", "MATCH_INTS",
+           "MATCH_FLOATS"]

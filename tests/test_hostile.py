@@ -190,11 +190,48 @@ def test_damaged_matches_is_exit_2(small_run, tmp_path, edit, needle):
 
     run = tmp_path / "RUN"
     shutil.copytree(small_run, run)
+    (run / "matches.parquet").unlink()  # a run made before the Parquet file: graph reads its CSV
     rows = (run / "matches.csv").read_bytes().split(b"\n")
     (run / "matches.csv").write_bytes(b"\n".join(edit(rows)))
     t = time.perf_counter()
     p = stmcl("graph", run)
     assert_refused(p, time.perf_counter() - t, "matches.csv", needle)
+
+
+def _rewrite_parquet(run, change):
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(run / "matches.parquet")
+    pq.write_table(change(table), run / "matches.parquet")
+
+
+def _set_column(table, name, values):
+    import pyarrow as pa
+
+    return table.set_column(table.schema.get_field_index(name), name, pa.array(values))
+
+
+@pytest.mark.parametrize("damage,needle", [
+    (lambda run: (run / "matches.parquet").write_bytes(b"PAR1 not really"), "not a stmcl matches file"),
+    (lambda run: (run / "matches.parquet").write_bytes((run / "matches.parquet").read_bytes()[:-100]),
+     "not a stmcl matches file"),
+    (lambda run: _rewrite_parquet(run, lambda t: t.drop_columns(["frame_b"])), "no column 'frame_b'"),
+    (lambda run: _rewrite_parquet(run, lambda t: _set_column(t, "clip_a", [99] * t.num_rows)),
+     "row 1: clip_a is not a clip"),
+    (lambda run: _rewrite_parquet(run, lambda t: _set_column(t, "frame_a", [str(v) for v in range(t.num_rows)])),
+     "column 'frame_a' is string"),
+    (lambda run: _rewrite_parquet(run, lambda t: _set_column(t, "frame_b", [None] + [0] * (t.num_rows - 1))),
+     "with nulls"),
+])
+def test_damaged_matches_parquet_is_exit_2(small_run, tmp_path, damage, needle):
+    import shutil
+
+    run = tmp_path / "RUN"
+    shutil.copytree(small_run, run)
+    damage(run)
+    t = time.perf_counter()
+    p = stmcl("graph", run)
+    assert_refused(p, time.perf_counter() - t, "matches.parquet", needle)
 
 
 # --- fuzzing with a fixed seed: only the project's own errors come out --------------------------------

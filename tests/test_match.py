@@ -334,7 +334,63 @@ def test_rerun_is_byte_identical(bandai_run, tmp_path):
     other = tmp_path / "RUN2"
     run_ok("match", BANDAI_DIR, "--threshold", "q0.01", "-o", other, "--images", "none")
     assert (other / "matches.csv").read_bytes() == (run / "matches.csv").read_bytes()
-    assert sorted(os.listdir(other)) == ["manifest.json", "matches.csv"]  # --images none: no empty distances/
+    assert (other / "matches.parquet").read_bytes() == (run / "matches.parquet").read_bytes()
+    # --images none: no empty distances/
+    assert sorted(os.listdir(other)) == ["manifest.json", "matches.csv", "matches.parquet"]
+
+
+@requires_corpus
+def test_matches_parquet_holds_the_csv(bandai_run):
+    """matches.parquet: the CSV's rows in its order, typed, the alignment within the CSV's rounding; the clip
+    names in its metadata; read by pyarrow alone (what pandas, polars and DuckDB read it with)."""
+    import pyarrow.parquet as pq
+
+    run, _ = bandai_run
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["outputs"]["matches"] == "matches.parquet"
+    assert manifest["outputs"]["matches_csv"] == "matches.csv"
+    table = pq.read_table(run / "matches.parquet")
+    rows = read_csv_rows(run / "matches.csv")
+    assert table.num_rows == len(rows) == manifest["counts"]["matches"] > 1000
+    assert [str(t) for t in table.schema.types[:4]] == ["int32"] * 4
+    meta = json.loads(table.schema.metadata[b"stmcl"])
+    assert meta["clips"] == [c["name"] for c in manifest["clips"]]
+    for k in ("clip_a", "frame_a", "clip_b", "frame_b"):
+        np.testing.assert_array_equal(table.column(k).to_numpy(), [int(r[k]) for r in rows], err_msg=k)
+    for k, places in (("theta", 6), ("x0", 4), ("z0", 4)):
+        got, want = table.column(k).to_numpy(), np.array([float(r[k]) for r in rows])
+        assert np.max(np.abs(got - want)) <= 0.51 * 10.0 ** -places + 1e-6 * np.abs(want).max(), k
+    d = np.array([float(r["distance"]) for r in rows])
+    np.testing.assert_allclose(table.column("distance").to_numpy(), d, rtol=1e-5)
+    for k in ("contacts_a", "contacts_b"):
+        assert table.column(k).to_pylist() == [r[k] for r in rows], k
+
+
+@requires_corpus
+def test_matches_format_parquet_only(tmp_path):
+    """--matches-format parquet writes no CSV, and graph makes the same graph from it as from the CSV run."""
+    folder = MINI_DIR
+    both, only = tmp_path / "BOTH", tmp_path / "ONLY"
+    run_ok("match", folder, "--threshold", "q0.05", "-o", both, "--images", "none")
+    run_ok("match", folder, "--threshold", "q0.05", "-o", only, "--images", "none", "--matches-format", "parquet")
+    assert sorted(os.listdir(only)) == ["manifest.json", "matches.parquet"]
+    assert json.loads((only / "manifest.json").read_text())["outputs"]["matches_csv"] is None
+    assert (only / "matches.parquet").read_bytes() == (both / "matches.parquet").read_bytes()
+    graphs = []
+    for run in (both, only):
+        run_ok("graph", run)
+        g = json.loads((run / "graph.json").read_text())
+        g["parameters"].pop("command", None)
+        g.pop("command", None)
+        graphs.append(g)
+    assert graphs[0] == graphs[1]
+    # a run without the Parquet file (made before it existed) is read from its CSV: the same graph
+    (both / "matches.parquet").unlink()
+    run_ok("graph", both, "--force")
+    g = json.loads((both / "graph.json").read_text())
+    g["parameters"].pop("command", None)
+    g.pop("command", None)
+    assert g == graphs[1]
 
 
 # --- 6. SIGKILL leaves nothing that looks finished --------------------------------------------

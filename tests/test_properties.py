@@ -210,7 +210,9 @@ def test_graph_mutations(tmp_path, data):
 def test_run_files_random_bytes(tmp_path, data):
     for name, read in (("manifest.json", lambda: read_manifest(tmp_path)),
                        ("graph.json", lambda: read_graph(tmp_path, clip_frames=CLIP_FRAMES)),
-                       ("matches.csv", lambda: read_matches(tmp_path, CLIP_FRAMES))):
+                       ("matches.csv", lambda: read_matches(tmp_path, CLIP_FRAMES)),
+                       ("matches.parquet", lambda: read_matches(tmp_path, CLIP_FRAMES))):
+        (tmp_path / "matches.parquet").unlink(missing_ok=True)  # the reader takes it before the CSV
         (tmp_path / name).write_bytes(data)
         try:
             read()
