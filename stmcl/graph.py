@@ -218,7 +218,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> 
                                 VELOCITY_WEIGHT / ctx.window, plants)
     motion_bound = ctx.corpus.median_velocity_change()
     chooser = HubChooser(sets, pairs.distance, ctx.threshold, ctx.min_gap, options.keep_outliers, agreement,
-                         motion_bound, pairs.prepare)
+                         motion_bound, pairs)
     hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only)
     max_frames = _max_frames(ctx, options)
     split = joined = 0

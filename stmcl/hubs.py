@@ -108,19 +108,33 @@ class PairMemo:
     def distance(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[0]
 
+    def square(self, frames: np.ndarray) -> np.ndarray | None:
+        """D between every two of ``frames`` ([n, n], zero diagonal: :func:`medoid_of`'s matrix), or None
+        when one is not in the prepared set."""
+        n = len(self.frames)
+        at = np.minimum(np.searchsorted(self.frames, frames), max(n - 1, 0))
+        if not n or not np.array_equal(self.frames[at], frames):
+            return None
+        d = self.d[np.ix_(at, at)]
+        np.fill_diagonal(d, 0.0)
+        return d
+
     def rotation(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[1]
 
 
-def medoid_of(frames: np.ndarray, distance) -> tuple[int, np.ndarray]:
-    """Index (into frames) of the member with the least total distance to the others, and its row."""
+def medoid_of(frames: np.ndarray, distance, square: np.ndarray | None = None) -> tuple[int, np.ndarray]:
+    """Index (into frames) of the member with the least total distance to the others, and its row;
+    ``square``: their distances, when known (:meth:`PairMemo.square`)."""
     n = len(frames)
     if n == 1:
         return 0, np.zeros(1)
-    ii, jj = np.triu_indices(n, 1)
-    d = np.zeros((n, n))
-    d[ii, jj] = distance(frames[ii], frames[jj])
-    d[jj, ii] = d[ii, jj]
+    d = square
+    if d is None:
+        ii, jj = np.triu_indices(n, 1)
+        d = np.zeros((n, n))
+        d[ii, jj] = distance(frames[ii], frames[jj])
+        d[jj, ii] = d[ii, jj]
     best = int(np.argmin(d.sum(axis=1)))
     return best, d[best]
 
@@ -176,9 +190,21 @@ class MotionAgreement:
         if np.all(np.isnan(centre[:, 0, 0])):
             return np.full((len(members), len(members)), np.nan)
         mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
-        jump = np.linalg.norm(mean - 0.5 * (before[:, None] + after[None, :]), axis=3).max(axis=2)
+        # |p_k − q_m| per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
+        # matrix product [J, M, 3] @ [J, 3, M] instead of an [M, M, J, 3] difference (most of graph's time)
+        p = np.ascontiguousarray((mean - 0.5 * before).transpose(1, 0, 2))
+        q = np.ascontiguousarray((0.5 * after).transpose(1, 0, 2))
+        square = (p * p).sum(axis=2)[:, :, None] + (q * q).sum(axis=2)[:, None, :] - 2 * (p @ q.transpose(0, 2, 1))
+        jump = np.sqrt(np.maximum(square.max(axis=0), 0.0))
         off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
         return jump + off[:, None] + off[None, :]
+
+    def most_alike(self, members: np.ndarray) -> int:
+        """The most members whose feet land and lift around the hub as one another's: how many a hub of
+        them can keep at most (every other member disagrees with its medoid outright)."""
+        if self.contacts is None or len(members) == 0:
+            return len(members)
+        return int(np.unique(self.contacts[members].reshape(len(members), -1), axis=0, return_counts=True)[1].max())
 
     def _turned(self, members: np.ndarray, medoid: int) -> list[np.ndarray]:
         """centre, before, after and velocity of each member, turned into the medoid's frame. The last
@@ -233,15 +259,15 @@ class HubChooser:
     available; members farther than T from the set's medoid are dropped unless keep_outliers, and
     so, one at a time, is the member whose motion disagrees most with the others
     (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
-    ``prepare(frames)``, when given, is told each candidate set before its pairs are asked for
-    (:meth:`PairMemo.prepare`).
+    ``memo``, a :class:`PairMemo` of ``distance``'s alignments when given, computes each candidate set's
+    pairs at once.
     """
 
     def __init__(self, sets: MatchSets, distance, threshold: float, gap: int, keep_outliers: bool = False,
-                 disagreement=None, motion_bound: float = float("inf"), prepare=None):
+                 disagreement=None, motion_bound: float = float("inf"), memo: PairMemo | None = None):
         self.sets, self.distance, self.threshold, self.gap = sets, distance, threshold, gap
         self.keep_outliers, self.disagreement, self.motion_bound = keep_outliers, disagreement, motion_bound
-        self.prepare = prepare
+        self.memo = memo
         self.available = np.ones(len(sets.members), dtype=bool)
         self.hubs: list[Hub] = []
 
@@ -252,8 +278,8 @@ class HubChooser:
         m = m[available[m]]
         if not available[seed]:
             return None
-        if self.prepare is not None:
-            self.prepare(m)
+        if self.memo is not None:
+            self.memo.prepare(m)
         # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
         kept = []
         closeness = distance(np.full(len(m), seed), m)
@@ -262,14 +288,21 @@ class HubChooser:
                 kept.append(int(f))
         m = np.array(sorted(kept), dtype=np.int64)
         outliers = []
+        most_alike = getattr(self.disagreement, "most_alike", None)
+        if (most_alike is not None and not hand and not self.keep_outliers and np.isfinite(self.motion_bound)
+                and most_alike(m) < min_members):
+            return None  # every member left must land and lift its feet as the medoid does: too few can
 
         def motion(m, medoid):
             dev = self.disagreement(m, medoid) if self.disagreement is not None and len(m) > 1 else np.zeros(len(m))
             dev[hand & (m == seed)] = 0.0
             return dev
 
+        fewest = 1 if hand else min_members
         while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
-            mi, row = medoid_of(m, distance)
+            if len(m) < fewest:
+                return None  # what remains would be dropped below anyway: stop dropping
+            mi, row = medoid_of(m, distance, self.memo.square(m) if self.memo is not None else None)
             far = (row > self.threshold) & ~(hand & (m == seed))
             if self.keep_outliers:
                 outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
@@ -286,7 +319,7 @@ class HubChooser:
                 break
             outliers.append((int(m[worst]), float(row[worst]), "motion"))
             m = np.delete(m, worst)
-        if len(m) < (1 if hand else min_members):
+        if len(m) < fewest:
             return None
         return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
 
