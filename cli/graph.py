@@ -32,8 +32,9 @@ log = logging.getLogger("stmcl")
               help="Give hubs members inside the edges of other strongly connected components, where their "
                    "match sets reach there, so that the components join.")
 @click.option("--component", type=click.IntRange(min=0), default=None, metavar="N",
-              help="Keep strongly connected component N (0: the one whose edges carry the most frames, the "
-                   "default; graph.json's summary.components lists them).")
+              help="Keep only strongly connected component N (0: the one whose edges carry the most frames; "
+                   "graph.json's summary.components lists them). Default: every component with at least 5% of "
+                   "the corpus's frames.")
 @click.option("--suggest", "suggest_count", type=int, default=None, metavar="N",
               help="Print the N best candidate hubs and exit without building.")
 @click.option("--force", is_flag=True,
@@ -98,7 +99,10 @@ def _print_summary(result: dict, run) -> None:
                f"{len(pruned['edges'])} edges, {pruned['frames_lost']} frames; wrote {run}/graph.json", err=True)
     components = s["components"]
     if len(components) > 1:
-        click.echo(f"{len(components)} strongly connected components (--component N keeps another): "
+        kept = [str(c["index"]) for c in components if c["kept"]]
+        how = (f"kept: {', '.join(kept)}, which do not join (a motion stays inside the one it starts in); "
+               "--component N keeps one" if len(kept) > 1 else "--component N keeps another")
+        click.echo(f"{len(components)} strongly connected components ({how}): "
                    + "; ".join(_component_text(c) for c in components[:6])
                    + (f"; {len(components) - 6} more in graph.json" if len(components) > 6 else ""), err=True)
 

@@ -20,8 +20,8 @@ log = logging.getLogger("stmcl")
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON on stdout.")
 @click.option("--strict", is_flag=True, help="Exit with code 3 when a check (C0, C1, foot skate) fails.")
 @click.option("--keep-failing-cuts", is_flag=True,
-              help="Keep edges whose cuts stay over the C1 bound (by default they are dropped from the graph, and "
-                   "the graph pruned again to its strongly connected core).")
+              help="Keep edges whose cuts stay over the C1 bound or whose feet skate over the bound (by default "
+                   "they are dropped from the graph, and the graph pruned again to its strongly connected core).")
 @click.pass_context
 def command(ctx, run, as_json, strict, keep_failing_cuts):
     """Snap every edge of RUN's graph so any in-edge can be followed by any out-edge with a plain cut."""
@@ -37,11 +37,16 @@ def command(ctx, run, as_json, strict, keep_failing_cuts):
         _print_summary(report, run)
     dropped = report["dropped_edges"]
     if dropped:  # the graph changed: on stderr with --json and -q too
-        n, g = c["edges_dropped_for_c1"], report["graph"]
-        off = f" and {len(dropped) - n} left off the core" if len(dropped) > n else ""
-        click.echo(f"stmcl: warning: dropped {n} edge{'s' if n != 1 else ''} whose cuts stay over the C1 bound "
-                   f"({dropped[0]['reason']}){off}; the graph now has {g['hubs']} hubs, {g['edges']} edges, coverage "
-                   f"{format_percent(g['coverage'])}", err=True)
+        c1, skate = c["edges_dropped_for_c1"], c["edges_dropped_for_foot_skate"]
+        g = report["graph"]
+        parts = [f"{n} edge{'s' if n != 1 else ''} {why} ({first['reason']})" for n, why, first in (
+            (skate, "whose feet skate over the bound", next((d for d in dropped if d["reason"].startswith("foot")), None)),
+            (c1, "whose cuts stay over the C1 bound", next((d for d in dropped if d["reason"].startswith("C1")), None)))
+            if n]
+        off = len(dropped) - c1 - skate
+        parts += [f"{off} left off the core"] if off else []
+        click.echo(f"stmcl: warning: dropped {', '.join(parts)}; the graph now has {g['hubs']} hubs, {g['edges']} "
+                   f"edges, coverage {format_percent(g['coverage'])}", err=True)
     failed = failed_checks(c)
     if failed:  # always on stderr, --json and -q too: a failed check is never silent
         click.echo(f"stmcl: warning: snap checks FAILED: {failed}", err=True)

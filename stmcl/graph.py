@@ -65,12 +65,18 @@ def clip_family(name: str) -> str:
 
 
 def core_edges(edges: list[dict]) -> list[dict]:
-    """Of graph.json edges ({"id", "from", "to", ...}), those on the largest strongly connected part."""
+    """Of graph.json edges ({"id", "from", "to", ...}), those on the largest strongly connected part of each
+    component the graph kept (an edge's ``component``; all one where the edges have none)."""
     if not edges:
         return []
     hub_count = 1 + max(max(e["from"], e["to"]) for e in edges)
-    core = largest_strong_component(hub_count, [Edge(e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"])
-                                                for e in edges])
+    groups: dict = {}
+    for e in edges:
+        groups.setdefault(e.get("component"), []).append(e)
+    core = set()
+    for group in groups.values():
+        core |= largest_strong_component(hub_count, [Edge(e["id"], e["from"], e["to"], e["clip"], e["start"],
+                                                          e["end"]) for e in group])
     return [e for e in edges if e["from"] in core and e["to"] in core]
 
 
@@ -156,7 +162,8 @@ class GraphOptions:
     hubs_only: bool = False  # only the hand-picked hubs
     keep_outliers: bool = False  # keep members farther than T from their medoid or moving unlike the others
     max_edge_seconds: float = MAX_EDGE_SECONDS  # longer edges get hubs inside them, or go; inf: no limit
-    component: int | None = None  # which strongly connected component to keep (0: most frames, the default)
+    component: int | None = None  # keep only this strongly connected component; None: every one with at least
+    # COMPONENT_KEEP_SHARE of the corpus's frames (and the first, the one with the most)
     join_components: bool = True  # hubs get members inside other components' edges, which joins them
     force: bool = False  # replace a graph that was snapped (its clips and page go with it)
 
@@ -249,7 +256,7 @@ class _Pruned:
     too_long: set[int]  # ids of edges over --max-edge-seconds
     keep: set[int]  # ids of the hubs in the core
     components: list[Component] = field(default_factory=list)  # every component with an edge, default first
-    chosen: int = 0  # the index in ``components`` of the one kept
+    chosen: list[int] = field(default_factory=lambda: [0])  # the indices in ``components`` of those kept
     new_id: dict[int, int] = field(init=False)  # hub id → its id in graph.json (the kept hubs in order)
 
     def __post_init__(self):
@@ -260,7 +267,8 @@ class _Pruned:
         return [h for h in self.hubs if h.id in self.keep]
 
     def kept(self, e: Edge) -> bool:
-        return e.source in self.keep and e.target in self.keep and e.id not in self.too_long
+        """Inside one kept component (an edge from one kept component into another is on no cycle)."""
+        return any(e.id in self.components[n].edges for n in self.chosen)
 
     @property
     def kept_edges(self) -> list[Edge]:
@@ -279,14 +287,37 @@ def _prune(ctx: RunContext, sets: MatchSets, hubs: list[Hub], options: GraphOpti
     if not components:
         raise GraphError(f"the graph of {len(hubs)} hubs and {len(edges)} edges has no cycle, so it prunes to nothing:"
                          " use a higher match threshold or fewer --min-members so that hubs recur within clips")
-    chosen = options.component or 0
-    if chosen >= len(components):
-        raise GraphError(f"--component {chosen}: the graph has {len(components)} strongly connected components "
-                         f"(0 … {len(components) - 1}, most frames first)")
-    return _Pruned(hubs, edges, too_long, set(components[chosen].hubs), components, chosen)
+    if options.component is None:
+        chosen = default_components(ctx, edges, components)
+    elif options.component < len(components):
+        chosen = [options.component]
+    else:
+        raise GraphError(f"--component {options.component}: the graph has {len(components)} strongly connected "
+                         f"components (0 … {len(components) - 1}, most frames first)")
+    keep = set().union(*(components[n].hubs for n in chosen))
+    return _Pruned(hubs, edges, too_long, keep, components, chosen)
 
 
-COMPONENT_WARN_SHARE = 0.05  # a component dropped with at least this share of the corpus's frames is warned about
+# a component with at least this share of the corpus's frames is kept (without --component), and warned
+# about when --component drops it: motion a user has, such as a library's walks beside its gestures
+COMPONENT_KEEP_SHARE = 0.05
+COMPONENT_VARIETY_SHARE = 0.01  # ... and one with this share that holds clip families no larger kept one holds
+
+
+def default_components(ctx: RunContext, edges: list[Edge], components: list[Component]) -> list[int]:
+    """The components kept without --component, most frames first: the first; every one with at least
+    COMPONENT_KEEP_SHARE of the corpus's frames; and, for variety, every one with at least
+    COMPONENT_VARIETY_SHARE that holds a clip family (:func:`clip_family`) no component kept before it holds
+    (a library's runs beside its walks). Components never join: a motion stays inside the one it starts in."""
+    clip_of_edge = {e.id: e.clip for e in edges}
+    chosen, families = [], set()
+    for n, c in enumerate(components):
+        share = c.frames / ctx.corpus.frames
+        held = {clip_family(ctx.clip_names[clip_of_edge[i]]) for i in c.edges}
+        if n == 0 or share >= COMPONENT_KEEP_SHARE or (share >= COMPONENT_VARIETY_SHARE and held - families):
+            chosen.append(n)
+            families |= held
+    return chosen
 
 
 def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
@@ -299,7 +330,7 @@ def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
         for i in c.edges:
             families.setdefault(clip_family(ctx.clip_names[by_id[i].clip]), set()).add(by_id[i].clip)
         ranked = sorted(families.items(), key=lambda kv: (-len(kv[1]), kv[0]))
-        out.append({"index": n, "kept": n == pruned.chosen, "hubs": len(c.hubs), "edges": len(c.edges),
+        out.append({"index": n, "kept": n in pruned.chosen, "hubs": len(c.hubs), "edges": len(c.edges),
                     "frames": int(c.frames), "share": round(c.frames / ctx.corpus.frames, 6),
                     "clips": len({by_id[i].clip for i in c.edges}),
                     "families": [{"family": f, "clips": len(clips)} for f, clips in ranked]})
@@ -307,12 +338,13 @@ def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
 
 
 def warn_dropped_components(components: list[dict]) -> list[dict]:
-    """One warning naming every dropped component with ≥ COMPONENT_WARN_SHARE of the frames; those components."""
-    big = [c for c in components if not c["kept"] and c["share"] >= COMPONENT_WARN_SHARE]
+    """One warning naming every dropped component with ≥ COMPONENT_KEEP_SHARE of the frames (only --component
+    drops one); those components."""
+    big = [c for c in components if not c["kept"] and c["share"] >= COMPONENT_KEEP_SHARE]
     if big:
         log.warning(
-            "graph: dropped, with %.0f%% of the corpus's frames or more each (no edges join them to the kept one both "
-            "ways; --component N keeps one instead): %s", 100 * COMPONENT_WARN_SHARE,
+            "graph: dropped by --component, with %.0f%% of the corpus's frames or more each (no edges join them to the "
+            "kept one both ways; without --component they are kept beside it): %s", 100 * COMPONENT_KEEP_SHARE,
             "; ".join(f"{c['index']}: {c['hubs']} hubs, {c['edges']} edges, {100 * c['share']:.1f}% of the frames in "
                       f"{c['clips']} clips ({component_families(c)})" for c in big))
     return big
@@ -372,21 +404,25 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
 
     new_id, fps = pruned.new_id, ctx.fps
     component_of = {i: n for n, c in enumerate(pruned.components) for i in c.edges}
+    hub_component = {h: n for n, c in enumerate(pruned.components) for h in c.hubs}
     return {
         "version": __version__,
         "command": command,
         "parameters": {"min_members": options.min_members, "max_hubs": options.max_hubs,
                        "hubs_file": options.hubs_file, "hubs_only": options.hubs_only,
-                       "keep_outliers": options.keep_outliers, "component": pruned.chosen,
+                       "keep_outliers": options.keep_outliers, "component": options.component,
+                       "components_kept": pruned.chosen,
                        "threshold": ctx.threshold, "min_gap": ctx.min_gap,
                        "fps": fps, "motion_bound": round(motion_bound, 6),
                        "max_edge_seconds": options.max_edge_seconds if np.isfinite(options.max_edge_seconds)
                        else None},
         "summary": summary,
-        "hubs": [_hub_json(ctx, h, new_id[h.id], contacts, options.keep_outliers) for h in pruned.kept_hubs],
+        "hubs": [dict(_hub_json(ctx, h, new_id[h.id], contacts, options.keep_outliers), component=hub_component[h.id])
+                 for h in pruned.kept_hubs],
         "edges": [{"id": n, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip,
                    "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
-                   "seconds": round((e.end - e.start) / fps, 6)} for n, e in enumerate(pruned.kept_edges)],
+                   "seconds": round((e.end - e.start) / fps, 6), "component": component_of[e.id]}
+                  for n, e in enumerate(pruned.kept_edges)],
         "pruned": {"hubs": [dict(_hub_json(ctx, h, None, contacts, options.keep_outliers), id=None, original_id=h.id)
                             for h in pruned.hubs if h.id not in pruned.keep],
                    "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip,

@@ -286,9 +286,21 @@ class _Snapper:
         return out
 
 
+def skate_limit_of(height: float, fps: float) -> float:
+    """The foot skate bound: 0.5 cm per frame at 30 fps for a 1.7 m body."""
+    return 0.5 * (height / 170.0) * (30.0 / fps)
+
+
+def edges_skating(edge_report: list[dict], limit: float) -> dict[int, str]:
+    """Edges whose planted feet still slide more than ``limit`` per frame after the cleanup, and why."""
+    return {r["edge"]: (f"foot skate: {r['foot_skate_after_cleanup']:.3g} per frame after cleanup "
+                        f"({r['foot_skate_original']:.3g} in the source clip) against {limit:.3g}")
+            for r in edge_report if r["foot_skate_after_cleanup"] > limit}
+
+
 def skate_checks(edge_report: list[dict], height: float, fps: float) -> dict:
-    """Foot skate over all edges against its bound: 0.5 cm per frame at 30 fps for a 1.7 m body."""
-    skate_limit = 0.5 * (height / 170.0) * (30.0 / fps)
+    """Foot skate over all edges against its bound (:func:`skate_limit_of`)."""
+    skate_limit = skate_limit_of(height, fps)
     after = max((r["foot_skate_after_cleanup"] for r in edge_report), default=0.0)
     before = max((r["foot_skate_before_cleanup"] for r in edge_report), default=0.0)
     per_edge = np.array([r["foot_skate_after_cleanup"] for r in edge_report])
@@ -321,6 +333,24 @@ def _drop_edges(graph: dict, dropped: dict, edges: list, corpus_frames: int) -> 
         "edges_dropped_by_snap": len(dropped)})
 
 
+def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_limit: float,
+                   skate_limit: float) -> dict[int, str]:
+    """The edges to drop, and why: those whose feet still skate over the bound, then those whose cuts stay over
+    the C1 bound (:func:`edges_failing_c1`), then those no longer on a cycle of their component."""
+    from .graph import core_edges
+
+    dropped = edges_skating(edge_report, skate_limit)
+    left = [e for e in edges if e["id"] not in dropped]
+    cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
+    dropped.update(edges_failing_c1(cuts, left, c1_limit))
+    left = [e for e in left if e["id"] not in dropped]
+    core = {e["id"] for e in core_edges(left)}
+    for e in left:
+        if e["id"] not in core:
+            dropped[e["id"]] = "not in the strongly connected core once the edges failing a check were dropped"
+    return dropped
+
+
 def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
                  progress) -> tuple[list, list, dict, dict, list]:
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
@@ -342,9 +372,10 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
             edge_report.append(row)
         limit = snapper.corpus.median_velocity_change()
         cuts = junction_cuts(snapper.cut_ends(tmp_dir, edges), edges)
-        dropped = {} if keep_failing_cuts else edges_failing_c1(cuts, edges, limit)
+        dropped = {} if keep_failing_cuts else _failing_edges(cuts, edges, edge_report, limit,
+                                                              skate_limit_of(snapper.height, fps))
         if dropped and len(dropped) == len(edges):
-            raise SnapError(f"no edge of {run_path}/graph.json can be cut C1 into the others (the first: "
+            raise SnapError(f"no edge of {run_path}/graph.json passes the checks (the first: "
                             f"{next(iter(dropped.values()))}); rerun with --keep-failing-cuts to keep them")
         if dropped:
             edges = [e for e in edges if e["id"] not in dropped]
@@ -355,7 +386,9 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
                 os.remove(os.path.join(tmp_dir, f"{eid}.bvh"))
         checks = junction_checks(cuts, snapper.height, limit)
         checks["edges_dropped_for_c1"] = sum(1 for why in dropped.values() if why.startswith("C1"))
-        checks["edges_dropped_off_the_core"] = len(dropped) - checks["edges_dropped_for_c1"]
+        checks["edges_dropped_for_foot_skate"] = sum(1 for why in dropped.values() if why.startswith("foot skate"))
+        checks["edges_dropped_off_the_core"] = (len(dropped) - checks["edges_dropped_for_c1"]
+                                                - checks["edges_dropped_for_foot_skate"])
         checks.update(skate_checks(edge_report, snapper.height, fps))
         checks["ok"] = bool(checks["c0_ok"] and checks["c1_ok"] and checks["foot_skate_ok"]
                             and checks["foot_skate_improved"])
