@@ -427,7 +427,9 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
                             for h in pruned.hubs if h.id not in pruned.keep],
                    "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip,
                               "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
-                              "reason": "too long" if e.id in pruned.too_long else "not in the core",
+                              "reason": "too long" if e.id in pruned.too_long else
+                              "between components" if e.source in pruned.keep and e.target in pruned.keep
+                              else "not in the core",
                               "component": component_of.get(e.id)}
                              for e in pruned.lost_edges],
                    "frames_lost": int(sum(e.end - e.start for e in pruned.lost_edges))},

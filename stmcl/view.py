@@ -55,6 +55,26 @@ def _hub_members(ctx: RunContext, g, graph: dict) -> tuple[np.ndarray, list[dict
     return np.array(rows, dtype=np.float32), out
 
 
+def _components(graph: dict, g) -> list[dict]:
+    """The kept components (graph.json's summary), each with a label and its first edge (an index into the
+    page's edges); empty where the graph is one component or names none."""
+    component = {e["id"]: e.get("component") for e in graph["edges"]}
+    first: dict[int, int] = {}
+    for n, eid in enumerate(g.edge_ids):
+        if component.get(eid) is not None:
+            first.setdefault(int(component[eid]), n)
+    if len(first) < 2:
+        return []
+    about = {c["index"]: c for c in graph.get("summary", {}).get("components", [])}
+    out = []
+    for c, n in sorted(first.items()):
+        info = about.get(c, {})
+        families = ", ".join(f["family"] for f in info.get("families", [])[:3])
+        share = f", {100 * info['share']:.0f}% of the frames" if "share" in info else ""
+        out.append({"index": c, "first_edge": n, "label": f"{c}: {families or 'component'}{share}"})
+    return out
+
+
 def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
     """The run's distance overview (RUN/distances/overview.exr) as a PNG (√D, magma, min-pooled to at
     most ``limit`` pixels a side), with the frames each pixel stands for and the clips' first frames."""
@@ -120,7 +140,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
         edges.append({"id": int(eid), "from": int(g.src[n]), "to": int(g.dst[n]), "clip": names[e["clip"]],
                       "start": int(e["start"]), "end": int(e["end"]), "frames": int(g.frames[n]),
                       "offset": int(offsets[n]), "seconds": round(float(g.seconds[n]), 6),
-                      "speed": round(float(g.speed[n]), 4),
+                      "speed": round(float(g.speed[n]), 4), "component": e.get("component"),
                       "succ": [int(k) for k in g.succ[n]], "A": np.round(g.succ_A[n], 7).tolist()})
     heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edge_ids))])
     positions = np.concatenate(g.positions)
@@ -146,6 +166,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
         "joints": list(g.skeleton.names), "parents": g.skeleton.parents.tolist(), "root": int(g.motion_root),
         "body": [int(j) for j in g.body],  # joints a floor transform moves (static helpers above the root are not drawn)
         "floor_y": floor_y, "edges": edges, "hubs": hubs, "clips": clips,
+        "components": _components(graph, g), "start_edge": int(np.argmax(g.src == g.moving_start_hub())),
         "typical_speed": round(g.typical_speed, 4), "motions": motion_meta,
         "overview": _overview(run, manifest),
         "summary": {k: graph.get("summary", {}).get(k) for k in ("hubs", "edges", "coverage")},

@@ -144,7 +144,7 @@ def test_every_subcommand_takes_q_and_v():
 
 def test_q_and_v_after_the_subcommand_add_to_the_group_s(run_copy):
     r = cli_ok("graph", run_copy, "-q")
-    # -q: warnings only (the example graph's dropped components), no summary lines
+    # -q: warnings only, no summary lines
     assert r.stdout == "" and all(line.startswith("stmcl: WARNING: ") for line in r.stderr.splitlines()), r.output
     r = cli_ok("graph", run_copy)
     assert " hubs, " in r.stderr and "INFO" not in r.stderr and "DEBUG" not in r.stderr, r.stderr

@@ -206,7 +206,9 @@ def test_edges_are_exactly_consecutive_hub_frames(bandai_graph):
     # pruned edges touch a pruned hub; kept edges join kept hubs
     pruned_ids = {h["original_id"] for h in graph["pruned"]["hubs"]}
     for e in graph["pruned"]["edges"]:
-        assert e["from_original"] in pruned_ids or e["to_original"] in pruned_ids, e
+        # or it leads from one kept component into another: on no cycle
+        assert (e["from_original"] in pruned_ids or e["to_original"] in pruned_ids
+                or e["reason"] in ("between components", "too long")), e
 
 
 def reachable(start, adjacency) -> set:
@@ -220,17 +222,23 @@ def reachable(start, adjacency) -> set:
 
 
 def test_kept_graph_is_strongly_connected(bandai_graph):
+    """Each kept component is strongly connected on its own, and no edge joins two of them."""
     _, graph, _ = bandai_graph
     ids = {h["id"] for h in graph["hubs"]}
-    forward, backward = collections.defaultdict(set), collections.defaultdict(set)
-    for e in graph["edges"]:
-        assert e["from"] in ids and e["to"] in ids, e
-        forward[e["from"]].add(e["to"])
-        backward[e["to"]].add(e["from"])
-    start = graph["hubs"][0]["id"]
-    assert reachable(start, forward) == ids
-    assert reachable(start, backward) == ids
-    # the largest such component: no pruned hub can reach a kept hub and be reached back
+    component = {h["id"]: h["component"] for h in graph["hubs"]}
+    assert set(component.values()) == set(graph["parameters"]["components_kept"])
+    for kept in graph["parameters"]["components_kept"]:
+        hubs = {h for h, c in component.items() if c == kept}
+        forward, backward = collections.defaultdict(set), collections.defaultdict(set)
+        for e in graph["edges"]:
+            assert e["from"] in ids and e["to"] in ids, e
+            assert component[e["from"]] == component[e["to"]] == e["component"], e
+            if e["component"] == kept:
+                forward[e["from"]].add(e["to"])
+                backward[e["to"]].add(e["from"])
+        start = min(hubs)
+        assert reachable(start, forward) == hubs
+        assert reachable(start, backward) == hubs
     assert len(graph["hubs"]) >= 2
 
 
@@ -762,11 +770,16 @@ def test_components_reported_and_chosen(bandai_graph, bandai_match, manifest, tm
     graph); --component N keeps another, and a bad N is exit 2 before anything is written."""
     run, graph, summary = bandai_graph
     comps = graph["summary"]["components"]
-    assert summary["components"] == comps and graph["parameters"]["component"] == 0
-    assert [c["kept"] for c in comps] == [True] + [False] * (len(comps) - 1)
+    assert summary["components"] == comps and graph["parameters"]["component"] is None
+    kept = graph["parameters"]["components_kept"]
+    assert [c["kept"] for c in comps] == [c["index"] in kept for c in comps] and comps[0]["kept"]
+    # by default: every component with >= 5 % of the frames, and smaller ones (>= 1 %) with new clip families
+    assert all(c["kept"] for c in comps if c["share"] >= 0.05)
+    assert not any(c["kept"] for c in comps if c["share"] < 0.01)
     assert [c["frames"] for c in comps] == sorted((c["frames"] for c in comps), reverse=True)
-    assert comps[0]["hubs"] == len(graph["hubs"]) and comps[0]["edges"] == len(graph["edges"])
-    assert comps[0]["frames"] == sum(e["end"] - e["start"] for e in graph["edges"])
+    assert sum(comps[n]["hubs"] for n in kept) == len(graph["hubs"])
+    assert sum(comps[n]["edges"] for n in kept) == len(graph["edges"])
+    assert sum(comps[n]["frames"] for n in kept) == sum(e["end"] - e["start"] for e in graph["edges"])
     for c in comps:
         assert c["families"] and sum(f["clips"] for f in c["families"]) >= c["clips"] >= 1
         assert c["share"] == pytest.approx(c["frames"] / sum(clip["frames"] for clip in manifest["clips"]), abs=1e-6)
@@ -778,6 +791,7 @@ def test_components_reported_and_chosen(bandai_graph, bandai_match, manifest, tm
     p = run_ok("graph", other, "--component", "1", "--json")
     chosen = read_graph(other)
     assert chosen["parameters"]["component"] == 1 and json.loads(p.stdout)["components"][1]["kept"]
+    assert chosen["parameters"]["components_kept"] == [1]
     assert len(chosen["hubs"]) == comps[1]["hubs"] and len(chosen["edges"]) == comps[1]["edges"]
     bad = copy_run(bandai_match, tmp_path / "BAD")
     p = stmcl("graph", bad, "--component", str(len(comps)))
@@ -786,9 +800,12 @@ def test_components_reported_and_chosen(bandai_graph, bandai_match, manifest, tm
 
 
 def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
-    """A component dropped with ≥ 5 % of the corpus's frames is named on stderr (and in --json's summary)."""
+    """A component that --component drops with ≥ 5 % of the corpus's frames is named on stderr (and in --json's
+    summary); without --component none is dropped, so nothing is warned about."""
     run = copy_run(bandai_match, tmp_path / "RUN")
     p = run_ok("graph", run)
+    assert "WARNING: graph: dropped" not in p.stderr
+    p = run_ok("graph", run, "--component", "0", "--force")
     comps = read_graph(run)["summary"]["components"]
     warned = [line for line in p.stderr.splitlines() if line.startswith("stmcl: WARNING: graph: dropped")]
     big = [c for c in comps if not c["kept"] and c["share"] >= 0.05]
@@ -798,7 +815,7 @@ def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
         text = f"{c['index']}: {c['hubs']} hubs, {c['edges']} edges, {100 * c['share']:.1f}% of the frames"
         assert (text in named) == (c in big), (text, named)
     if big:
-        assert "--component N" in named
+        assert "without --component" in named
     if len(comps) > 1:
         assert f"{len(comps)} strongly connected components" in p.stderr
 

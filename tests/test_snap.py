@@ -786,14 +786,21 @@ def test_varied_every_cut_is_c1_or_its_edge_is_dropped(varied_snap):
     c = report["checks"]
     assert c["c1_ok"] and c["c1_pairs_discontinuity_over_limit"] == 0 and c["c1_max_discontinuity"] <= c["c1_limit"]
     dropped = {d["edge"] for d in report["dropped_edges"]}
-    assert c["edges_dropped_for_c1"] + c["edges_dropped_off_the_core"] == len(dropped)
+    assert (c["edges_dropped_for_c1"] + c["edges_dropped_for_foot_skate"] + c["edges_dropped_off_the_core"]
+            == len(dropped))
+    # issue 22: the feet of no kept edge skate over the bound (those that did are dropped, with why)
+    assert c["foot_skate_ok"] and c["edges_over_skate_limit"] == 0
+    assert all(d["reason"].startswith(("C1", "foot skate", "not in the strongly connected core"))
+               for d in report["dropped_edges"])
     assert not dropped & {e["id"] for e in graph["edges"]}
     assert graph["summary"]["edges"] == len(graph["edges"]) == report["graph"]["edges"]
     by_snap = [e for e in graph["pruned"]["edges"] if e.get("by") == "snap"]
     assert len(by_snap) == len(dropped) and all(e["reason"] for e in by_snap)
     assert sorted(f.name for f in (run / "clips").iterdir()) == sorted(f"{e['id']}.bvh" for e in graph["edges"])
-    if dropped:
-        assert f"dropped {c['edges_dropped_for_c1']} edge" in p.stderr, p.stderr
+    if c["edges_dropped_for_c1"]:
+        assert f"{c['edges_dropped_for_c1']} edge" in p.stderr and "C1 bound" in p.stderr, p.stderr
+    if c["edges_dropped_for_foot_skate"]:
+        assert f"dropped {c['edges_dropped_for_foot_skate']} edge" in p.stderr and "skate" in p.stderr, p.stderr
     assert p.returncode == 0, p.stderr
 
 

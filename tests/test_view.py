@@ -209,3 +209,18 @@ def test_page_steers_on_the_shared_graph(browser, varied_snap, tmp_path):
     assert errors[-1][0] > s0["time"] + 5
     assert not _errors(browser), _errors(browser)
     assert math.isfinite(errors[-1][1])
+    # components that do not join: the page starts in the one that moves most, and its list switches
+    firsts = browser.execute_script("return Array.from(document.querySelectorAll('#component option'), o => o.value)")
+    kept = json.loads((varied_snap[0] / "graph.json").read_text())["parameters"]["components_kept"]
+    assert len(firsts) == (len(kept) if len(kept) > 1 else 0)
+    if len(firsts) > 1:
+        assert browser.find_element("id", "component-label").is_displayed()
+        for first in firsts[:3]:
+            browser.execute_script("const s = document.getElementById('component'); s.value = arguments[0]; "
+                                   "s.dispatchEvent(new Event('change'))", first)
+            time.sleep(0.3)
+            e = browser.execute_script("return window.stmclViewer.state().edge")
+            component = browser.execute_script("return window.stmclViewer.component(arguments[0])", e)
+            want = browser.execute_script("return window.stmclViewer.component(arguments[0])", int(first))
+            assert component == want, (first, e)
+        assert not _errors(browser), _errors(browser)

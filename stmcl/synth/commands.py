@@ -69,7 +69,7 @@ def plan_commands(g: SnappedGraph, commands: dict, duration: float | None = None
     end = float(times[-1] + 3.0) if duration is None else float(duration)
     if not (math.isfinite(end) and end > 0):
         raise SynthError(f"--duration must be a positive number of seconds, not {duration!r}")
-    hub = _start_hub(g, start) if start is not None else g.hubs[0]
+    hub = _start_hub(g, start) if start is not None else g.moving_start_hub()
     W = np.zeros(3)
     last, t, edges, choice_times, choice_cmd = -1, 0.0, [], [], []
     spd = g.speed

@@ -59,6 +59,18 @@ class SnappedGraph:
     def index_of(self, edge_id: int) -> int:
         return self._index[edge_id]
 
+    def moving_start_hub(self) -> int:
+        """The first hub of the component whose edges carry the character farthest (graph.json's ``component``
+        of each edge; components never join, so steering needs to start in one that moves): the first hub
+        where the graph is one component."""
+        component = {e["id"]: e.get("component") for e in self.document.get("edges", [])}
+        groups = np.array([component.get(eid, -1) if component.get(eid) is not None else -1 for eid in self.edge_ids])
+        if len(np.unique(groups)) < 2:
+            return int(self.hubs[0])
+        travel = {int(c): float(np.sum((self.speed * self.seconds)[groups == c])) for c in np.unique(groups)}
+        best = max(travel, key=lambda c: (travel[c], -c))
+        return int(self.src[groups == best].min())
+
     def __post_init__(self):
         self._index = {e: n for n, e in enumerate(self.edge_ids)}
         travel = [float(np.max(np.hypot(*xz.T))) for xz in self.local_xz]

@@ -456,9 +456,26 @@
   }
   window.addEventListener("resize", resize);
   resize();
-  startEdge(0);
+  // the graph's components (parts that do not join): start in the one that moves most, switch with the list
+  const components = D.components || [];
+  const pick = document.getElementById("component");
+  for (const c of components) {
+    const o = document.createElement("option");
+    o.value = String(c.first_edge); o.textContent = c.label;
+    pick.appendChild(o);
+  }
+  document.getElementById("component-label").hidden = components.length < 2;
+  pick.addEventListener("change", () => {
+    const e = Number(pick.value), m = player.mode;
+    startEdge(e);
+    player.command.heading = deg(wrap(nativeFrame(e, 0)[0] + player.P[0]));
+    setMode(m === "motion" ? "edge" : m);
+  });
+  const first = D.start_edge || 0;
+  if (components.length) pick.value = String(components.find((c) => c.first_edge === first) ? first : components[0].first_edge);
+  startEdge(first);
   player.command.heading = deg(wrap(nativeFrame(0, 0)[0] + player.P[0]));
   window.stmclViewer = { state, steer, setMode, pause: () => { if (player.playing) togglePlay(); },
-    play: () => { if (!player.playing) togglePlay(); }, ready: true, data: { edges: edges.length, hubs: D.hubs.length } };
+    play: () => { if (!player.playing) togglePlay(); }, ready: true, data: { edges: edges.length, hubs: D.hubs.length }, component: (e) => edges[e].component };
   requestAnimationFrame(tick);
 })();
