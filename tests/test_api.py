@@ -116,7 +116,7 @@ def test_readme_python_api_example_runs_as_written(tmp_path, monkeypatch, capsys
     monkeypatch.chdir(tmp_path)
     exec(compile(code, "README.md (Python API)", "exec"), {"__name__": "__readme__"})
     printed = capsys.readouterr().out
-    assert "8 hubs, 63 edges, coverage 49%" in printed
+    assert "19 hubs, 101 edges, coverage 87%" in printed
     assert "C0, C1 and foot skate within their bounds: True" in printed
     assert re.search(r"^10\.0 s walk, \d+ edges, .*ok: True$", printed, re.M)
     assert (tmp_path / "example" / "walk.bvh").is_file()
