@@ -135,8 +135,8 @@ def main(argv: list[str]) -> None:
     rows = []
     with tempfile.TemporaryDirectory(prefix="stmcl-library-") as tmp:
         tmp = Path(tmp)
-        jobs = [("bandai-namco + varied", [SHARED / "corpus" / "bandai-namco", SHARED / "corpus" / "bandai-namco-varied"])
-                ] if shared else []
+        dev = [SHARED / "corpus" / "bandai-namco", SHARED / "corpus" / "bandai-namco-varied"]
+        jobs = [("bandai-namco + varied", dev)] if shared else []
         for k in every:
             lib = tmp / f"every-{k}"
             subprocess.run([sys.executable, str(SHARED / "tools" / "library.py"), str(lib), "--every", str(k)],

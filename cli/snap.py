@@ -39,9 +39,11 @@ def command(ctx, run, as_json, strict, keep_failing_cuts):
     if dropped:  # the graph changed: on stderr with --json and -q too
         c1, skate = c["edges_dropped_for_c1"], c["edges_dropped_for_foot_skate"]
         g = report["graph"]
-        parts = [f"{n} edge{'s' if n != 1 else ''} {why} ({first['reason']})" for n, why, first in (
-            (skate, "whose feet skate over the bound", next((d for d in dropped if d["reason"].startswith("foot")), None)),
-            (c1, "whose cuts stay over the C1 bound", next((d for d in dropped if d["reason"].startswith("C1")), None)))
+        def first(prefix):
+            return next(d["reason"] for d in dropped if d["reason"].startswith(prefix))
+
+        parts = [f"{n} edge{'s' if n != 1 else ''} {why} ({first(prefix)})" for n, why, prefix in (
+            (skate, "whose feet skate over the bound", "foot skate"), (c1, "whose cuts stay over the C1 bound", "C1"))
             if n]
         off = len(dropped) - c1 - skate
         parts += [f"{off} left off the core"] if off else []

@@ -71,7 +71,9 @@ class PairMemo:
     medoid after each dropped member, the motion check's rotations), a few hundred at a time; each small
     call pays the window loop's fixed cost, which made those calls most of graph's time on a library.
     :meth:`prepare` computes the whole set once; a call whose frames all lie in it is a lookup (D is
-    symmetric and θ antisymmetric in the pair, to the bit: the formulas are), any other is computed.
+    symmetric and θ antisymmetric in the pair), any other is computed. Lookups equal direct calls to float
+    rounding (~1e-15 relative), as direct calls of different batch sizes equal each other (BLAS's dot
+    products); graph.json came out byte-identical on the shared corpora and a tenth of the library.
     """
 
     CHUNK = 1 << 17  # pairs per alignments call: its temporaries are [pairs, joints] float64
@@ -175,6 +177,7 @@ class MotionAgreement:
             if b == 0:
                 self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
+        self._last = None  # (medoid, frames, their turned arrays): see _turned
         self.velocity_weight = velocity_weight
         self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
         if contacts is not None:
@@ -209,7 +212,7 @@ class MotionAgreement:
     def _turned(self, members: np.ndarray, medoid: int) -> list[np.ndarray]:
         """centre, before, after and velocity of each member, turned into the medoid's frame. The last
         set's are kept: a hub drops its disagreeing members one at a time, mostly around one medoid."""
-        last = getattr(self, "_last", None)
+        last = self._last
         if last is not None and last[0] == medoid:
             frames = last[1]
             at = np.minimum(np.searchsorted(frames, members), len(frames) - 1)
@@ -583,5 +586,5 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
     return out
 
 
-__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MotionAgreement", "PairMemo", "build_edges", "choose_hubs",
-           "medoid_of", "parse_hubs_file", "suggest"]
+__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MotionAgreement", "PairMemo", "build_edges",
+           "choose_hubs", "medoid_of", "parse_hubs_file", "suggest"]

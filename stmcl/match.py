@@ -127,8 +127,10 @@ def matches_schema(clip_names: list[str], provenance: dict):
 
     codes = pa.dictionary(pa.int8(), pa.string())
     fields = [(k, pa.int32()) for k in ("clip_a", "frame_a", "clip_b", "frame_b")]
-    fields += [(k, pa.float32()) for k in ("distance", "theta", "x0", "z0")] + [("contacts_a", codes), ("contacts_b", codes)]
-    meta = {"stmcl": json.dumps({**provenance, "clips": clip_names, "theta": "radians", "sorted_by": MATCH_HEADER.split(",")[:4]})}
+    fields += [(k, pa.float32()) for k in ("distance", "theta", "x0", "z0")]
+    fields += [("contacts_a", codes), ("contacts_b", codes)]
+    meta = {"stmcl": json.dumps({**provenance, "clips": clip_names, "theta": "radians",
+                                 "sorted_by": MATCH_HEADER.split(",")[:4]})}
     return pa.schema(fields, metadata=meta)
 
 
@@ -540,7 +542,8 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
                             else "this process"),
                   "cluster": tiles["cluster"]},
         "images": image_list,
-        "outputs": {"matches": "matches.parquet", "matches_csv": "matches.csv" if with_csv else None, "preview": "overview.png" if prepared.overview is not None else None},
+        "outputs": {"matches": "matches.parquet", "matches_csv": "matches.csv" if with_csv else None,
+                    "preview": "overview.png" if prepared.overview is not None else None},
     }
 
 

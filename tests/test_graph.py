@@ -867,3 +867,56 @@ def test_join_components_option(bandai_graph, bandai_match, tmp_path):
     assert plain["summary"]["members_added_to_join_components"] == 0
     assert not any(h["joins_components"] for h in plain["hubs"])
     assert s["coverage"] >= plain["summary"]["coverage"]
+
+
+# --- hub choice's shortcuts equal what they replace (issue 22) ------------------------------------------------
+
+def test_pair_memo_is_the_alignments(bandai_match):
+    """PairMemo's lookups (either order of a pair, a frame with itself) are the numbers a direct alignments
+    call gives, to float rounding (direct calls of other batch sizes differ that much among themselves), and
+    its square gives medoid_of's medoid and row; pairs outside the set are computed."""
+    from stmcl.context import RunContext
+    from stmcl.hubs import PairMemo, medoid_of
+
+    ctx = RunContext(bandai_match)
+    rng = np.random.default_rng(7)
+    frames = np.sort(rng.choice(ctx.corpus.frames, 60, replace=False))
+    memo = PairMemo(ctx.alignments)
+    memo.CHUNK = 500  # several chunks
+    memo.prepare(frames)
+    rows, cols = rng.choice(frames, 400), rng.choice(frames, 400)
+    rows[:5] = cols[:5]
+    for a, b in ((rows, cols), (cols, rows)):
+        want_d, want_t = ctx.alignments(a, b)[:2]
+        got_d, got_t = memo(a, b)
+        np.testing.assert_allclose(got_d, want_d, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(got_t, want_t, rtol=0, atol=1e-12)
+    outside = np.setdiff1d(np.arange(ctx.corpus.frames), frames)[:10]
+    np.testing.assert_allclose(memo.distance(outside, frames[:10]), ctx.alignments(outside, frames[:10])[0],
+                               rtol=1e-12, atol=1e-9)
+    assert memo.square(np.append(frames[:3], outside[0])) is None
+    members = frames[::3]
+    direct = medoid_of(members, lambda r, c: ctx.alignments(r, c)[0])
+    looked_up = medoid_of(members, None, memo.square(members))
+    assert direct[0] == looked_up[0]
+    np.testing.assert_allclose(direct[1], looked_up[1], rtol=1e-12, atol=1e-9)
+
+
+def test_motion_jumps_equal_the_direct_difference(bandai_match):
+    """MotionAgreement.pairs' batched product equals the [M, M, J, 3] difference it replaced (float rounding)."""
+    from stmcl.context import RunContext
+    from stmcl.hubs import VELOCITY_WEIGHT, MotionAgreement
+
+    ctx = RunContext(bandai_match)
+    agreement = MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts,
+                                lambda r, c: ctx.alignments(r, c)[1], VELOCITY_WEIGHT / ctx.window)
+    members = np.sort(np.random.default_rng(3).choice(ctx.corpus.frames, 40, replace=False))
+    members[0] = 0  # a clip's first frame: no frames before it (NaN rows)
+    got = agreement.pairs(members, int(members[5]))
+    centre, before, after, v = agreement._turned(members, int(members[5]))
+    mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
+    jump = np.linalg.norm(mean - 0.5 * (before[:, None] + after[None, :]), axis=3).max(axis=2)
+    off = 0.5 * agreement.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
+    want = jump + off[:, None] + off[None, :]
+    assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want).any()
+    np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.nanmax(want))
