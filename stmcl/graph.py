@@ -92,59 +92,121 @@ def _wrap_name(name: str, width: int) -> str:
     return "\n".join(lines)
 
 
-def draw_graph(path, hubs, edges, labels, title=""):
-    """Hubs on a circle, edges as arrows whose width grows with their count; self-loops as rings."""
+LABELS_UP_TO = 30  # hubs in a picture with every hub's clip, time and members written beside it
+IDS_UP_TO = 120  # hubs in a picture with every hub's id written in its marker
+
+
+def ring_layout(hubs, groups: dict | None = None) -> tuple[dict, dict]:
+    """Hub id → (x, y) and component → (centre x, centre y, radius): each component's hubs on a ring of its own,
+    about one unit apart, the rings packed in rows, largest first (one ring where ``groups`` is None)."""
+    members: dict = {}
+    for h in hubs:
+        members.setdefault((groups or {}).get(h.id, 0), []).append(h.id)
+    order = sorted(members, key=lambda c: (-len(members[c]), c))
+    radius = {c: max(1.2, len(members[c]) / (2 * np.pi)) for c in order}
+    # rows about 1.4 times as wide as the rings' total area is tall: a landscape picture
+    width = max(2.6 * radius[order[0]], 1.4 * np.sqrt(sum((2.6 * r) ** 2 for r in radius.values()))) if order else 1.0
+    pos, rings, x, y, row_height = {}, {}, 0.0, 0.0, 0.0
+    for c in order:
+        d = 2.6 * radius[c]  # the ring, its loops and its title
+        if x > 0 and x + d > width * 1.01:
+            x, y, row_height = 0.0, y - row_height, 0.0
+        cx, cy = x + d / 2, y - d / 2
+        rings[c] = (cx, cy, radius[c])
+        angle = 2 * np.pi * np.arange(len(members[c])) / len(members[c])
+        for hid, a in zip(members[c], angle):
+            pos[hid] = (cx + radius[c] * np.cos(a), cy + radius[c] * np.sin(a))
+        x, row_height = x + d, max(row_height, d)
+    return pos, rings
+
+
+def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, ring_titles: dict | None = None) -> dict:
+    """Hubs on rings (one per component, ``groups``: hub id → component, ``ring_titles``: component → text),
+    edges as arrows whose width grows with their count, self-loops as small rings; each hub's label only
+    up to LABELS_UP_TO hubs, its id up to IDS_UP_TO, so that a picture of 1,000 hubs stays readable.
+    Returns what it drew: {"hubs", "rings", "labels", "ids"}."""
+    import textwrap
+
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
     from matplotlib.patches import FancyArrowPatch
 
-    n = len(hubs)
-    angle = 2 * np.pi * np.arange(n) / max(n, 1)
-    pos = {h.id: (np.cos(a), np.sin(a)) for h, a in zip(hubs, angle)}
+    pos, rings = ring_layout(hubs, groups)
+    xs = [x for x, _ in pos.values()] or [0.0]
+    ys = [y for _, y in pos.values()] or [0.0]
+    pad = 1.9 if len(hubs) <= LABELS_UP_TO else 1.0
+    wide = max(max(xs) - min(xs), 2.0) + 2 * pad
+    tall = max(max(ys) - min(ys), 2.0) + 2 * pad
+    inches = 9 if len(hubs) <= LABELS_UP_TO else 12
+    size = (inches, float(np.clip(inches * tall / wide, 0.5 * inches, 1.2 * inches)))
+    unit = min(size[0] * 0.85 / wide, size[1] * 0.85 / tall) * 72  # points per layout unit (hubs ~1 unit apart)
     count = {}
     for e in edges:
         count[(e.source, e.target)] = count.get((e.source, e.target), 0) + 1
     top = max(count.values()) if count else 1
-    fig, ax = plt.subplots(figsize=(9, 9), dpi=100)
+    thin = min(1.0, max(0.25, unit / 40))  # lines and markers shrink with the spacing
+    alpha = 0.55 * min(1.0, 300 / max(len(count), 1)) ** 0.5  # and fade where thousands would cover each other
+    fig, ax = plt.subplots(figsize=size, dpi=100)
     for (s, t), k in sorted(count.items()):
-        width = 0.6 + 3.5 * k / top
+        width = (0.6 + 3.5 * k / top) * thin
         if s == t:
             x, y = pos[s]
-            ax.add_patch(plt.Circle((x * 1.12, y * 1.12), 0.07, fill=False, lw=width, color="tab:blue", alpha=0.6))
+            cx, cy, _ = rings[(groups or {}).get(s, 0)]
+            out = np.array([x - cx, y - cy])
+            out = out / max(np.hypot(*out), 1e-9)
+            ax.add_patch(plt.Circle((x + 0.3 * out[0], y + 0.3 * out[1]), 0.2, fill=False, lw=width,
+                                    color="tab:blue", alpha=alpha))
             continue
-        ax.add_patch(FancyArrowPatch(pos[s], pos[t], arrowstyle="-|>", mutation_scale=10 + 4 * width,
-                                     connectionstyle="arc3,rad=0.15", lw=width, color="tab:blue", alpha=0.55,
-                                     shrinkA=14, shrinkB=14))
-    def area(members):  # marker area grows with the hub's member count
-        return 120 + 14 * members
+        ax.add_patch(FancyArrowPatch(pos[s], pos[t], arrowstyle="-|>", mutation_scale=(10 + 4 * width) * thin,
+                                     connectionstyle="arc3,rad=0.15", lw=width, color="tab:blue", alpha=alpha,
+                                     shrinkA=10 * thin, shrinkB=10 * thin))
+    most = max((len(h.members) for h in hubs), default=1)
 
+    def area(members):  # marker area grows with the hub's member count, within its spacing
+        return (0.6 * unit) ** 2 * (0.35 + 0.65 * members / most)
+
+    drawn = {"hubs": len(hubs), "rings": len(rings), "labels": 0, "ids": 0}
     for h in hubs:
         x, y = pos[h.id]
-        ax.scatter([x], [y], s=area(len(h.members)), c="tab:orange", zorder=3, edgecolors="k")
-        ax.text(x, y, str(h.id), ha="center", va="center", fontsize=8, zorder=4)
-        name = _wrap_name(labels[h.id].split("\n")[0], 26)
-        ax.text(x * 1.3, y * 1.3, name + "\n" + "\n".join(labels[h.id].split("\n")[1:]) +
-                f"\n{len(h.members)} members", ha="center", va="center", fontsize=6)
-    from matplotlib.lines import Line2D
-
+        ax.scatter([x], [y], s=area(len(h.members)), c="tab:orange", zorder=3, edgecolors="k", linewidths=0.5 * thin)
+        if len(hubs) <= IDS_UP_TO:
+            ax.text(x, y, str(h.id), ha="center", va="center", fontsize=max(4.0, min(8.0, 0.4 * unit)), zorder=4)
+            drawn["ids"] += 1
+        if len(hubs) <= LABELS_UP_TO:
+            cx, cy, r = rings[(groups or {}).get(h.id, 0)]
+            lx, ly = cx + (x - cx) * (1 + 0.9 / r), cy + (y - cy) * (1 + 0.9 / r)
+            name = _wrap_name(labels[h.id].split("\n")[0], 26)
+            ax.text(lx, ly, name + "\n" + "\n".join(labels[h.id].split("\n")[1:]) + f"\n{len(h.members)} members",
+                    ha="center", va="center", fontsize=6)
+            drawn["labels"] += 1
+    if len(rings) > 1:
+        for c, (cx, cy, r) in rings.items():
+            text = (ring_titles or {}).get(c, f"component {c}")
+            chars = max(10, int(2.6 * r * unit / (7 * 0.6)))  # what fits above the ring at 7 pt
+            ax.text(cx, cy + r + 0.45, textwrap.fill(text, chars), ha="center", va="bottom",
+                    fontsize=7, color="0.2", zorder=5, bbox={"boxstyle": "round", "fc": "white", "ec": "none",
+                                                             "alpha": 0.8})
     sizes = sorted({1, max(1, top // 2), top})
-    handles = [Line2D([], [], color="tab:blue", alpha=0.55, lw=0.6 + 3.5 * k / top, label=f"{k} edge{'s' if k > 1 else ''}")
-               for k in sizes]
-    members = sorted({min(len(h.members) for h in hubs), max(len(h.members) for h in hubs)}) if hubs else []
+    handles = [Line2D([], [], color="tab:blue", alpha=0.55, lw=(0.6 + 3.5 * k / top) * thin,
+                      label=f"{k} edge{'s' if k > 1 else ''}") for k in sizes]
+    members = sorted({min(len(h.members) for h in hubs), most}) if hubs else []
     handles += [ax.scatter([], [], s=area(m), c="tab:orange", edgecolors="k", label=f"hub of {m} members")
                 for m in members]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(0.98, 1.0), fontsize=7, frameon=False,
               labelspacing=1.6, borderpad=1.0, title="edges between two hubs (width) · hubs (size)", title_fontsize=7)
-    ax.set_xlim(-1.75, 1.75)
-    ax.set_ylim(-1.75, 1.75)
+    cx, cy = (max(xs) + min(xs)) / 2, (max(ys) + min(ys)) / 2
+    ax.set_xlim(cx - wide / 2, cx + wide / 2)
+    ax.set_ylim(cy - tall / 2, cy + tall / 2)
     ax.set_aspect("equal")
     ax.axis("off")
     ax.set_title(title, fontsize=9)
     from .run import atomic_save_figure
 
     atomic_save_figure(fig, path, format="png", bbox_inches="tight")
+    return drawn
 
 
 # --- the stage ------------------------------------------------------------------------------
@@ -445,9 +507,15 @@ def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:
     draw = [Hub(new_id[h.id], h.seed, h.members, h.medoid, h.distance_to_medoid) for h in pruned.kept_hubs]
     edges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end)
              for n, e in enumerate(pruned.kept_edges)]
-    draw_graph(ctx.file("graph.png"), draw, edges, labels,
+    groups = {new_id[h]: n for n in pruned.chosen for h in pruned.components[n].hubs}
+    about = {c["index"]: c for c in summary["components"]}
+    titles = {n: f"{n}: {about[n]['hubs']} hubs, {about[n]['edges']} edges, {100 * about[n]['share']:.0f}% "
+                 f"({component_families(about[n], 2)})" for n in pruned.chosen}
+    draw_graph(ctx.file("graph.png"), draw, edges, labels, groups=groups, ring_titles=titles,
                title=f"The motion graph: {summary['hubs']} hubs and {summary['edges']} edges, which cover "
-                     f"{summary['coverage']:.0%} of the corpus's frames (each label: the medoid's clip and time)")
+                     f"{summary['coverage']:.0%} of the corpus's frames "
+                     + ("(each label: the medoid's clip and time)" if len(draw) <= LABELS_UP_TO else
+                        "(a ring per component, which do not join; hubs by id, clips and times in graph.json)"))
 
 
 def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") -> dict:

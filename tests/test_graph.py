@@ -920,3 +920,45 @@ def test_motion_jumps_equal_the_direct_difference(bandai_match):
     want = jump + off[:, None] + off[None, :]
     assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want).any()
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.nanmax(want))
+
+
+def test_graph_picture_at_scale(tmp_path):
+    """graph.png with hundreds of hubs: a ring per component, no per-hub labels or ids where they cannot fit;
+    a small graph keeps its labels (issue 22)."""
+    from PIL import Image
+
+    from stmcl.graph import IDS_UP_TO, LABELS_UP_TO, draw_graph, ring_layout
+    from stmcl.hubs import Edge, Hub
+
+    rng = np.random.default_rng(1)
+
+    def graph(sizes):
+        hubs, edges, groups, start = [], [], {}, 0
+        for c, n in enumerate(sizes):
+            ids = list(range(start, start + n))
+            for i in ids:
+                hubs.append(Hub(i, 0, np.arange(int(rng.integers(2, 40))), 0, np.zeros(1)))
+                groups[i] = c
+            for _ in range(n):
+                a, b = rng.choice(ids, 2)
+                edges.append(Edge(len(edges), int(a), int(b), 0, 0, 1))
+            start += n
+        return hubs, edges, groups, {h.id: f"clip_{h.id}\nat 1.00 s" for h in hubs}
+
+    hubs, edges, groups, labels = graph([150, 60, 20])
+    drawn = draw_graph(tmp_path / "big.png", hubs, edges, labels, "big", groups, {0: "0: walks", 1: "1", 2: "2"})
+    assert drawn == {"hubs": 230, "rings": 3, "labels": 0, "ids": 0} and 230 > IDS_UP_TO
+    with Image.open(tmp_path / "big.png") as im:
+        assert min(im.size) > 400
+    pos, rings = ring_layout(hubs, groups)
+    for c, (cx, cy, r) in rings.items():  # every hub on its own component's ring, rings apart
+        ring = [h.id for h in hubs if groups[h.id] == c]
+        assert np.allclose([np.hypot(pos[i][0] - cx, pos[i][1] - cy) for i in ring], r)
+    for a in rings:
+        for b in rings:
+            if a < b:
+                (xa, ya, ra), (xb, yb, rb) = rings[a], rings[b]
+                assert np.hypot(xa - xb, ya - yb) > ra + rb
+    hubs, edges, groups, labels = graph([12, 6])
+    drawn = draw_graph(tmp_path / "small.png", hubs, edges, labels, "small", groups)
+    assert drawn == {"hubs": 18, "rings": 2, "labels": 18, "ids": 18} and 18 <= LABELS_UP_TO
