@@ -89,9 +89,12 @@ def one_row(label: str, corpus: list[Path], tmp: Path) -> dict:
     row.update(frames=s["counts"]["frames"], clips=s["counts"]["clips"], matches=s["counts"]["matches"],
                match_s=wall, match_gib=rss, pairs_per_s=pairs / wall,
                engine_pairs_per_s=pairs / max(s["timings"]["distances"], 1e-9))
+    print(f"  {label}: match {wall:.1f} s, {rss:.2f} GiB, {s['counts']['matches']} matches", file=sys.stderr,
+          flush=True)
     for stage in ("graph", "snap", "view"):
         args = ("-q", stage, run, "--json") if stage != "view" else ("-q", stage, run)
         wall, rss, p = timed(*args)
+        print(f"  {label}: {stage} {wall:.1f} s, {rss:.2f} GiB", file=sys.stderr, flush=True)
         row[f"{stage}_s"], row[f"{stage}_gib"] = wall, rss
         if stage == "snap":
             row["snap_ok"] = json.loads(p.stdout)["checks"]["ok"]
