@@ -1,10 +1,14 @@
 """``stmcl view RUN``: one self-contained HTML page that plays the snapped graph and lets a person steer.
 
 The page carries everything inline (script, style, data; no network, no server): the skeleton, every
-edge's snapped clip as global joint positions in its native place (float32, base64), each junction's
-alignment A(e, e') exactly as :func:`stmcl.synth.placements` composes them, hub members aligned to
-their medoid with the common pose, the distance overview (when the run has one) and any BVH motions
-given with ``--motion``. The player in ``stmcl/viewer/viewer.js`` plays edges with plain cuts, as
+edge's snapped clip as global joint positions in its native place, each edge's ``arrive`` and ``leave``
+transforms (the junction alignment A(e, e') = arrive[e] · leave[e']⁻¹ exactly as
+:func:`stmcl.synth.placements` composes them), hub members aligned to their medoid with the common pose, the
+distance overview (when the run has one) and any BVH motions given with ``--motion``.
+
+Joint positions travel quantized (POSITION_STEPS steps per body height, under a millimetre for a person),
+as differences from the previous frame of the same edge (or pose of the same hub) in varints, deflated and
+base64: about 10× smaller than float32, so a library's graph stays a page a browser opens (issue 22). The player in ``stmcl/viewer/viewer.js`` plays edges with plain cuts, as
 ``stmcl synth`` does: same clips, same alignment, so what a person steers is what synth writes.
 """
 
@@ -13,6 +17,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import zlib
 from importlib import resources
 
 import numpy as np
@@ -26,9 +31,49 @@ class ViewError(RunError):
     """Bad view input: a run that is not snapped, an unreadable motion file, an unwritable output."""
 
 
+POSITION_STEPS = 2048  # quantization steps per body height: 0.8 mm for a 1.7 m person (errors ≤ 0.4 mm)
+
+
 def _b64(a: np.ndarray) -> str:
-    """float32 little-endian bytes of ``a``, base64 (the page decodes them into a Float32Array)."""
-    return base64.b64encode(np.ascontiguousarray(a, dtype="<f4").tobytes()).decode("ascii")
+    """float32 little-endian bytes of ``a``, deflated, base64 (the page inflates them into a Float32Array)."""
+    return base64.b64encode(zlib.compress(np.ascontiguousarray(a, dtype="<f4").tobytes(), 6)).decode("ascii")
+
+
+def pack_positions(a: np.ndarray, starts, step: float) -> str:
+    """Rows of ``a`` [R, ...] as round(a / step), each row but a segment's first (``starts``, row indices) as
+    its difference from the row before, zigzag varints (most take one byte), deflated, base64. The page adds
+    them back up per segment and multiplies by ``step``; :func:`unpack_positions` is the same in numpy."""
+    q = np.round(np.asarray(a, dtype=np.float64) / step)
+    if q.size and np.abs(q).max() >= 2**30:
+        raise ViewError(f"joint positions reach {np.abs(a).max():.4g}: too far from the origin to quantize "
+                        f"in steps of {step:.3g}")
+    q = q.astype(np.int64)
+    d = q.copy()
+    d[1:] -= q[:-1]
+    first = np.asarray(starts, dtype=np.int64)
+    first = first[first < len(d)]
+    d[first] = q[first]
+    z = ((d << 1) ^ (d >> 63)).ravel()  # zigzag: 0, -1, 1, -2 … → 0, 1, 2, 3 …, below 2³² here
+    count = 1 + sum((z >= 1 << (7 * k)).astype(np.int64) for k in range(1, 5))
+    groups = np.stack([(z >> (7 * k)) & 0x7F | ((count > k + 1) << 7) for k in range(5)], axis=1)
+    data = groups.astype(np.uint8)[np.arange(5)[None, :] < count[:, None]].tobytes()
+    return base64.b64encode(zlib.compress(data, 6)).decode("ascii")
+
+
+def unpack_positions(text: str, starts, step: float, shape) -> np.ndarray:
+    """What the page decodes from :func:`pack_positions` (float64 here, float32 there)."""
+    raw = np.frombuffer(zlib.decompress(base64.b64decode(text)), dtype=np.uint8).astype(np.int64)
+    z = np.zeros(0, np.int64)
+    if len(raw):
+        last = np.nonzero(raw < 0x80)[0]  # each varint's last byte
+        begin = np.concatenate([[0], last[:-1] + 1])
+        shift = 7 * (np.arange(len(raw)) - np.repeat(begin, last - begin + 1))
+        z = np.add.reduceat((raw & 0x7F) << shift, begin)
+    d = ((z >> 1) ^ -(z & 1)).reshape(shape)
+    bounds = [int(x) for x in starts] + [len(d)]
+    for lo, hi in zip(bounds[:-1], bounds[1:]):
+        d[lo:hi] = np.cumsum(d[lo:hi], axis=0)
+    return d * step
 
 
 def _hub_members(ctx: RunContext, g, graph: dict) -> tuple[np.ndarray, list[dict]]:
@@ -124,7 +169,8 @@ def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.nda
 
 
 def view_data(run, motions=()) -> tuple[dict, dict]:
-    """The page's data: a JSON-able description and the float32 arrays it refers to (by name)."""
+    """The page's data: a JSON-able description and the arrays it refers to (by name; float, as the page
+    decodes them: those named in ``quantized`` travel as pack_positions, the others as float32)."""
     from .synth import load_graph
 
     ctx = RunContext.of(run)
@@ -141,7 +187,8 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
                       "start": int(e["start"]), "end": int(e["end"]), "frames": int(g.frames[n]),
                       "offset": int(offsets[n]), "seconds": round(float(g.seconds[n]), 6),
                       "speed": round(float(g.speed[n]), 4), "component": e.get("component"),
-                      "succ": [int(k) for k in g.succ[n]], "A": np.round(g.succ_A[n], 7).tolist()})
+                      "arrive": [float(v) for v in g.arrive[n]],
+                      "leave": [float(v) for v in g.leave[n]]})
     heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edge_ids))])
     positions = np.concatenate(g.positions)
     members, hubs = _hub_members(ctx, g, graph)
@@ -161,6 +208,10 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
         arrays[meta["array"]] = p
         motion_meta.append(meta)
     floor_y = float(min([positions[..., 1].min()] + [arrays[m["array"]][..., 1].min() for m in motion_meta]))
+    step = g.height / POSITION_STEPS
+    quantized = {"positions": {"step": step, "starts": [int(x) for x in offsets[:-1]]},
+                 "members": {"step": step, "starts": [h["offset"] for h in hubs]}}
+    quantized.update({m["array"]: {"step": step, "starts": [0]} for m in motion_meta})
     data = {
         "run": os.path.basename(os.path.abspath(run)), "fps": g.fps, "height": g.height,
         "joints": list(g.skeleton.names), "parents": g.skeleton.parents.tolist(), "root": int(g.motion_root),
@@ -171,6 +222,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
         "overview": _overview(run, manifest),
         "summary": {k: graph.get("summary", {}).get(k) for k in ("hubs", "edges", "coverage")},
         "shapes": {name: list(a.shape) for name, a in arrays.items()},
+        "quantized": quantized,  # joint positions: see pack_positions (the others are float32)
     }
     return data, arrays
 
@@ -181,7 +233,10 @@ def render_page(data: dict, arrays: dict) -> str:
     html = (folder / "viewer.html").read_text(encoding="utf-8")
     css = (folder / "viewer.css").read_text(encoding="utf-8")
     js = (folder / "viewer.js").read_text(encoding="utf-8")
-    blob = json.dumps({"data": data, "arrays": {k: _b64(v) for k, v in arrays.items()}}, separators=(",", ":"))
+    quantized = data.get("quantized", {})
+    packed = {k: pack_positions(v, quantized[k]["starts"], quantized[k]["step"]) if k in quantized else _b64(v)
+              for k, v in arrays.items()}
+    blob = json.dumps({"data": data, "arrays": packed}, separators=(",", ":"))
     blob = blob.replace("</", "<\\/")  # never ends the script element early
     title = f"stmcl view: {data['run']}"
     return (html.replace("{{TITLE}}", title.replace("&", "&amp;").replace("<", "&lt;"))
@@ -210,4 +265,4 @@ def write_view(run, output=None, motions=()) -> dict:
             "motions": [m["name"] for m in data["motions"]], "overview": data["overview"] is not None}
 
 
-__all__ = ["ViewError", "render_page", "view_data", "write_view"]
+__all__ = ["ViewError", "pack_positions", "render_page", "unpack_positions", "view_data", "write_view"]

@@ -230,6 +230,27 @@ def test_junctions_c0_c1_on_snap_output(snapped_run):
     assert jumps.max() <= limit, f"C1: velocity jumps {np.sort(jumps)[-5:]} vs limit {limit:.3g}"
 
 
+def test_junction_alignment_is_the_direct_one_on_snap_output(snapped_run):
+    """A(e, e') composed from per-edge hub transforms (one alignment per edge) equals the direct least-squares
+    alignment of e'’s first pose onto e's last (one per junction), because snapped edges start and end
+    exactly at their hubs' common poses."""
+    from stmcl import floor
+    from stmcl.synth import load_graph
+
+    g = load_graph(snapped_run)
+    w = np.full(len(g.body), 1.0 / len(g.body))
+    junctions = 0
+    for n in range(len(g.edge_ids)):
+        nxt = g.succ[n]
+        last = np.broadcast_to(g.positions[n][-1, g.body], (len(nxt), len(g.body), 3))
+        first = np.stack([g.positions[k][0, g.body] for k in nxt])
+        direct = np.stack(floor.align(last, first, w)[1:], -1)
+        turn = np.abs((direct[:, 0] - g.succ_A[n][:, 0] + np.pi) % (2 * np.pi) - np.pi)
+        assert turn.max() < 1e-6 and np.abs(direct[:, 1:] - g.succ_A[n][:, 1:]).max() < 1e-6 * g.height, n
+        junctions += len(nxt)
+    assert junctions > len(g.edge_ids)
+
+
 # --- path following, targets, commands ----------------------------------------------------------
 
 _S_CURVE = "".join(f"{100 * math.sin(2 * math.pi * z / 1200):.3f},{z:.3f}\n" for z in np.linspace(0, 2400, 121))

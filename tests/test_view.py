@@ -48,7 +48,23 @@ def test_page_is_self_contained(example_run, tmp_path):
                       .group(1).replace("<\\/", "</"))
     data = blob["data"]
     assert len(data["edges"]) == s["edges"] and data["shapes"]["positions"][0] == sum(e["frames"] for e in data["edges"])
-    assert s["bytes"] < 4e6  # compact: float32 base64
+    assert s["bytes"] < 2e6  # compact: quantized joint positions, deflated
+
+
+def test_packed_positions_round_trip():
+    """pack_positions → unpack_positions (what the page does) within half a step, on seeded random motion:
+    segments of every length (1 row, many), values near the bound, and an empty array; too far is an error."""
+    from stmcl.view import ViewError, pack_positions, unpack_positions
+
+    rng = np.random.default_rng(7)
+    walk = np.cumsum(rng.normal(0, 3.0, size=(500, 22, 3)), axis=0) + 1e4
+    for a, starts, step in [(walk, [0, 1, 2, 40, 41, 499], 0.05), (walk, [0], 0.05),
+                            (rng.uniform(-1, 1, (9, 2, 3)) * 0.99 * 2**30, [0, 4], 1.0),
+                            (np.zeros((0, 22, 3)), [], 0.1), (rng.normal(size=(3, 1, 3)), [0, 1, 2], 1e-3)]:
+        back = unpack_positions(pack_positions(a, starts, step), starts, step, a.shape)
+        assert back.shape == a.shape and (a.size == 0 or np.abs(back - a).max() <= 0.5 * step + 1e-9 * np.abs(a).max())
+    with pytest.raises(ViewError, match="too far"):
+        pack_positions(np.full((2, 1, 3), 2.0**31), [0], 1.0)
 
 
 def _umask() -> int:
@@ -196,6 +212,28 @@ def test_page_panels(browser, example_run, tmp_path):
     assert s["mode"] == "motion" and s["time"] > 0.3
     _shot(browser, "example-motion")
     assert browser.find_elements("css selector", "#overview img"), "no distance overview on the page"
+    assert not _errors(browser), _errors(browser)
+
+
+def test_page_decodes_what_synth_plays(browser, example_run, tmp_path):
+    """The page's decoded joint positions equal view_data's float arrays within half a quantization step (and
+    float32 rounding), and its junctions A(e, e') equal synth's (float64 both sides)."""
+    from stmcl.synth import load_graph
+    from stmcl.view import view_data
+
+    _open(browser, page(example_run, tmp_path))
+    data, arrays = view_data(example_run)
+    for name in ("positions", "members", "heading"):
+        want = arrays[name].ravel()
+        got = np.array(browser.execute_script("return window.stmclViewer.values(arguments[0], 0, arguments[1])",
+                                              name, len(want)))
+        tol = 0.5 * data["quantized"][name]["step"] if name in data["quantized"] else 0.0
+        assert got.shape == want.shape and np.abs(got - want).max() <= tol + 1e-6 * np.abs(want).max(), name
+    g = load_graph(example_run)
+    for n in range(0, len(g.edge_ids), max(1, len(g.edge_ids) // 40)):
+        for k in range(len(g.succ[n])):
+            got = np.array(browser.execute_script("return window.stmclViewer.junction(arguments[0], arguments[1])", n, k))
+            assert np.abs(got - g.succ_A[n][k]).max() < 1e-9 * g.height, (n, k)
     assert not _errors(browser), _errors(browser)
 
 

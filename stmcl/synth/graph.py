@@ -42,6 +42,8 @@ class SnappedGraph:
     succ: list[np.ndarray]  # edge index → edge indices leaving its target hub
     succ_M: list[np.ndarray]  # edge index → [k, 3] M(e, e') for succ[e]
     succ_A: list[np.ndarray]  # edge index → [k, 3] A(e, e') (native alignment)
+    arrive: np.ndarray  # [E, 3] the target hub's common pose onto the edge's last frame (hub_transforms)
+    leave: np.ndarray  # [E, 3] the source hub's common pose onto the edge's first frame
     positions: list[np.ndarray] = field(repr=False, default_factory=list)  # native FK positions per edge
     selection: dict | None = None  # how --clips / --labels chose the edges (None: all of them)
     document: dict = field(repr=False, default_factory=dict)  # graph.json as read
@@ -237,23 +239,42 @@ def _floor_frames(positions, rots, root: int, forward: np.ndarray):
     return first, inv_first, local_xz, local_heading, disp
 
 
-def _junctions(positions, body, first, inv_first, out_edges: dict, dst: np.ndarray):
+def hub_transforms(positions, body, out_edges: dict, src: np.ndarray, dst: np.ndarray):
+    """Per edge, where its ends put its hubs' common poses: ``arrive`` [E, 3] carries the common pose of
+    its target hub (as the hub's first out-edge starts) onto the edge's last frame, ``leave`` [E, 3] that of
+    its source hub onto its first frame (body joints, least squares). Snapped edges start and end exactly at
+    their hubs' common poses, so A(e, e') = arrive[e] · leave[e']⁻¹ (see junction_alignment): one alignment per
+    edge instead of one per junction (in × out per hub), the same for synth and the page."""
+    w = np.full(len(body), 1.0 / len(body))
+    common = {h: positions[int(k[0])][0, body] for h, k in out_edges.items()}
+    E = len(positions)
+    last = np.stack([positions[n][-1, body] for n in range(E)]) if E else np.zeros((0, len(body), 3))
+    first = np.stack([positions[n][0, body] for n in range(E)]) if E else np.zeros((0, len(body), 3))
+    arrive = np.stack(floor.align(last, np.stack([common[int(h)] for h in dst]), w)[1:], -1)
+    leave = np.stack(floor.align(first, np.stack([common[int(h)] for h in src]), w)[1:], -1)
+    return arrive, leave
+
+
+def junction_alignment(arrive: np.ndarray, leave: np.ndarray) -> tuple:
+    """A(e, e'), the rigid alignment of the next edges' first poses onto this edge's last (native
+    coordinates), from this edge's ``arrive`` [3] and the next edges' ``leave`` [k, 3]."""
+    return floor.compose(tuple(np.broadcast_to(v, len(leave)) for v in arrive), floor.invert(tuple(leave.T)))
+
+
+def _junctions(positions, body, first, inv_first, out_edges: dict, src: np.ndarray, dst: np.ndarray):
     """Per edge the edges that may follow it, with A (the rigid alignment of the next edge's first pose onto
     this edge's last, native coordinates) and M (the next edge's start frame in this edge's start frame)."""
+    arrive, leave = hub_transforms(positions, body, out_edges, src, dst)
     succ, succ_M, succ_A = [], [], []
     for n in range(len(positions)):
         nxt = out_edges[int(dst[n])]
-        tgt = np.broadcast_to(positions[n][-1, body], (len(nxt), len(body), 3))
-        mov = np.stack([positions[k][0, body] for k in nxt])
-        w = np.full(len(body), 1.0 / len(body))
-        _, th, x0, z0 = floor.align(tgt, mov, w)
-        A = (th, x0, z0)
+        A = junction_alignment(arrive[n], leave[nxt])
         M = floor.compose(tuple(np.broadcast_to(v, len(nxt)) for v in inv_first[n]),
                           floor.compose(A, tuple(first[nxt].T)))
         succ.append(nxt)
         succ_A.append(np.stack(A, -1))
         succ_M.append(np.stack(M, -1))
-    return succ, succ_M, succ_A
+    return succ, succ_M, succ_A, arrive, leave
 
 
 def load_graph(run, clips: str | None = None, labels=None, label: str | None = None) -> SnappedGraph:
@@ -292,8 +313,8 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     for h in hubs:
         if not len(out_edges[h]):
             raise SynthError(f"{gfile}: hub {h} has no edge leaving it; the graph is not strongly connected")
-    succ, succ_M, succ_A = _junctions(positions, body, first, inv_first, out_edges, dst)
+    succ, succ_M, succ_A, arrive, leave = _junctions(positions, body, first, inv_first, out_edges, src, dst)
     g = SnappedGraph(ctx.path, ctx.fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
                      np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
-                     succ, succ_M, succ_A, positions, selection, graph)
+                     succ, succ_M, succ_A, arrive, leave, positions, selection, graph)
     return g

@@ -2,16 +2,44 @@
 // Floor transforms are (θ, x0, z0) as in stmcl.pose: a point (x, z) goes to
 // (c·x + s·z + x0, −s·x + c·z + z0), headings add θ; heading 0 faces +Z, 90° faces +X.
 "use strict";
-(function () {
+// The page's arrays: base64 of deflated bytes (stmcl.view): float32, or joint positions as steps in zigzag
+// varints, each row but a segment's first (an edge's first frame, a hub's first pose) the difference from the
+// row before (stmcl.view.pack_positions).
+async function inflate(b64) {
+  const bin = atob(b64);
+  const bytes = new Uint8Array(bin.length);
+  for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
+  const stream = new Blob([bytes]).stream().pipeThrough(new DecompressionStream("deflate"));
+  return new Response(stream).arrayBuffer();
+}
+async function decodeArrays(arrays, quantized, shapes) {
+  const out = {};
+  for (const [name, b64] of Object.entries(arrays)) {
+    const buf = await inflate(b64), q = quantized[name];
+    if (!q) { out[name] = new Float32Array(buf); continue; }
+    const bytes = new Uint8Array(buf), rows = shapes[name][0];
+    const d = new Float64Array(shapes[name].reduce((a, b) => a * b, 1)), row = rows ? d.length / rows : 0;
+    for (let i = 0, n = 0; n < d.length; n++) { // zigzag varints, 7 bits a byte, low first
+      let z = 0, scale = 1, b;
+      do { b = bytes[i++]; z += (b & 127) * scale; scale *= 128; } while (b & 128);
+      d[n] = z % 2 ? -(z + 1) / 2 : z / 2;
+    }
+    const first = new Uint8Array(rows);
+    for (const s of q.starts) if (s < rows) first[s] = 1;
+    for (let r = 1; r < rows; r++) {
+      if (first[r]) continue;
+      for (let i = r * row, end = i + row; i < end; i++) d[i] += d[i - row];
+    }
+    const f = new Float32Array(d.length);
+    for (let i = 0; i < d.length; i++) f[i] = d[i] * q.step;
+    out[name] = f;
+  }
+  return out;
+}
+(async function () {
   const BLOB = JSON.parse(document.getElementById("stmcl-data").textContent);
   const D = BLOB.data;
-  const A = {};
-  for (const [name, b64] of Object.entries(BLOB.arrays)) {
-    const bin = atob(b64);
-    const bytes = new Uint8Array(bin.length);
-    for (let i = 0; i < bin.length; i++) bytes[i] = bin.charCodeAt(i);
-    A[name] = new Float32Array(bytes.buffer);
-  }
+  const A = await decodeArrays(BLOB.arrays, D.quantized || {}, D.shapes);
   const J = D.joints.length, H = D.height, FPS = D.fps, ROOT = D.root;
   const BODY = new Set(D.body);
   const bodyParents = D.parents.map((p, j) => (BODY.has(j) && BODY.has(p) ? p : -1)); // bones of body joints only
@@ -30,6 +58,12 @@
 
   // --- the graph's clips --------------------------------------------------------------------
   const edges = D.edges;
+  // the edges that may follow an edge: those leaving its target hub (in order, as stmcl synth lists them);
+  // the junction's alignment A(e, e') = arrive[e] · leave[e']⁻¹ (stmcl.synth.graph.junction_alignment)
+  const outEdges = new Map();
+  edges.forEach((e, n) => { if (!outEdges.has(e.from)) outEdges.set(e.from, []); outEdges.get(e.from).push(n); });
+  for (const e of edges) e.succ = outEdges.get(e.to) || [];
+  const junction = (e, k) => compose(edges[e].arrive, invert(edges[edges[e].succ[k]].leave));
   function framePose(arr, offset, f, joints) {
     const out = new Float32Array(joints * 3);
     out.set(arr.subarray((offset + f) * joints * 3, (offset + f + 1) * joints * 3));
@@ -58,11 +92,11 @@
     const want = rad(player.command.heading), speed = player.command.speed;
     let best = -1, bestCost = Infinity;
     edges[e].succ.forEach((e1, k) => {
-      const P1 = compose(player.P, edges[e].A[k]);
+      const P1 = compose(player.P, junction(e, k));
       const c1 = Math.abs(wrap(P1[0] + headEnd(e1) - want));
       let c2 = Infinity;
       edges[e1].succ.forEach((e2, k2) => {
-        const P2 = compose(P1, edges[e1].A[k2]);
+        const P2 = compose(P1, junction(e1, k2));
         c2 = Math.min(c2, Math.abs(wrap(P2[0] + headEnd(e2) - want)));
       });
       const cost = 0.5 * c1 + c2 + 0.6 * Math.abs(edges[e1].speed - speed) / H;
@@ -86,7 +120,7 @@
       const e = player.e;
       if (player.mode === "edge") { startEdge(e); player.t = Math.min(player.t, edges[e].seconds); continue; }
       const k = choose(e);
-      player.P = compose(player.P, edges[e].A[k]);
+      player.P = compose(player.P, junction(e, k));
       player.e = edges[e].succ[k];
       player.hub = edges[e].to;
       player.history.push(player.e);
@@ -474,8 +508,15 @@
   const first = D.start_edge || 0;
   if (components.length) pick.value = String(components.find((c) => c.first_edge === first) ? first : components[0].first_edge);
   startEdge(first);
-  player.command.heading = deg(wrap(nativeFrame(0, 0)[0] + player.P[0]));
+  player.command.heading = deg(wrap(nativeFrame(first, 0)[0] + player.P[0]));
   window.stmclViewer = { state, steer, setMode, pause: () => { if (player.playing) togglePlay(); },
-    play: () => { if (!player.playing) togglePlay(); }, ready: true, data: { edges: edges.length, hubs: D.hubs.length }, component: (e) => edges[e].component };
+    play: () => { if (!player.playing) togglePlay(); }, ready: true, data: { edges: edges.length, hubs: D.hubs.length }, component: (e) => edges[e].component,
+    // what the page decoded, for tests: an array's values and a junction's alignment A(e, succ[k])
+    values: (name, from, count) => Array.from(A[name].subarray(from, from + count)), junction };
   requestAnimationFrame(tick);
-})();
+})().catch((err) => {
+  const box = document.getElementById("summary");
+  if (box) box.textContent = `this page could not start: ${err && err.message ? err.message : err}`;
+  window.stmclViewer = { ready: false, error: String(err && err.message ? err.message : err) };
+  throw err;
+});
