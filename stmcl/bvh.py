@@ -348,8 +348,9 @@ def format_bvh(motion: Motion, precision: int = 9) -> str:
     out.append("MOTION")
     out.append(f"Frames: {motion.frames}")
     out.append(f"Frame Time: {_fmt(motion.frame_time, precision)}")
-    for row in motion.values:
-        out.append(" ".join(_fmt(v, precision) for v in row))
+    values = np.asarray(motion.values, dtype=np.float64) + 0.0  # + 0.0: -0.0 becomes 0 (as _fmt writes it)
+    line = " ".join([f"%.{precision}g"] * values.shape[1])  # one format per frame line, not one per value
+    out.extend(line % tuple(row) for row in values.tolist())
     return "\n".join(out) + "\n"
 
 

@@ -9,29 +9,52 @@ import numpy as np
 from . import floor
 
 
+PAIRS_PER_BATCH = 1 << 14  # cuts computed at once: temporaries are [cuts, 3 frames, joints, 3] float64
+
+
 def junction_cuts(clips: dict, edges: list) -> list[dict]:
     """Every hub's (in-edge, out-edge) cut, on body joints: C0 (the out-edge, rigidly aligned to continue
     from the in-edge, starts where it ended), the velocity change across it Δv = (p₁ − p₀) − (pₙ − pₙ₋₁),
     and its discontinuity: Δv minus the mean of the accelerations on either side (a sampled smooth motion
     changes velocity by its acceleration every frame). Max over joints. ``clips[id]`` holds an edge
-    clip's first three and last three frames of joint positions."""
-
-    by_from = {}
+    clip's first three and last three frames of joint positions. In edge order, then out-edge order; the
+    cuts of one hub are computed together (batched alignments), not one at a time."""
+    by_from: dict = {}
     for e in edges:
         by_from.setdefault(e["from"], []).append(e["id"])
+    values: dict = {}  # in-edge id → (c0, jump, discontinuity) arrays over its hub's out-edges
+    into: dict = {}
+    for e in edges:
+        if by_from.get(e["to"]):
+            into.setdefault(e["to"], []).append(e["id"])
+    for hub, ins in into.items():
+        outs = by_from[hub]
+        q = np.stack([clips[o][:3] for o in outs])  # [O, 3, K, 3] out-edges' first three frames
+        step = max(1, PAIRS_PER_BATCH // len(outs))
+        for lo in range(0, len(ins), step):
+            part = ins[lo:lo + step]
+            p_in = np.stack([clips[i][3:] for i in part])[:, None]  # [I, 1, 3, K, 3] frames n−2, n−1, n
+            k = p_in.shape[-2]
+            target = np.broadcast_to(p_in[:, :, -1], (len(part), len(outs), k, 3))
+            moving = np.broadcast_to(q[None, :, 0], (len(part), len(outs), k, 3))
+            _, th, x0, z0 = floor.align(target, moving, np.full(k, 1.0 / k))
+            p_out = floor.apply_points((th[..., None], x0[..., None], z0[..., None]),
+                                       np.broadcast_to(q[None], (len(part),) + q.shape))  # [I, O, 3, K, 3]
+            dv = (p_out[:, :, 1] - p_out[:, :, 0]) - (p_in[:, :, 2] - p_in[:, :, 1])
+            acc_before = p_in[:, :, 2] - 2 * p_in[:, :, 1] + p_in[:, :, 0]
+            acc_after = p_out[:, :, 2] - 2 * p_out[:, :, 1] + p_out[:, :, 0]
+            c0 = np.linalg.norm(p_out[:, :, 0] - p_in[:, :, -1], axis=-1).max(axis=-1)
+            jump = np.linalg.norm(dv, axis=-1).max(axis=-1)
+            disc = np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=-1).max(axis=-1)
+            for n, i in enumerate(part):
+                values[i] = (c0[n], jump[n], disc[n])
     cuts = []
     for e in edges:
-        p_in = clips[e["id"]][3:]  # frames n−2, n−1, n
-        for o in by_from.get(e["to"], []):
-            th, x0, z0 = floor.align_frames(p_in[-1], clips[o][0])
-            p_out = floor.apply_points((np.full(3, th), np.full(3, x0), np.full(3, z0)), clips[o][:3])
-            dv = (p_out[1] - p_out[0]) - (p_in[2] - p_in[1])
-            acc_before = p_in[2] - 2 * p_in[1] + p_in[0]
-            acc_after = p_out[2] - 2 * p_out[1] + p_out[0]
-            cuts.append({"hub": e["to"], "in_edge": e["id"], "out_edge": o,
-                         "c0": float(np.linalg.norm(p_out[0] - p_in[-1], axis=1).max()),
-                         "jump": float(np.linalg.norm(dv, axis=1).max()),
-                         "discontinuity": float(np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=1).max())})
+        if e["id"] not in values:
+            continue
+        c0, jump, disc = (a.tolist() for a in values[e["id"]])
+        cuts.extend({"hub": e["to"], "in_edge": e["id"], "out_edge": o, "c0": c0[n], "jump": jump[n],
+                     "discontinuity": disc[n]} for n, o in enumerate(by_from[e["to"]]))
     return cuts
 
 
@@ -55,13 +78,11 @@ def junction_checks(cuts: list[dict], height: float, corpus_change: float) -> di
                                                         "discontinuity": round(worst_disc, 4)}}
 
 
-def edges_failing_c1(cuts: list[dict], edges: list, limit: float) -> dict[int, str]:
+def edges_failing_c1(cuts: list[dict], limit: float) -> dict[int, str]:
     """Edges to drop so that every remaining cut is C1 within ``limit``, and why: greedily the edge in
-    the most failing cuts (then the largest excess), until none fails; then those no longer on a cycle
-    (the graph is pruned again to its largest strongly connected part). A hub's every in-edge meets its
-    every out-edge, so a member whose end cannot be cut C1 into the others goes with its edge."""
-    from .graph import core_edges
-
+    the most failing cuts (then the largest excess), until none fails. A hub's every in-edge meets its
+    every out-edge, so a member whose end cannot be cut C1 into the others goes with its edge. (The edges
+    left off every cycle by the drops are snap's to prune: ``snap._failing_edges``.)"""
     failing = [c for c in cuts if c["discontinuity"] > limit]
     dropped: dict[int, str] = {}
     while failing:
@@ -75,12 +96,6 @@ def edges_failing_c1(cuts: list[dict], edges: list, limit: float) -> dict[int, s
         dropped[worst] = (f"C1: cut edge {w['in_edge']} into edge {w['out_edge']} at hub {w['hub']}, "
                           f"{w['discontinuity']:.3g} against {limit:.3g}")
         failing = [c for c in failing if worst not in (c["in_edge"], c["out_edge"])]
-    if dropped:
-        left = [e for e in edges if e["id"] not in dropped]
-        core = {e["id"] for e in core_edges(left)}
-        for e in left:
-            if e["id"] not in core:
-                dropped[e["id"]] = "not in the strongly connected core once the edges failing C1 were dropped"
     return dropped
 
 

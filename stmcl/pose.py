@@ -20,8 +20,8 @@ import numpy as np
 
 from .bvh import Skeleton
 from .errors import StmclError
-from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, local_rotations,
-                       local_translations, matrix_from_quat, quat_from_matrix, rotation_order)
+from .skeleton import (ancestors, axis_matrices, euler_from_matrix, forward_kinematics, local_rotations,
+                       local_translations, matrix_from_quat, quat_from_matrix, rotation_groups)
 
 
 class PoseError(StmclError):
@@ -104,13 +104,22 @@ class PoseCodec:
     def __init__(self, skeleton: Skeleton, motion_root: int, position_channels: str = "replace"):
         self.skeleton, self.root, self.mode = skeleton, motion_root, position_channels
         self.parent = skeleton.joints[motion_root].parent
+        # what encode writes besides rotations: each body joint's position channels (joint, axis, column, and
+        # the OFFSET to take off where position channels add to it), worked out once
+        below = self.body_joints()
+        found = [(jid, "XYZ".index(ch[0]), c, 0.0 if position_channels == "replace" else joint.offset["XYZ".index(ch[0])])
+                 for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())) if jid in below
+                 for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("position")]
+        self._position_channels = tuple(np.array([f[k] for f in found], dtype=np.int64 if k < 3 else np.float64)
+                                        for k in range(4))
+        self._root_lacks = sorted({"Xposition", "Yposition", "Zposition"} - set(skeleton.joints[motion_root].channels))
 
     def parent_globals(self, values):
         """Global rotation matrices [F,3,3] and positions [F,3] of the motion root's parent."""
         frames = values.shape[0]
         if self.parent < 0:
             return np.broadcast_to(np.eye(3), (frames, 3, 3)), np.zeros((frames, 3))
-        pos, rot = forward_kinematics(self.skeleton, values, self.mode)
+        pos, rot = forward_kinematics(self.skeleton, values, self.mode, joints=ancestors(self.skeleton, self.parent))
         return rot[:, self.parent], pos[:, self.parent]
 
     def decode(self, values: np.ndarray) -> PoseParts:
@@ -132,26 +141,18 @@ class PoseCodec:
         lpos = parts.local_pos.copy()
         lpos[:, self.root] = np.einsum("fba,fb->fa", prot, parts.root_pos - ppos)
         below = self.body_joints()
-        for jid, (joint, sl) in enumerate(zip(self.skeleton.joints, self.skeleton.channel_slices())):
-            if jid not in below or not joint.channels:
-                continue
-            order = rotation_order(joint.channels)
-            rot_cols = [c for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("rotation")]
-            if rot_cols:
-                if len(order) != 3 or len(set(order)) != 3:
-                    raise PoseError(f"joint {joint.name!r} has rotation channels {order!r}; editing needs three "
-                                    "distinct rotation axes")
-                ang = euler_from_matrix(lrot[:, jid], order)
-                values[:, rot_cols] = _unwrap_degrees(ang)
-            for ch, c in zip(joint.channels, range(sl.start, sl.stop)):
-                if ch.endswith("position"):
-                    axis = "XYZ".index(ch[0])
-                    base = 0.0 if self.mode == "replace" else joint.offset[axis]
-                    values[:, c] = lpos[:, jid, axis] - base
-            if jid == self.root:
-                missing = {"Xposition", "Yposition", "Zposition"} - set(joint.channels)
-                if missing:
-                    raise PoseError(f"motion root {joint.name!r} lacks {sorted(missing)}; cannot move it")
+        for axes, (ids, columns) in rotation_groups(self.skeleton, below).items():
+            order = "".join(axes)
+            if len(order) != 3 or len(set(order)) != 3:
+                raise PoseError(f"joint {self.skeleton.joints[ids[0]].name!r} has rotation channels {order!r}; "
+                                "editing needs three distinct rotation axes")
+            ang = _unwrap_degrees(euler_from_matrix(lrot[:, ids], order))  # [F, Jg, 3], all joints of one order
+            values[:, np.array(columns)] = ang
+        if self._root_lacks:
+            raise PoseError(f"motion root {self.skeleton.joints[self.root].name!r} lacks {self._root_lacks}; "
+                            "cannot move it")
+        jid, axis, col, base = self._position_channels
+        values[:, col] = lpos[:, jid, axis] - base
         return values
 
     def body_joints(self) -> set[int]:

@@ -39,18 +39,46 @@ def rotation_order(channels: list[str]) -> str:
     return "".join(ch[0] for ch in channels if ch.endswith("rotation"))
 
 
-def local_rotations(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
-    """Local rotation matrices [F, J, 3, 3] from the channel values [F, C]."""
+def _cached(skeleton: Skeleton, key, make):
+    """``make()`` once per skeleton and key: its layout (channels, parents) does not change after reading, and
+    FK runs thousands of times on short clips in snap, where working the layout out each time costs more
+    than the arithmetic."""
+    cache = skeleton.__dict__.setdefault("_layout_cache", {})
+    if key not in cache:
+        cache[key] = make()
+    return cache[key]
+
+
+def rotation_groups(skeleton: Skeleton, joints=None) -> dict[tuple[str, ...], tuple[list[int], np.ndarray]]:
+    """Joints with rotation channels grouped by their axes in file order: {axes: (joint ids, their columns
+    [Jg, channels])}, so each group's matrices are built and multiplied for all its joints at once."""
+    def make():
+        groups: dict[tuple[str, ...], tuple[list[int], list[list[int]]]] = {}
+        for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())):
+            if joints is not None and jid not in joints:
+                continue
+            cols = [c for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("rotation")]
+            if cols:
+                axes = tuple(ch[0] for ch in joint.channels if ch.endswith("rotation"))
+                ids, columns = groups.setdefault(axes, ([], []))
+                ids.append(jid)
+                columns.append(cols)
+        return {axes: (ids, np.array(columns)) for axes, (ids, columns) in groups.items()}
+
+    return _cached(skeleton, ("rotations", None if joints is None else frozenset(joints)), make)
+
+
+def local_rotations(skeleton: Skeleton, values: np.ndarray, joints=None) -> np.ndarray:
+    """Local rotation matrices [F, J, 3, 3] from the channel values [F, C] (only ``joints`` when given; the
+    others identity). Joints with the same rotation channels are done together (a few calls, not one per joint)."""
     frames = values.shape[0]
     out = np.broadcast_to(np.eye(3), (frames, len(skeleton.joints), 3, 3)).copy()
-    for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())):
+    for axes, (ids, cols) in rotation_groups(skeleton, joints).items():
         r = None
-        for ch, col in zip(joint.channels, range(sl.start, sl.stop)):
-            if ch.endswith("rotation"):
-                m = axis_matrices(ch[0], values[:, col])
-                r = m if r is None else r @ m
-        if r is not None:
-            out[:, jid] = r
+        for k, axis in enumerate(axes):
+            m = axis_matrices(axis, values[:, cols[:, k]])  # [F, Jg, 3, 3]
+            r = m if r is None else r @ m
+        out[:, ids] = r
     return out
 
 
@@ -58,36 +86,66 @@ def local_translations(skeleton: Skeleton, values: np.ndarray, position_channels
     """Local translations [F, J, 3]: OFFSET with position channels replacing (or adding to) each axis."""
     if position_channels not in POSITION_MODES:
         raise ValueError(f"position_channels must be one of {POSITION_MODES}, not {position_channels!r}")
-    frames = values.shape[0]
-    out = np.broadcast_to(skeleton.offsets, (frames, len(skeleton.joints), 3)).copy()
-    for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())):
-        for ch, col in zip(joint.channels, range(sl.start, sl.stop)):
-            if ch.endswith("position"):
-                axis = AXES[ch[0]]
-                if position_channels == "replace":
-                    out[:, jid, axis] = values[:, col]
-                else:
-                    out[:, jid, axis] += values[:, col]
+    def make():  # (joint, axis, column) of every position channel
+        found = [(jid, AXES[ch[0]], col) for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices()))
+                 for ch, col in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("position")]
+        return skeleton.offsets, tuple(np.array(v, dtype=np.int64) for v in zip(*found)) if found else None
+
+    offsets, channels = _cached(skeleton, "positions", make)
+    out = np.broadcast_to(offsets, (values.shape[0], len(skeleton.joints), 3)).copy()
+    if channels is not None:
+        jid, axis, col = channels
+        if position_channels == "replace":
+            out[:, jid, axis] = values[:, col]
+        else:
+            out[:, jid, axis] += values[:, col]
     return out
 
 
-def forward_kinematics(skeleton: Skeleton, values: np.ndarray, position_channels: str = "replace"):
+def depth_levels(skeleton: Skeleton, joints=None) -> list[np.ndarray]:
+    """Joint ids by depth (roots first): every joint's parent is in an earlier level, so a level's global
+    transforms come from the one before in one batched step. ``joints``: only those (closed under parents)."""
+    def make():
+        depth: dict[int, int] = {}
+        for jid, joint in enumerate(skeleton.joints):
+            if joints is None or jid in joints:
+                depth[jid] = 0 if joint.parent < 0 else depth[joint.parent] + 1
+        levels: list[list[int]] = [[] for _ in range(max(depth.values(), default=-1) + 1)]
+        for jid, d in depth.items():
+            levels[d].append(jid)
+        return [np.array(level, dtype=np.int64) for level in levels]
+
+    return _cached(skeleton, ("levels", None if joints is None else frozenset(joints)), make)
+
+
+def ancestors(skeleton: Skeleton, joint: int) -> set[int]:
+    """``joint`` and every joint above it."""
+    out = set()
+    while joint >= 0:
+        out.add(joint)
+        joint = skeleton.joints[joint].parent
+    return out
+
+
+def forward_kinematics(skeleton: Skeleton, values: np.ndarray, position_channels: str = "replace", joints=None):
     """Global joint positions [F, J, 3] and global rotation matrices [F, J, 3, 3], float64.
 
-    Loops over joints (tens), never over frames.
+    One batched step per depth level of the tree (about ten), never a loop over frames. ``joints`` (a set
+    closed under parents, e.g. :func:`ancestors`): only those are computed; the others are NaN.
     """
-    rot = local_rotations(skeleton, values)
+    rot = local_rotations(skeleton, values, joints)
     trans = local_translations(skeleton, values, position_channels)
-    g_rot = np.empty_like(rot)
-    g_pos = np.empty_like(trans)
-    for jid, joint in enumerate(skeleton.joints):
-        p = joint.parent
-        if p < 0:
-            g_rot[:, jid] = rot[:, jid]
-            g_pos[:, jid] = trans[:, jid]
+    g_rot = np.full_like(rot, np.nan) if joints is not None else np.empty_like(rot)
+    g_pos = np.full_like(trans, np.nan) if joints is not None else np.empty_like(trans)
+    parents = _cached(skeleton, "parents", lambda: skeleton.parents)
+    for level in depth_levels(skeleton, joints):
+        par = parents[level]
+        if par[0] < 0:  # the first level: the roots
+            g_rot[:, level] = rot[:, level]
+            g_pos[:, level] = trans[:, level]
         else:
-            g_rot[:, jid] = g_rot[:, p] @ rot[:, jid]
-            g_pos[:, jid] = g_pos[:, p] + np.einsum("fab,fb->fa", g_rot[:, p], trans[:, jid])
+            g_rot[:, level] = g_rot[:, par] @ rot[:, level]
+            g_pos[:, level] = g_pos[:, par] + np.einsum("fjab,fjb->fja", g_rot[:, par], trans[:, level])
     return g_pos, g_rot
 
 

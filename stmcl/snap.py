@@ -342,7 +342,7 @@ def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_li
     dropped = edges_skating(edge_report, skate_limit)
     left = [e for e in edges if e["id"] not in dropped]
     cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
-    dropped.update(edges_failing_c1(cuts, left, c1_limit))
+    dropped.update(edges_failing_c1(cuts, c1_limit))
     left = [e for e in left if e["id"] not in dropped]
     core = {e["id"] for e in core_edges(left)}
     for e in left:
