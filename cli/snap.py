@@ -22,12 +22,15 @@ log = logging.getLogger("stmcl")
 @click.option("--keep-failing-cuts", is_flag=True,
               help="Keep edges whose cuts stay over the C1 bound or whose feet skate over the bound (by default "
                    "they are dropped from the graph, and the graph pruned again to its strongly connected core).")
+@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None,
+              help="Processes that snap the edges (default: every CPU this process may use; the clips are the "
+                   "same for any number).")
 @click.pass_context
-def command(ctx, run, as_json, strict, keep_failing_cuts):
+def command(ctx, run, as_json, strict, keep_failing_cuts, jobs):
     """Snap every edge of RUN's graph so any in-edge can be followed by any out-edge with a plain cut."""
     with progress_bar(None, "snapping edges", is_quiet(ctx)) as wrap:
         report = run_snap(run, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap,
-                          keep_failing_cuts=keep_failing_cuts)
+                          keep_failing_cuts=keep_failing_cuts, jobs=jobs)
     c = report["checks"]
     log.info("timings: snap %.3g s for %d hubs and %d edges", report["seconds"], len(report["hubs"]),
              len(report["edges"]))

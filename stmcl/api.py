@@ -103,16 +103,17 @@ def suggest_hubs(run, count: int = 10) -> list[dict]:
     return _suggest_hubs(run, count)
 
 
-def snap(run, *, keep_failing_cuts: bool = False, progress=None) -> dict:
+def snap(run, *, keep_failing_cuts: bool = False, progress=None, jobs: int | None = None) -> dict:
     """``stmcl snap RUN``: common poses at the hubs, every edge displaced to meet them (C0/C1) and its feet
     cleaned; write RUN/clips/<edge id>.bvh and extend graph.json; return the report ``--json`` prints.
 
     ``report["checks"]``: C0 and C1 at every cut, foot skate on every edge (lengths in corpus units per
     frame), and ``ok`` (false is what ``--strict`` exits 3 on). Edges whose cuts stay over the C1 bound are
-    dropped from the graph unless ``keep_failing_cuts``. ``progress`` wraps the edges as they are snapped.
+    dropped from the graph unless ``keep_failing_cuts``. ``progress`` wraps the edges as they are snapped;
+    ``jobs`` processes snap them (default: every CPU this process may use; the files are the same for any).
     """
     return run_snap(run, command=_call("snap", _path(run), keep_failing_cuts=keep_failing_cuts), progress=progress,
-                    keep_failing_cuts=keep_failing_cuts)
+                    keep_failing_cuts=keep_failing_cuts, jobs=jobs)
 
 
 def synth(run, options: SynthOptions | None = None, **changes) -> dict:

@@ -46,6 +46,11 @@ class RunContext:
     def clip_frames(self) -> list[int]:
         return [c["frames"] for c in self.manifest["clips"]]
 
+    @cached_property
+    def clip_starts(self) -> np.ndarray:
+        """Corpus frame index of each clip's first frame, plus the total (the manifest's, as the corpus's)."""
+        return np.concatenate([[0], np.cumsum(np.array(self.clip_frames, dtype=np.int64))])
+
     @property
     def position_channels(self) -> str:
         return self.manifest.get("position_channels", "replace")

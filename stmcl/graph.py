@@ -245,7 +245,7 @@ class GraphOptions:
 
 def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
     """A corpus-wide frame as (clip index, frame in that clip)."""
-    starts = ctx.corpus.clip_starts
+    starts = ctx.clip_starts  # cached: a graph of a library asks this for every hub member
     c = int(np.searchsorted(starts, frame, side="right") - 1)
     return c, int(frame - starts[c])
 

@@ -190,9 +190,10 @@ class MotionAgreement:
         where a clip end leaves k no frames before or m none after (no such edge)."""
 
         centre, before, after, v = self._turned(members, medoid)
-        if np.all(np.isnan(centre[:, 0, 0])):
+        ok = ~np.isnan(centre[:, 0, 0])  # a member is NaN as a whole (a clip end) or not at all
+        if not ok.any():
             return np.full((len(members), len(members)), np.nan)
-        mean, mean_v = np.nanmean(centre, axis=0), np.nanmean(v, axis=0)
+        mean, mean_v = centre[ok].mean(axis=0), v[ok].mean(axis=0)  # = nanmean to the bit, without its copies
         # |p_k − q_m| per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
         # matrix product [J, M, 3] @ [J, 3, M] instead of an [M, M, J, 3] difference (most of graph's time)
         p = np.ascontiguousarray((mean - 0.5 * before).transpose(1, 0, 2))
@@ -239,7 +240,8 @@ class MotionAgreement:
         d = np.where(np.isnan(d), -np.inf, d)
         worst = np.maximum(d.max(axis=1), d.max(axis=0))
         # of a pair's two members, the one with more bad cuts goes first
-        return np.maximum(worst, 0.0) + 1e-9 * np.maximum(d, 0).sum(axis=1) + 1e-9 * np.maximum(d, 0).sum(axis=0)
+        bad = np.maximum(d, 0)
+        return np.maximum(worst, 0.0) + 1e-9 * bad.sum(axis=1) + 1e-9 * bad.sum(axis=0)
 
 
 

@@ -273,17 +273,13 @@ class _Snapper:
                         "foot_skate_after_cleanup": round(skate_after, 4),
                         "cleanup": "fallback: as displaced" if fallback else "applied"}
 
-    def cut_ends(self, folder: str, edges: list) -> dict:
-        """Per edge the body joints' positions in its first and last three frames, read back from its file."""
+    def cut_end(self, path: str) -> np.ndarray:
+        """An edge clip's cloud joints' positions in its first and last three frames, read back from its file."""
         from .bvh import read_bvh
 
-        out = {}
-        for e in edges:
-            m = read_bvh(os.path.join(folder, f"{e['id']}.bvh"))
-            # body joints only: static helpers above the motion root do not move with the body
-            out[e["id"]] = forward_kinematics(self.sk, m.values, self.codec.mode)[0][
-                [0, 1, 2, -3, -2, -1]][:, self.corpus.cloud_joints]
-        return out
+        m = read_bvh(path)
+        # body joints only: static helpers above the motion root do not move with the body
+        return forward_kinematics(self.sk, m.values, self.codec.mode)[0][[0, 1, 2, -3, -2, -1]][:, self.corpus.cloud_joints]
 
 
 def skate_limit_of(height: float, fps: float) -> float:
@@ -351,27 +347,75 @@ def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_li
     return dropped
 
 
+EDGES_PER_TASK = 8  # edges a worker snaps per task: few enough for the progress bar, many enough to amortize
+
+
+def default_jobs() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+_WORK: tuple | None = None  # (snapper, common, transform_of, folder): what forked workers inherit
+
+
+def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
+    """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
+    from .bvh import Motion, write_bvh
+
+    snapper, common, transform_of, folder = _WORK
+    out = []
+    for e in edges:
+        values, row = snapper.snap(e, common, transform_of)
+        path = os.path.join(folder, f"{e['id']}.bvh")
+        write_bvh(path, Motion(snapper.sk, 1.0 / snapper.fps, values))
+        out.append((row, snapper.cut_end(path)))
+    return out
+
+
+def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
+    """Every edge snapped (as _snap_some), in edge order; on ``jobs`` processes (forked: the corpus and common
+    poses are shared, not copied) where the platform forks and the graph is large enough to gain from it."""
+    import multiprocessing
+
+    global _WORK
+    jobs = default_jobs() if jobs is None else max(1, int(jobs))
+    tasks = [edges[k:k + EDGES_PER_TASK] for k in range(0, len(edges), EDGES_PER_TASK)]
+    _WORK = (snapper, common, transform_of, folder)
+    try:
+        if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+            for task in tasks:
+                yield from _snap_some(task)
+            return
+        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
+            for part in pool.imap(_snap_some, tasks):
+                yield from part
+    finally:
+        _WORK = None
+
+
 def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
-                 progress) -> tuple[list, list, dict, dict, list]:
+                 progress, jobs: int | None = None) -> tuple[list, list, dict, dict, list]:
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     import shutil
 
-    from .bvh import Motion, write_bvh
     from .run import temp_folder
 
-    run_path, sk, fps = snapper.ctx.path, snapper.sk, snapper.fps
+    run_path, fps = snapper.ctx.path, snapper.fps
     tmp_dir = temp_folder(".clips-partial-", run_path)
     try:
-        edge_report, written = [], []
+        edge_report, written, ends = [], [], {}
         edges = graph["edges"]
-        for e in (progress(edges, len(edges)) if progress else edges):
-            values, row = snapper.snap(e, common, transform_of)
-            write_bvh(os.path.join(tmp_dir, f"{e['id']}.bvh"), Motion(sk, 1.0 / fps, values))
-            written.append({"id": e["id"], "file": f"clips/{e['id']}.bvh", "frames": row["frames"]})
+        done = _snap_edges(snapper, edges, common, transform_of, tmp_dir, jobs)
+        for row, end in (progress(done, len(edges)) if progress else done):
+            written.append({"id": row["edge"], "file": f"clips/{row['edge']}.bvh", "frames": row["frames"]})
             edge_report.append(row)
+            ends[row["edge"]] = end
         limit = snapper.corpus.median_velocity_change()
-        cuts = junction_cuts(snapper.cut_ends(tmp_dir, edges), edges)
+        cuts = junction_cuts(ends, edges)
         dropped = {} if keep_failing_cuts else _failing_edges(cuts, edges, edge_report, limit,
                                                               skate_limit_of(snapper.height, fps))
         if dropped and len(dropped) == len(edges):
@@ -402,9 +446,10 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
     return edges, written, edge_report, dropped, checks
 
 
-def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = False) -> dict:
+def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = False, jobs: int | None = None) -> dict:
     """Snap every kept edge of RUN's graph (a folder or a RunContext); write RUN/clips/<id>.bvh and extend
-    graph.json atomically.
+    graph.json atomically; ``jobs`` processes snap the edges (default: the CPUs this process may use; the
+    files are the same for any number).
 
     Edges in cuts that stay over the C1 bound are dropped from the graph (edges_failing_c1), unless
     ``keep_failing_cuts``: then the check fails, loudly."""
@@ -418,7 +463,7 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
     snapper = _Snapper(ctx)
     common, transform_of, hub_report = snapper.common_poses(graph["hubs"])
     edges, written, edge_report, dropped, checks = _write_clips(snapper, graph, common, transform_of,
-                                                                keep_failing_cuts, progress)
+                                                                keep_failing_cuts, progress, jobs)
     if dropped:
         _drop_edges(graph, dropped, edges, ctx.corpus.frames)
     names = snapper.sk.names
@@ -444,5 +489,5 @@ def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:
     return out
 
 
-__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "displacement_weights", "run_snap",
+__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "default_jobs", "displacement_weights", "run_snap",
            "skate_checks", "snap_edge"]

@@ -194,6 +194,22 @@ def test_outputs(run):
 
 # --- 2. C0 -----------------------------------------------------------------------------------
 
+def test_jobs_write_the_same_clips(synthetic, tmp_path):
+    """Edges snapped on one process or on three (forked workers) give the same clip files, report and graph."""
+    outs = {}
+    for jobs in (1, 3):
+        run = tmp_path / f"jobs{jobs}"
+        shutil.copytree(synthetic.path, run)
+        r = cli_ok("snap", run, "--jobs", jobs, "--json")
+        report = json.loads(r.stdout)
+        report.pop("seconds")
+        graph = json.loads((run / "graph.json").read_text())
+        graph["snap"].pop("command")
+        outs[jobs] = (report, graph, {f.name: f.read_bytes() for f in sorted((run / "clips").iterdir())})
+    assert len(outs[1][2]) > 3 * 8  # more edges than one worker's task: the workers really share them
+    assert outs[1] == outs[3]
+
+
 def test_c0_every_pair(run):
     c0, _, _ = junctions(run)
     limit = C0_FRACTION * run.height
