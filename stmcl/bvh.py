@@ -284,28 +284,30 @@ def read_bvh(path) -> Motion:
                                          "after it")
         return Motion(skeleton, frame_time, np.zeros((frames, 0)), path)
     first = at + 1
-    rows = []
+    rows, numbers = [], []  # per frame line: its line number and its fields
     for n in range(first, len(lines)):
-        text = lines[n]
-        if not text.strip():
+        fields = lines[n].split()
+        if not fields:
             continue
         if len(rows) == frames:
             raise BvhError(path, n + 1, f"more frame lines than 'Frames: {frames}' declares")
-        fields = text.split()
         if len(fields) != width:
             raise BvhError(path, n + 1, f"frame {len(rows)} has {len(fields)} values; the CHANNELS declare {width}")
-        try:
-            row = np.array(fields, dtype=np.float64)
-        except ValueError:
-            bad = next(f for f in fields if not _is_number(f))
-            raise BvhError(path, n + 1, f"frame {len(rows)}: {bad!r} is not a number") from None
-        if not np.all(np.isfinite(row)):
-            bad = fields[int(np.argmin(np.isfinite(row)))]
-            raise BvhError(path, n + 1, f"frame {len(rows)}: value {bad!r} is not finite")
-        rows.append(row)
+        rows.append(fields)
+        numbers.append(n)
     if len(rows) != frames:
         raise BvhError(path, len(lines), f"'Frames: {frames}' but {len(rows)} frame lines present")
-    values = np.vstack(rows) if width else np.zeros((frames, 0))
+    try:
+        values = np.array(rows, dtype=np.float64)  # one conversion for the whole clip
+    except ValueError:
+        k = next(k for k, fields in enumerate(rows) if not all(_is_number(f) for f in fields))
+        bad = next(f for f in rows[k] if not _is_number(f))
+        raise BvhError(path, numbers[k] + 1, f"frame {k}: {bad!r} is not a number") from None
+    finite = np.isfinite(values)
+    if not finite.all():
+        k = int(np.argmin(finite.all(axis=1)))
+        bad = rows[k][int(np.argmin(finite[k]))]
+        raise BvhError(path, numbers[k] + 1, f"frame {k}: value {bad!r} is not finite")
     return Motion(skeleton, frame_time, values, path)
 
 
