@@ -194,11 +194,15 @@ class MotionAgreement:
         if not ok.any():
             return np.full((len(members), len(members)), np.nan)
         mean, mean_v = centre[ok].mean(axis=0), v[ok].mean(axis=0)  # = nanmean to the bit, without its copies
-        # |p_k − q_m| per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
-        # matrix product [J, M, 3] @ [J, 3, M] instead of an [M, M, J, 3] difference (most of graph's time)
-        p = np.ascontiguousarray((mean - 0.5 * before).transpose(1, 0, 2))
-        q = np.ascontiguousarray((0.5 * after).transpose(1, 0, 2))
-        square = (p * p).sum(axis=2)[:, :, None] + (q * q).sum(axis=2)[:, None, :] - 2 * (p @ q.transpose(0, 2, 1))
+        # |p_k − q_m|² per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
+        # matrix product [J, M, 5] @ [J, 5, M] of (p, |p|², 1) and (−2q, 1, |q|²) instead of an [M, M, J, 3]
+        # difference (most of graph's time) or a product plus two [J, M, M] sums (5× slower at M = 100)
+        p = (mean - 0.5 * before).transpose(1, 0, 2)
+        q = (0.5 * after).transpose(1, 0, 2)
+        one = np.ones(p.shape[:2] + (1,))
+        lhs = np.concatenate([p, (p * p).sum(axis=2, keepdims=True), one], axis=2)
+        rhs = np.concatenate([-2 * q, one, (q * q).sum(axis=2, keepdims=True)], axis=2)
+        square = lhs @ rhs.transpose(0, 2, 1)
         jump = np.sqrt(np.maximum(square.max(axis=0), 0.0))
         off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
         return jump + off[:, None] + off[None, :]
