@@ -230,10 +230,12 @@ def test_page_decodes_what_synth_plays(browser, example_run, tmp_path):
         tol = 0.5 * data["quantized"][name]["step"] if name in data["quantized"] else 0.0
         assert got.shape == want.shape and np.abs(got - want).max() <= tol + 1e-6 * np.abs(want).max(), name
     g = load_graph(example_run)
-    for n in range(0, len(g.edge_ids), max(1, len(g.edge_ids) // 40)):
-        for k in range(len(g.succ[n])):
-            got = np.array(browser.execute_script("return window.stmclViewer.junction(arguments[0], arguments[1])", n, k))
-            assert np.abs(got - g.succ_A[n][k]).max() < 1e-9 * g.height, (n, k)
+    sample = list(range(0, len(g.edge_ids), max(1, len(g.edge_ids) // 40)))
+    got = browser.execute_script("return arguments[0].map((e) => window.stmclViewer.data && "
+                                 "Array.from({length: arguments[1][e]}, (_, k) => window.stmclViewer.junction(e, k)))",
+                                 sample, [len(s) for s in g.succ])  # one round trip for every junction sampled
+    for n, junctions in zip(sample, got):
+        assert len(junctions) == len(g.succ[n]) and np.abs(np.array(junctions) - g.succ_A[n]).max() < 1e-9 * g.height, n
     assert not _errors(browser), _errors(browser)
 
 
