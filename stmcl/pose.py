@@ -106,7 +106,7 @@ class PoseCodec:
         self.parent = skeleton.joints[motion_root].parent
         # what encode writes besides rotations: each body joint's position channels (joint, axis, column, and
         # the OFFSET to take off where position channels add to it), worked out once
-        below = self.body_joints()
+        self._below = below = self.body_joints()  # fixed per skeleton and root: encode runs thousands of times
         found = [(jid, "XYZ".index(ch[0]), c, 0.0 if position_channels == "replace" else joint.offset["XYZ".index(ch[0])])
                  for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())) if jid in below
                  for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("position")]
@@ -140,8 +140,7 @@ class PoseCodec:
         lrot[:, self.root] = root_local
         lpos = parts.local_pos.copy()
         lpos[:, self.root] = np.einsum("fba,fb->fa", prot, parts.root_pos - ppos)
-        below = self.body_joints()
-        for axes, (ids, columns) in rotation_groups(self.skeleton, below).items():
+        for axes, (ids, columns) in rotation_groups(self.skeleton, self._below).items():
             order = "".join(axes)
             if len(order) != 3 or len(set(order)) != 3:
                 raise PoseError(f"joint {self.skeleton.joints[ids[0]].name!r} has rotation channels {order!r}; "

@@ -59,7 +59,7 @@ def rotation_groups(skeleton: Skeleton, joints=None) -> dict[tuple[str, ...], tu
                 continue
             cols = [c for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("rotation")]
             if cols:
-                axes = tuple(ch[0] for ch in joint.channels if ch.endswith("rotation"))
+                axes = tuple(rotation_order(joint.channels))
                 ids, columns = groups.setdefault(axes, ([], []))
                 ids.append(jid)
                 columns.append(cols)
