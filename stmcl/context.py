@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .run import read_graph, read_manifest, read_matches
+from .run import read_graph, read_manifest, read_match_frames, read_matches
 
 
 class RunContext:
@@ -108,6 +108,10 @@ class RunContext:
         """The run's matches (matches.parquet, or an older run's matches.csv), checked against the manifest's
         clips; ``columns``: only these."""
         return read_matches(self.path, self.clip_frames, columns)
+
+    def match_frames(self) -> tuple:
+        """The matches as corpus-wide frame pairs (rows, cols): :func:`stmcl.run.read_match_frames`."""
+        return read_match_frames(self.path, self.clip_frames)
 
     def graph(self, needs: str = "stmcl graph") -> dict:
         """graph.json, checked against the manifest's clips (``needs``: the command that makes it)."""

@@ -19,7 +19,6 @@ from .context import RunContext
 
 from .hubs import (VELOCITY_WEIGHT, Component, Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, PairMemo,
                    build_edges, parse_hubs_file, strong_components, suggest)
-from .run import MATCH_INTS as MATCH_FRAMES  # the columns of the matches the hubs are chosen from
 
 
 log = logging.getLogger("stmcl")
@@ -120,6 +119,41 @@ def ring_layout(hubs, groups: dict | None = None) -> tuple[dict, dict]:
     return pos, rings
 
 
+def _edge_paths(ends: np.ndarray, widths: np.ndarray, unit: float, thin: float, steps: int = 16) -> np.ndarray:
+    """Arcs from each pair of hub positions ([E, 2, 2]) to the other, bending left as matplotlib's arc3 with
+    rad 0.15 (so A → B and B → A stay apart), pulled back at both ends clear of the hub markers: [E, steps, 2]."""
+    a, b = ends[:, 0], ends[:, 1]
+    d = b - a
+    control = (a + b) / 2 + 0.15 * np.stack([d[:, 1], -d[:, 0]], axis=1)
+    length = np.maximum(np.hypot(d[:, 0], d[:, 1]), 1e-9)
+    shrink = np.minimum(10 * thin / unit / length, 0.3)[:, None]  # 10 points, as a share of the arc
+    t = shrink + (1 - 2 * shrink) * np.linspace(0.0, 1.0, steps)[None, :]  # [E, steps]
+    t = t[..., None]
+    return (1 - t) ** 2 * a[:, None] + 2 * t * (1 - t) * control[:, None] + t ** 2 * b[:, None]
+
+
+def _arrow_heads(paths: np.ndarray, widths: np.ndarray, unit: float, thin: float) -> np.ndarray:
+    """A filled triangle at each arc's end, pointing along it, sized as matplotlib's "-|>" of the same width."""
+    if not len(paths):
+        return np.zeros((0, 3, 2))
+    tip, back = paths[:, -1], paths[:, -2]
+    along = tip - back
+    along /= np.maximum(np.hypot(along[:, 0], along[:, 1]), 1e-12)[:, None]
+    across = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    scale = ((10 + 4 * widths) * thin / unit)[:, None]
+    base = tip - 0.4 * scale * along
+    return np.stack([tip, base + 0.2 * scale * across, base - 0.2 * scale * across], axis=1)
+
+
+def _loop_paths(at: np.ndarray, centres: np.ndarray, steps: int = 24) -> np.ndarray:
+    """A self-loop as a small ring just outside its hub, away from its component's ring centre: [L, steps, 2]."""
+    out = at - centres
+    out /= np.maximum(np.hypot(out[:, 0], out[:, 1]), 1e-9)[:, None]
+    angle = np.linspace(0.0, 2 * np.pi, steps)
+    ring = 0.2 * np.stack([np.cos(angle), np.sin(angle)], axis=1)
+    return (at + 0.3 * out)[:, None, :] + ring[None, :, :]
+
+
 def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, ring_titles: dict | None = None) -> dict:
     """Hubs on rings (one per component, ``groups``: hub id → component, ``ring_titles``: component → text),
     edges as arrows whose width grows with their count, self-loops as small rings; each hub's label only
@@ -131,8 +165,8 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.collections import LineCollection, PolyCollection
     from matplotlib.lines import Line2D
-    from matplotlib.patches import FancyArrowPatch
 
     pos, rings = ring_layout(hubs, groups)
     xs = [x for x, _ in pos.values()] or [0.0]
@@ -150,28 +184,29 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     thin = min(1.0, max(0.25, unit / 40))  # lines and markers shrink with the spacing
     alpha = 0.55 * min(1.0, 300 / max(len(count), 1)) ** 0.5  # and fade where thousands would cover each other
     fig, ax = plt.subplots(figsize=size, dpi=100)
-    for (s, t), k in sorted(count.items()):
-        width = (0.6 + 3.5 * k / top) * thin
-        if s == t:
-            x, y = pos[s]
-            cx, cy, _ = rings[(groups or {}).get(s, 0)]
-            out = np.array([x - cx, y - cy])
-            out = out / max(np.hypot(*out), 1e-9)
-            ax.add_patch(plt.Circle((x + 0.3 * out[0], y + 0.3 * out[1]), 0.2, fill=False, lw=width,
-                                    color="tab:blue", alpha=alpha))
-            continue
-        ax.add_patch(FancyArrowPatch(pos[s], pos[t], arrowstyle="-|>", mutation_scale=(10 + 4 * width) * thin,
-                                     connectionstyle="arc3,rad=0.15", lw=width, color="tab:blue", alpha=alpha,
-                                     shrinkA=10 * thin, shrinkB=10 * thin))
+    pairs = sorted(count.items())
+    widths = np.array([(0.6 + 3.5 * k / top) * thin for _, k in pairs])
+    loops = np.array([s == t for (s, t), _ in pairs], dtype=bool)
+    ends = np.array([(pos[s], pos[t]) for (s, t), _ in pairs]).reshape(-1, 2, 2)
+    centres = np.array([rings[(groups or {}).get(s, 0)][:2] for (s, _), _ in pairs]).reshape(-1, 2)
+    paths, heads = _edge_paths(ends[~loops], widths[~loops], unit, thin), _loop_paths(ends[loops, 0], centres[loops])
+    # one collection per kind (not a patch per edge: a library's thousands of arrows took most of graph's drawing)
+    ax.add_collection(LineCollection(list(paths) + list(heads), linewidths=np.concatenate([widths[~loops],
+                                     widths[loops]]), colors="tab:blue", alpha=alpha, capstyle="round"))
+    ax.add_collection(PolyCollection(list(_arrow_heads(paths, widths[~loops], unit, thin)), facecolors="tab:blue",
+                                     edgecolors="none", alpha=alpha))
     most = max((len(h.members) for h in hubs), default=1)
 
     def area(members):  # marker area grows with the hub's member count, within its spacing
         return (0.6 * unit) ** 2 * (0.35 + 0.65 * members / most)
 
     drawn = {"hubs": len(hubs), "rings": len(rings), "labels": 0, "ids": 0}
+    if hubs:
+        xy = np.array([pos[h.id] for h in hubs])
+        ax.scatter(xy[:, 0], xy[:, 1], s=area(np.array([len(h.members) for h in hubs])), c="tab:orange", zorder=3,
+                   edgecolors="k", linewidths=0.5 * thin)
     for h in hubs:
         x, y = pos[h.id]
-        ax.scatter([x], [y], s=area(len(h.members)), c="tab:orange", zorder=3, edgecolors="k", linewidths=0.5 * thin)
         if len(hubs) <= IDS_UP_TO:
             ax.text(x, y, str(h.id), ha="center", va="center", fontsize=max(4.0, min(8.0, 0.4 * unit)), zorder=4)
             drawn["ids"] += 1
@@ -202,7 +237,8 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     ax.set_ylim(cy - tall / 2, cy + tall / 2)
     ax.set_aspect("equal")
     ax.axis("off")
-    ax.set_title(title, fontsize=9)
+    # wrapped to the picture, and clear of the rings' titles (which may take two lines above the top ring)
+    ax.set_title(textwrap.fill(title, int(size[0] * 72 / (9 * 0.6))), fontsize=9, pad=14 if len(rings) > 1 else 6)
     from .run import atomic_save_figure
 
     atomic_save_figure(fig, path, format="png", bbox_inches="tight")
@@ -253,7 +289,7 @@ def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
 def suggest_hubs(run, count: int) -> list[dict]:
     """The ``count`` best candidate hubs of RUN (most clips covered, then members), nothing written."""
     ctx = RunContext.of(run)
-    sets = MatchSets.from_matches(ctx.matches(MATCH_FRAMES), ctx.corpus.clip_starts)
+    sets = MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
     out = []
     for f in suggest(sets, count, ctx.min_gap):
         c, fr = _clip_frame(ctx, f)
@@ -296,7 +332,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> 
     if hubs and options.join_components and not options.hubs_only:
         joined = chooser.join_components(max_frames)
     if not hubs:
-        best = max((sets.score(f)[1] for f in range(len(sets.members))), default=0)
+        best = int(sets.members.sizes().max(initial=0))
         raise GraphError(f"no hub found at threshold {ctx.threshold:.4g} with --min-members {options.min_members} "
                          f"(the largest match set has {best} members): rerun `stmcl match` with a higher threshold, "
                          "or lower --min-members")
@@ -536,7 +572,7 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
     if later and not options.force:
         raise GraphError(f"{ctx.path} holds what later stages made of its graph ({', '.join(map(os.path.basename, later))}"
                          "): a new graph would drop them; rerun with --force to replace them (then `stmcl snap` again)")
-    sets = MatchSets.from_matches(ctx.matches(MATCH_FRAMES), ctx.corpus.clip_starts)
+    sets = MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
     contacts, plants = _contacts(ctx)
     hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants)
     pruned = _prune(ctx, sets, hubs, options)

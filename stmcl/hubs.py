@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import heapq
 from collections import Counter
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,26 +23,69 @@ class GraphError(RunError):
     """Bad graph input or a graph that cannot be built (no hubs, nothing left after pruning)."""
 
 
+class MemberLists(Sequence):
+    """Every frame's match set (itself included, sorted) as slices of one array: a library's hundreds of
+    millions of matches as two int32 arrays, not a Python list of arrays."""
+
+    def __init__(self, frames: np.ndarray, bounds: np.ndarray):
+        self.frames, self.bounds = frames, bounds
+
+    @classmethod
+    def of(cls, lists) -> "MemberLists":
+        lists = [np.asarray(m, dtype=np.int64) for m in lists]
+        return cls(np.concatenate(lists) if lists else np.zeros(0, np.int64),
+                   np.concatenate([[0], np.cumsum([len(m) for m in lists], dtype=np.int64)]))
+
+    def __len__(self) -> int:
+        return len(self.bounds) - 1
+
+    def __getitem__(self, frame):
+        return self.frames[self.bounds[frame]:self.bounds[frame + 1]]
+
+    def sizes(self) -> np.ndarray:
+        return np.diff(self.bounds)
+
+
 @dataclass
 class MatchSets:
     """Match sets of every frame of a run, in corpus frame indices."""
 
-    members: list[np.ndarray]  # members[i]: sorted corpus frames of i's match set (i included)
+    members: Sequence  # members[i]: sorted corpus frames of i's match set (i included); a MemberLists
     clip_of: np.ndarray  # [N]
     clip_starts: np.ndarray  # [C + 1]
+
+    def __post_init__(self):
+        if not isinstance(self.members, MemberLists):
+            self.members = MemberLists.of(self.members)
 
     @classmethod
     def from_matches(cls, matches: dict, clip_starts) -> "MatchSets":
         starts = np.asarray(clip_starts, dtype=np.int64)
+        return cls.from_pairs(starts[matches["clip_a"]] + matches["frame_a"],
+                              starts[matches["clip_b"]] + matches["frame_b"], starts)
+
+    @classmethod
+    def from_pairs(cls, rows: np.ndarray, cols: np.ndarray, clip_starts) -> "MatchSets":
+        """From matched corpus-frame pairs (row's set holds col), as :func:`stmcl.run.read_match_frames` reads
+        them: already in (row, col) order when stmcl wrote them, so sorted only when they are not."""
+        starts = np.asarray(clip_starts, dtype=np.int64)
         n = int(starts[-1])
-        rows = starts[matches["clip_a"]] + matches["frame_a"]
-        cols = starts[matches["clip_b"]] + matches["frame_b"]
-        order = np.lexsort((cols, rows))
-        rows, cols = rows[order], cols[order]
+        rows, cols = np.asarray(rows), np.asarray(cols)
+        step_row, step_col = np.diff(rows), np.diff(cols)
+        if not np.all((step_row > 0) | ((step_row == 0) & (step_col > 0))):  # sort; drop repeats
+            order = np.lexsort((cols, rows))
+            rows, cols = rows[order], cols[order]
+            keep = np.ones(len(rows), dtype=bool)
+            keep[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
+            rows, cols = rows[keep], cols[keep]
+        del step_row, step_col
+        alone = rows != cols  # a frame's own pair is inserted below, once
+        rows, cols = rows[alone], cols[alone]
         bounds = np.searchsorted(rows, np.arange(n + 1))
-        members = [np.unique(np.concatenate([[i], cols[bounds[i]:bounds[i + 1]]])) for i in range(n)]
-        clip_of = np.repeat(np.arange(len(starts) - 1), np.diff(starts))
-        return cls(members, clip_of, starts)
+        before_self = np.bincount(rows[cols < rows], minlength=n)
+        frames = np.insert(cols, bounds[:-1] + before_self, np.arange(n, dtype=cols.dtype))
+        clip_of = np.repeat(np.arange(len(starts) - 1, dtype=np.int32), np.diff(starts))
+        return cls(MemberLists(frames, bounds + np.arange(n + 1)), clip_of, starts)
 
     def score(self, frame: int, available: np.ndarray | None = None) -> tuple[int, int]:
         """(distinct clips, members) of a frame's set, counting only available members."""
@@ -49,6 +93,19 @@ class MatchSets:
         if available is not None:
             m = m[available[m]]
         return len(np.unique(self.clip_of[m])), len(m)
+
+    def scores(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`score` of every frame at once, every member counted: (distinct clips [N], members [N])."""
+        members = self.members
+        sizes = members.sizes()
+        clips = self.clip_of[members.frames]  # ascending within each set (its frames are sorted)
+        change = np.ones(len(clips), dtype=bool)
+        np.not_equal(clips[1:], clips[:-1], out=change[1:])
+        change[members.bounds[:-1][sizes > 0]] = True  # each set's first member starts a clip
+        del clips
+        total = np.zeros(len(change) + 1, dtype=np.int32 if len(change) < 2**31 else np.int64)
+        np.cumsum(change, out=total[1:])
+        return total[members.bounds[1:]] - total[members.bounds[:-1]], sizes
 
 
 @dataclass
@@ -248,8 +305,6 @@ class MotionAgreement:
         return np.maximum(worst, 0.0) + 1e-9 * bad.sum(axis=1) + 1e-9 * bad.sum(axis=0)
 
 
-
-
 def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
     """Every frame within the min gap of one of ``frames`` in the same clip."""
     out = []
@@ -348,11 +403,8 @@ class HubChooser:
             self.take(self.make(seed, True, min_members))
         if hubs_only:
             return self.hubs
-        heap = []
-        for f in range(len(sets.members)):
-            clips, count = sets.score(f)
-            if count >= min_members:
-                heap.append((-clips, -count, f))
+        clips, counts = sets.scores()
+        heap = [(-int(c), -int(k), int(f)) for f, (c, k) in enumerate(zip(clips, counts)) if k >= min_members]
         heapq.heapify(heap)
         while heap and (max_hubs is None or len(self.hubs) < max_hubs):
             neg_clips, neg_count, f = heapq.heappop(heap)
@@ -482,14 +534,15 @@ def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_membe
 
 def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list[int]:
     """The best candidate frames (distinct clips, then members), none within the min gap of an earlier one's members."""
-    scored = sorted(range(len(sets.members)), key=lambda f: (*(-x for x in sets.score(f)), f))
+    clips, sizes = sets.scores()
+    scored = np.lexsort((np.arange(len(clips)), -sizes, -clips))
     out, seen = [], np.zeros(len(sets.members), dtype=bool)
     for f in scored:
-        if len(out) >= count or sets.score(f)[1] < min_members:
+        if len(out) >= count or sizes[f] < min_members:
             break
         if seen[f]:
             continue
-        out.append(f)
+        out.append(int(f))
         seen[block_frames(sets.members[f], sets.clip_of, sets.clip_starts, gap)] = True
     return out
 
@@ -592,5 +645,5 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
     return out
 
 
-__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MotionAgreement", "PairMemo", "build_edges",
-           "choose_hubs", "medoid_of", "parse_hubs_file", "suggest"]
+__all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MemberLists", "MotionAgreement", "PairMemo",
+           "build_edges", "choose_hubs", "medoid_of", "parse_hubs_file", "suggest"]

@@ -327,20 +327,37 @@ def read_matches(path, clip_frames=None, columns=None) -> dict:
     return out if columns is None else {k: out[k] for k in columns}
 
 
-def _read_matches_parquet(file: str, columns) -> dict:
-    import numpy as np
+def _open_matches_parquet(file: str, wanted: list):
+    """matches.parquet as a ParquetFile with the ``wanted`` columns; RunError when it is not one."""
     import pyarrow as pa
     import pyarrow.parquet as pq
 
     from .errors import RunError
 
-    wanted = list(columns) if columns is not None else [*MATCH_INTS, *MATCH_FLOATS, "contacts_a", "contacts_b"]
     try:
-        schema = pq.read_schema(file)
-        missing = [k for k in wanted if k not in schema.names]
-        if missing:
-            raise RunError(f"{file}: not a stmcl matches file (no column {missing[0]!r}); rerun `stmcl match`")
-        table = pq.read_table(file, columns=wanted)
+        parquet = pq.ParquetFile(file)
+        missing = [k for k in wanted if k not in parquet.schema_arrow.names]
+    except OSError as exc:
+        if exc.strerror:
+            raise RunError(f"{file}: cannot read ({exc.strerror})") from None
+        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+    except pa.ArrowException as exc:
+        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+    if missing:
+        raise RunError(f"{file}: not a stmcl matches file (no column {missing[0]!r}); rerun `stmcl match`")
+    return parquet
+
+
+def _parquet_part(file: str, parquet, wanted: list, group: int | None = None) -> dict:
+    """The ``wanted`` columns of one row group (all of them when ``group`` is None) as numpy arrays (ints
+    int64, floats float64) or lists (contacts), their types checked."""
+    import numpy as np
+    import pyarrow as pa
+
+    from .errors import RunError
+
+    try:
+        table = parquet.read(columns=wanted) if group is None else parquet.read_row_group(group, columns=wanted)
     except OSError as exc:
         if exc.strerror:
             raise RunError(f"{file}: cannot read ({exc.strerror})") from None
@@ -367,6 +384,39 @@ def _read_matches_parquet(file: str, columns) -> dict:
     return out
 
 
+def _read_matches_parquet(file: str, columns) -> dict:
+    wanted = list(columns) if columns is not None else [*MATCH_INTS, *MATCH_FLOATS, "contacts_a", "contacts_b"]
+    return _parquet_part(file, _open_matches_parquet(file, wanted), wanted)
+
+
+def read_match_frames(path, clip_frames) -> tuple:
+    """RUN's matches as corpus-wide frame pairs (rows, cols): frame indices over the clips in order, int32 (int64
+    past 2³¹ frames), in the file's order. Read a Parquet row group at a time, so that a library's hundreds of
+    millions of matches take their two arrays and no more; checked as :func:`read_matches` checks them."""
+    import numpy as np
+
+    folder = os.fspath(path)
+    starts = np.concatenate([[0], np.cumsum(np.asarray(clip_frames, dtype=np.int64))])
+    kind = np.int32 if starts[-1] < 2**31 else np.int64
+    file = os.path.join(folder, "matches.parquet")
+    if not os.path.exists(file):
+        out = read_matches(folder, clip_frames, MATCH_INTS)
+        return ((starts[out["clip_a"]] + out["frame_a"]).astype(kind),
+                (starts[out["clip_b"]] + out["frame_b"]).astype(kind))
+    parquet = _open_matches_parquet(file, list(MATCH_INTS))
+    total = parquet.metadata.num_rows
+    rows, cols = np.empty(total, dtype=kind), np.empty(total, dtype=kind)
+    done = 0
+    for group in range(parquet.num_row_groups):
+        part = _parquet_part(file, parquet, list(MATCH_INTS), group)
+        _check_matches(file, part, clip_frames, done)
+        k = len(part["clip_a"])
+        rows[done:done + k] = starts[part["clip_a"]] + part["frame_a"]
+        cols[done:done + k] = starts[part["clip_b"]] + part["frame_b"]
+        done += k
+    return rows[:done], cols[:done]
+
+
 def _read_matches_csv(file: str) -> dict:
     import csv
 
@@ -391,13 +441,14 @@ def _read_matches_csv(file: str) -> dict:
     return out
 
 
-def _check_matches(file: str, out: dict, clip_frames) -> None:
-    """RunError naming the first bad row (1-based rows of data; the CSV's line numbers count its header)."""
+def _check_matches(file: str, out: dict, clip_frames, offset: int = 0) -> None:
+    """RunError naming the first bad row (1-based rows of data; the CSV's line numbers count its header);
+    ``offset``: rows before these (a row group's)."""
     import numpy as np
 
     from .errors import RunError
 
-    first = 2 if file.endswith(".csv") else 1
+    first = (2 if file.endswith(".csv") else 1) + offset
 
     def bad(mask, what):
         if np.any(mask):
@@ -423,5 +474,5 @@ def _check_matches(file: str, out: dict, clip_frames) -> None:
 
 
 __all__ = ["RunFolder", "atomic_path", "atomic_write_bytes", "atomic_write_json", "atomic_write_text", "atomic_writer",
-           "check_graph", "check_manifest", "read_graph", "read_json", "read_manifest", "read_matches", "MATCH_INTS",
+           "check_graph", "check_manifest", "read_graph", "read_json", "read_manifest", "read_match_frames", "read_matches", "MATCH_INTS",
            "MATCH_FLOATS"]

@@ -626,6 +626,80 @@ def test_usage_errors(bandai_match):
     assert not (bandai_match / "graph.json").exists()
 
 
+# --- match sets from a library's matches: CSR, read a row group at a time --------------------------
+
+def _old_member_lists(rows, cols, n):
+    """The match sets as graph built them before MemberLists: a sorted unique array per frame, itself included."""
+    order = np.lexsort((cols, rows))
+    rows, cols = rows[order], cols[order]
+    bounds = np.searchsorted(rows, np.arange(n + 1))
+    return [np.unique(np.concatenate([[i], cols[bounds[i]:bounds[i + 1]]])) for i in range(n)]
+
+
+@pytest.mark.parametrize("order", ["sorted", "shuffled with repeats and self pairs"])
+def test_match_sets_from_pairs_equal_the_per_frame_lists(order):
+    """MatchSets.from_pairs gives every frame the set the per-frame construction gave (sorted, itself once),
+    from pairs in stmcl's order or in any order (then sorted, repeats dropped); scores() equals score()."""
+    from stmcl.hubs import MatchSets
+
+    rng = np.random.default_rng(7)
+    starts = np.array([0, 40, 41, 130, 200])  # a one-frame clip, frames with no match
+    n = int(starts[-1])
+    key = np.unique(rng.integers(0, n * n, 3000))
+    rows, cols = (key // n).astype(np.int32), (key % n).astype(np.int32)
+    rows, cols = rows[rows != cols], cols[rows != cols]
+    if order != "sorted":
+        extra = rng.integers(0, len(rows), 300)
+        rows = np.concatenate([rows, rows[extra], [5, 5, 77]]).astype(np.int32)
+        cols = np.concatenate([cols, cols[extra], [5, 5, 77]]).astype(np.int32)
+        p = rng.permutation(len(rows))
+        rows, cols = rows[p], cols[p]
+    sets = MatchSets.from_pairs(rows, cols, starts)
+    want = _old_member_lists(rows.astype(np.int64), cols.astype(np.int64), n)
+    assert len(sets.members) == n
+    for f in range(n):
+        np.testing.assert_array_equal(sets.members[f], want[f], err_msg=str(f))
+    clips, sizes = sets.scores()
+    assert [(int(c), int(k)) for c, k in zip(clips, sizes)] == [sets.score(f) for f in range(n)]
+    lists = MatchSets(want, sets.clip_of, starts)  # a list of arrays becomes MemberLists too
+    np.testing.assert_array_equal(lists.members.frames, sets.members.frames)
+
+
+def test_read_match_frames_reads_row_groups_and_names_the_bad_row(tmp_path):
+    """read_match_frames: corpus-wide (rows, cols) as int32 over several row groups, equal to read_matches';
+    a bad value in a later row group is named by its row in the whole file."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from stmcl.errors import RunError
+    from stmcl.run import read_match_frames, read_matches
+
+    clip_frames = [30, 50, 20]
+    starts = np.concatenate([[0], np.cumsum(clip_frames)])
+    rng = np.random.default_rng(3)
+    clip_a, clip_b = rng.integers(0, 3, 1000), rng.integers(0, 3, 1000)
+    frame_a = (rng.random(1000) * np.array(clip_frames)[clip_a]).astype(int)
+    frame_b = (rng.random(1000) * np.array(clip_frames)[clip_b]).astype(int)
+    columns = {"clip_a": clip_a, "frame_a": frame_a, "clip_b": clip_b, "frame_b": frame_b}
+
+    def write(cols):
+        table = pa.table({k: pa.array(v, pa.int32()) for k, v in cols.items()})
+        pq.write_table(table, tmp_path / "matches.parquet", row_group_size=128)
+
+    write(columns)
+    assert pq.ParquetFile(tmp_path / "matches.parquet").num_row_groups == 8
+    rows, cols = read_match_frames(tmp_path, clip_frames)
+    assert rows.dtype == cols.dtype == np.int32
+    m = read_matches(tmp_path, clip_frames, ["clip_a", "frame_a", "clip_b", "frame_b"])
+    np.testing.assert_array_equal(rows, starts[m["clip_a"]] + m["frame_a"])
+    np.testing.assert_array_equal(cols, starts[m["clip_b"]] + m["frame_b"])
+    bad = dict(columns, frame_b=frame_b.copy())
+    bad["frame_b"][700] = 999
+    write(bad)
+    with pytest.raises(RunError, match="row 701: frame_b is past the end of its clip"):
+        read_match_frames(tmp_path, clip_frames)
+
+
 # --- choose_hubs on hand-made match sets -----------------------------------------------------
 
 def _line_sets(positions):
