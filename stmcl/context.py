@@ -102,6 +102,12 @@ class RunContext:
 
         return pairs_from_features(self.features, self.features, np.asarray(rows), np.asarray(cols))
 
+    def alignment_square(self, frames):
+        """(D, θ) between every two of ``frames`` ([n, n] each), as :meth:`alignments` gives each pair."""
+        from .engine.alignment import square_from_features
+
+        return square_from_features(self.features, np.asarray(frames))
+
     # --- the files later stages wrote ----------------------------------------------------------
 
     def matches(self, columns=None) -> dict:

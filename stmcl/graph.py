@@ -318,7 +318,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> 
         by_hand = parse_hubs_file(options.hubs_file, ctx.clip_names, ctx.clip_frames, ctx.fps, ctx.corpus.clip_starts)
     if options.hubs_only and not by_hand:
         raise GraphError(f"--hubs-only: {options.hubs_file} lists no poses")
-    pairs = PairMemo(ctx.alignments)
+    pairs = PairMemo(ctx.alignments, ctx.alignment_square)
     agreement = MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts, pairs.rotation,
                                 VELOCITY_WEIGHT / ctx.window, plants)
     motion_bound = ctx.corpus.median_velocity_change()

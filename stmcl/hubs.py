@@ -122,7 +122,8 @@ class Hub:
 
 
 class PairMemo:
-    """D and θ of every pair of one frame set, from a few large calls of ``alignments(rows, cols)``.
+    """D and θ of every pair of one frame set, from one ``square_of(frames)`` call (matrix products) or else a
+    few large calls of ``alignments(rows, cols)``.
 
     Choosing a hub asks for pairs of the same candidate set again and again (the seed's closeness, the
     medoid after each dropped member, the motion check's rotations), a few hundred at a time; each small
@@ -135,13 +136,17 @@ class PairMemo:
 
     CHUNK = 1 << 17  # pairs per alignments call: its temporaries are [pairs, joints] float64
 
-    def __init__(self, alignments):
+    def __init__(self, alignments, square_of=None):
         self.alignments = alignments
+        self.square_of = square_of  # frames → (D, θ) of every two of them, [n, n] each, when there is a faster way
         self.frames = np.zeros(0, dtype=np.int64)
         self.d = self.theta = np.zeros((0, 0))
 
     def prepare(self, frames) -> None:
         f = np.unique(np.asarray(frames, dtype=np.int64))
+        if self.square_of is not None:
+            self.frames, (self.d, self.theta) = f, self.square_of(f)
+            return
         n = len(f)
         ii, jj = np.triu_indices(n)  # the diagonal too: a frame's pair with itself is asked for
         d, theta = np.zeros(len(ii)), np.zeros(len(ii))
@@ -291,18 +296,72 @@ class MotionAgreement:
     def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
         member whose feet land or lift at other frames around the hub than the medoid's."""
+        return self.cuts(members, medoid)[0]
+
+    def cuts(self, members: np.ndarray, medoid: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """What :meth:`__call__` returns, and the cut matrix it comes from (:meth:`pairs`; None where feet
+        disagree, which no cut decides)."""
         if self.contacts is not None:
             other = np.any(self.contacts[members] != self.contacts[medoid], axis=1)
             if np.any(other):
-                return np.where(other, np.inf, 0.0)
+                return np.where(other, np.inf, 0.0), None
         d = self.pairs(members, medoid)
-        if np.all(np.isnan(d)):
-            return np.zeros(len(members))
-        d = np.where(np.isnan(d), -np.inf, d)
-        worst = np.maximum(d.max(axis=1), d.max(axis=0))
-        # of a pair's two members, the one with more bad cuts goes first
-        bad = np.maximum(d, 0)
-        return np.maximum(worst, 0.0) + 1e-9 * bad.sum(axis=1) + 1e-9 * bad.sum(axis=0)
+        return worst_cuts(d), d
+
+
+def worst_cuts(d: np.ndarray) -> np.ndarray:
+    """Per member of a cut matrix ([M, M], NaN: no such cut), its worst cut in or out (0 where it has none);
+    of a pair's two members, the one with more bad cuts comes out worse by a hair (it goes first)."""
+    if np.all(np.isnan(d)):
+        return np.zeros(len(d))
+    d = np.where(np.isnan(d), -np.inf, d)
+    worst = np.maximum(d.max(axis=1), d.max(axis=0))
+    bad = np.maximum(d, 0)
+    return np.maximum(worst, 0.0) + 1e-9 * bad.sum(axis=1) + 1e-9 * bad.sum(axis=0)
+
+
+class Peeling:
+    """The drop loop of a large set, run on one cut matrix: the member with the worst cut goes, again and again,
+    each step O(M) (the rows and columns whose worst cut was with it are searched again) instead of a new
+    O(J·M²) motion check. The cuts depend on the members' mean motion, which one member moves by only
+    1/(M − 1) of its difference; :meth:`HubChooser.make` stops a peeling (and checks exactly) when the medoid
+    changes or a share of the members has gone, and keeps a hub only on an exact check."""
+
+    def __init__(self, cuts: np.ndarray, square: np.ndarray, keep: np.ndarray):
+        p = np.where(np.isnan(cuts), -np.inf, cuts)
+        self.cuts, self.square = p, square  # square: the members' distances (for the medoid)
+        self.bad = np.maximum(p, 0.0)
+        self.alive = np.ones(len(p), dtype=bool)
+        self.keep = keep  # members never dropped (a hand-picked seed): their worst counts as 0
+        self.row_at, self.col_at = p.argmax(axis=1), p.argmax(axis=0)
+        self.row, self.col = p[np.arange(len(p)), self.row_at], p[self.col_at, np.arange(len(p))]
+        self.row_bad, self.col_bad = self.bad.sum(axis=1), self.bad.sum(axis=0)
+        self.sums = square.sum(axis=1)
+
+    def worst(self) -> np.ndarray:
+        """:func:`worst_cuts` of the members still in (−∞ for those gone)."""
+        w = np.maximum(np.maximum(self.row, self.col), 0.0) + 1e-9 * self.row_bad + 1e-9 * self.col_bad
+        w[self.keep] = 0.0
+        return np.where(self.alive, w, -np.inf)
+
+    def medoid(self) -> int:
+        return int(np.argmin(np.where(self.alive, self.sums, np.inf)))
+
+    def drop(self, k: int) -> None:
+        p = self.cuts
+        self.alive[k] = False
+        p[k, :] = p[:, k] = -np.inf
+        self.row_bad -= self.bad[:, k]
+        self.col_bad -= self.bad[k, :]
+        self.sums -= self.square[:, k]
+        rows = np.nonzero(self.alive & (self.row_at == k))[0]
+        if len(rows):
+            self.row_at[rows] = p[rows].argmax(axis=1)
+            self.row[rows] = p[rows, self.row_at[rows]]
+        cols = np.nonzero(self.alive & (self.col_at == k))[0]
+        if len(cols):
+            self.col_at[cols] = p[:, cols].argmax(axis=0)
+            self.col[cols] = p[self.col_at[cols], cols]
 
 
 def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarray, gap: int) -> np.ndarray:
@@ -335,6 +394,12 @@ class HubChooser:
         self.available = np.ones(len(sets.members), dtype=bool)
         self.hubs: list[Hub] = []
 
+    # Sets of at least PEEL_FROM members drop their disagreeing members by a Peeling of one cut matrix, checked
+    # again exactly once PEEL_SHARE of them have gone, the medoid moved, or it passes: the one-at-a-time loop
+    # costs O(J·M³) for a set that fails, which on a whole library's sets of a thousand members was graph's time.
+    PEEL_FROM = 64
+    PEEL_SHARE = 0.25
+
     def make(self, seed: int, hand: bool, min_members: int) -> Hub | None:
         """The hub of seed's match set (available members only), or None when too few members stay."""
         sets, gap, available, distance = self.sets, self.gap, self.available, self.distance
@@ -357,32 +422,50 @@ class HubChooser:
                 and most_alike(m) < min_members):
             return None  # every member left must land and lift its feet as the medoid does: too few can
 
-        def motion(m, medoid):
-            dev = self.disagreement(m, medoid) if self.disagreement is not None and len(m) > 1 else np.zeros(len(m))
+        def motion(m, medoid):  # each member's worst cut, and the cut matrix where the cuts decide
+            if self.disagreement is None or len(m) <= 1:
+                return np.zeros(len(m)), None
+            cuts = getattr(self.disagreement, "cuts", None)
+            dev, matrix = cuts(m, medoid) if cuts is not None else (self.disagreement(m, medoid), None)
             dev[hand & (m == seed)] = 0.0
-            return dev
+            return dev, matrix
 
         fewest = 1 if hand else min_members
         while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
             if len(m) < fewest:
                 return None  # what remains would be dropped below anyway: stop dropping
-            mi, row = medoid_of(m, distance, self.memo.square(m) if self.memo is not None else None)
+            square = self.memo.square(m) if self.memo is not None else None
+            mi, row = medoid_of(m, distance, square)
             far = (row > self.threshold) & ~(hand & (m == seed))
             if self.keep_outliers:
                 outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
-                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi]))
+                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi])[0])
                              if x > self.motion_bound]
                 break
             if far.any():
                 outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
                 m = m[~far]
                 continue
-            dev = motion(m, m[mi])
+            dev, matrix = motion(m, m[mi])
             worst = int(np.argmax(dev))
             if dev[worst] <= self.motion_bound:
                 break
-            outliers.append((int(m[worst]), float(row[worst]), "motion"))
-            m = np.delete(m, worst)
+            if matrix is None or square is None or len(m) < self.PEEL_FROM:
+                outliers.append((int(m[worst]), float(row[worst]), "motion"))
+                m = np.delete(m, worst)
+                continue
+            peel, start = Peeling(matrix, square, hand & (m == seed)), len(m)
+            while True:  # drop the worst until it passes, the medoid moves or a share has gone; then check again
+                peel.drop(worst)
+                outliers.append((int(m[worst]), float(row[worst]), "motion"))
+                left = int(peel.alive.sum())
+                if left < fewest or left <= (1 - self.PEEL_SHARE) * start or peel.medoid() != mi:
+                    break
+                dev = peel.worst()
+                worst = int(np.argmax(dev))
+                if dev[worst] <= self.motion_bound:
+                    break
+            m = m[peel.alive]
         if len(m) < fewest:
             return None
         return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
@@ -646,4 +729,4 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
 
 
 __all__ = ["Edge", "GraphError", "Hub", "HubChooser", "MatchSets", "MemberLists", "MotionAgreement", "PairMemo",
-           "build_edges", "choose_hubs", "medoid_of", "parse_hubs_file", "suggest"]
+           "build_edges", "choose_hubs", "medoid_of", "parse_hubs_file", "suggest", "worst_cuts"]

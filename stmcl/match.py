@@ -134,37 +134,50 @@ def matches_schema(clip_names: list[str], provenance: dict):
     return pa.schema(fields, metadata=meta)
 
 
-def matches_tables(corpus: Corpus, m: Matches, alignment, contacts, schema, chunk: int = ROW_GROUP):
-    """matches.parquet's row groups in the CSV's order; ``alignment(rows, cols)`` → (θ, x0, z0), asked a
-    chunk at a time (the alignments of every match at once would be the largest allocation of the run)."""
+def matches_table(corpus: Corpus, m: Matches, theta, x0, z0, codes: np.ndarray, dictionary, schema):
+    """One row group of matches.parquet: ``m``'s matches in the CSV's order with their alignments; ``codes``: each
+    frame's contact code, an index into ``dictionary``."""
     import pyarrow as pa
 
     starts = np.asarray(corpus.clip_starts, dtype=np.int64)
-    names, codes = np.unique(np.asarray(contacts).astype(str), return_inverse=True)
-    dictionary = pa.array(names.tolist(), pa.string())
-    codes = codes.astype(np.int8)
-    for k in range(0, max(len(m), 1), chunk):
-        rows, cols = m.rows[k:k + chunk].astype(np.int64), m.cols[k:k + chunk].astype(np.int64)
-        ca = np.searchsorted(starts, rows, side="right") - 1
-        cb = np.searchsorted(starts, cols, side="right") - 1
-        theta, x0, z0 = alignment(rows, cols) if len(rows) else (np.zeros(0),) * 3
-        columns = [ca, rows - starts[ca], cb, cols - starts[cb]]
-        columns = [pa.array(np.asarray(c, dtype=np.int32)) for c in columns]
-        columns += [pa.array(np.asarray(c, dtype=np.float32)) for c in (m.distance[k:k + chunk], theta, x0, z0)]
-        columns += [pa.DictionaryArray.from_arrays(pa.array(codes[f]), dictionary) for f in (rows, cols)]
-        yield pa.Table.from_arrays(columns, schema=schema)
+    rows, cols = m.rows.astype(np.int64), m.cols.astype(np.int64)
+    ca = np.searchsorted(starts, rows, side="right") - 1
+    cb = np.searchsorted(starts, cols, side="right") - 1
+    columns = [ca, rows - starts[ca], cb, cols - starts[cb]]
+    columns = [pa.array(np.asarray(c, dtype=np.int32)) for c in columns]
+    columns += [pa.array(np.asarray(c, dtype=np.float32)) for c in (m.distance, theta, x0, z0)]
+    columns += [pa.DictionaryArray.from_arrays(pa.array(codes[f]), dictionary) for f in (rows, cols)]
+    return pa.Table.from_arrays(columns, schema=schema)
 
 
-def write_matches_parquet(path, corpus: Corpus, found: Matches, alignment, contacts, provenance: dict) -> None:
-    """matches.parquet (zstd), a row group at a time, to a temporary name renamed when complete."""
+def write_matches_files(folder, corpus: Corpus, found: Matches, alignment, contacts, provenance: dict,
+                        with_csv: bool) -> None:
+    """matches.parquet (zstd) and, ``with_csv``, matches.csv, a row group at a time, each to a temporary name
+    renamed when complete. ``alignment(rows, cols)`` → (θ, x0, z0) is asked once per row group for both files
+    (the alignments of every match at once would be the largest allocation of the run)."""
+    import contextlib
+
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     from .run import atomic_writer
 
     schema = matches_schema([c.name for c in corpus.clips], provenance)
-    with atomic_writer(path) as fh, pq.ParquetWriter(fh, schema, compression="zstd") as writer:
-        for table in matches_tables(corpus, found, alignment, contacts, schema):
-            writer.write_table(table)
+    names, codes = np.unique(np.asarray(contacts).astype(str), return_inverse=True)
+    dictionary, codes = pa.array(names.tolist(), pa.string()), codes.astype(np.int8)
+    with contextlib.ExitStack() as files:
+        parquet = files.enter_context(pq.ParquetWriter(files.enter_context(
+            atomic_writer(os.path.join(folder, "matches.parquet"))), schema, compression="zstd"))
+        csv = files.enter_context(atomic_writer(os.path.join(folder, "matches.csv"))) if with_csv else None
+        if csv is not None:
+            csv.write((MATCH_HEADER + "\n").encode())
+        for k in range(0, max(len(found), 1), ROW_GROUP):  # an empty run still gets its (empty) row group
+            part = found.select(slice(k, k + ROW_GROUP))
+            theta, x0, z0 = alignment(part.rows, part.cols) if len(part) else (np.zeros(0),) * 3
+            parquet.write_table(matches_table(corpus, part, theta, x0, z0, codes, dictionary, schema))
+            for text in (matches_csv(corpus, part, theta, x0, z0, contacts, header=False)
+                         if csv is not None and len(part) else ()):
+                csv.write(text)
 
 
 def format_matches(corpus: Corpus, m: Matches, theta, x0, z0, contacts) -> str:
@@ -449,11 +462,8 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         def alignment(rows, cols):
             return engine.pairs(prepared.features, None, rows, cols)[1:]
 
-        write_matches_parquet(os.path.join(partial, "matches.parquet"), corpus, found, alignment,
-                              prepared.contacts, provenance)
         with_csv = csv_wanted(options.matches_format, len(found))
-        if with_csv:
-            write_matches(os.path.join(partial, "matches.csv"), corpus, found, alignment, prepared.contacts)
+        write_matches_files(partial, corpus, found, alignment, prepared.contacts, provenance, with_csv)
         timings["matches"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -475,19 +485,6 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
 def csv_wanted(matches_format: str, count: int) -> bool:
     """Whether matches.csv is written beside matches.parquet (``--matches-format``)."""
     return matches_format == "both" or (matches_format == "auto" and count <= CSV_AUTO_MAX_ROWS)
-
-
-def write_matches(path, corpus: Corpus, found: Matches, alignment, contacts) -> None:
-    """matches.csv, written a chunk at a time to a temporary name and renamed when complete;
-    ``alignment(rows, cols)`` → (θ, x0, z0), asked a row group at a time."""
-    from .run import atomic_writer
-
-    with atomic_writer(path) as fh:
-        fh.write((MATCH_HEADER + "\n").encode())
-        for k in range(0, len(found), ROW_GROUP):
-            part = found.select(slice(k, k + ROW_GROUP))
-            for text in matches_csv(corpus, part, *alignment(part.rows, part.cols), contacts, header=False):
-                fh.write(text)
 
 
 def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, resolved: dict, provenance: dict) -> list:

@@ -945,9 +945,10 @@ def test_join_components_option(bandai_graph, bandai_match, tmp_path):
 
 # --- hub choice's shortcuts equal what they replace (issue 22) ------------------------------------------------
 
-def test_pair_memo_is_the_alignments(bandai_match):
+@pytest.mark.parametrize("square", [False, True], ids=["alignment calls", "matrix products"])
+def test_pair_memo_is_the_alignments(bandai_match, square):
     """PairMemo's lookups (either order of a pair, a frame with itself) are the numbers a direct alignments
-    call gives, to float rounding (direct calls of other batch sizes differ that much among themselves), and
+    call gives, to float rounding, prepared by alignment calls or by square_from_features' matrix products (direct calls of other batch sizes differ that much among themselves), and
     its square gives medoid_of's medoid and row; pairs outside the set are computed."""
     from stmcl.context import RunContext
     from stmcl.hubs import PairMemo, medoid_of
@@ -955,7 +956,7 @@ def test_pair_memo_is_the_alignments(bandai_match):
     ctx = RunContext(bandai_match)
     rng = np.random.default_rng(7)
     frames = np.sort(rng.choice(ctx.corpus.frames, 60, replace=False))
-    memo = PairMemo(ctx.alignments)
+    memo = PairMemo(ctx.alignments, ctx.alignment_square if square else None)
     memo.CHUNK = 500  # several chunks
     memo.prepare(frames)
     rows, cols = rng.choice(frames, 400), rng.choice(frames, 400)
@@ -994,6 +995,61 @@ def test_motion_jumps_equal_the_direct_difference(bandai_match):
     want = jump + off[:, None] + off[None, :]
     assert np.array_equal(np.isnan(got), np.isnan(want)) and np.isnan(want).any()
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.nanmax(want))
+
+
+def test_peeling_drops_as_the_loop_does_on_one_cut_matrix():
+    """Peeling (large sets' drop loop on one cut matrix): after every drop its worst() equals worst_cuts of the
+    members still in, so it drops in the order the one-at-a-time loop drops on that matrix; NaN cuts (clip
+    ends) count for nothing; a kept member (a hand-picked seed) never goes; the medoid follows the sums."""
+    from stmcl.hubs import Peeling, worst_cuts
+
+    rng = np.random.default_rng(11)
+    n = 90
+    cuts = rng.gamma(2.0, 1.0, (n, n))
+    cuts[3, :] = cuts[:, 7] = np.nan  # member 3 has no frames before it, 7 none after
+    x = rng.normal(size=(n, 2))
+    square = np.linalg.norm(x[:, None] - x[None], axis=2)
+    keep = np.zeros(n, dtype=bool)
+    keep[10] = True
+    peel, alive = Peeling(cuts, square, keep), np.arange(n)
+    for _ in range(n - 5):
+        want = worst_cuts(cuts[np.ix_(alive, alive)])
+        want[alive == 10] = 0.0
+        got = peel.worst()
+        np.testing.assert_allclose(got[alive], want, rtol=1e-12, atol=1e-12)
+        assert np.all(got[~peel.alive] == -np.inf)
+        assert peel.medoid() == alive[int(np.argmin(square[np.ix_(alive, alive)].sum(axis=1)))]
+        k = int(np.argmax(got))
+        assert k == alive[int(np.argmax(want))] and k != 10
+        peel.drop(k)
+        alive = alive[alive != k]
+
+
+def test_large_sets_keep_hubs_that_pass_the_exact_check(bandai_match):
+    """With every set peeled (PEEL_FROM 1), each hub still passes the exact motion check around its medoid,
+    and about as many hubs are found as by the one-at-a-time loop."""
+    import importlib
+
+    from stmcl.context import RunContext
+    from stmcl.hubs import HubChooser
+
+    graph = importlib.import_module("stmcl.graph")
+    ctx = RunContext(bandai_match)
+    sets = graph.MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
+    plants = graph._contacts(ctx)[1]
+    found = {}
+    for peel_from in (10**9, 1):
+        with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(HubChooser, "PEEL_FROM", peel_from)
+            hubs, _, _, bound = graph._choose(ctx, sets, graph.GraphOptions(join_components=False,
+                                                                             max_edge_seconds=np.inf), plants)
+        agreement = graph.MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts,
+                                          lambda r, c: ctx.alignments(r, c)[1], graph.VELOCITY_WEIGHT / ctx.window,
+                                          plants)
+        for h in hubs:
+            assert np.max(agreement(h.members, h.medoid)) <= bound, (peel_from, h.id)
+        found[peel_from] = len(hubs)
+    assert found[10**9] > 10 and abs(found[1] - found[10**9]) <= 0.2 * found[10**9], found
 
 
 def test_graph_picture_at_scale(tmp_path):

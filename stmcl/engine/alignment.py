@@ -25,6 +25,33 @@ def pair_terms(a: Features, b: Features, rows, cols, dtype=np.float64):
     return den, num, ver
 
 
+def square_from_features(a: Features, frames) -> tuple[np.ndarray, np.ndarray]:
+    """D and θ between every two of ``frames`` ([n, n] each; D symmetric, θ antisymmetric), as
+    :func:`pairs_from_features` gives them for each pair, float64: per window frame, the joint sums of
+    :func:`pair_terms` for all pairs at once are one matrix product of the frames' features ([n, 2J + 2] each),
+    so a set of a thousand frames takes BLAS a fraction of a second instead of half a million window loops."""
+    frames = np.asarray(frames, dtype=np.int64)
+    wt, wj = a.spec.time_weights, a.spec.joint_weights
+    n = len(frames)
+    den, num, ver = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
+    for t in range(len(wt)):
+        f = a.frames[frames, t]
+        ux, uz, v = a.ux[f], a.uz[f], a.v[f]
+        dx, dz = a.dx[frames, t][:, None], a.dz[frames, t][:, None]
+        my = a.my[frames, t]
+        left = np.concatenate([ux * wj, uz * wj, dx, dz], axis=1)
+        den += wt[t] * (left @ np.concatenate([ux, uz, dx, dz], axis=1).T)
+        num += wt[t] * (left @ np.concatenate([uz, -ux, dz, -dx], axis=1).T)
+        ver += wt[t] * ((v * wj) @ v.T - 0.5 * (my[:, None] - my[None, :]) ** 2)
+    self_term = a.self_term[frames]
+    d = np.maximum(self_term[:, None] + self_term[None, :] - 2 * ver - 2 * np.hypot(num, den), 0.0)
+    theta = np.arctan2(num, den)
+    upper = np.triu(np.ones((n, n), dtype=bool))  # one value per pair, whichever order it is asked in
+    d = np.where(upper, d, d.T)
+    theta = np.where(upper, theta, -theta.T)
+    return d, theta
+
+
 def pairs_from_features(a: Features, b: Features, rows, cols):
     """D, θ, x0, z0 for pairs (rows[n] of a, cols[n] of b), float64."""
     rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
