@@ -266,7 +266,9 @@ class MotionAgreement:
         rhs = np.concatenate([-2 * q, one, (q * q).sum(axis=2, keepdims=True)], axis=2)
         square = lhs @ rhs.transpose(0, 2, 1)
         jump = np.sqrt(np.maximum(square.max(axis=0), 0.0))
-        off = 0.5 * self.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
+        dv = v - mean_v
+        off = np.sqrt((dv * dv).sum(axis=2)).max(axis=1)  # = np.linalg.norm's, to the bit, without its checks
+        off = 0.5 * self.velocity_weight * np.where(np.isnan(off), 0.0, off)
         return jump + off[:, None] + off[None, :]
 
     def most_alike(self, members: np.ndarray) -> int:
@@ -284,14 +286,13 @@ class MotionAgreement:
             frames = last[1]
             at = np.minimum(np.searchsorted(frames, members), len(frames) - 1)
             if np.array_equal(frames[at], members):
-                return [a[at] for a in last[2]]
+                return list(last[2][:, at])
         frames = np.unique(members)
         th, zero = self.align(np.full(len(frames), medoid), frames), np.zeros(len(frames))
-        turned = [floor.apply_points((th, zero, zero), a[frames])
-                  for a in (self.centre, self.before, self.after, self.velocity)]
+        turned = np.stack([floor.apply_points((th, zero, zero), a[frames])
+                           for a in (self.centre, self.before, self.after, self.velocity)])  # [4, F, J, 3]
         self._last = (medoid, frames, turned)
-        at = np.searchsorted(frames, members)
-        return [a[at] for a in turned]
+        return list(turned[:, np.searchsorted(frames, members)])
 
     def __call__(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """Per member: its worst cut, in or out, with any member (0 where it has none); infinite for a
