@@ -64,28 +64,42 @@ class MatchSets:
         return cls.from_pairs(starts[matches["clip_a"]] + matches["frame_a"],
                               starts[matches["clip_b"]] + matches["frame_b"], starts)
 
+    CHUNK = 1 << 24  # pairs checked at a time: a library's temporaries stay small beside its two arrays
+
     @classmethod
     def from_pairs(cls, rows: np.ndarray, cols: np.ndarray, clip_starts) -> "MatchSets":
         """From matched corpus-frame pairs (row's set holds col), as :func:`stmcl.run.read_match_frames` reads
-        them: already in (row, col) order when stmcl wrote them, so sorted only when they are not."""
+        them: already in (row, col) order when stmcl wrote them, so sorted only when they are not. Beside the
+        two arrays (read, not copied, when in order) it takes the sets' one array and chunk-sized temporaries."""
         starts = np.asarray(clip_starts, dtype=np.int64)
         n = int(starts[-1])
         rows, cols = np.asarray(rows), np.asarray(cols)
-        step_row, step_col = np.diff(rows), np.diff(cols)
-        if not np.all((step_row > 0) | ((step_row == 0) & (step_col > 0))):  # sort; drop repeats
+        if not cls._in_order(rows, cols):  # sort; drop repeats and a frame's pair with itself
             order = np.lexsort((cols, rows))
             rows, cols = rows[order], cols[order]
             keep = np.ones(len(rows), dtype=bool)
             keep[1:] = (rows[1:] != rows[:-1]) | (cols[1:] != cols[:-1])
+            keep &= rows != cols
             rows, cols = rows[keep], cols[keep]
-        del step_row, step_col
-        alone = rows != cols  # a frame's own pair is inserted below, once
-        rows, cols = rows[alone], cols[alone]
         bounds = np.searchsorted(rows, np.arange(n + 1))
-        before_self = np.bincount(rows[cols < rows], minlength=n)
+        before_self = np.zeros(n, dtype=np.int64)  # per row, its members before itself: where it goes in
+        for lo in range(0, len(rows), cls.CHUNK):
+            r, c = rows[lo:lo + cls.CHUNK], cols[lo:lo + cls.CHUNK]
+            before_self += np.bincount(r[c < r], minlength=n)
         frames = np.insert(cols, bounds[:-1] + before_self, np.arange(n, dtype=cols.dtype))
         clip_of = np.repeat(np.arange(len(starts) - 1, dtype=np.int32), np.diff(starts))
         return cls(MemberLists(frames, bounds + np.arange(n + 1)), clip_of, starts)
+
+    @classmethod
+    def _in_order(cls, rows: np.ndarray, cols: np.ndarray) -> bool:
+        """Whether the pairs are strictly increasing in (row, col) with no frame paired with itself."""
+        for lo in range(0, len(rows), cls.CHUNK):
+            hi = min(lo + cls.CHUNK + 1, len(rows))  # one pair of overlap with the next chunk
+            r, c = rows[lo:hi], cols[lo:hi]
+            step_row, step_col = np.diff(r), np.diff(c)
+            if np.any(r == c) or not np.all((step_row > 0) | ((step_row == 0) & (step_col > 0))):
+                return False
+        return True
 
     def score(self, frame: int, available: np.ndarray | None = None) -> tuple[int, int]:
         """(distinct clips, members) of a frame's set, counting only available members."""

@@ -451,14 +451,17 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
                                  corpus.clip_starts, provenance)
         if overview is not None:
             preload_matplotlib()  # for the preview, while the tiles run
-        merger = Merger(job, blocks, overview)
+        keep = None
+        if options.same_contacts:  # applied as tiles arrive: the matches of other contacts are never held
+            codes = np.unique(prepared.contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
+
+            def keep(rows, cols):
+                return codes[rows] == codes[cols]
+        merger = Merger(job, blocks, overview, keep)
         tiles = tile_stage(merger)
 
         t = time.perf_counter()
         found = merger.matches()
-        if options.same_contacts:
-            codes = np.unique(prepared.contacts, return_inverse=True)[1].astype(np.uint8)  # 1 byte a frame
-            found = found.select(codes[found.rows] == codes[found.cols])
         def alignment(rows, cols):
             return engine.pairs(prepared.features, None, rows, cols)[1:]
 
@@ -615,4 +618,4 @@ def _remove_if_unused(run_path, remove_folder: bool) -> None:
 
 __all__ = ["CorpusOptions", "EngineOptions", "IMAGES", "MATCH_HEADER", "MINIMA", "MatchError", "MatchOptions",
            "Matches", "clean_leftovers", "format_matches", "match_corpus", "match_settings", "parse_threshold",
-           "resolve_threshold", "run_match", "sample_distances", "write_matches"]
+           "resolve_threshold", "run_match", "sample_distances", "write_matches_files"]

@@ -182,16 +182,39 @@ def stream_tiles(engine, features, job: TileJob, indices):
 # --- merging ---------------------------------------------------------------------------------
 
 class Merger:
-    """Puts tile results into the outputs; independent of the order results arrive in."""
+    """Puts tile results into the outputs; independent of the order results arrive in.
 
-    def __init__(self, job: TileJob, blocks=None, overview=None):
+    Matches are kept per band of BAND_ROWS rows as tiles arrive (a tile's two views fall into two bands), so
+    that :meth:`matches` sorts one band at a time into the final arrays and lets each band's pieces go:
+    a whole library's 188 M matches then take their final arrays and one band more, not the tiles' arrays,
+    a concatenated copy, a sort key and its order at once (10 GiB)."""
+
+    BAND_ROWS = 1 << 14
+
+    def __init__(self, job: TileJob, blocks=None, overview=None, keep=None):
         self.job, self.blocks, self.overview = job, blocks, overview
-        self._matches: dict[int, tuple] = {}
+        self.keep = keep  # (rows, cols) → which of those matches to keep (None: all)
+        self._seen: set[int] = set()
+        self._bands: dict[int, list] = {}
 
     def add(self, res: TileResult) -> None:
-        if res.index in self._matches:
+        if res.index in self._seen:
             return  # a tile computed twice (a retried task): identical, keep one
-        self._matches[res.index] = (res.rows, res.cols, res.d)
+        self._seen.add(res.index)
+        rows, cols, d = res.rows, res.cols, res.d
+        if self.keep is not None and len(rows):
+            kept = self.keep(rows, cols)
+            rows, cols, d = rows[kept], cols[kept], d[kept]
+        if len(rows) > 1 and np.any(rows[1:] < rows[:-1]):  # a TileResult's are sorted; not trusted blindly
+            order = np.argsort(rows, kind="stable")
+            rows, cols, d = rows[order], cols[order], d[order]
+        if len(rows):  # sorted by row: each band's share is a slice
+            first, last = int(rows[0]) // self.BAND_ROWS, int(rows[-1]) // self.BAND_ROWS
+            cuts = np.searchsorted(rows, np.arange(first, last + 2) * self.BAND_ROWS)
+            for b, lo, hi in zip(range(first, last + 1), cuts[:-1], cuts[1:]):
+                if hi > lo:  # a tile in two bands: copies, so that its arrays go when the first band is sorted
+                    piece = (rows[lo:hi], cols[lo:hi], d[lo:hi])
+                    self._bands.setdefault(b, []).append(tuple(a.copy() for a in piece) if first < last else piece)
         if self.overview is not None:
             for gr, gc, v in res.overview:
                 self.overview.add_pooled(gr, gc, v)
@@ -201,14 +224,20 @@ class Merger:
 
     @property
     def count(self) -> int:
-        return len(self._matches)
+        return len(self._seen)
 
     def matches(self) -> Matches:
-        """Every tile's candidates, sorted by (row, column); once (the tiles' own arrays are released)."""
-        parts = [Matches(*self._matches[k]) for k in sorted(self._matches)]
-        for k in self._matches:  # the merged copy is all that is kept: the tiles' arrays go (count stays)
-            self._matches[k] = ()
-        return Matches.concatenate(parts)
+        """Every tile's kept candidates, sorted by (row, column); once (each band's pieces go as it is sorted)."""
+        total = sum(len(r) for pieces in self._bands.values() for r, _, _ in pieces)
+        rows, cols = np.empty(total, np.int32), np.empty(total, np.int32)
+        distance = np.empty(total, np.float32)
+        at = 0
+        for b in sorted(self._bands):
+            band = Matches.concatenate(Matches(*piece) for piece in self._bands.pop(b))
+            rows[at:at + len(band)], cols[at:at + len(band)] = band.rows, band.cols
+            distance[at:at + len(band)] = band.distance
+            at += len(band)
+        return Matches(rows, cols, distance)
 
 
 # --- persistence -------------------------------------------------------------------------------

@@ -637,10 +637,13 @@ def _old_member_lists(rows, cols, n):
 
 
 @pytest.mark.parametrize("order", ["sorted", "shuffled with repeats and self pairs"])
-def test_match_sets_from_pairs_equal_the_per_frame_lists(order):
+def test_match_sets_from_pairs_equal_the_per_frame_lists(order, monkeypatch):
     """MatchSets.from_pairs gives every frame the set the per-frame construction gave (sorted, itself once),
-    from pairs in stmcl's order or in any order (then sorted, repeats dropped); scores() equals score()."""
+    from pairs in stmcl's order or in any order (then sorted, repeats dropped), checked in chunks of any size;
+    scores() equals score()."""
     from stmcl.hubs import MatchSets
+
+    monkeypatch.setattr(MatchSets, "CHUNK", 97)  # chunk edges fall inside rows and between disorders
 
     rng = np.random.default_rng(7)
     starts = np.array([0, 40, 41, 130, 200])  # a one-frame clip, frames with no match

@@ -739,3 +739,33 @@ def test_contact_states_on_walk(oracle):
     print(f"\ncontacts on {corpus.clips[k].name}: {counts}")
     assert counts["LR"] > 0, counts
     assert counts["L-"] > 0 and counts["-R"] > 0, counts
+
+
+def test_merger_sorts_band_by_band_in_any_arrival_order(monkeypatch):
+    """Merger keeps tiles' matches per band of rows and sorts a band at a time: the result equals one sort of
+    every kept match (tiles in any order, tiles spanning several bands, a retried tile, the keep predicate)."""
+    from stmcl.engine.minima import Matches
+    from stmcl.tiles import Merger, TileJob, TileResult
+
+    monkeypatch.setattr(Merger, "BAND_ROWS", 64)
+    rng = np.random.default_rng(5)
+    job = TileJob(("numpy", None, 0), 128, 1000, (0, 1000), 1.0, 5, "row", "none", 8)
+    rows, cols = rng.integers(0, 1000, 12000), rng.integers(0, 1000, 12000)
+    key = np.unique((rows << 32) | cols)  # every pair in one tile only, as the grid's cores are
+    owner = (key >> 32) // 100 * 4 + rng.integers(0, 4, len(key))  # 40 tiles, each over 100 rows: two bands
+    tiles = []
+    for index in range(40):
+        k = key[owner == index]
+        m = Matches.sorted(k >> 32, k & 0xFFFFFFFF, rng.random(len(k)).astype(np.float32))
+        tiles.append(TileResult(index, m.rows, m.cols, m.distance))
+    keep = lambda rows, cols: (rows + cols) % 3 != 0  # noqa: E731
+    merger = Merger(job, keep=keep)
+    for k in rng.permutation(len(tiles)):
+        merger.add(tiles[k])
+    merger.add(tiles[3])  # computed twice: kept once
+    got = merger.matches()
+    want = Matches.concatenate(Matches(t.rows, t.cols, t.d) for t in tiles)
+    want = want.select(keep(want.rows, want.cols))
+    assert merger.count == len(tiles) and len(got) == len(want) > 1000
+    for k in ("rows", "cols", "distance"):
+        np.testing.assert_array_equal(getattr(got, k), getattr(want, k), err_msg=k)
