@@ -8,6 +8,7 @@ import click
 
 from stmcl.graph import GraphOptions, component_families, export_format, export_graph, run_graph, suggest_hubs
 
+from .options import progress_bar
 from .verbosity import format_number, is_quiet
 
 log = logging.getLogger("stmcl")
@@ -44,7 +45,8 @@ log = logging.getLogger("stmcl")
               help="Also write the graph for other tools: GraphML, or node-link JSON (networkx reads both as a "
                    "MultiDiGraph: one node per hub, one edge per graph edge).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
-def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, join_components,
+@click.pass_context
+def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, join_components,
             component, suggest_count, force, export, as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
     if min_members < 1:
@@ -72,7 +74,8 @@ def command(run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max
                            join_components=join_components, component=component, force=force)
     if export:
         export_format(export)  # a bad name is refused before the graph is built
-    result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]))
+    with progress_bar(None, "choosing hubs", is_quiet(ctx)) as wrap:
+        result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap)
     if export:
         export_graph(result, export)
     s = result["summary"]

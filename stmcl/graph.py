@@ -310,7 +310,8 @@ def _contacts(ctx: RunContext):
     return contact_states(ctx.corpus, model), plants  # matches ignoring contacts (--no-same-contacts): hubs too
 
 
-def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> tuple[list[Hub], int, int, float]:
+def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants,
+            progress=None) -> tuple[list[Hub], int, int, float]:
     """Hubs (hand-picked, greedy, then inside long edges, then members that join components), how many hubs
     were added inside long edges and members to join components, and the motion bound of their cuts."""
     by_hand = []
@@ -324,7 +325,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants) -> 
     motion_bound = ctx.corpus.median_velocity_change()
     chooser = HubChooser(sets, pairs.distance, ctx.threshold, ctx.min_gap, options.keep_outliers, agreement,
                          motion_bound, pairs)
-    hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only)
+    hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only, progress)
     max_frames = _max_frames(ctx, options)
     split = joined = 0
     if hubs and max_frames is not None and not options.hubs_only:
@@ -554,9 +555,10 @@ def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:
                         "(a ring per component, which do not join; hubs by id, clips and times in graph.json)"))
 
 
-def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") -> dict:
+def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "", progress=None) -> dict:
     """Read a match run (a folder or a RunContext), choose hubs, build and prune the graph; write graph.json
     and graph.png atomically, together. Returns graph.json's content (its summary also has ``seconds``).
+    ``progress(items, length)`` wraps the hub choice's steps (a bar on a library's long runs).
 
     Edges longer than ``options.max_edge_seconds`` get extra hubs inside them (:meth:`HubChooser.split_long_edges`);
     those that stay too long are dropped (listed among the pruned edges, reason "too long")."""
@@ -574,7 +576,7 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "") ->
                          "): a new graph would drop them; rerun with --force to replace them (then `stmcl snap` again)")
     sets = MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
     contacts, plants = _contacts(ctx)
-    hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants)
+    hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants, progress)
     pruned = _prune(ctx, sets, hubs, options)
     summary = _summary(ctx, pruned, split, joined, contacts, options)
     warn_dropped_components(summary["components"])

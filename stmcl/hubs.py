@@ -491,8 +491,9 @@ class HubChooser:
         self.available[block_frames(hub.members, self.sets.clip_of, self.sets.clip_starts, self.gap)] = False
 
     def choose(self, min_members: int = 3, max_hubs: int | None = None, by_hand: list[int] | None = None,
-               hubs_only: bool = False) -> list[Hub]:
-        """Hand-picked hubs, then (unless hubs_only) greedy ones until no set of min_members is left."""
+               hubs_only: bool = False, progress=None) -> list[Hub]:
+        """Hand-picked hubs, then (unless hubs_only) greedy ones until no set of min_members is left;
+        ``progress(steps, length)`` wraps the greedy steps (one per candidate set taken from the queue)."""
         sets, available = self.sets, self.available
         for seed in by_hand or []:
             if not available[seed]:
@@ -504,8 +505,17 @@ class HubChooser:
         clips, counts = sets.scores()
         heap = [(-int(c), -int(k), int(f)) for f, (c, k) in enumerate(zip(clips, counts)) if k >= min_members]
         heapq.heapify(heap)
+        steps = self._greedy(heap, min_members, max_hubs)
+        for _ in progress(steps, len(heap)) if progress is not None else steps:
+            pass
+        return self.hubs
+
+    def _greedy(self, heap: list, min_members: int, max_hubs: int | None):
+        """The greedy hubs from the queue of (−clips, −members, frame), best first; yields after each step."""
+        sets, available = self.sets, self.available
         while heap and (max_hubs is None or len(self.hubs) < max_hubs):
             neg_clips, neg_count, f = heapq.heappop(heap)
+            yield f
             if not available[f]:
                 continue
             clips, count = sets.score(f, available)
@@ -518,7 +528,6 @@ class HubChooser:
                 available[f] = False
                 continue
             self.take(hub)
-        return self.hubs
 
     def split_long_edges(self, max_frames: int, max_hubs: int | None = None, min_members: int = 2) -> int:
         """Extra hubs inside edges longer than max_frames, longest edge first: at the frame of the edge whose
