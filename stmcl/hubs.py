@@ -422,6 +422,11 @@ class HubChooser:
         m = m[available[m]]
         if not available[seed]:
             return None
+        most_alike = getattr(self.disagreement, "most_alike", None)
+        feet_decide = (most_alike is not None and not hand and not self.keep_outliers
+                       and np.isfinite(self.motion_bound))
+        if feet_decide and most_alike(m) < min_members:
+            return None  # as below, before the set's pair table: the members only go from here
         if self.memo is not None:
             self.memo.prepare(m)
         # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
@@ -432,9 +437,7 @@ class HubChooser:
                 kept.append(int(f))
         m = np.array(sorted(kept), dtype=np.int64)
         outliers = []
-        most_alike = getattr(self.disagreement, "most_alike", None)
-        if (most_alike is not None and not hand and not self.keep_outliers and np.isfinite(self.motion_bound)
-                and most_alike(m) < min_members):
+        if feet_decide and most_alike(m) < min_members:
             return None  # every member left must land and lift its feet as the medoid does: too few can
 
         def motion(m, medoid):  # each member's worst cut, and the cut matrix where the cuts decide
