@@ -427,18 +427,25 @@ class HubChooser:
                        and np.isfinite(self.motion_bound))
         if feet_decide and most_alike(m) < min_members:
             return None  # as below, before the set's pair table: the members only go from here
-        if self.memo is not None:
+        large = len(m) >= self.PEEL_FROM and feet_decide and hasattr(self.disagreement, "cuts")
+        if self.memo is not None and not large:
             self.memo.prepare(m)
         # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
-        kept = []
+        kept: dict = {}  # clip → its members kept so far
         closeness = distance(np.full(len(m), seed), m)
         for f, _ in sorted(zip(m, closeness), key=lambda fd: (fd[0] != seed, fd[1], fd[0])):
-            if all(sets.clip_of[f] != sets.clip_of[k] or abs(int(f) - int(k)) >= gap for k in kept):
-                kept.append(int(f))
-        m = np.array(sorted(kept), dtype=np.int64)
+            same_clip = kept.setdefault(int(sets.clip_of[f]), [])
+            if all(abs(int(f) - k) >= gap for k in same_clip):
+                same_clip.append(int(f))
+        m = np.array(sorted(f for frames in kept.values() for f in frames), dtype=np.int64)
         outliers = []
         if feet_decide and most_alike(m) < min_members:
             return None  # every member left must land and lift its feet as the medoid does: too few can
+        if large:
+            if not self._agree_around(m, seed, min_members):
+                return None
+            if self.memo is not None:
+                self.memo.prepare(m)
 
         def motion(m, medoid):  # each member's worst cut, and the cut matrix where the cuts decide
             if self.disagreement is None or len(m) <= 1:
@@ -487,6 +494,34 @@ class HubChooser:
         if len(m) < fewest:
             return None
         return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
+
+    def _agree_around(self, m: np.ndarray, seed: int, min_members: int) -> bool:
+        """Whether min_members of a large set can move alike around its seed (the drop loop below, with the seed
+        standing in for the medoid and the members that plant their feet as it does): a set that cannot is
+        dropped before its pair table, O(n²) alignments, which on a whole library was most of a failing set's
+        cost. The seed matched every member, so it is near the medoid, and a medoid turns the members by about
+        one rotation more, which moves no member's cuts against the others'."""
+        feet = self.disagreement.contacts
+        same = m[np.all((feet[m] == feet[seed]).reshape(len(m), -1), axis=1)] if feet is not None else m
+        if len(same) < min_members:
+            return True  # the seed's feet are not the set's: the exact loop decides
+        while len(same) >= min_members:
+            dev, matrix = self.disagreement.cuts(same, seed)
+            worst = int(np.argmax(dev))
+            if dev[worst] <= self.motion_bound:
+                return True
+            peel, start = Peeling(matrix, np.zeros((len(same), len(same))), np.zeros(len(same), dtype=bool)), len(same)
+            while True:
+                peel.drop(worst)
+                left = int(peel.alive.sum())
+                if left < min_members or left <= (1 - self.PEEL_SHARE) * start:
+                    break
+                dev = peel.worst()
+                worst = int(np.argmax(dev))
+                if dev[worst] <= self.motion_bound:
+                    break
+            same = same[peel.alive]
+        return False
 
     def take(self, hub: Hub) -> None:
         self.hubs.append(hub)
