@@ -154,6 +154,24 @@ def _loop_paths(at: np.ndarray, centres: np.ndarray, steps: int = 24) -> np.ndar
     return (at + 0.3 * out)[:, None, :] + ring[None, :, :]
 
 
+def _hub_texts(ax, hubs, pos, rings, groups, labels, unit: float) -> tuple[int, int]:
+    """Each hub's id on its marker (up to IDS_UP_TO hubs) and its label outside its ring (up to LABELS_UP_TO):
+    how many of each were drawn."""
+    ids = len(hubs) if len(hubs) <= IDS_UP_TO else 0
+    named = len(hubs) if len(hubs) <= LABELS_UP_TO else 0
+    for h in hubs if ids or named else ():
+        x, y = pos[h.id]
+        if ids:
+            ax.text(x, y, str(h.id), ha="center", va="center", fontsize=max(4.0, min(8.0, 0.4 * unit)), zorder=4)
+        if named:
+            cx, cy, r = rings[(groups or {}).get(h.id, 0)]
+            lx, ly = cx + (x - cx) * (1 + 0.9 / r), cy + (y - cy) * (1 + 0.9 / r)
+            name = _wrap_name(labels[h.id].split("\n")[0], 26)
+            ax.text(lx, ly, name + "\n" + "\n".join(labels[h.id].split("\n")[1:]) + f"\n{len(h.members)} members",
+                    ha="center", va="center", fontsize=6)
+    return ids, named
+
+
 def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, ring_titles: dict | None = None) -> dict:
     """Hubs on rings (one per component, ``groups``: hub id → component, ``ring_titles``: component → text),
     edges as arrows whose width grows with their count, self-loops as small rings; each hub's label only
@@ -205,18 +223,7 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
         xy = np.array([pos[h.id] for h in hubs])
         ax.scatter(xy[:, 0], xy[:, 1], s=area(np.array([len(h.members) for h in hubs])), c="tab:orange", zorder=3,
                    edgecolors="k", linewidths=0.5 * thin)
-    for h in hubs:
-        x, y = pos[h.id]
-        if len(hubs) <= IDS_UP_TO:
-            ax.text(x, y, str(h.id), ha="center", va="center", fontsize=max(4.0, min(8.0, 0.4 * unit)), zorder=4)
-            drawn["ids"] += 1
-        if len(hubs) <= LABELS_UP_TO:
-            cx, cy, r = rings[(groups or {}).get(h.id, 0)]
-            lx, ly = cx + (x - cx) * (1 + 0.9 / r), cy + (y - cy) * (1 + 0.9 / r)
-            name = _wrap_name(labels[h.id].split("\n")[0], 26)
-            ax.text(lx, ly, name + "\n" + "\n".join(labels[h.id].split("\n")[1:]) + f"\n{len(h.members)} members",
-                    ha="center", va="center", fontsize=6)
-            drawn["labels"] += 1
+    drawn["ids"], drawn["labels"] = _hub_texts(ax, hubs, pos, rings, groups, labels, unit)
     if len(rings) > 1:
         for c, (cx, cy, r) in rings.items():
             text = (ring_titles or {}).get(c, f"component {c}")
