@@ -38,11 +38,11 @@ class RunContext:
         """The match threshold T (squared corpus units, as D)."""
         return float(self.manifest["threshold"]["value"])
 
-    @property
+    @cached_property
     def clip_names(self) -> list[str]:
         return [c["name"] for c in self.manifest["clips"]]
 
-    @property
+    @cached_property
     def clip_frames(self) -> list[int]:
         return [c["frames"] for c in self.manifest["clips"]]
 
@@ -102,11 +102,12 @@ class RunContext:
 
         return pairs_from_features(self.features, self.features, np.asarray(rows), np.asarray(cols))
 
-    def alignment_square(self, frames):
-        """(D, θ) between every two of ``frames`` ([n, n] each), as :meth:`alignments` gives each pair."""
+    def alignment_square(self, frames, cols=None):
+        """(D, θ) between every two of ``frames`` ([n, n] each), as :meth:`alignments` gives each pair; with
+        ``cols``, between each of frames and each of cols."""
         from .engine.alignment import square_from_features
 
-        return square_from_features(self.features, np.asarray(frames))
+        return square_from_features(self.features, np.asarray(frames), cols)
 
     # --- the files later stages wrote ----------------------------------------------------------
 

@@ -364,9 +364,11 @@ class _Pruned:
     components: list[Component] = field(default_factory=list)  # every component with an edge, default first
     chosen: list[int] = field(default_factory=lambda: [0])  # the indices in ``components`` of those kept
     new_id: dict[int, int] = field(init=False)  # hub id → its id in graph.json (the kept hubs in order)
+    kept_ids: frozenset = field(init=False)  # ids of the edges inside a kept component
 
     def __post_init__(self):
         self.new_id = {h.id: n for n, h in enumerate(self.kept_hubs)}
+        self.kept_ids = frozenset().union(*(self.components[n].edges for n in self.chosen))
 
     @property
     def kept_hubs(self) -> list[Hub]:
@@ -374,7 +376,7 @@ class _Pruned:
 
     def kept(self, e: Edge) -> bool:
         """Inside one kept component (an edge from one kept component into another is on no cycle)."""
-        return any(e.id in self.components[n].edges for n in self.chosen)
+        return e.id in self.kept_ids
 
     @property
     def kept_edges(self) -> list[Edge]:

@@ -160,6 +160,7 @@ class PairMemo:
         f = np.unique(np.asarray(frames, dtype=np.int64))
         if self.square_of is not None:
             self.frames, (self.d, self.theta) = f, self.square_of(f)
+            np.fill_diagonal(self.d, 0.0)  # a frame's distance to itself, which rounding leaves at ~1e-16
             return
         n = len(f)
         ii, jj = np.triu_indices(n)  # the diagonal too: a frame's pair with itself is asked for
@@ -170,32 +171,46 @@ class PairMemo:
         self.frames, self.d, self.theta = f, np.zeros((n, n)), np.zeros((n, n))
         self.d[ii, jj] = self.d[jj, ii] = d
         self.theta[ii, jj], self.theta[jj, ii] = theta, -theta
+        np.fill_diagonal(self.d, 0.0)
 
     def __call__(self, rows, cols) -> tuple[np.ndarray, np.ndarray]:
         """(D, θ) of the pairs (rows[k], cols[k]), corpus frames."""
         rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+        found = self._lookup(rows, cols)
+        return found if found is not None else tuple(self.alignments(rows, cols)[:2])
+
+    def _lookup(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         n = len(self.frames)
         if n:
             i = np.minimum(np.searchsorted(self.frames, rows), n - 1)
             j = np.minimum(np.searchsorted(self.frames, cols), n - 1)
             if np.array_equal(self.frames[i], rows) and np.array_equal(self.frames[j], cols):
                 return self.d[i, j], self.theta[i, j]
-        d, theta = self.alignments(rows, cols)[:2]
-        return d, theta
+        return None
 
     def distance(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[0]
+
+    def distances_from(self, frame: int, frames: np.ndarray) -> np.ndarray:
+        """D of ``frame`` with each of ``frames``: a lookup when prepared, else one row of products (``square_of``)."""
+        rows, frames = np.full(len(frames), frame, dtype=np.int64), np.asarray(frames, dtype=np.int64)
+        found = self._lookup(rows, frames)
+        if found is not None:
+            return found[0]
+        if self.square_of is not None:
+            return self.square_of(rows[:1], frames)[0][0]
+        return self.alignments(rows, frames)[0]
 
     def square(self, frames: np.ndarray) -> np.ndarray | None:
         """D between every two of ``frames`` ([n, n], zero diagonal: :func:`medoid_of`'s matrix), or None
         when one is not in the prepared set."""
         n = len(self.frames)
+        if n == len(frames) and np.array_equal(self.frames, frames):
+            return self.d  # the prepared set itself (its diagonal is zero): read, not copied
         at = np.minimum(np.searchsorted(self.frames, frames), max(n - 1, 0))
         if not n or not np.array_equal(self.frames[at], frames):
             return None
-        d = self.d[np.ix_(at, at)]
-        np.fill_diagonal(d, 0.0)
-        return d
+        return self.d[np.ix_(at, at)]
 
     def rotation(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[1]
@@ -214,7 +229,7 @@ def medoid_of(frames: np.ndarray, distance, square: np.ndarray | None = None) ->
         d[ii, jj] = distance(frames[ii], frames[jj])
         d[jj, ii] = d[ii, jj]
     best = int(np.argmin(d.sum(axis=1)))
-    return best, d[best]
+    return best, d[best].copy()  # a copy: a hub keeps its row, which must not keep the whole square alive
 
 
 VELOCITY_WEIGHT = 3.0  # × 1 / window: what a member's velocity difference costs a cut (MotionAgreement)
@@ -242,33 +257,49 @@ class MotionAgreement:
 
     def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0,
                  contacts: np.ndarray | None = None):
-        p = positions  # [N, J, 3] body joints
-        n = len(p)
-        clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
-        self.before, self.centre, self.after, self.velocity = (np.full(p.shape, np.nan) for _ in range(4))
-        for dst, (a, b, c) in ((self.before, (-2, -1, 0)), (self.centre, (-1, 0, 1)), (self.after, (0, 1, 2))):
-            f = np.arange(-a, n - c)
-            f = f[(clip[f + a] == clip[f]) & (clip[f + c] == clip[f])]
-            dst[f] = p[f + a] - 2 * p[f + b] + p[f + c]
-            if b == 0:
-                self.velocity[f] = (p[f + 1] - p[f - 1]) / 2
+        n = len(positions)
+        self.positions = positions  # [N, J, 3] body joints; each frame's motion terms come from it when asked for
+        self.clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
         self._last = None  # (medoid, frames, their turned arrays): see _turned
         self.velocity_weight = velocity_weight
         self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
         if contacts is not None:
+            clip = self.clip
             prev = np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(contacts, 1), contacts)
             nxt = np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip, np.roll(contacts, -1), contacts)
             self.contacts = np.stack([prev, contacts, nxt], axis=1)
+
+    def motion(self, frames: np.ndarray) -> np.ndarray:
+        """[4, F, J, 3]: each frame's centred velocity change (f−1, f, f+1), the one just before (f−2, f−1, f)
+        and just after (f, f+1, f+2), and its velocity; NaN where its clip lacks those frames. Computed when
+        asked for: four such arrays for a whole library would be 0.8 GB."""
+        p, clip, n = self.positions, self.clip, len(self.positions)
+        frames = np.asarray(frames, dtype=np.int64)
+        out = np.full((4, len(frames)) + p.shape[1:], np.nan)
+        for k, (a, b, c) in enumerate(((-1, 0, 1), (-2, -1, 0), (0, 1, 2))):
+            ok = (frames + a >= 0) & (frames + c < n)
+            f = frames[ok]
+            ok[ok] = (clip[f + a] == clip[f]) & (clip[f + c] == clip[f])
+            f = frames[ok]
+            out[k, ok] = p[f + a] - 2 * p[f + b] + p[f + c]
+            if k == 0:
+                out[3, ok] = (p[f + 1] - p[f - 1]) / 2
+        return out
+
+    JOINT_AT_A_TIME = 256  # members from which pairs() takes the joints' products one at a time (memory)
 
     def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
         where a clip end leaves k no frames before or m none after (no such edge)."""
 
-        centre, before, after, v = self._turned(members, medoid)
+        return self._cut_matrix(*self._turned(members, medoid))
+
+    def _cut_matrix(self, centre, before, after, v) -> np.ndarray:
+        """:meth:`pairs` of members whose motion terms are turned into the medoid's frame already."""
         ok = ~np.isnan(centre[:, 0, 0])  # a member is NaN as a whole (a clip end) or not at all
         if not ok.any():
-            return np.full((len(members), len(members)), np.nan)
+            return np.full((len(centre), len(centre)), np.nan)
         mean, mean_v = centre[ok].mean(axis=0), v[ok].mean(axis=0)  # = nanmean to the bit, without its copies
         # |p_k − q_m|² per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
         # matrix product [J, M, 5] @ [J, 5, M] of (p, |p|², 1) and (−2q, 1, |q|²) instead of an [M, M, J, 3]
@@ -278,8 +309,13 @@ class MotionAgreement:
         one = np.ones(p.shape[:2] + (1,))
         lhs = np.concatenate([p, (p * p).sum(axis=2, keepdims=True), one], axis=2)
         rhs = np.concatenate([-2 * q, one, (q * q).sum(axis=2, keepdims=True)], axis=2)
-        square = lhs @ rhs.transpose(0, 2, 1)
-        jump = np.sqrt(np.maximum(square.max(axis=0), 0.0))
+        if len(centre) < self.JOINT_AT_A_TIME:
+            square = (lhs @ rhs.transpose(0, 2, 1)).max(axis=0)
+        else:  # the same products a joint at a time: [M, M], not [J, M, M] (1.6 GB at M = 3,000)
+            square = lhs[0] @ rhs[0].T
+            for j in range(1, len(lhs)):
+                np.maximum(square, lhs[j] @ rhs[j].T, out=square)
+        jump = np.sqrt(np.maximum(square, 0.0))
         dv = v - mean_v
         off = np.sqrt((dv * dv).sum(axis=2)).max(axis=1)  # = np.linalg.norm's, to the bit, without its checks
         off = 0.5 * self.velocity_weight * np.where(np.isnan(off), 0.0, off)
@@ -303,8 +339,7 @@ class MotionAgreement:
                 return list(last[2][:, at])
         frames = np.unique(members)
         th, zero = self.align(np.full(len(frames), medoid), frames), np.zeros(len(frames))
-        turned = np.stack([floor.apply_points((th, zero, zero), a[frames])
-                           for a in (self.centre, self.before, self.after, self.velocity)])  # [4, F, J, 3]
+        turned = floor.apply_points((th[None], zero[None], zero[None]), self.motion(frames))  # [4, F, J, 3]
         self._last = (medoid, frames, turned)
         return list(turned[:, np.searchsorted(frames, members)])
 
@@ -321,6 +356,30 @@ class MotionAgreement:
             if np.any(other):
                 return np.where(other, np.inf, 0.0), None
         d = self.pairs(members, medoid)
+        return worst_cuts(d), d
+
+    def around(self, members: np.ndarray, medoid: int) -> "CutsAround":
+        """:meth:`cuts` of any subset of ``members`` around one medoid, each from the same turned terms."""
+        return CutsAround(self, members, medoid)
+
+
+class CutsAround:
+    """A drop loop's cuts while its medoid stays: the members' motion terms are turned once, and each check of
+    the members still in (``alive``) is :meth:`MotionAgreement.cuts` of them, to the bit."""
+
+    def __init__(self, agreement: MotionAgreement, members: np.ndarray, medoid: int):
+        self.agreement, self.members, self.medoid = agreement, members, medoid
+        self.other = None  # members whose feet land or lift around the hub unlike the medoid's
+        if agreement.contacts is not None:
+            self.other = np.any(agreement.contacts[members] != agreement.contacts[medoid], axis=1)
+        self.turned = None  # [4, M, J, 3], once a check needs them
+
+    def cuts(self, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        if self.other is not None and self.other[alive].any():
+            return np.where(self.other[alive], np.inf, 0.0), None
+        if self.turned is None:
+            self.turned = np.stack(self.agreement._turned(self.members, self.medoid))
+        d = self.agreement._cut_matrix(*self.turned[:, alive])
         return worst_cuts(d), d
 
 
@@ -340,18 +399,20 @@ class Peeling:
     each step O(M) (the rows and columns whose worst cut was with it are searched again) instead of a new
     O(J·M²) motion check. The cuts depend on the members' mean motion, which one member moves by only
     1/(M − 1) of its difference; :meth:`HubChooser.make` stops a peeling (and checks exactly) when the medoid
-    changes or a share of the members has gone, and keeps a hub only on an exact check."""
+    changes or a share of the members has gone, and keeps a hub only on an exact check. (Stopping instead when a
+    drop is not certain to be the exact check's, by a triangle-inequality bound on how far the mean moved the
+    cuts, made no drop certain but 46 of 19,071 on a tenth of the library: bench/NOTES.md.)"""
 
-    def __init__(self, cuts: np.ndarray, square: np.ndarray, keep: np.ndarray):
+    def __init__(self, cuts: np.ndarray, square: np.ndarray | None, keep: np.ndarray):
         p = np.where(np.isnan(cuts), -np.inf, cuts)
-        self.cuts, self.square = p, square  # square: the members' distances (for the medoid)
+        self.cuts, self.square = p, square  # square: the members' distances (for the medoid), or None: none kept
         self.bad = np.maximum(p, 0.0)
         self.alive = np.ones(len(p), dtype=bool)
         self.keep = keep  # members never dropped (a hand-picked seed): their worst counts as 0
         self.row_at, self.col_at = p.argmax(axis=1), p.argmax(axis=0)
         self.row, self.col = p[np.arange(len(p)), self.row_at], p[self.col_at, np.arange(len(p))]
         self.row_bad, self.col_bad = self.bad.sum(axis=1), self.bad.sum(axis=0)
-        self.sums = square.sum(axis=1)
+        self.sums = square.sum(axis=1) if square is not None else None
 
     def worst(self) -> np.ndarray:
         """:func:`worst_cuts` of the members still in (−∞ for those gone)."""
@@ -359,8 +420,8 @@ class Peeling:
         w[self.keep] = 0.0
         return np.where(self.alive, w, -np.inf)
 
-    def medoid(self) -> int:
-        return int(np.argmin(np.where(self.alive, self.sums, np.inf)))
+    def medoid(self) -> int | None:
+        return int(np.argmin(np.where(self.alive, self.sums, np.inf))) if self.sums is not None else None
 
     def drop(self, k: int) -> None:
         p = self.cuts
@@ -368,7 +429,8 @@ class Peeling:
         p[k, :] = p[:, k] = -np.inf
         self.row_bad -= self.bad[:, k]
         self.col_bad -= self.bad[k, :]
-        self.sums -= self.square[:, k]
+        if self.sums is not None:
+            self.sums -= self.square[:, k]
         rows = np.nonzero(self.alive & (self.row_at == k))[0]
         if len(rows):
             self.row_at[rows] = p[rows].argmax(axis=1)
@@ -387,6 +449,32 @@ def block_frames(frames: np.ndarray, clip_of: np.ndarray, clip_starts: np.ndarra
         lo, hi = max(clip_starts[c], f - gap + 1), min(clip_starts[c + 1], f + gap)
         out.append(np.arange(lo, hi))
     return np.concatenate(out) if out else np.zeros(0, np.int64)
+
+
+def one_per_neighbourhood(members: np.ndarray, closeness: np.ndarray, seed: int, clip_of: np.ndarray,
+                          gap: int) -> np.ndarray:
+    """The members kept when each goes that lies within the min gap of an earlier one in its clip, in the order
+    seed first, then closest to it (then frame): sorted. Only members with a clip neighbour within the gap can
+    go, so only those are walked in that order (a set's members are mostly alone in their neighbourhoods)."""
+    m = np.asarray(members, dtype=np.int64)
+    if len(m) < 2:
+        return m
+    clip = clip_of[m]  # m is sorted, so each clip's members are neighbours in it
+    near = (np.diff(m) < gap) & (clip[1:] == clip[:-1])
+    crowded = np.zeros(len(m), dtype=bool)
+    crowded[1:] |= near
+    crowded[:-1] |= near
+    if not crowded.any():
+        return m
+    keep = ~crowded
+    kept: dict = {}  # clip → its crowded members kept so far
+    order = np.lexsort((m, closeness, m != seed))
+    for k in order[crowded[order]]:
+        same_clip = kept.setdefault(int(clip[k]), [])
+        if all(abs(int(m[k]) - f) >= gap for f in same_clip):
+            same_clip.append(int(m[k]))
+            keep[k] = True
+    return m[keep]
 
 
 class HubChooser:
@@ -412,6 +500,7 @@ class HubChooser:
     # Sets of at least PEEL_FROM members drop their disagreeing members by a Peeling of one cut matrix, checked
     # again exactly once PEEL_SHARE of them have gone, the medoid moved, or it passes: the one-at-a-time loop
     # costs O(J·M³) for a set that fails, which on a whole library's sets of a thousand members was graph's time.
+    # They must first agree around their seed (_agree_around), before their pair table.
     PEEL_FROM = 64
     PEEL_SHARE = 0.25
 
@@ -427,25 +516,17 @@ class HubChooser:
                        and np.isfinite(self.motion_bound))
         if feet_decide and most_alike(m) < min_members:
             return None  # as below, before the set's pair table: the members only go from here
-        large = len(m) >= self.PEEL_FROM and feet_decide and hasattr(self.disagreement, "cuts")
-        if self.memo is not None and not large:
-            self.memo.prepare(m)
-        # one member per frame neighbourhood: keep the seed, then members not within the gap of earlier ones
-        kept: dict = {}  # clip → its members kept so far
-        closeness = distance(np.full(len(m), seed), m)
-        for f, _ in sorted(zip(m, closeness), key=lambda fd: (fd[0] != seed, fd[1], fd[0])):
-            same_clip = kept.setdefault(int(sets.clip_of[f]), [])
-            if all(abs(int(f) - k) >= gap for k in same_clip):
-                same_clip.append(int(f))
-        m = np.array(sorted(f for frames in kept.values() for f in frames), dtype=np.int64)
+        closeness = (self.memo.distances_from(seed, m) if self.memo is not None
+                     else distance(np.full(len(m), seed), m))
+        m = one_per_neighbourhood(m, closeness, seed, sets.clip_of, gap)
         outliers = []
         if feet_decide and most_alike(m) < min_members:
             return None  # every member left must land and lift its feet as the medoid does: too few can
-        if large:
-            if not self._agree_around(m, seed, min_members):
-                return None
-            if self.memo is not None:
-                self.memo.prepare(m)
+        peels = feet_decide and hasattr(self.disagreement, "cuts")
+        if peels and len(m) >= self.PEEL_FROM and not self._agree_around(m, seed, min_members):
+            return None
+        if self.memo is not None:
+            self.memo.prepare(m)
 
         def motion(m, medoid):  # each member's worst cut, and the cut matrix where the cuts decide
             if self.disagreement is None or len(m) <= 1:
@@ -471,6 +552,13 @@ class HubChooser:
                 outliers += [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
                 m = m[~far]
                 continue
+            if square is not None and hasattr(self.disagreement, "around") and len(m) > 1:
+                dropped = self._drop_around(m, mi, square, hand & (m == seed), fewest)
+                if not dropped:
+                    break
+                outliers += [(int(m[k]), float(row[k]), "motion") for k in dropped]
+                m = np.delete(m, dropped)
+                continue
             dev, matrix = motion(m, m[mi])
             worst = int(np.argmax(dev))
             if dev[worst] <= self.motion_bound:
@@ -479,21 +567,53 @@ class HubChooser:
                 outliers.append((int(m[worst]), float(row[worst]), "motion"))
                 m = np.delete(m, worst)
                 continue
-            peel, start = Peeling(matrix, square, hand & (m == seed)), len(m)
-            while True:  # drop the worst until it passes, the medoid moves or a share has gone; then check again
-                peel.drop(worst)
-                outliers.append((int(m[worst]), float(row[worst]), "motion"))
-                left = int(peel.alive.sum())
-                if left < fewest or left <= (1 - self.PEEL_SHARE) * start or peel.medoid() != mi:
-                    break
-                dev = peel.worst()
-                worst = int(np.argmax(dev))
-                if dev[worst] <= self.motion_bound:
-                    break
-            m = m[peel.alive]
+            dropped = self._peel(matrix, square, hand & (m == seed), worst, fewest)
+            outliers += [(int(m[k]), float(row[k]), "motion") for k in dropped]
+            m = np.delete(m, dropped)
         if len(m) < fewest:
             return None
         return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
+
+    def _drop_around(self, m: np.ndarray, mi: int, square: np.ndarray, keep: np.ndarray, fewest: int) -> list[int]:
+        """The members (indices into m) that the drop loop of :meth:`make` drops, in order, while the medoid m[mi]
+        stays: each check from the same turned terms (:class:`CutsAround`), the medoid from the members'
+        distances (``square``) after each drop, the same decisions to the bit at a fraction of a full pass's
+        cost. Empty when the members pass; it stops where the medoid moves or fewer than ``fewest`` are left
+        (the caller then checks again from the top), or after a peeling (a large set: :meth:`_peel`)."""
+        around, alive, dropped = self.disagreement.around(m, int(m[mi])), np.ones(len(m), dtype=bool), []
+        while True:
+            dev, matrix = around.cuts(alive)
+            dev[keep[alive]] = 0.0
+            worst = int(np.argmax(dev))
+            if dev[worst] <= self.motion_bound:
+                return dropped
+            index = np.flatnonzero(alive)
+            if matrix is not None and len(index) >= self.PEEL_FROM:
+                sub = square if len(index) == len(m) else square[np.ix_(alive, alive)]
+                return dropped + list(index[self._peel(matrix, sub, keep[alive], worst, fewest)])
+            alive[index[worst]] = False
+            dropped.append(int(index[worst]))
+            if len(index) - 1 < fewest:
+                return dropped
+            if np.flatnonzero(alive)[np.argmin(square[np.ix_(alive, alive)].sum(axis=1))] != mi:
+                return dropped  # as medoid_of finds it: argmin of the row sums of the members' square
+
+    def _peel(self, matrix: np.ndarray, square: np.ndarray | None, keep: np.ndarray, worst: int,
+              fewest: int) -> list[int]:
+        """The members (indices into the cut matrix's) that go, in order: ``worst``, then the worst by the matrix
+        (:class:`Peeling`) while it is over the bound, until fewer than ``fewest`` are left, PEEL_SHARE of them
+        has gone or (with ``square``, the members' distances) the medoid moves: then the caller checks exactly."""
+        peel = Peeling(matrix, square, keep)
+        first, dropped, start = peel.medoid(), [], len(matrix)
+        while worst is not None:
+            peel.drop(worst)
+            dropped.append(worst)
+            left = len(matrix) - len(dropped)
+            if left < fewest or left <= (1 - self.PEEL_SHARE) * start or peel.medoid() != first:
+                break
+            dev = peel.worst()
+            worst = int(np.argmax(dev)) if dev.max() > self.motion_bound else None
+        return dropped
 
     def _agree_around(self, m: np.ndarray, seed: int, min_members: int) -> bool:
         """Whether min_members of a large set can move alike around its seed (the drop loop below, with the seed
@@ -510,17 +630,7 @@ class HubChooser:
             worst = int(np.argmax(dev))
             if dev[worst] <= self.motion_bound:
                 return True
-            peel, start = Peeling(matrix, np.zeros((len(same), len(same))), np.zeros(len(same), dtype=bool)), len(same)
-            while True:
-                peel.drop(worst)
-                left = int(peel.alive.sum())
-                if left < min_members or left <= (1 - self.PEEL_SHARE) * start:
-                    break
-                dev = peel.worst()
-                worst = int(np.argmax(dev))
-                if dev[worst] <= self.motion_bound:
-                    break
-            same = same[peel.alive]
+            same = np.delete(same, self._peel(matrix, None, np.zeros(len(same), dtype=bool), worst, min_members))
         return False
 
     def take(self, hub: Hub) -> None:

@@ -39,25 +39,38 @@ def _b64(a: np.ndarray) -> str:
     return base64.b64encode(zlib.compress(np.ascontiguousarray(a, dtype="<f4").tobytes(), 6)).decode("ascii")
 
 
+PACK_ROWS = 1 << 14  # rows packed at a time: a library's page holds ~10⁷ coordinates, their temporaries ~40 B each
+
+
 def pack_positions(a: np.ndarray, starts, step: float) -> str:
     """Rows of ``a`` [R, ...] as round(a / step), each row but a segment's first (``starts``, row indices) as
     its difference from the row before, zigzag varints (most take one byte), deflated, base64. The page adds
-    them back up per segment and multiplies by ``step``; :func:`unpack_positions` is the same in numpy."""
-    q = np.round(np.asarray(a, dtype=np.float64) / step)
-    if q.size and np.abs(q).max() >= 2**30:
+    them back up per segment and multiplies by ``step``; :func:`unpack_positions` is the same in numpy. Packed
+    PACK_ROWS rows at a time into one deflate stream, so memory stays bounded on a whole library's page."""
+    a = np.asarray(a)
+    if a.size and np.round(np.abs(a).max() / step) >= 2**30:
         raise ViewError(f"joint positions reach {np.abs(a).max():.4g}: too far from the origin to quantize "
                         f"in steps of {step:.3g}")
-    q = q.astype(np.int64)
-    d = q.copy()
-    d[1:] -= q[:-1]
     first = np.asarray(starts, dtype=np.int64)
-    first = first[first < len(d)]
-    d[first] = q[first]
-    z = ((d << 1) ^ (d >> 63)).ravel()  # zigzag: 0, -1, 1, -2 … → 0, 1, 2, 3 …, below 2³² here
+    deflate, out = zlib.compressobj(6), []
+    for lo in range(0, len(a), PACK_ROWS):
+        hi = min(lo + PACK_ROWS, len(a))
+        q = np.round(np.asarray(a[max(lo - 1, 0):hi], dtype=np.float64) / step).astype(np.int64)
+        d = q[1:] - q[:-1] if lo else np.concatenate([q[:1], q[1:] - q[:-1]])
+        if lo:
+            q = q[1:]
+        here = first[(first >= lo) & (first < hi)] - lo
+        d[here] = q[here]
+        out.append(deflate.compress(_varints(((d << 1) ^ (d >> 63)).ravel())))  # zigzag: 0, -1, 1 … → 0, 1, 2 …
+    out.append(deflate.flush())
+    return base64.b64encode(b"".join(out)).decode("ascii")
+
+
+def _varints(z: np.ndarray) -> bytes:
+    """Unsigned integers below 2³⁵ as little-endian base-128 varints (7 bits a byte, the high bit: more follow)."""
     count = 1 + sum((z >= 1 << (7 * k)).astype(np.int64) for k in range(1, 5))
     groups = np.stack([(z >> (7 * k)) & 0x7F | ((count > k + 1) << 7) for k in range(5)], axis=1)
-    data = groups.astype(np.uint8)[np.arange(5)[None, :] < count[:, None]].tobytes()
-    return base64.b64encode(zlib.compress(data, 6)).decode("ascii")
+    return groups.astype(np.uint8)[np.arange(5)[None, :] < count[:, None]].tobytes()
 
 
 def unpack_positions(text: str, starts, step: float, shape) -> np.ndarray:

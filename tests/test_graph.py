@@ -1000,6 +1000,119 @@ def test_motion_jumps_equal_the_direct_difference(bandai_match):
     np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.nanmax(want))
 
 
+def test_motion_terms_and_cuts_around_a_medoid_are_the_full_checks(bandai_match):
+    """MotionAgreement's motion terms, computed for the frames asked for, are the per-corpus arrays they replaced
+    (NaN at clip ends); pairs() a joint at a time is the batched product to the bit; CutsAround's checks of a
+    shrinking subset are MotionAgreement.cuts of that subset to the bit (the drop loop's shortcut)."""
+    from stmcl.context import RunContext
+    from stmcl.hubs import VELOCITY_WEIGHT, MotionAgreement
+
+    ctx = RunContext(bandai_match)
+    positions, starts = ctx.corpus.cloud_positions(), ctx.corpus.clip_starts
+    plants = importlib_graph()._contacts(ctx)[1]
+    agreement = MotionAgreement(positions, starts, lambda r, c: ctx.alignments(r, c)[1],
+                                VELOCITY_WEIGHT / ctx.window, plants)
+    n = len(positions)
+    clip = np.searchsorted(starts, np.arange(n), side="right") - 1
+    want = np.full((4,) + positions.shape, np.nan)
+    for k, (a, b, c) in enumerate(((-1, 0, 1), (-2, -1, 0), (0, 1, 2))):
+        for f in range(n):
+            if 0 <= f + a and f + c < n and clip[f + a] == clip[f] == clip[f + c]:
+                want[k, f] = positions[f + a] - 2 * positions[f + b] + positions[f + c]
+                if k == 0:
+                    want[3, f] = (positions[f + 1] - positions[f - 1]) / 2
+    frames = np.concatenate([starts[:-1], starts[1:] - 1, starts[:-1] + 1, np.arange(0, n, 7)])
+    np.testing.assert_array_equal(agreement.motion(frames), want[:, frames])
+
+    rng = np.random.default_rng(5)
+    members = np.unique(np.concatenate([rng.choice(n, 50, replace=False), starts[:3]]))
+    medoid = int(members[7])
+    batched = agreement.pairs(members, medoid)
+    agreement.JOINT_AT_A_TIME = 1
+    np.testing.assert_array_equal(agreement.pairs(members, medoid), batched)
+    del agreement.JOINT_AT_A_TIME
+    same_feet = members[np.all(agreement.contacts[members] == agreement.contacts[medoid], axis=1)]
+    for subset in (members, same_feet):
+        around, alive = agreement.around(subset, medoid), np.ones(len(subset), dtype=bool)
+        for k in rng.permutation(len(subset))[:len(subset) - 2]:
+            got, want_cuts = around.cuts(alive), agreement.cuts(subset[alive], medoid)
+            np.testing.assert_array_equal(got[0], want_cuts[0])
+            assert (got[1] is None) == (want_cuts[1] is None)
+            if got[1] is not None:
+                np.testing.assert_array_equal(got[1], want_cuts[1])
+            alive[k] = False
+
+
+def importlib_graph():
+    import importlib
+
+    return importlib.import_module("stmcl.graph")  # the module, which the package's graph() function shadows
+
+
+def test_one_member_per_neighbourhood_is_the_walk_in_closeness_order():
+    """one_per_neighbourhood, which walks only the members with a clip neighbour within the gap, keeps what the
+    walk over every member (seed first, then closest, then frame) keeps."""
+    from stmcl.hubs import one_per_neighbourhood
+
+    rng = np.random.default_rng(2)
+    starts = np.array([0, 40, 41, 130, 300])
+    clip_of = np.repeat(np.arange(4), np.diff(starts))
+    for trial in range(300):
+        m = np.unique(rng.choice(300, int(rng.integers(1, 60)), replace=False))
+        closeness = rng.choice([0.5, 1.0, 2.0], len(m)) if trial % 2 else rng.random(len(m))  # ties too
+        seed, gap = int(rng.choice(m)), int(rng.integers(0, 12))
+        kept = {}
+        for f, _ in sorted(zip(m, closeness), key=lambda fd: (fd[0] != seed, fd[1], fd[0])):
+            same = kept.setdefault(int(clip_of[f]), [])
+            if all(abs(int(f) - k) >= gap for k in same):
+                same.append(int(f))
+        want = np.array(sorted(f for fs in kept.values() for f in fs), dtype=np.int64)
+        np.testing.assert_array_equal(one_per_neighbourhood(m, closeness, seed, clip_of, gap), want)
+
+
+def test_distances_from_one_frame_are_the_alignments(bandai_match):
+    """square_from_features with cols (one frame's row of products) and PairMemo.distances_from, prepared or not,
+    give the direct alignments' D to float rounding."""
+    from stmcl.context import RunContext
+    from stmcl.engine.alignment import square_from_features
+    from stmcl.hubs import PairMemo
+
+    ctx = RunContext(bandai_match)
+    rng = np.random.default_rng(9)
+    frames = np.sort(rng.choice(ctx.corpus.frames, 80, replace=False))
+    seed = int(frames[11])
+    want = ctx.alignments(np.full(len(frames), seed), frames)[:2]
+    d, theta = square_from_features(ctx.features, frames[:5], frames)
+    assert d.shape == theta.shape == (5, len(frames))
+    np.testing.assert_allclose(d[3], ctx.alignments(np.full(len(frames), frames[3]), frames)[0], rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(theta[3], ctx.alignments(np.full(len(frames), frames[3]), frames)[1], atol=1e-12)
+    memo = PairMemo(ctx.alignments, ctx.alignment_square)
+    for prepared in (False, True):
+        if prepared:
+            memo.prepare(frames)
+        np.testing.assert_allclose(memo.distances_from(seed, frames), want[0], rtol=1e-12, atol=1e-9)
+
+
+def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
+    """Hub choice with the drop loop's shortcut (HubChooser._drop_around) chooses the hubs, members, medoids and
+    outliers that the full pass per dropped member chooses."""
+    from stmcl.context import RunContext
+    from stmcl.hubs import MotionAgreement
+
+    graph = importlib_graph()
+    ctx = RunContext(bandai_match)
+    sets = graph.MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
+    plants = graph._contacts(ctx)[1]
+    chosen = []
+    for shortcut in (True, False):
+        with pytest.MonkeyPatch.context() as patch:
+            if not shortcut:
+                patch.delattr(MotionAgreement, "around")
+            hubs = graph._choose(ctx, sets, graph.GraphOptions(), plants)[0]
+        chosen.append([(h.seed, h.medoid, h.members.tolist(), h.outliers) for h in hubs])
+    assert len(chosen[0]) > 10 and chosen[0] == chosen[1]
+
+
 def test_peeling_drops_as_the_loop_does_on_one_cut_matrix():
     """Peeling (large sets' drop loop on one cut matrix): after every drop its worst() equals worst_cuts of the
     members still in, so it drops in the order the one-at-a-time loop drops on that matrix; NaN cuts (clip

@@ -54,15 +54,27 @@ def test_page_is_self_contained(example_run, tmp_path):
 def test_packed_positions_round_trip():
     """pack_positions → unpack_positions (what the page does) within half a step, on seeded random motion:
     segments of every length (1 row, many), values near the bound, and an empty array; too far is an error."""
+    import base64
+    import importlib
+    import zlib
+
     from stmcl.view import ViewError, pack_positions, unpack_positions
+
+    view = importlib.import_module("stmcl.view")  # the module, which the package's view() function shadows
 
     rng = np.random.default_rng(7)
     walk = np.cumsum(rng.normal(0, 3.0, size=(500, 22, 3)), axis=0) + 1e4
     for a, starts, step in [(walk, [0, 1, 2, 40, 41, 499], 0.05), (walk, [0], 0.05),
                             (rng.uniform(-1, 1, (9, 2, 3)) * 0.99 * 2**30, [0, 4], 1.0),
                             (np.zeros((0, 22, 3)), [], 0.1), (rng.normal(size=(3, 1, 3)), [0, 1, 2], 1e-3)]:
-        back = unpack_positions(pack_positions(a, starts, step), starts, step, a.shape)
+        packed = pack_positions(a, starts, step)
+        back = unpack_positions(packed, starts, step, a.shape)
         assert back.shape == a.shape and (a.size == 0 or np.abs(back - a).max() <= 0.5 * step + 1e-9 * np.abs(a).max())
+        for rows in (1, 7):  # packed a few rows at a time (a library's page): the same varints
+            with pytest.MonkeyPatch.context() as patch:
+                patch.setattr(view, "PACK_ROWS", rows)
+                assert zlib.decompress(base64.b64decode(pack_positions(a, starts, step))) == \
+                    zlib.decompress(base64.b64decode(packed))
     with pytest.raises(ViewError, match="too far"):
         pack_positions(np.full((2, 1, 3), 2.0**31), [0], 1.0)
 

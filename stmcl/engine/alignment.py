@@ -25,30 +25,38 @@ def pair_terms(a: Features, b: Features, rows, cols, dtype=np.float64):
     return den, num, ver
 
 
-def square_from_features(a: Features, frames) -> tuple[np.ndarray, np.ndarray]:
+def square_from_features(a: Features, frames, cols=None) -> tuple[np.ndarray, np.ndarray]:
     """D and θ between every two of ``frames`` ([n, n] each; D symmetric, θ antisymmetric), as
-    :func:`pairs_from_features` gives them for each pair, float64: per window frame, the joint sums of
-    :func:`pair_terms` for all pairs at once are one matrix product of the frames' features ([n, 2J + 2] each),
-    so a set of a thousand frames takes BLAS a fraction of a second instead of half a million window loops."""
-    frames = np.asarray(frames, dtype=np.int64)
+    :func:`pairs_from_features` gives them for each pair to float rounding, float64: :func:`pair_terms`' sums
+    over the window and the joints for all pairs at once are three matrix products of the frames' window
+    features ([n, T (2J + 2)] each), so a set of a thousand frames takes BLAS a fraction of a second instead of
+    half a million window loops, and one frame's row a few operations. With ``cols``: between each of
+    ``frames`` and each of cols ([n, len(cols)], no symmetry imposed)."""
+    rows = np.asarray(frames, dtype=np.int64)
+    cols = rows if cols is None else np.asarray(cols, dtype=np.int64)
     wt, wj = a.spec.time_weights, a.spec.joint_weights
-    n = len(frames)
-    den, num, ver = np.zeros((n, n)), np.zeros((n, n)), np.zeros((n, n))
-    for t in range(len(wt)):
-        f = a.frames[frames, t]
-        ux, uz, v = a.ux[f], a.uz[f], a.v[f]
-        dx, dz = a.dx[frames, t][:, None], a.dz[frames, t][:, None]
-        my = a.my[frames, t]
-        left = np.concatenate([ux * wj, uz * wj, dx, dz], axis=1)
-        den += wt[t] * (left @ np.concatenate([ux, uz, dx, dz], axis=1).T)
-        num += wt[t] * (left @ np.concatenate([uz, -ux, dz, -dx], axis=1).T)
-        ver += wt[t] * ((v * wj) @ v.T - 0.5 * (my[:, None] - my[None, :]) ** 2)
-    self_term = a.self_term[frames]
-    d = np.maximum(self_term[:, None] + self_term[None, :] - 2 * ver - 2 * np.hypot(num, den), 0.0)
+    # heights about one level: the window's −½ Σ wt (my − my')² is expanded below, so keep its terms small
+    level = float(np.mean(a.my[rows])) if len(rows) else 0.0
+
+    def window(f):  # [n, T, ·] per window point: ux, uz, dx, dz, v, my − level
+        g = a.frames[f]
+        return a.ux[g], a.uz[g], a.dx[f][..., None], a.dz[f][..., None], a.v[g], (a.my[f] - level)[..., None]
+
+    ux, uz, dx, dz, v, my = window(rows)
+    cux, cuz, cdx, cdz, cv, cmy = window(cols)
+    t, j = wt[None, :, None], (wt[:, None] * wj[None, :])[None]
+    left = np.concatenate([ux * j, uz * j, dx * t, dz * t], axis=2).reshape(len(rows), -1)
+    den = left @ np.concatenate([cux, cuz, cdx, cdz], axis=2).reshape(len(cols), -1).T
+    num = left @ np.concatenate([cuz, -cux, cdz, -cdx], axis=2).reshape(len(cols), -1).T
+    ver = (np.concatenate([v * j, my * t], axis=2).reshape(len(rows), -1)
+           @ np.concatenate([cv, cmy], axis=2).reshape(len(cols), -1).T)
+    ver -= 0.5 * ((my[..., 0] ** 2) @ wt)[:, None] + 0.5 * ((cmy[..., 0] ** 2) @ wt)[None, :]
+    d = np.maximum(a.self_term[rows][:, None] + a.self_term[cols][None, :] - 2 * ver - 2 * np.hypot(num, den), 0.0)
     theta = np.arctan2(num, den)
-    upper = np.triu(np.ones((n, n), dtype=bool))  # one value per pair, whichever order it is asked in
-    d = np.where(upper, d, d.T)
-    theta = np.where(upper, theta, -theta.T)
+    if cols is rows:  # one value per pair, whichever order it is asked in
+        upper = np.triu(np.ones(d.shape, dtype=bool))
+        d = np.where(upper, d, d.T)
+        theta = np.where(upper, theta, -theta.T)
     return d, theta
 
 
