@@ -293,22 +293,27 @@ class MotionAgreement:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
         where a clip end leaves k no frames before or m none after (no such edge)."""
 
-        return self._cut_matrix(*self._turned(members, medoid))
+        return self._cut_matrix(*self._terms(*self._turned(members, medoid)))
 
-    def _cut_matrix(self, centre, before, after, v) -> np.ndarray:
-        """:meth:`pairs` of members whose motion terms are turned into the medoid's frame already."""
-        ok = ~np.isnan(centre[:, 0, 0])  # a member is NaN as a whole (a clip end) or not at all
+    @staticmethod
+    def _terms(centre, before, after, v) -> tuple:
+        """What :meth:`_cut_matrix` takes of members turned into the medoid's frame, each per member (so a subset's
+        are the subset of these): centre, ½ before, velocity, the out-side product terms [J, M, 5] (−2q, 1, |q|²)
+        with q = ½ after, and whether the member has frames on both sides."""
+        q = (0.5 * after).transpose(1, 0, 2)
+        rhs = np.concatenate([-2 * q, np.ones(q.shape[:2] + (1,)), (q * q).sum(axis=2, keepdims=True)], axis=2)
+        return centre, 0.5 * before, v, rhs, ~np.isnan(centre[:, 0, 0])  # a member is NaN as a whole or not at all
+
+    def _cut_matrix(self, centre, half_before, v, rhs, ok) -> np.ndarray:
+        """:meth:`pairs` from the members' :meth:`_terms`."""
         if not ok.any():
             return np.full((len(centre), len(centre)), np.nan)
         mean, mean_v = centre[ok].mean(axis=0), v[ok].mean(axis=0)  # = nanmean to the bit, without its copies
         # |p_k − q_m|² per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
         # matrix product [J, M, 5] @ [J, 5, M] of (p, |p|², 1) and (−2q, 1, |q|²) instead of an [M, M, J, 3]
         # difference (most of graph's time) or a product plus two [J, M, M] sums (5× slower at M = 100)
-        p = (mean - 0.5 * before).transpose(1, 0, 2)
-        q = (0.5 * after).transpose(1, 0, 2)
-        one = np.ones(p.shape[:2] + (1,))
-        lhs = np.concatenate([p, (p * p).sum(axis=2, keepdims=True), one], axis=2)
-        rhs = np.concatenate([-2 * q, one, (q * q).sum(axis=2, keepdims=True)], axis=2)
+        p = (mean - half_before).transpose(1, 0, 2)
+        lhs = np.concatenate([p, (p * p).sum(axis=2, keepdims=True), np.ones(p.shape[:2] + (1,))], axis=2)
         if len(centre) < self.JOINT_AT_A_TIME:
             square = (lhs @ rhs.transpose(0, 2, 1)).max(axis=0)
         else:  # the same products a joint at a time: [M, M], not [J, M, M] (1.6 GB at M = 3,000)
@@ -372,14 +377,15 @@ class CutsAround:
         self.other = None  # members whose feet land or lift around the hub unlike the medoid's
         if agreement.contacts is not None:
             self.other = np.any(agreement.contacts[members] != agreement.contacts[medoid], axis=1)
-        self.turned = None  # [4, M, J, 3], once a check needs them
+        self.terms = None  # MotionAgreement._terms of every member, once a check needs them
 
     def cuts(self, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         if self.other is not None and self.other[alive].any():
             return np.where(self.other[alive], np.inf, 0.0), None
-        if self.turned is None:
-            self.turned = np.stack(self.agreement._turned(self.members, self.medoid))
-        d = self.agreement._cut_matrix(*self.turned[:, alive])
+        if self.terms is None:
+            self.terms = self.agreement._terms(*self.agreement._turned(self.members, self.medoid))
+        centre, half_before, v, rhs, ok = self.terms
+        d = self.agreement._cut_matrix(centre[alive], half_before[alive], v[alive], rhs[:, alive], ok[alive])
         return worst_cuts(d), d
 
 
