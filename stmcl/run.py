@@ -327,22 +327,32 @@ def read_matches(path, clip_frames=None, columns=None) -> dict:
     return out if columns is None else {k: out[k] for k in columns}
 
 
-def _open_matches_parquet(file: str, wanted: list):
-    """matches.parquet as a ParquetFile with the ``wanted`` columns; RunError when it is not one."""
+@contextlib.contextmanager
+def _reading_parquet(file: str):
+    """What pyarrow raises while reading matches.parquet, as a RunError that says which file and why."""
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
     from .errors import RunError
 
     try:
-        parquet = pq.ParquetFile(file)
-        missing = [k for k in wanted if k not in parquet.schema_arrow.names]
+        yield
     except OSError as exc:
         if exc.strerror:
             raise RunError(f"{file}: cannot read ({exc.strerror})") from None
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
     except pa.ArrowException as exc:
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
+
+
+def _open_matches_parquet(file: str, wanted: list):
+    """matches.parquet as a ParquetFile with the ``wanted`` columns; RunError when it is not one."""
+    import pyarrow.parquet as pq
+
+    from .errors import RunError
+
+    with _reading_parquet(file):
+        parquet = pq.ParquetFile(file)
+        missing = [k for k in wanted if k not in parquet.schema_arrow.names]
     if missing:
         raise RunError(f"{file}: not a stmcl matches file (no column {missing[0]!r}); rerun `stmcl match`")
     return parquet
@@ -356,14 +366,8 @@ def _parquet_part(file: str, parquet, wanted: list, group: int | None = None) ->
 
     from .errors import RunError
 
-    try:
+    with _reading_parquet(file):
         table = parquet.read(columns=wanted) if group is None else parquet.read_row_group(group, columns=wanted)
-    except OSError as exc:
-        if exc.strerror:
-            raise RunError(f"{file}: cannot read ({exc.strerror})") from None
-        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
-    except pa.ArrowException as exc:
-        raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
     out = {}
     for k in wanted:
         column = table.column(k)
