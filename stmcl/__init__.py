@@ -15,9 +15,9 @@ Lengths are in corpus units, times in seconds, D and the threshold in squared co
 :mod:`stmcl.api` for the functions and their units, README.md ("Python API") for an example.
 """
 
-__version__ = "0.1.0"
+from ._version import __version__
 
-# after __version__ (the stage modules read it); the functions replace their modules' names here
+# the functions replace their modules' names here (issue 23 moves the stages so that nothing is shadowed)
 from .api import (Corpus, CorpusOptions, EngineOptions, GraphOptions, MatchOptions, RunContext,  # noqa: E402
                   SynthOptions, example_corpus, graph, load_corpus, match, open_run, snap, suggest_hubs, synth,
                   view)

@@ -508,7 +508,7 @@ def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> di
 
 def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, options: GraphOptions,
                 motion_bound: float, command: str) -> dict:
-    from . import __version__
+    from ._version import __version__
 
     new_id, fps = pruned.new_id, ctx.fps
     component_of = {i: n for n, c in enumerate(pruned.components) for i in c.edges}

@@ -233,7 +233,7 @@ def read_manifest(path) -> dict:
 def check_manifest(manifest, file) -> None:
     """RunError naming the file and the field when manifest.json is not one this stmcl can read: its
     version first, then its schema (stmcl/schemas/manifest.schema.json), then the window and its weights."""
-    from . import __version__
+    from ._version import __version__
     from .errors import RunError
     from .schemas import validate
 

@@ -244,7 +244,7 @@ class Merger:
 
 def run_key(corpus, features, spec, engine_name: str, engine_dtype: str, job: TileJob) -> tuple[str, dict]:
     """(hex key, the parameters it covers): corpus contents and everything that changes a tile."""
-    from . import __version__
+    from ._version import __version__
 
     h = hashlib.sha256()
     for name in ("frames", "ux", "uz", "v", "dx", "dz", "my", "self_term"):
