@@ -15,10 +15,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .agreement import VELOCITY_WEIGHT, MotionAgreement
 from .context import RunContext
-
-from .hubs import (VELOCITY_WEIGHT, Component, Edge, GraphError, Hub, HubChooser, MatchSets, MotionAgreement, PairMemo,
-                   build_edges, parse_hubs_file, strong_components, suggest)
+from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
+from .matchsets import MatchSets, PairMemo
 
 
 log = logging.getLogger("stmcl")

@@ -641,7 +641,7 @@ def test_match_sets_from_pairs_equal_the_per_frame_lists(order, monkeypatch):
     """MatchSets.from_pairs gives every frame the set the per-frame construction gave (sorted, itself once),
     from pairs in stmcl's order or in any order (then sorted, repeats dropped), checked in chunks of any size;
     scores() equals score()."""
-    from stmcl.hubs import MatchSets
+    from stmcl.matchsets import MatchSets
 
     monkeypatch.setattr(MatchSets, "CHUNK", 97)  # chunk edges fall inside rows and between disorders
 
@@ -707,7 +707,7 @@ def test_read_match_frames_reads_row_groups_and_names_the_bad_row(tmp_path):
 
 def _line_sets(positions):
     """One frame per clip; frame 0's match set holds every frame; distance = |x_a - x_b|."""
-    from stmcl.hubs import MatchSets
+    from stmcl.matchsets import MatchSets
 
     n = len(positions)
     matches = {"clip_a": np.zeros(n - 1, np.int64), "frame_a": np.zeros(n - 1, np.int64),
@@ -745,7 +745,7 @@ def test_members_agree_in_motion(bandai_graph, manifest):
     from stmcl.clouds import make_features, spec_from_description
     from stmcl.corpus import load_corpus_from_manifest
     from stmcl.engine.alignment import pairs_from_features
-    from stmcl.hubs import VELOCITY_WEIGHT
+    from stmcl.agreement import VELOCITY_WEIGHT
     from stmcl.contacts import ContactModel
     from stmcl.reference import apply_transform
     from stmcl.contacts import find_legs, planted_joints
@@ -900,7 +900,8 @@ def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
 def _two_loops(reach_frame: int = 220):
     """Two clip pieces that never meet: hub 0 loops in clip 0 (frames 10 → 50), hub 1 in clip 2 (210 → 230);
     frame 10's match set reaches ``reach_frame``."""
-    from stmcl.hubs import Hub, HubChooser, MatchSets
+    from stmcl.hubs import Hub, HubChooser
+    from stmcl.matchsets import MatchSets
 
     starts = np.arange(0, 401, 100)
     members = [np.array([f]) for f in range(400)]
@@ -954,7 +955,7 @@ def test_pair_memo_is_the_alignments(bandai_match, square):
     call gives, to float rounding, prepared by alignment calls or by square_from_features' matrix products (direct calls of other batch sizes differ that much among themselves), and
     its square gives medoid_of's medoid and row; pairs outside the set are computed."""
     from stmcl.context import RunContext
-    from stmcl.hubs import PairMemo, medoid_of
+    from stmcl.matchsets import PairMemo, medoid_of
 
     ctx = RunContext(bandai_match)
     rng = np.random.default_rng(7)
@@ -983,7 +984,7 @@ def test_pair_memo_is_the_alignments(bandai_match, square):
 def test_motion_jumps_equal_the_direct_difference(bandai_match):
     """MotionAgreement.pairs' batched product equals the [M, M, J, 3] difference it replaced (float rounding)."""
     from stmcl.context import RunContext
-    from stmcl.hubs import VELOCITY_WEIGHT, MotionAgreement
+    from stmcl.agreement import VELOCITY_WEIGHT, MotionAgreement
 
     ctx = RunContext(bandai_match)
     agreement = MotionAgreement(ctx.corpus.cloud_positions(), ctx.corpus.clip_starts,
@@ -1005,7 +1006,7 @@ def test_motion_terms_and_cuts_around_a_medoid_are_the_full_checks(bandai_match)
     (NaN at clip ends); pairs() a joint at a time is the batched product to the bit; CutsAround's checks of a
     shrinking subset are MotionAgreement.cuts of that subset to the bit (the drop loop's shortcut)."""
     from stmcl.context import RunContext
-    from stmcl.hubs import VELOCITY_WEIGHT, MotionAgreement
+    from stmcl.agreement import VELOCITY_WEIGHT, MotionAgreement
 
     ctx = RunContext(bandai_match)
     positions, starts = ctx.corpus.cloud_positions(), ctx.corpus.clip_starts
@@ -1075,7 +1076,7 @@ def test_distances_from_one_frame_are_the_alignments(bandai_match):
     give the direct alignments' D to float rounding."""
     from stmcl.context import RunContext
     from stmcl.engine.alignment import square_from_features
-    from stmcl.hubs import PairMemo
+    from stmcl.matchsets import PairMemo
 
     ctx = RunContext(bandai_match)
     rng = np.random.default_rng(9)
@@ -1097,7 +1098,7 @@ def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
     """Hub choice with the drop loop's shortcut (HubChooser._drop_around) chooses the hubs, members, medoids and
     outliers that the full pass per dropped member chooses."""
     from stmcl.context import RunContext
-    from stmcl.hubs import MotionAgreement
+    from stmcl.agreement import MotionAgreement
 
     graph = importlib_graph()
     ctx = RunContext(bandai_match)
@@ -1117,7 +1118,7 @@ def test_peeling_drops_as_the_loop_does_on_one_cut_matrix():
     """Peeling (large sets' drop loop on one cut matrix): after every drop its worst() equals worst_cuts of the
     members still in, so it drops in the order the one-at-a-time loop drops on that matrix; NaN cuts (clip
     ends) count for nothing; a kept member (a hand-picked seed) never goes; the medoid follows the sums."""
-    from stmcl.hubs import Peeling, worst_cuts
+    from stmcl.agreement import Peeling, worst_cuts
 
     rng = np.random.default_rng(11)
     n = 90
