@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import floor
+from .frames import clip_of_frames
 
 VELOCITY_WEIGHT = 3.0  # × 1 / window: what a member's velocity difference costs a cut (MotionAgreement)
 
@@ -34,7 +35,7 @@ class MotionAgreement:
                  contacts: np.ndarray | None = None):
         n = len(positions)
         self.positions = positions  # [N, J, 3] body joints; each frame's motion terms come from it when asked for
-        self.clip = np.searchsorted(clip_starts, np.arange(n), side="right") - 1
+        self.clip = clip_of_frames(clip_starts)
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
         self._last = None  # (medoid, frames, their turned arrays): see _turned
         self.velocity_weight = velocity_weight

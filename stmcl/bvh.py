@@ -61,6 +61,14 @@ class Skeleton:
         return np.array([j.offset for j in self.joints], dtype=np.float64)
 
     @property
+    def depths(self) -> np.ndarray:
+        """Each joint's number of ancestors (a root's is 0)."""
+        depth = np.zeros(len(self.joints), dtype=np.int64)
+        for n, j in enumerate(self.joints):
+            depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
+        return depth
+
+    @property
     def channel_count(self) -> int:
         return sum(len(j.channels) for j in self.joints)
 
@@ -300,8 +308,8 @@ def read_bvh(path) -> Motion:
     try:
         values = np.array(rows, dtype=np.float64)  # one conversion for the whole clip
     except ValueError:
-        k = next(k for k, fields in enumerate(rows) if not all(_is_number(f) for f in fields))
-        bad = next(f for f in rows[k] if not _is_number(f))
+        k = next(k for k, fields in enumerate(rows) if not all(is_number(f) for f in fields))
+        bad = next(f for f in rows[k] if not is_number(f))
         raise BvhError(path, numbers[k] + 1, f"frame {k}: {bad!r} is not a number") from None
     finite = np.isfinite(values)
     if not finite.all():
@@ -311,7 +319,8 @@ def read_bvh(path) -> Motion:
     return Motion(skeleton, frame_time, values, path)
 
 
-def _is_number(text):
+def is_number(text) -> bool:
+    """Whether ``text`` parses as a float (BVH values, CSV headers)."""
     try:
         float(text)
         return True
@@ -363,5 +372,5 @@ def write_bvh(path, motion: Motion, precision: int = 9) -> None:
     atomic_write_text(path, format_bvh(motion, precision))
 
 
-__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "format_bvh", "read_bvh", "write_bvh", "ALL_CHANNELS",
+__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "format_bvh", "is_number", "read_bvh", "write_bvh", "ALL_CHANNELS",
            "POSITION_CHANNELS", "ROTATION_CHANNELS"]

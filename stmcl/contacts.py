@@ -149,9 +149,7 @@ class Leg:
 
 def find_legs(skeleton, feet: dict) -> dict[str, Leg]:
     """Per side, the ankle (the foot joint highest in the hierarchy), its knee and hip, and a toe below it."""
-    depth = {}
-    for n, j in enumerate(skeleton.joints):
-        depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
+    depth = skeleton.depths
     legs = {}
     for side, joints in feet.items():
         joints = [j for j in joints if not skeleton.joints[j].end_site]

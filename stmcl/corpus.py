@@ -18,6 +18,7 @@ import numpy as np
 
 from .bvh import BvhError, Motion, Skeleton, read_bvh
 from .errors import StmclError
+from .frames import clip_of_frames
 from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, matrix_from_quat,
                        quat_from_matrix, quat_slerp, rotation_order)
 
@@ -88,9 +89,8 @@ class Corpus:
 
     def locate(self, frame: int) -> tuple[int, int]:
         """(clip index, frame in clip) of a corpus frame index."""
-        starts = self.clip_starts
-        clip = int(np.searchsorted(starts, frame, side="right") - 1)
-        return clip, int(frame - starts[clip])
+        clip = int(clip_of_frames(self.clip_starts, frame))
+        return clip, int(frame - self.clip_starts[clip])
 
 
 def list_bvh_files(source) -> list[str]:
@@ -228,13 +228,6 @@ def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     return None
 
 
-def _depths(skeleton: Skeleton) -> np.ndarray:
-    depth = np.zeros(len(skeleton.joints), dtype=np.int64)
-    for n, j in enumerate(skeleton.joints):
-        depth[n] = 0 if j.parent < 0 else depth[j.parent] + 1
-    return depth
-
-
 def _is_ancestor_or_self(skeleton: Skeleton, a: int, b: int) -> bool:
     while b >= 0:
         if b == a:
@@ -250,7 +243,7 @@ def find_motion_root(skeleton: Skeleton, positions: list[np.ndarray]) -> int:
     they lie on one chain. A helper above it that carries the trajectory in a few files only
     (the shared mini corpus has one) is then still a helper, not a body point.
     """
-    depth = _depths(skeleton)
+    depth = skeleton.depths
     tops = []
     for p in positions:
         spread = (p.max(axis=0) - p.min(axis=0)).max(axis=1)

@@ -17,6 +17,7 @@ import numpy as np
 
 from .agreement import VELOCITY_WEIGHT, MotionAgreement
 from .context import RunContext
+from .frames import clip_of_frames
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
 from .matchsets import MatchSets, PairMemo
 
@@ -289,7 +290,7 @@ class GraphOptions:
 def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
     """A corpus-wide frame as (clip index, frame in that clip)."""
     starts = ctx.clip_starts  # cached: a graph of a library asks this for every hub member
-    c = int(np.searchsorted(starts, frame, side="right") - 1)
+    c = int(clip_of_frames(starts, frame))
     return c, int(frame - starts[c])
 
 

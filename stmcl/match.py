@@ -25,6 +25,7 @@ from .contacts import ContactModel, contact_model, contact_states, find_feet
 from .corpus import Corpus
 from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from .errors import RunError
+from .frames import clip_of_frames
 
 if TYPE_CHECKING:
     from .images import Overview
@@ -103,8 +104,7 @@ def matches_csv(corpus: Corpus, m: Matches, theta, x0, z0, contacts, chunk: int 
         yield (MATCH_HEADER + "\n").encode()
     for k in range(0, len(m), chunk):
         rows, cols = m.rows[k:k + chunk].astype(np.int64), m.cols[k:k + chunk].astype(np.int64)
-        ca = np.searchsorted(starts, rows, side="right") - 1
-        cb = np.searchsorted(starts, cols, side="right") - 1
+        ca, cb = clip_of_frames(starts, rows), clip_of_frames(starts, cols)
         yield numfmt.join_lines([
             numfmt.integers(ca), numfmt.integers(rows - starts[ca]), numfmt.integers(cb),
             numfmt.integers(cols - starts[cb]), numfmt.general6(m.distance[k:k + chunk]),
@@ -141,8 +141,7 @@ def matches_table(corpus: Corpus, m: Matches, theta, x0, z0, codes: np.ndarray, 
 
     starts = np.asarray(corpus.clip_starts, dtype=np.int64)
     rows, cols = m.rows.astype(np.int64), m.cols.astype(np.int64)
-    ca = np.searchsorted(starts, rows, side="right") - 1
-    cb = np.searchsorted(starts, cols, side="right") - 1
+    ca, cb = clip_of_frames(starts, rows), clip_of_frames(starts, cols)
     columns = [ca, rows - starts[ca], cb, cols - starts[cb]]
     columns = [pa.array(np.asarray(c, dtype=np.int32)) for c in columns]
     columns += [pa.array(np.asarray(c, dtype=np.float32)) for c in (m.distance, theta, x0, z0)]

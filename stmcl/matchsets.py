@@ -8,6 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .frames import clip_of_frames
+
 class MemberLists(Sequence):
     """Every frame's match set (itself included, sorted) as slices of one array: a library's hundreds of
     millions of matches as two int32 arrays, not a Python list of arrays."""
@@ -72,7 +74,7 @@ class MatchSets:
             r, c = rows[lo:lo + cls.CHUNK], cols[lo:lo + cls.CHUNK]
             before_self += np.bincount(r[c < r], minlength=n)
         frames = np.insert(cols, bounds[:-1] + before_self, np.arange(n, dtype=cols.dtype))
-        clip_of = np.repeat(np.arange(len(starts) - 1, dtype=np.int32), np.diff(starts))
+        clip_of = clip_of_frames(starts)
         return cls(MemberLists(frames, bounds + np.arange(n + 1)), clip_of, starts)
 
     @classmethod

@@ -106,10 +106,8 @@ def depth_levels(skeleton: Skeleton, joints=None) -> list[np.ndarray]:
     """Joint ids by depth (roots first): every joint's parent is in an earlier level, so a level's global
     transforms come from the one before in one batched step. ``joints``: only those (closed under parents)."""
     def make():
-        depth: dict[int, int] = {}
-        for jid, joint in enumerate(skeleton.joints):
-            if joints is None or jid in joints:
-                depth[jid] = 0 if joint.parent < 0 else depth[joint.parent] + 1
+        every = skeleton.depths
+        depth = {jid: int(every[jid]) for jid in range(len(every)) if joints is None or jid in joints}
         levels: list[list[int]] = [[] for _ in range(max(depth.values(), default=-1) + 1)]
         for jid, d in depth.items():
             levels[d].append(jid)

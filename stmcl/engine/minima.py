@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..frames import clip_of_frames
+
 MINIMA = ("row", "2d")
 HALO = 1
 
@@ -75,8 +77,7 @@ class TileScan:
 
 def clip_index(starts) -> np.ndarray:
     """Clip of every corpus frame from the clip starts (len = clips + 1)."""
-    s = np.asarray(starts, dtype=np.int64)
-    return np.repeat(np.arange(len(s) - 1, dtype=np.int32), np.diff(s))
+    return clip_of_frames(starts)
 
 
 @dataclass

@@ -7,7 +7,8 @@ import math
 import numpy as np
 
 from .. import floor
-from .common import _csv_rows, _numeric, _round, _start_hub, _wrap, SynthError
+from ..bvh import is_number
+from .common import _csv_rows, _round, _start_hub, _wrap, SynthError
 from .graph import SnappedGraph
 from .walks import Walk
 
@@ -20,7 +21,7 @@ def read_commands_csv(path) -> dict:
     if not rows:
         raise SynthError(f"--commands {path}: no data rows")
     header = ["time", "heading"]
-    if not _numeric(rows[0][1][0]):
+    if not is_number(rows[0][1][0]):
         header = [c.lower() for c in rows[0][1]]
         rows = rows[1:]
         if header[:1] != ["time"] or not set(header[1:]) <= {"heading", "speed"} or len(header) < 2 \

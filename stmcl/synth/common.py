@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 
+from ..bvh import is_number
 from ..errors import RunError
 
 
@@ -29,14 +30,6 @@ def _csv_rows(path, what: str) -> list[list[str]]:
         raise SynthError(f"{what} {path}: not a UTF-8 text CSV file") from None
 
 
-def _numeric(text):
-    try:
-        float(text)
-        return True
-    except ValueError:
-        return False
-
-
 def read_points_csv(path, columns: int, what: str):
     """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
     rows = _csv_rows(path, what)
@@ -45,7 +38,7 @@ def read_points_csv(path, columns: int, what: str):
         cells = [c.strip() for c in row]
         if not any(cells) or cells[0].startswith("#"):
             continue
-        if header is None and not out and not _numeric(cells[0]):
+        if header is None and not out and not is_number(cells[0]):
             header = [c.lower() for c in cells]
             continue
         if len(cells) != columns:
@@ -53,7 +46,7 @@ def read_points_csv(path, columns: int, what: str):
         try:
             vals = [float(c) for c in cells]
         except ValueError:
-            bad = next(c for c in cells if not _numeric(c))
+            bad = next(c for c in cells if not is_number(c))
             raise SynthError(f"{what} {path}, line {n}: {bad!r} is not a number") from None
         if not all(math.isfinite(v) for v in vals):
             raise SynthError(f"{what} {path}, line {n}: values must be finite numbers (found {', '.join(cells)})")
