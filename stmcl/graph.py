@@ -19,6 +19,7 @@ from .agreement import VELOCITY_WEIGHT, MotionAgreement
 from .context import RunContext
 from .frames import clip_of_frames
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
+from .images import pyplot
 from .matchsets import MatchSets, PairMemo
 
 
@@ -180,10 +181,7 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     Returns what it drew: {"hubs", "rings", "labels", "ids"}."""
     import textwrap
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     from matplotlib.collections import LineCollection, PolyCollection
     from matplotlib.lines import Line2D
 

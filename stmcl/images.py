@@ -281,15 +281,23 @@ def clip_pair_pieces(d, rows, cols, clip_of, starts):
 PREVIEW_MAX = 1024  # the preview's image is min-pooled to at most this many pixels a side (the figure shows ~700)
 
 
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (pictures to files, no screen): the one place that picks the backend.
+    Imported when a picture is drawn, not at start-up (it takes 0.5 s)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
 def preload_matplotlib() -> threading.Thread:
     """Import matplotlib (Agg) on a background thread, so the preview at the end of a run does not wait
     for it (0.5 s here): started while the tiles run, when the device and not this process is busy."""
 
     def load():
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot  # noqa: F401
+        pyplot()
 
     thread = threading.Thread(target=load, name="stmcl-matplotlib-import", daemon=True)
     thread.start()
@@ -316,11 +324,7 @@ def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, ma
     """A picture of the overview (√D, so the small distances show; min-pooled to PREVIEW_MAX pixels, so
     none is lost) with clip borders, the clips' names along both axes and a mark on every pixel that
     holds a match; axes in frames, the pooling said in words."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     q = max(1, -(-overview.d.shape[0] // PREVIEW_MAX))
     pixel = overview.factor * q  # frames per pixel
     frames = int(np.asarray(clip_starts)[-1])

@@ -25,6 +25,7 @@ import numpy as np
 from . import floor
 from .context import RunContext
 from .errors import RunError
+from .images import pyplot
 
 
 class ViewError(RunError):
@@ -151,10 +152,7 @@ def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
     q = max(1, -(-d.shape[0] // limit))
     d = min_pool(d, q)
     img = np.sqrt(np.where(np.isfinite(d), d, np.nan))
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     buf = io.BytesIO()
     finite = img[np.isfinite(img)]

@@ -8,6 +8,7 @@ import os
 import numpy as np
 
 from ..bvh import Skeleton
+from ..images import pyplot
 from .common import SynthError
 from .graph import SnappedGraph
 
@@ -21,11 +22,7 @@ def _bones(skeleton: Skeleton, body: np.ndarray):
 def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, target=None, summary=None,
                  strip: int = 8):
     """Top-down root trajectory (over the path or target, hub visits marked) and a filmstrip of poses."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig = plt.figure(figsize=(12, 9), dpi=100)
     grid = fig.add_gridspec(2, strip, height_ratios=[3, 1])
     ax = fig.add_subplot(grid[0, :])
@@ -133,11 +130,9 @@ def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
     matplotlib and written with Pillow; returns the frames shown and their rate."""
     import io
 
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     from PIL import Image
+
+    plt = pyplot()
 
     idx, delays, rate = gif_timing(len(positions), g.fps)
     bones = _bones(g.skeleton, g.body)
