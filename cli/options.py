@@ -6,6 +6,7 @@ import click
 
 from stmcl.clouds import TAPERS
 from stmcl.engine import ENGINES
+from stmcl.engine.base import DEFAULT_MEMORY_BUDGET_MIB
 
 
 def corpus_options(f):
@@ -42,7 +43,7 @@ def engine_options(f):
                           "honoured."),
         click.option("--tile", type=click.IntRange(min=1), default=None, metavar="FRAMES",
                      help="Tile side in frames (default: from --memory-budget)."),
-        click.option("--memory-budget", type=int, default=512, show_default=True, metavar="MiB",
+        click.option("--memory-budget", type=int, default=DEFAULT_MEMORY_BUDGET_MIB, show_default=True, metavar="MiB",
                      help="Memory the engine may use for one tile's buffers, in MiB."),
     ]
     for d in reversed(decorators):

@@ -6,6 +6,7 @@ import logging
 import click
 
 from stmcl.synth import SynthOptions, synth
+from stmcl.synth.paths import DEFAULT_BEAM
 
 from .verbosity import format_timings, is_quiet
 
@@ -44,7 +45,7 @@ log = logging.getLogger("stmcl")
 @click.option("--clips", default=None, metavar="GLOB[,GLOB]",
               help="Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; the graph is "
                    "pruned again to a strongly connected core).")
-@click.option("--beam", type=click.IntRange(1, 100_000), default=192, show_default=True, metavar="N",
+@click.option("--beam", type=click.IntRange(1, 100_000), default=DEFAULT_BEAM, show_default=True, metavar="N",
               help="--path: states the search keeps per step (wider: closer to the path, slower).")
 @click.option("--labels", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Only edges from the clips this clip,label CSV lists (clip names as in the run's manifest).")

@@ -23,6 +23,7 @@ import numpy as np
 from ._version import __version__
 from .contacts import ContactModel, contact_model, contact_states, find_feet
 from .corpus import Corpus
+from .engine.base import DEFAULT_MEMORY_BUDGET_MIB
 from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from .errors import RunError
 from .frames import clip_of_frames
@@ -270,7 +271,7 @@ class EngineOptions:
     engine: str = "auto"  # "auto" (OpenCL on a device that builds the kernels, else numpy), "opencl", "numpy"
     device: str | None = None  # OpenCL device: "P:D" indices or a name substring; None: PYOPENCL_CTX or the default
     tile: int | None = None  # tile side in frames; None: from the memory budget
-    memory_budget: int = 512  # MiB the engine may use for one tile's buffers
+    memory_budget: int = DEFAULT_MEMORY_BUDGET_MIB  # MiB the engine may use for one tile's buffers
 
     def check(self) -> None:
         """EngineError for a tile side no engine can use: checked before the corpus loads."""

@@ -15,7 +15,8 @@ from ..clouds import Features
 from ..errors import StmclError
 from .minima import HALO, scan_tile
 
-DEFAULT_HOST_BUDGET = 512 << 20  # bytes the engine may hold for one tile's buffers
+DEFAULT_MEMORY_BUDGET_MIB = 512  # MiB the engine may hold for one tile's buffers (match --memory-budget)
+DEFAULT_HOST_BUDGET = DEFAULT_MEMORY_BUDGET_MIB << 20  # the same in bytes
 
 
 class EngineError(StmclError):

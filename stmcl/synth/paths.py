@@ -12,6 +12,8 @@ from .common import _backtrack, _dedup, _expand_all, _nth_in_group, _start_hub, 
 from .graph import SnappedGraph
 from .walks import Walk
 
+DEFAULT_BEAM = 192  # path search: states kept per level (synth --beam)
+
 
 class FloorPath:
     """A polyline on the floor, resampled densely for planning."""
@@ -79,7 +81,7 @@ class PathSearch:
     (``max_seconds``, by default twice the path at typical speed plus 10 s)."""
 
     g: SnappedGraph
-    beam: int = 192
+    beam: int = DEFAULT_BEAM
     sample_seconds: float = 1 / 6
     window: float = 0.5  # heights of path behind the progress compared with (four times that ahead)
     spacing: float = 0.1  # heights between the path points the search compares with
@@ -227,7 +229,7 @@ def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:
     return {"cover": cover, "left": left, "end_error": end_error, "reached": end_error <= near and left == 0.0}
 
 
-def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, beam: int = 192) -> tuple[Walk, dict]:
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, beam: int = DEFAULT_BEAM) -> tuple[Walk, dict]:
     """The walk :class:`PathSearch` finds for ``path`` (from hub ``start``, or from any hub) with a beam of
     ``beam`` states (wider: closer to the path, slower; planning time grows about linearly)."""
     return PathSearch(g, beam=beam).plan(path, start)

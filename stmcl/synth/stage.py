@@ -13,7 +13,7 @@ from ..bvh import Motion, write_bvh
 from .common import _round, _wrap, SynthError
 from .graph import load_graph
 from .walks import frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
-from .paths import FloorPath, path_progress, plan_path, read_path_csv
+from .paths import DEFAULT_BEAM, FloorPath, path_progress, plan_path, read_path_csv
 from .target import parse_target, plan_target
 from .commands import command_report, plan_commands, read_commands_csv
 from .pictures import draw_gif, draw_preview, image_format
@@ -42,7 +42,7 @@ class SynthOptions:
     clips: str | None = None  # only edges from clips matching these comma-separated patterns
     labels: str | None = None  # only edges from the clips this clip,label CSV lists
     label: str | None = None  # with labels: only these labels (comma-separated)
-    beam: int = 192  # path: states kept per search level
+    beam: int = DEFAULT_BEAM  # path: states kept per search level
     output: str | None = None  # the BVH to write
     preview: str | None = None  # a PNG/JPEG picture of the motion from above
     gif: str | None = None  # an animated GIF of the whole motion
