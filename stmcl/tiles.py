@@ -181,13 +181,36 @@ def stream_tiles(engine, features, job: TileJob, indices):
 
 # --- merging ---------------------------------------------------------------------------------
 
+class _Band:
+    """One band's matches, appended into arrays that grow by doubling: a few large allocations, which go back to
+    the system when freed, where a library's 283,000 tiles' small arrays would stay in the heap."""
+
+    def __init__(self):
+        self.rows, self.cols = np.empty(0, np.int32), np.empty(0, np.int32)
+        self.d, self.n = np.empty(0, np.float32), 0
+
+    def append(self, rows, cols, d) -> None:
+        end = self.n + len(rows)
+        if end > len(self.rows):
+            size = max(end, 2 * len(self.rows), 1 << 12)
+            for name in ("rows", "cols", "d"):
+                old = getattr(self, name)
+                grown = np.empty(size, old.dtype)
+                grown[:self.n] = old[:self.n]
+                setattr(self, name, grown)
+        self.rows[self.n:end], self.cols[self.n:end], self.d[self.n:end] = rows, cols, d
+        self.n = end
+
+
 class Merger:
     """Puts tile results into the outputs; independent of the order results arrive in.
 
     Matches are kept per band of BAND_ROWS rows as tiles arrive (a tile's two views fall into two bands), so
-    that :meth:`matches` sorts one band at a time into the final arrays and lets each band's pieces go:
-    a whole library's 188 M matches then take their final arrays and one band more, not the tiles' arrays,
-    a concatenated copy, a sort key and its order at once (10 GiB)."""
+    that :meth:`matches` sorts one band at a time into the final arrays and lets each band's go: a whole
+    library's 188 M matches then take their final arrays and one band more, not the tiles' arrays, a
+    concatenated copy, a sort key and its order at once (10 GiB). Each band's matches are copied into arrays
+    of its own as they arrive (:class:`_Band`): kept as the tiles' own small arrays, they took 2.3 GB of heap
+    that freeing them did not give back, beside the final arrays (6.06 GiB on the whole library)."""
 
     BAND_ROWS = 1 << 14
 
@@ -195,7 +218,7 @@ class Merger:
         self.job, self.blocks, self.overview = job, blocks, overview
         self.keep = keep  # (rows, cols) → which of those matches to keep (None: all)
         self._seen: set[int] = set()
-        self._bands: dict[int, list] = {}
+        self._bands: dict[int, _Band] = {}
 
     def add(self, res: TileResult) -> None:
         if res.index in self._seen:
@@ -212,9 +235,8 @@ class Merger:
             first, last = int(rows[0]) // self.BAND_ROWS, int(rows[-1]) // self.BAND_ROWS
             cuts = np.searchsorted(rows, np.arange(first, last + 2) * self.BAND_ROWS)
             for b, lo, hi in zip(range(first, last + 1), cuts[:-1], cuts[1:]):
-                if hi > lo:  # a tile in two bands: copies, so that its arrays go when the first band is sorted
-                    piece = (rows[lo:hi], cols[lo:hi], d[lo:hi])
-                    self._bands.setdefault(b, []).append(tuple(a.copy() for a in piece) if first < last else piece)
+                if hi > lo:
+                    self._bands.setdefault(b, _Band()).append(rows[lo:hi], cols[lo:hi], d[lo:hi])
         if self.overview is not None:
             for gr, gc, v in res.overview:
                 self.overview.add_pooled(gr, gc, v)
@@ -228,12 +250,14 @@ class Merger:
 
     def matches(self) -> Matches:
         """Every tile's kept candidates, sorted by (row, column); once (each band's pieces go as it is sorted)."""
-        total = sum(len(r) for pieces in self._bands.values() for r, _, _ in pieces)
+        total = sum(band.n for band in self._bands.values())
         rows, cols = np.empty(total, np.int32), np.empty(total, np.int32)
         distance = np.empty(total, np.float32)
         at = 0
         for b in sorted(self._bands):
-            band = Matches.concatenate(Matches(*piece) for piece in self._bands.pop(b))
+            kept = self._bands.pop(b)
+            band = Matches.sorted(kept.rows[:kept.n], kept.cols[:kept.n], kept.d[:kept.n])
+            del kept
             rows[at:at + len(band)], cols[at:at + len(band)] = band.rows, band.cols
             distance[at:at + len(band)] = band.distance
             at += len(band)
