@@ -37,10 +37,11 @@ class _Stderr(logging.StreamHandler):
 class _Format(logging.Formatter):
     """``stmcl: LEVEL: message``; another library's records also name their logger."""
 
-    OURS = logging.Formatter("stmcl: %(levelname)s: %(message)s")
-    OTHERS = logging.Formatter("stmcl: %(levelname)s: %(name)s: %(message)s")
+    OURS = logging.Formatter("stmcl: %(level)s: %(message)s")
+    OTHERS = logging.Formatter("stmcl: %(level)s: %(name)s: %(message)s")
 
     def format(self, record):
+        record.level = record.levelname.lower()  # "stmcl: warning: …", as the commands' own lines and errors say
         ours = record.name == "stmcl" or record.name.startswith("stmcl.")
         return (self.OURS if ours else self.OTHERS).format(record)
 

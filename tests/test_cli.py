@@ -145,21 +145,21 @@ def test_every_subcommand_takes_q_and_v():
 def test_q_and_v_after_the_subcommand_add_to_the_group_s(run_copy):
     r = cli_ok("graph", run_copy, "-q")
     # -q: warnings only, no summary lines
-    assert r.stdout == "" and all(line.startswith("stmcl: WARNING: ") for line in r.stderr.splitlines()), r.output
+    assert r.stdout == "" and all(line.startswith("stmcl: warning: ") for line in r.stderr.splitlines()), r.output
     r = cli_ok("graph", run_copy)
-    assert " hubs, " in r.stderr and "INFO" not in r.stderr and "DEBUG" not in r.stderr, r.stderr
+    assert " hubs, " in r.stderr and "stmcl: info:" not in r.stderr and "stmcl: debug:" not in r.stderr, r.stderr
     r = cli_ok("graph", run_copy, "-v")  # the stage's details
-    assert "stmcl: INFO: timings: graph " in r.stderr and "DEBUG" not in r.stderr, r.stderr
+    assert "stmcl: info: timings: graph " in r.stderr and "stmcl: debug:" not in r.stderr, r.stderr
     r = cli_ok("-q", "graph", run_copy, "-v")  # the counts add up: back to the default
-    assert " hubs, " in r.stderr and "INFO" not in r.stderr, r.stderr
+    assert " hubs, " in r.stderr and "stmcl: info:" not in r.stderr, r.stderr
     r = cli_ok("-v", "graph", run_copy, "-v")  # -vv: stmcl's debug lines
-    assert "stmcl: DEBUG: graph: run=" in r.stderr, r.stderr
+    assert "stmcl: debug: graph: run=" in r.stderr, r.stderr
 
 
 def test_v_shows_the_match_stage_s_device_and_timings(example_run, tmp_path):
     corpus = example_run.parent / "corpus"
     r = cli_ok("match", corpus, "-t", "q0.05", "-o", tmp_path / "RUN", "--images", "none", "-v")
-    assert "stmcl: INFO: device: " in r.stderr and "stmcl: INFO: timings: load " in r.stderr, r.stderr
+    assert "stmcl: info: device: " in r.stderr and "stmcl: info: timings: load " in r.stderr, r.stderr
     assert "squared corpus units" in r.stderr
 
 
@@ -168,11 +168,11 @@ def test_vv_is_stmcl_s_debug_only_vvv_lets_other_libraries_through(run_copy):
     logs hundreds of debug lines."""
     p = stmcl("graph", run_copy, "-vv")
     assert p.returncode == 0, p.stderr
-    assert "stmcl: DEBUG: graph: run=" in p.stderr and "stmcl: INFO: " in p.stderr, p.stderr
+    assert "stmcl: debug: graph: run=" in p.stderr and "stmcl: info: " in p.stderr, p.stderr
     assert "matplotlib" not in p.stderr and "PIL" not in p.stderr and "font" not in p.stderr, p.stderr[:3000]
     p = stmcl("-v", "graph", run_copy, "-vv")
     assert p.returncode == 0, p.stderr
-    assert "stmcl: DEBUG: matplotlib" in p.stderr, p.stderr[:3000]
+    assert "stmcl: debug: matplotlib" in p.stderr, p.stderr[:3000]
 
 
 def test_help_texts_name_their_values_and_units():

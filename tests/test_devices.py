@@ -110,7 +110,7 @@ def test_compiler_output_goes_to_the_debug_log_not_stderr(failing, capfd, caplog
     fail.update(_ids())
     with caplog.at_level(logging.DEBUG, logger="stmcl"):
         get_engine("auto")
-    # (an earlier test's -vv may have left a debug handler: its "stmcl: DEBUG: … 1 error generated." is fine)
+    # (an earlier test's -vv may have left a debug handler: its "stmcl: debug: … 1 error generated." is fine)
     assert "1 error generated." not in [line.strip() for line in capfd.readouterr().err.splitlines()]
     assert any("1 error generated." in r.getMessage() for r in caplog.records if r.levelno == logging.DEBUG)
 

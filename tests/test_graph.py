@@ -881,10 +881,10 @@ def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
     summary); without --component none is dropped, so nothing is warned about."""
     run = copy_run(bandai_match, tmp_path / "RUN")
     p = run_ok("graph", run)
-    assert "WARNING: graph: dropped" not in p.stderr
+    assert "warning: graph: dropped" not in p.stderr
     p = run_ok("graph", run, "--component", "0", "--force")
     comps = read_graph(run)["summary"]["components"]
-    warned = [line for line in p.stderr.splitlines() if line.startswith("stmcl: WARNING: graph: dropped")]
+    warned = [line for line in p.stderr.splitlines() if line.startswith("stmcl: warning: graph: dropped")]
     big = [c for c in comps if not c["kept"] and c["share"] >= 0.05]
     assert len(warned) == (1 if big else 0), p.stderr  # one warning names them all
     named = warned[0] if warned else ""

@@ -310,6 +310,9 @@ def test_gif_and_preview(fake_run, tmp_path):
         assert r.exit_code == 2 and ".png, .jpg or .jpeg" in r.output and not (tmp_path / bad).exists(), r.output
     r = cli("synth", fake_run, "--walk", 2, "--gif", tmp_path / "w.png")
     assert r.exit_code == 2 and "a .gif file" in r.output
+    for bad in ("walk.fbx", "walk"):  # synth writes BVH text: a name that says otherwise is refused, not written
+        r = cli("synth", fake_run, "--walk", 2, "-o", tmp_path / bad)
+        assert r.exit_code == 2 and "name the file .bvh" in r.output and not (tmp_path / bad).exists(), r.output
 
 
 def test_gif_timing_long_motions():

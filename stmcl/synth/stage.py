@@ -53,6 +53,8 @@ def _check(options: SynthOptions) -> dict:
     mode = options.mode
     if mode not in MODES:
         raise SynthError(f"unknown mode {mode!r}")
+    if options.output and os.path.splitext(os.fspath(options.output))[1].lower() != ".bvh":
+        raise SynthError(f"-o {options.output}: synth writes BVH; name the file .bvh")
     if options.preview:
         image_format(options.preview, "--preview")
     if options.gif:
