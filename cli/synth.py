@@ -103,7 +103,7 @@ def _print_summary(s: dict, mode: str, output) -> None:
     elif mode == "commands":
         lat = [c["latency"] for c in m["commands"] if c["latency"] is not None]
         line += f"; command latency max {max(lat):.2f} s" if lat else ""
-    click.echo(line + (f"; wrote {output}" if output else ""), err=True)
+    click.echo(line + (f"; wrote {output}" if output else "; planned only: -o FILE.bvh writes the motion"), err=True)
     if mode == "commands":
         for c in m["commands"]:
             click.echo("  " + _command_row(c), err=True)
