@@ -65,18 +65,18 @@ def _print_summary(report: dict, run) -> None:
     moved = max((h["max_joint_move_fraction_of_height"] for h in report["hubs"]), default=0)
     click.echo(f"snapped {report['clips']} edge clips into {run}/clips in {report['seconds']:.1f} s; members moved "
                f"at most {moved:.1%} of body height", err=True)
-    click.echo(f"C0: max {c['c0_max']:.2e} corpus units (limit {c['c0_limit']:.2e}, 1e-4 of body height) "
-               f"{'ok' if c['c0_ok'] else 'FAILED'}, over {c['pairs']} in/out pairs", err=True)
-    click.echo(f"C1: velocity discontinuity max {c['c1_max_discontinuity']:.3g} corpus units/frame (limit "
-               f"{c['c1_limit']:.3g}, the corpus's median velocity change per frame; "
-               f"{c['c1_pairs_discontinuity_over_limit']} pairs above) {'ok' if c['c1_ok'] else 'FAILED'}; raw "
-               f"velocity change across the cut median {c['c1_median_jump']:.3g}, max {c['c1_max_jump']:.3g} corpus "
-               f"units/frame ({c['c1_pairs_over_limit']} pairs above)", err=True)
-    click.echo(f"foot skate (largest step of a planted foot per frame, corpus units): "
+    verdict = {True: "ok", False: "FAILED"}
+    click.echo(f"C0 {verdict[c['c0_ok']]}: max {c['c0_max']:.2e} corpus units over {c['pairs']} in/out pairs "
+               f"(limit {c['c0_limit']:.2e}, 1e-4 of body height)", err=True)
+    click.echo(f"C1 {verdict[c['c1_ok']]}: velocity discontinuity max {c['c1_max_discontinuity']:.3g} corpus "
+               f"units/frame, {c['c1_pairs_discontinuity_over_limit']} pairs over the limit {c['c1_limit']:.3g} (the "
+               f"corpus's median velocity change per frame). For comparison, the raw velocity change across a cut: "
+               f"median {c['c1_median_jump']:.3g}, max {c['c1_max_jump']:.3g}, {c['c1_pairs_over_limit']} pairs over "
+               f"the limit", err=True)
+    click.echo(f"foot skate {verdict[c['foot_skate_ok']]}: {c['edges_within_skate_limit']:.0%} of edges within "
+               f"{c['foot_skate_limit']:.3g} corpus units per frame (a planted foot's largest step); max "
                f"{c['foot_skate_max_before']:.3g} before cleanup, {c['foot_skate_max_after']:.3g} after, median edge "
-               f"{c['foot_skate_median_after']:.3g}; "
-               f"{c['edges_within_skate_limit']:.0%} of edges within {c['foot_skate_limit']:.3g} "
-               f"{'ok' if c['foot_skate_ok'] else 'FAILED'}", err=True)
+               f"{c['foot_skate_median_after']:.3g}", err=True)
     if c["edges_cleanup_fallback"]:
         click.echo(f"foot cleanup: {c['edges_cleanup_fallback']} edges kept as displaced (the cleanup would have "
                    "made their skate worse)", err=True)
