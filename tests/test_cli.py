@@ -206,7 +206,8 @@ def test_summary_lines_give_units_and_never_print_none(run_copy, tmp_path):
     assert " s (min/median/max)" in r.stderr and "% of the corpus frames" in r.stderr, r.stderr
     lines += r.stderr.splitlines()
     r = cli_ok("snap", run_copy)
-    assert "corpus units/frame" in r.stderr and "corpus units over" in r.stderr and "corpus units per frame" in r.stderr, r.stderr
+    assert all(unit in r.stderr for unit in ("corpus units/frame", "corpus units over", "corpus units per frame")), \
+        r.stderr
     lines += r.stderr.splitlines()
     inputs = _example_inputs(tmp_path)
     for mode, value, unit in (("--walk", "5", " s, "), ("--path", inputs["path"], "corpus units"),
