@@ -1174,7 +1174,7 @@ def test_graph_picture_at_scale(tmp_path):
     a small graph keeps its labels (issue 22)."""
     from PIL import Image
 
-    from stmcl.graph import IDS_UP_TO, LABELS_UP_TO, draw_graph, ring_layout
+    from stmcl.graph_picture import IDS_UP_TO, LABELS_UP_TO, draw_graph, ring_layout
     from stmcl.hubs import Edge, Hub
 
     rng = np.random.default_rng(1)
