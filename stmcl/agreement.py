@@ -132,12 +132,7 @@ class MotionAgreement:
     def cuts(self, members: np.ndarray, medoid: int) -> tuple[np.ndarray, np.ndarray | None]:
         """What :meth:`__call__` returns, and the cut matrix it comes from (:meth:`pairs`; None where feet
         disagree, which no cut decides)."""
-        if self.contacts is not None:
-            other = np.any(self.contacts[members] != self.contacts[medoid], axis=1)
-            if np.any(other):
-                return np.where(other, np.inf, 0.0), None
-        d = self.pairs(members, medoid)
-        return worst_cuts(d), d
+        return CutsAround(self, members, medoid).cuts(np.ones(len(members), dtype=bool))
 
     def around(self, members: np.ndarray, medoid: int) -> "CutsAround":
         """:meth:`cuts` of any subset of ``members`` around one medoid, each from the same turned terms."""
@@ -180,7 +175,7 @@ class Peeling:
     """The drop loop of a large set, run on one cut matrix: the member with the worst cut goes, again and again,
     each step O(M) (the rows and columns whose worst cut was with it are searched again) instead of a new
     O(J·M²) motion check. The cuts depend on the members' mean motion, which one member moves by only
-    1/(M − 1) of its difference; :meth:`HubChooser.make` stops a peeling (and checks exactly) when the medoid
+    1/(M − 1) of its difference; :meth:`HubChooser._peel` stops a peeling (and checks exactly) when the medoid
     changes or a share of the members has gone, and keeps a hub only on an exact check. (Stopping instead when a
     drop is not certain to be the exact check's, by a triangle-inequality bound on how far the mean moved the
     cuts, made no drop certain but 46 of 19,071 on a tenth of the library: bench/NOTES.md.)"""

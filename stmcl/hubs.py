@@ -117,19 +117,18 @@ class HubChooser:
         outliers = []
         if feet_decide and most_alike(m) < min_members:
             return None  # every member left must land and lift its feet as the medoid does: too few can
-        peels = feet_decide and hasattr(self.disagreement, "cuts")
-        if peels and len(m) >= self.PEEL_FROM and not self._agree_around(m, seed, min_members):
+        if (feet_decide and hasattr(self.disagreement, "cuts") and len(m) >= self.PEEL_FROM
+                and not self._agree_around(m, seed, min_members)):
             return None
         if self.memo is not None:
             self.memo.prepare(m)
 
-        def motion(m, medoid):  # each member's worst cut, and the cut matrix where the cuts decide
+        def motion(m, medoid):  # each member's worst cut
             if self.disagreement is None or len(m) <= 1:
-                return np.zeros(len(m)), None
-            cuts = getattr(self.disagreement, "cuts", None)
-            dev, matrix = cuts(m, medoid) if cuts is not None else (self.disagreement(m, medoid), None)
+                return np.zeros(len(m))
+            dev = self.disagreement(m, medoid)
             dev[hand & (m == seed)] = 0.0
-            return dev, matrix
+            return dev
 
         fewest = 1 if hand else min_members
         while True:  # drop members farther than T from the medoid until none is (a hand-picked seed stays)
@@ -140,7 +139,7 @@ class HubChooser:
             far = (row > self.threshold) & ~(hand & (m == seed))
             if self.keep_outliers:
                 outliers = [(int(f), float(d), "distance") for f, d in zip(m[far], row[far])]
-                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi])[0])
+                outliers += [(int(f), float(d), "motion") for f, d, x in zip(m, row, motion(m, m[mi]))
                              if x > self.motion_bound]
                 break
             if far.any():
@@ -154,17 +153,12 @@ class HubChooser:
                 outliers += [(int(m[k]), float(row[k]), "motion") for k in dropped]
                 m = np.delete(m, dropped)
                 continue
-            dev, matrix = motion(m, m[mi])
+            dev = motion(m, m[mi])  # no pair table or no per-medoid checks: one member at a time
             worst = int(np.argmax(dev))
             if dev[worst] <= self.motion_bound:
                 break
-            if matrix is None or square is None or len(m) < self.PEEL_FROM:
-                outliers.append((int(m[worst]), float(row[worst]), "motion"))
-                m = np.delete(m, worst)
-                continue
-            dropped = self._peel(matrix, square, hand & (m == seed), worst, fewest)
-            outliers += [(int(m[k]), float(row[k]), "motion") for k in dropped]
-            m = np.delete(m, dropped)
+            outliers.append((int(m[worst]), float(row[worst]), "motion"))
+            m = np.delete(m, worst)
         if len(m) < fewest:
             return None
         return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)

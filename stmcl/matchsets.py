@@ -153,14 +153,15 @@ class PairMemo:
         found = self._lookup(rows, cols)
         return found if found is not None else tuple(self.alignments(rows, cols)[:2])
 
-    def _lookup(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _at(self, frames: np.ndarray) -> np.ndarray | None:
+        """Where ``frames`` sit in the prepared set, or None when one is not in it."""
         n = len(self.frames)
-        if n:
-            i = np.minimum(np.searchsorted(self.frames, rows), n - 1)
-            j = np.minimum(np.searchsorted(self.frames, cols), n - 1)
-            if np.array_equal(self.frames[i], rows) and np.array_equal(self.frames[j], cols):
-                return self.d[i, j], self.theta[i, j]
-        return None
+        at = np.minimum(np.searchsorted(self.frames, frames), max(n - 1, 0))
+        return at if n and np.array_equal(self.frames[at], frames) else None
+
+    def _lookup(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        i, j = self._at(rows), self._at(cols)
+        return (self.d[i, j], self.theta[i, j]) if i is not None and j is not None else None
 
     def distance(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[0]
@@ -178,13 +179,10 @@ class PairMemo:
     def square(self, frames: np.ndarray) -> np.ndarray | None:
         """D between every two of ``frames`` ([n, n], zero diagonal: :func:`medoid_of`'s matrix), or None
         when one is not in the prepared set."""
-        n = len(self.frames)
-        if n == len(frames) and np.array_equal(self.frames, frames):
+        if len(self.frames) == len(frames) and np.array_equal(self.frames, frames):
             return self.d  # the prepared set itself (its diagonal is zero): read, not copied
-        at = np.minimum(np.searchsorted(self.frames, frames), max(n - 1, 0))
-        if not n or not np.array_equal(self.frames[at], frames):
-            return None
-        return self.d[np.ix_(at, at)]
+        at = self._at(frames)
+        return self.d[np.ix_(at, at)] if at is not None else None
 
     def rotation(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[1]

@@ -33,7 +33,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .engine.base import tile_grid
-from .engine.minima import HALO, Matches, TileScan, clip_index, tile_views
+from .engine.minima import HALO, Matches, TileScan, tile_views
+from .frames import clip_of_frames
 from .images import clip_pair_pieces
 from .run import atomic_write_bytes
 
@@ -124,7 +125,7 @@ def tile_result(found, job: TileJob, index: int) -> TileResult:
     res = TileResult(index, m.rows, m.cols, m.distance, list(found.pooled))
     if found.tile is not None:
         starts = np.asarray(job.clip_starts, dtype=np.int64)
-        clip_of = clip_index(job.clip_starts)
+        clip_of = clip_of_frames(job.clip_starts)
         for d, r, c, rs, cs in tile_views(found.tile):
             res.blocks += clip_pair_pieces(d[rs, cs], r[rs], c[cs], clip_of, starts)
     return res

@@ -1096,9 +1096,10 @@ def test_distances_from_one_frame_are_the_alignments(bandai_match):
 
 def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
     """Hub choice with the drop loop's shortcut (HubChooser._drop_around) chooses the hubs, members, medoids and
-    outliers that the full pass per dropped member chooses."""
-    from stmcl.context import RunContext
+    outliers that the full pass per dropped member chooses (no peeling in either: the pass drops one at a time)."""
     from stmcl.agreement import MotionAgreement
+    from stmcl.context import RunContext
+    from stmcl.hubs import HubChooser
 
     graph = importlib_graph()
     ctx = RunContext(bandai_match)
@@ -1107,6 +1108,7 @@ def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
     chosen = []
     for shortcut in (True, False):
         with pytest.MonkeyPatch.context() as patch:
+            patch.setattr(HubChooser, "PEEL_FROM", 10**9)
             if not shortcut:
                 patch.delattr(MotionAgreement, "around")
             hubs = graph._choose(ctx, sets, graph.GraphOptions(), plants)[0]

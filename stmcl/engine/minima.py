@@ -72,12 +72,7 @@ class TileScan:
             raise ValueError(f"minima must be one of {', '.join(MINIMA)}, not {self.minima!r}")
 
     def clip_of(self) -> np.ndarray:
-        return clip_index(self.clip_starts)
-
-
-def clip_index(starts) -> np.ndarray:
-    """Clip of every corpus frame from the clip starts (len = clips + 1)."""
-    return clip_of_frames(starts)
+        return clip_of_frames(self.clip_starts)
 
 
 @dataclass
