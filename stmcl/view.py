@@ -53,15 +53,16 @@ def pack_positions(a: np.ndarray, starts, step: float) -> str:
         raise ViewError(f"joint positions reach {np.abs(a).max():.4g}: too far from the origin to quantize "
                         f"in steps of {step:.3g}")
     first = np.asarray(starts, dtype=np.int64)
-    deflate, out = zlib.compressobj(6), []
+    deflate, out, before = zlib.compressobj(6), [], 0  # before: the last row of the slice before, quantized
     for lo in range(0, len(a), PACK_ROWS):
         hi = min(lo + PACK_ROWS, len(a))
-        q = np.round(np.asarray(a[max(lo - 1, 0):hi], dtype=np.float64) / step).astype(np.int64)
-        d = q[1:] - q[:-1] if lo else np.concatenate([q[:1], q[1:] - q[:-1]])
-        if lo:
-            q = q[1:]
+        q = np.round(np.asarray(a[lo:hi], dtype=np.float64) / step).astype(np.int64)
+        d = q.copy()
+        d[1:] -= q[:-1]
+        d[0] -= before
         here = first[(first >= lo) & (first < hi)] - lo
         d[here] = q[here]
+        before = q[-1]
         out.append(deflate.compress(_varints(((d << 1) ^ (d >> 63)).ravel())))  # zigzag: 0, -1, 1 … → 0, 1, 2 …
     out.append(deflate.flush())
     return base64.b64encode(b"".join(out)).decode("ascii")
