@@ -319,13 +319,34 @@ def min_pool(d: np.ndarray, q: int) -> np.ndarray:
     return out
 
 
-def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, match_cols=None, title="",
+def preview_pooling(overview: Overview) -> int:
+    """How many overview cells a side one preview pixel pools."""
+    return max(1, -(-overview.d.shape[0] // PREVIEW_MAX))
+
+
+class MatchMarks:
+    """Which preview pixels hold a match, gathered a chunk of matches at a time (a library's 188 M matches
+    never need to be in memory at once for their marks): one flag per pixel, at most PREVIEW_MAX² + a row."""
+
+    def __init__(self, overview: Overview, frames: int):
+        self.pixel = overview.factor * preview_pooling(overview)  # frames per pixel
+        self.width = frames // self.pixel + 1
+        self.flags = np.zeros(self.width * self.width, dtype=bool)
+        self.count = 0
+
+    def add(self, rows, cols) -> None:
+        self.flags[np.asarray(rows, np.int64) // self.pixel * self.width
+                   + np.asarray(cols, np.int64) // self.pixel] = True
+        self.count += len(rows)
+
+
+def write_preview_png(path, overview: Overview, clip_starts, marks: MatchMarks | None = None, title="",
                       clip_names=None):
     """A picture of the overview (√D, so the small distances show; min-pooled to PREVIEW_MAX pixels, so
     none is lost) with clip borders, the clips' names along both axes and a mark on every pixel that
-    holds a match; axes in frames, the pooling said in words."""
+    holds a match (``marks``); axes in frames, the pooling said in words."""
     plt = pyplot()
-    q = max(1, -(-overview.d.shape[0] // PREVIEW_MAX))
+    q = preview_pooling(overview)
     pixel = overview.factor * q  # frames per pixel
     frames = int(np.asarray(clip_starts)[-1])
     d = min_pool(overview.d, q)
@@ -337,12 +358,10 @@ def write_preview_png(path, overview: Overview, clip_starts, match_rows=None, ma
     for s in np.asarray(clip_starts)[1:-1]:
         ax.axhline(s, color="white", lw=0.3, alpha=0.5)
         ax.axvline(s, color="white", lw=0.3, alpha=0.5)
-    if match_rows is not None and len(match_rows):
-        cells = np.unique(np.asarray(match_rows, np.int64) // pixel * (frames // pixel + 1)
-                          + np.asarray(match_cols, np.int64) // pixel)
-        r, c = np.divmod(cells, frames // pixel + 1)
+    if marks is not None and marks.count:
+        r, c = np.divmod(np.flatnonzero(marks.flags), marks.width)
         ax.scatter((c + 0.5) * pixel, (r + 0.5) * pixel, s=1.5, c="cyan", marker=".", linewidths=0,
-                   label=f"{len(match_rows)} matches")
+                   label=f"{marks.count} matches")
         ax.legend(loc="upper right", fontsize=7, markerscale=6)
     ax.set_xlim(0, frames)
     ax.set_ylim(frames, 0)

@@ -340,7 +340,7 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
     """Every output into RUN's partial folder, moved into RUN when all are complete (a failure leaves RUN
     as it was); return the manifest. The clip-pair images are opened first: ``tile_stage`` fills them as
     the tiles arrive, so no tile is kept until the end."""
-    from .images import BlockImages, preload_matplotlib
+    from .images import BlockImages, MatchMarks, preload_matplotlib
     from .run import atomic_write_json
     from .tiles import Merger
 
@@ -368,12 +368,13 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         tiles = tile_stage(merger)
 
         t = time.perf_counter()
-        found = merger.matches()
         def alignment(rows, cols):
             return engine.pairs(prepared.features, None, rows, cols)[1:]
 
-        with_csv = csv_wanted(options.matches_format, len(found))
-        write_matches_files(partial, corpus, found, alignment, prepared.contacts, provenance, with_csv)
+        with_csv = csv_wanted(options.matches_format, merger.total)
+        found = MatchTally(MatchMarks(overview, corpus.frames) if overview is not None else None)
+        write_matches_files(partial, corpus, found.counted(merger.sorted_bands()), alignment, prepared.contacts,
+                            provenance, with_csv)
         timings["matches"] = time.perf_counter() - t
 
         t = time.perf_counter()
@@ -397,7 +398,25 @@ def csv_wanted(matches_format: str, count: int) -> bool:
     return matches_format == "both" or (matches_format == "auto" and count <= CSV_AUTO_MAX_ROWS)
 
 
-def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, resolved: dict, provenance: dict) -> list:
+class MatchTally:
+    """What the manifest and the preview need of the matches, gathered band by band as they are written: the
+    whole sorted list is never held."""
+
+    def __init__(self, marks=None):
+        self.marks, self.matches, self.match_sets = marks, 0, 0
+
+    def counted(self, bands):
+        """``bands`` (sorted Matches, in row order, each band's rows after the last's) passed on, counted."""
+        for band in bands:
+            self.matches += len(band)
+            self.match_sets += int(np.count_nonzero(np.diff(band.rows)) + 1) if len(band) else 0
+            if self.marks is not None:
+                self.marks.add(band.rows, band.cols)
+            yield band
+
+
+def write_images(partial, blocks, overview, corpus: Corpus, found: MatchTally, resolved: dict,
+                 provenance: dict) -> list:
     """Finish the clip-pair EXRs (written as their tiles arrived), write the overview EXR and its PNG;
     return the manifest's image list."""
     import os
@@ -409,18 +428,17 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: Matches, reso
         write_exr(os.path.join(partial, "distances", "overview.exr"), overview.d,
                   dict(provenance, pool_factor=str(overview.factor), pooling="min"))
         image_list.append({"file": "distances/overview.exr", "clip_a": None, "clip_b": None})
-        write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts, found.rows, found.cols,
+        write_preview_png(os.path.join(partial, "overview.png"), overview, corpus.clip_starts, found.marks,
                           title=f"Distances between all {corpus.frames} frames of {len(corpus.clips)} clips (√D); "
-                                f"{len(found)} matches under the threshold {resolved['value']:.4g}",
+                                f"{found.matches} matches under the threshold {resolved['value']:.4g}",
                           clip_names=[c.name for c in corpus.clips])
     return image_list
 
 
 def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, command: str,
-              timings: dict, found: Matches, tiles: dict, image_list: list, with_csv: bool) -> dict:
+              timings: dict, found: MatchTally, tiles: dict, image_list: list, with_csv: bool) -> dict:
     """manifest.json: what later stages read from the run (run.check_manifest) and what the run did."""
     job = prepared.job
-    match_sets = int(np.count_nonzero(np.diff(found.rows)) + 1) if len(found) else 0  # rows are sorted
     return {
         "version": __version__,
         "command": command,
@@ -440,7 +458,7 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
         "engine": engine.name,
         "timings": {k: round(v, 4) for k, v in timings.items()},
         "counts": {"clips": len(corpus.clips), "frames": corpus.frames, "pairs": corpus.frames ** 2,
-                   "matches": int(len(found)), "match_sets": match_sets,
+                   "matches": found.matches, "match_sets": found.match_sets,
                    "tiles": len(job.cores()), "images": len(image_list)},
         "tiles": {"side": int(job.side), "count": len(job.cores()), "reused": int(tiles["reused"]),
                   "computed": int(tiles["computed"]), "key": prepared.key,

@@ -75,10 +75,27 @@ def matches_table(corpus: Corpus, m: Matches, theta, x0, z0, codes: np.ndarray, 
     return pa.Table.from_arrays(columns, schema=schema)
 
 
-def write_matches_files(folder, corpus: Corpus, found: Matches, alignment, contacts, provenance: dict,
+def row_groups(chunks, size: int = ROW_GROUP):
+    """Matches chunks (in order) regrouped into Matches of exactly ``size`` rows, the last fewer, one empty one
+    for none: the row groups do not depend on how the matches came (byte-identical files)."""
+    pending, held, given = [], 0, False
+    for chunk in chunks:
+        while len(chunk):
+            take = size - held
+            pending.append(chunk.select(slice(0, take)))
+            chunk, held = chunk.select(slice(take, None)), held + min(take, len(chunk))
+            if held == size:
+                yield Matches.joined(pending)
+                pending, held, given = [], 0, True
+    if held or not given:
+        yield Matches.joined(pending)
+
+
+def write_matches_files(folder, corpus: Corpus, chunks, alignment, contacts, provenance: dict,
                         with_csv: bool) -> None:
     """matches.parquet (zstd) and, ``with_csv``, matches.csv, a row group at a time, each to a temporary name
-    renamed when complete. ``alignment(rows, cols)`` → (θ, x0, z0) is asked once per row group for both files
+    renamed when complete. ``chunks``: the sorted matches as Matches in order (a band at a time: all of them are
+    never in memory at once). ``alignment(rows, cols)`` → (θ, x0, z0) is asked once per row group for both files
     (the alignments of every match at once would be the largest allocation of the run)."""
     import contextlib
 
@@ -96,8 +113,7 @@ def write_matches_files(folder, corpus: Corpus, found: Matches, alignment, conta
         csv = files.enter_context(atomic_writer(os.path.join(folder, "matches.csv"))) if with_csv else None
         if csv is not None:
             csv.write((MATCH_HEADER + "\n").encode())
-        for k in range(0, max(len(found), 1), ROW_GROUP):  # an empty run still gets its (empty) row group
-            part = found.select(slice(k, k + ROW_GROUP))
+        for part in row_groups(chunks):  # an empty run still gets its (empty) row group
             theta, x0, z0 = alignment(part.rows, part.cols) if len(part) else (np.zeros(0),) * 3
             parquet.write_table(matches_table(corpus, part, theta, x0, z0, codes, dictionary, schema))
             for text in (matches_csv(corpus, part, theta, x0, z0, contacts, header=False)
@@ -111,4 +127,4 @@ def format_matches(corpus: Corpus, m: Matches, theta, x0, z0, contacts) -> str:
 
 
 __all__ = ["MATCH_HEADER", "ROW_GROUP", "format_matches", "matches_csv", "matches_schema", "matches_table",
-           "write_matches_files"]
+           "row_groups", "write_matches_files"]

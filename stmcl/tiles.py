@@ -207,9 +207,9 @@ class Merger:
     """Puts tile results into the outputs; independent of the order results arrive in.
 
     Matches are kept per band of BAND_ROWS rows as tiles arrive (a tile's two views fall into two bands), so
-    that :meth:`matches` sorts one band at a time into the final arrays and lets each band's go: a whole
-    library's 188 M matches then take their final arrays and one band more, not the tiles' arrays, a
-    concatenated copy, a sort key and its order at once (10 GiB). Each band's matches are copied into arrays
+    that :meth:`sorted_bands` sorts one band at a time and lets it go once written: a whole library's 188 M
+    matches then take their bands' arrays and one sorted band more, not the tiles' arrays, a concatenated
+    copy, a sort key and its order at once (10 GiB), nor a sorted copy of all of them (2.3 GB). Each band's matches are copied into arrays
     of its own as they arrive (:class:`_Band`): kept as the tiles' own small arrays, they took 2.3 GB of heap
     that freeing them did not give back, beside the final arrays (6.06 GiB on the whole library)."""
 
@@ -249,20 +249,22 @@ class Merger:
     def count(self) -> int:
         return len(self._seen)
 
-    def matches(self) -> Matches:
-        """Every tile's kept candidates, sorted by (row, column); once (each band's pieces go as it is sorted)."""
-        total = sum(band.n for band in self._bands.values())
-        rows, cols = np.empty(total, np.int32), np.empty(total, np.int32)
-        distance = np.empty(total, np.float32)
-        at = 0
+    @property
+    def total(self) -> int:
+        """How many matches the merged tiles kept."""
+        return sum(band.n for band in self._bands.values())
+
+    def sorted_bands(self):
+        """Every tile's kept candidates, sorted by (row, column), as one Matches per band in row order; once: each
+        band's arrays go as it is yielded, so the whole sorted list never exists (the matches files, the preview's
+        marks and the manifest's counts are made a band at a time)."""
         for b in sorted(self._bands):
             kept = self._bands.pop(b)
-            band = Matches.sorted(kept.rows[:kept.n], kept.cols[:kept.n], kept.d[:kept.n])
-            del kept
-            rows[at:at + len(band)], cols[at:at + len(band)] = band.rows, band.cols
-            distance[at:at + len(band)] = band.distance
-            at += len(band)
-        return Matches(rows, cols, distance)
+            yield Matches.sorted(kept.rows[:kept.n], kept.cols[:kept.n], kept.d[:kept.n])
+
+    def matches(self) -> Matches:
+        """All of :meth:`sorted_bands` in one Matches (tests and small runs)."""
+        return Matches.joined(self.sorted_bands())
 
 
 # --- persistence -------------------------------------------------------------------------------

@@ -769,3 +769,40 @@ def test_merger_sorts_band_by_band_in_any_arrival_order(monkeypatch):
     assert merger.count == len(tiles) and len(got) == len(want) > 1000
     for k in ("rows", "cols", "distance"):
         np.testing.assert_array_equal(getattr(got, k), getattr(want, k), err_msg=k)
+
+
+def test_matches_stream_by_band_into_fixed_row_groups_and_preview_marks():
+    """The matches files and the preview's marks are made a band at a time: row_groups regroups any chunking
+    into the same ROW_GROUP-sized groups as slicing the whole list, MatchTally counts what the manifest says,
+    and MatchMarks flags exactly the pixels np.unique of every match's pixel gives."""
+    from stmcl.engine.minima import Matches
+    from stmcl.images import MatchMarks, Overview
+    from stmcl.match import MatchTally
+    from stmcl.matches_files import row_groups
+
+    rng = np.random.default_rng(11)
+    key = np.unique(rng.integers(0, 5000, 40000) << 32 | rng.integers(0, 5000, 40000))
+    whole = Matches(key >> 32, key & 0xFFFFFFFF, rng.random(len(key)).astype(np.float32))
+    cuts = np.sort(rng.choice(np.arange(1, len(whole)), 30, replace=False))
+    chunks = [whole.select(slice(a, b)) for a, b in zip([0, *cuts], [*cuts, len(whole)])]
+    chunks.insert(4, Matches.empty())
+    for size in (1, 997, 4096, len(whole), 10 * len(whole)):
+        got = list(row_groups(iter(chunks), size))
+        want = [whole.select(slice(k, k + size)) for k in range(0, len(whole), size)]
+        assert [len(g) for g in got] == [len(w) for w in want], size
+        for g, w in zip(got, want):
+            for k in ("rows", "cols", "distance"):
+                np.testing.assert_array_equal(getattr(g, k), getattr(w, k))
+    assert [len(g) for g in row_groups(iter([]), 8)] == [0]  # an empty run still gets its row group
+
+    overview = Overview(5000, limit=300)
+    tally = MatchTally(MatchMarks(overview, 5000))
+    assert sum(len(c) for c in tally.counted(chunks)) == len(whole)
+    bands = [whole.select((whole.rows >= lo) & (whole.rows < lo + 700)) for lo in range(0, 5000, 700)]
+    by_band = MatchTally()
+    list(by_band.counted(bands))
+    assert by_band.match_sets == len(np.unique(whole.rows)) and by_band.matches == len(whole)
+    marks = tally.marks
+    assert marks.count == len(whole)
+    cells = np.unique(whole.rows.astype(np.int64) // marks.pixel * marks.width + whole.cols // marks.pixel)
+    np.testing.assert_array_equal(np.flatnonzero(marks.flags), cells)

@@ -49,6 +49,16 @@ class Matches:
             return cls.empty()
         return cls.sorted(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("rows", "cols", "distance")))
 
+    @classmethod
+    def joined(cls, parts) -> "Matches":
+        """Parts already in order (sorted, each after the one before) as one Matches, without sorting again."""
+        parts = list(parts)
+        if len(parts) == 1:
+            return parts[0]
+        if not parts:
+            return cls.empty()
+        return cls(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("rows", "cols", "distance")))
+
     def select(self, keep: np.ndarray) -> "Matches":
         return Matches(self.rows[keep], self.cols[keep], self.distance[keep])
 
