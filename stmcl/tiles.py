@@ -183,24 +183,41 @@ def stream_tiles(engine, features, job: TileJob, indices):
 # --- merging ---------------------------------------------------------------------------------
 
 class _Band:
-    """One band's matches, appended into arrays that grow by doubling: a few large allocations, which go back to
-    the system when freed, where a library's 283,000 tiles' small arrays would stay in the heap."""
+    """One band's matches as they arrive, in chunks of at most CHUNK that are filled in turn (the first ones
+    smaller, for small runs), rows kept as 16-bit offsets into the band: 10 bytes a match where the tiles'
+    arrays took 12 and their heap more (a library's 283,000 tiles' small arrays stayed in the heap when freed),
+    and at most one part-filled chunk per band, where arrays grown by doubling held up to twice their
+    matches and a third copy while growing (4.9 GiB on the whole library)."""
 
-    def __init__(self):
-        self.rows, self.cols = np.empty(0, np.int32), np.empty(0, np.int32)
-        self.d, self.n = np.empty(0, np.float32), 0
+    CHUNK = 1 << 18
+
+    def __init__(self, first_row: int):
+        self.first, self.n = first_row, 0
+        self.chunks: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self.fill = 0  # entries used in the last chunk
 
     def append(self, rows, cols, d) -> None:
-        end = self.n + len(rows)
-        if end > len(self.rows):
-            size = max(end, 2 * len(self.rows), 1 << 12)
-            for name in ("rows", "cols", "d"):
-                old = getattr(self, name)
-                grown = np.empty(size, old.dtype)
-                grown[:self.n] = old[:self.n]
-                setattr(self, name, grown)
-        self.rows[self.n:end], self.cols[self.n:end], self.d[self.n:end] = rows, cols, d
-        self.n = end
+        at = 0
+        while at < len(rows):
+            if not self.chunks or self.fill == len(self.chunks[-1][0]):
+                size = min(self.CHUNK, 4096 << len(self.chunks))
+                self.chunks.append((np.empty(size, np.uint16), np.empty(size, np.int32), np.empty(size, np.float32)))
+                self.fill = 0
+            r, c, v = self.chunks[-1]
+            take = min(len(r) - self.fill, len(rows) - at)
+            r[self.fill:self.fill + take] = rows[at:at + take] - self.first
+            c[self.fill:self.fill + take], v[self.fill:self.fill + take] = cols[at:at + take], d[at:at + take]
+            self.fill, at = self.fill + take, at + take
+        self.n += len(rows)
+
+    def matches(self) -> Matches:
+        """The band's matches sorted by (row, column)."""
+        used = [len(r) for r, _, _ in self.chunks[:-1]] + [self.fill]
+        rows = np.concatenate([r[:k] for (r, _, _), k in zip(self.chunks, used)]).astype(np.int32) + self.first
+        cols = np.concatenate([c[:k] for (_, c, _), k in zip(self.chunks, used)])
+        d = np.concatenate([v[:k] for (_, _, v), k in zip(self.chunks, used)])
+        self.chunks = []
+        return Matches.sorted(rows, cols, d)
 
 
 class Merger:
@@ -208,12 +225,10 @@ class Merger:
 
     Matches are kept per band of BAND_ROWS rows as tiles arrive (a tile's two views fall into two bands), so
     that :meth:`sorted_bands` sorts one band at a time and lets it go once written: a whole library's 188 M
-    matches then take their bands' arrays and one sorted band more, not the tiles' arrays, a concatenated
-    copy, a sort key and its order at once (10 GiB), nor a sorted copy of all of them (2.3 GB). Each band's matches are copied into arrays
-    of its own as they arrive (:class:`_Band`): kept as the tiles' own small arrays, they took 2.3 GB of heap
-    that freeing them did not give back, beside the final arrays (6.06 GiB on the whole library)."""
+    matches then take their bands' chunks (:class:`_Band`) and one sorted band more, not the tiles' arrays, a
+    concatenated copy, a sort key and its order at once (10 GiB), nor a sorted copy of all of them (2.3 GB)."""
 
-    BAND_ROWS = 1 << 14
+    BAND_ROWS = 1 << 14  # ≤ 65,536: a row's offset in its band fits 16 bits
 
     def __init__(self, job: TileJob, blocks=None, overview=None, keep=None):
         self.job, self.blocks, self.overview = job, blocks, overview
@@ -237,7 +252,9 @@ class Merger:
             cuts = np.searchsorted(rows, np.arange(first, last + 2) * self.BAND_ROWS)
             for b, lo, hi in zip(range(first, last + 1), cuts[:-1], cuts[1:]):
                 if hi > lo:
-                    self._bands.setdefault(b, _Band()).append(rows[lo:hi], cols[lo:hi], d[lo:hi])
+                    if b not in self._bands:
+                        self._bands[b] = _Band(b * self.BAND_ROWS)
+                    self._bands[b].append(rows[lo:hi], cols[lo:hi], d[lo:hi])
         if self.overview is not None:
             for gr, gc, v in res.overview:
                 self.overview.add_pooled(gr, gc, v)
@@ -259,8 +276,7 @@ class Merger:
         band's arrays go as it is yielded, so the whole sorted list never exists (the matches files, the preview's
         marks and the manifest's counts are made a band at a time)."""
         for b in sorted(self._bands):
-            kept = self._bands.pop(b)
-            yield Matches.sorted(kept.rows[:kept.n], kept.cols[:kept.n], kept.d[:kept.n])
+            yield self._bands.pop(b).matches()
 
     def matches(self) -> Matches:
         """All of :meth:`sorted_bands` in one Matches (tests and small runs)."""

@@ -741,13 +741,16 @@ def test_contact_states_on_walk(oracle):
     assert counts["L-"] > 0 and counts["-R"] > 0, counts
 
 
-def test_merger_sorts_band_by_band_in_any_arrival_order(monkeypatch):
-    """Merger keeps tiles' matches per band of rows and sorts a band at a time: the result equals one sort of
-    every kept match (tiles in any order, tiles spanning several bands, a retried tile, the keep predicate)."""
+@pytest.mark.parametrize("chunk", [5, 1 << 18])
+def test_merger_sorts_band_by_band_in_any_arrival_order(monkeypatch, chunk):
+    """Merger keeps tiles' matches per band of rows (in chunks, tiny ones here too) and sorts a band at a time:
+    the result equals one sort of every kept match (tiles in any order, tiles spanning several bands, a
+    retried tile, the keep predicate)."""
     from stmcl.engine.minima import Matches
-    from stmcl.tiles import Merger, TileJob, TileResult
+    from stmcl.tiles import Merger, TileJob, TileResult, _Band
 
     monkeypatch.setattr(Merger, "BAND_ROWS", 64)
+    monkeypatch.setattr(_Band, "CHUNK", chunk)
     rng = np.random.default_rng(5)
     job = TileJob(("numpy", None, 0), 128, 1000, (0, 1000), 1.0, 5, "row", "none", 8)
     rows, cols = rng.integers(0, 1000, 12000), rng.integers(0, 1000, 12000)
