@@ -50,8 +50,10 @@ def command(ctx, sizes, engines, devices, no_shared, repeat, sample_rows, as_jso
     """Time the OpenCL engine, the numpy engine and the float64 reference on the shared corpus and on
     synthetic corpora; print a table (seconds, pairs/s, errors against the reference, peak RSS in MiB)."""
     from stmcl.bench import json_safe, run_benchmark, table
-    from stmcl.run import atomic_write_json
+    from stmcl.errors import StmclError
+    from stmcl.run import atomic_write_json, check_outputs
 
+    check_outputs([("--json-out", json_out)], StmclError)  # before minutes of timing
     say = None if is_quiet(ctx) else (lambda text: click.echo(text, err=True))
     report = json_safe(run_benchmark(sizes, engines, shared=not no_shared, repeat=repeat, sample_rows=sample_rows,
                                      progress=say, devices=devices))

@@ -6,7 +6,9 @@ import sys
 
 import click
 
-from stmcl.graph import GraphOptions, component_families, export_format, export_graph, run_graph, suggest_hubs
+from stmcl.graph import (GraphError, GraphOptions, component_families, export_format, export_graph, run_graph,
+                         suggest_hubs)
+from stmcl.run import check_outputs
 
 from .options import progress_bar
 from .verbosity import format_number, is_quiet
@@ -73,7 +75,8 @@ def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers
                            keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds,
                            join_components=join_components, component=component, force=force)
     if export:
-        export_format(export)  # a bad name is refused before the graph is built
+        export_format(export)  # a bad name or place is refused before the graph is built
+        check_outputs([("--export", export)], GraphError, run)
     with progress_bar(None, "choosing hubs", is_quiet(ctx)) as wrap:
         result = run_graph(run, options, command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap)
     if export:

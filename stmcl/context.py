@@ -43,6 +43,11 @@ class RunContext:
         return [c["name"] for c in self.manifest["clips"]]
 
     @cached_property
+    def clip_paths(self) -> list[str]:
+        """The corpus's BVH files as the manifest names them (no output may replace one)."""
+        return [c["path"] for c in self.manifest["clips"]]
+
+    @cached_property
     def clip_frames(self) -> list[int]:
         return [c["frames"] for c in self.manifest["clips"]]
 

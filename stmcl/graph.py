@@ -403,30 +403,34 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "", pr
     import os
     import time
 
+    from .lock import stage_lock
     from .run import atomic_write_json, later_outputs, remove_later_outputs
 
     t0 = time.perf_counter()
     options.check()
-    ctx = RunContext.of(run)
-    later = later_outputs(ctx.path, "graph")
-    if later and not options.force:
-        raise GraphError(f"{ctx.path} holds what later stages made of its graph ({', '.join(map(os.path.basename, later))}"
-                         "): a new graph would drop them; rerun with --force to replace them (then `stmcl snap` again)")
-    sets = MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
-    contacts, plants = _contacts(ctx)
-    hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants, progress)
-    pruned = _prune(ctx, sets, hubs, options)
-    summary = _summary(ctx, pruned, split, joined, contacts, options)
-    warn_dropped_components(summary["components"])
-    graph = _graph_json(ctx, pruned, summary, contacts, options, motion_bound, command)
-    _draw(ctx, pruned, summary)
-    try:  # graph.png and graph.json go together: no picture of a graph that was not written
-        atomic_write_json(ctx.file("graph.json"), graph)
-    except BaseException:
-        os.unlink(ctx.file("graph.png"))
-        raise
-    remove_later_outputs(ctx.path, "graph")  # --force: the old graph's clips and page do not fit this one
-    summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
+    run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
+    with stage_lock(run_path, command or "stmcl graph"):  # no other stage writes RUN meanwhile
+        ctx = RunContext.of(run)
+        later = later_outputs(ctx.path, "graph")
+        if later and not options.force:
+            made = ", ".join(map(os.path.basename, later))
+            raise GraphError(f"{ctx.path} holds what later stages made of its graph ({made}): a new graph would "
+                             "drop them; rerun with --force to replace them (then `stmcl snap` again)")
+        sets = MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
+        contacts, plants = _contacts(ctx)
+        hubs, split, joined, motion_bound = _choose(ctx, sets, options, plants, progress)
+        pruned = _prune(ctx, sets, hubs, options)
+        summary = _summary(ctx, pruned, split, joined, contacts, options)
+        warn_dropped_components(summary["components"])
+        graph = _graph_json(ctx, pruned, summary, contacts, options, motion_bound, command)
+        _draw(ctx, pruned, summary)
+        try:  # graph.png and graph.json go together: no picture of a graph that was not written
+            atomic_write_json(ctx.file("graph.json"), graph)
+        except BaseException:
+            os.unlink(ctx.file("graph.png"))
+            raise
+        remove_later_outputs(ctx.path, "graph")  # --force: the old graph's clips and page do not fit this one
+        summary["seconds"] = round(time.perf_counter() - t0, 3)  # reported, not stored: graph.json stays reproducible
     return graph
 
 

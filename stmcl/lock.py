@@ -174,3 +174,11 @@ class RunLock:
     def __exit__(self, *exc):
         self.release()
         return False
+
+
+def stage_lock(run_path, command: str = ""):
+    """RUN/.lock for a stage that writes into a finished run (graph, snap, view; synth writing inside RUN),
+    held for the whole stage: two stages never write one run at once (a ``graph --force`` beside ``snap``
+    lost the graph's result). A RUN that is not a folder gets none: its reader says what is wrong."""
+    return RunLock(run_path, command) if os.path.isdir(run_path) else contextlib.nullcontext()
+

@@ -122,6 +122,59 @@ def remove_later_outputs(run_path, stage: str) -> list[str]:
     return gone
 
 
+RUN_NAMES = {name for _, outs in STAGE_OUTPUTS for name in outs} | {".lock", ".tiles"}  # and .partial-*
+
+
+def is_inside(path, folder) -> bool:
+    """Whether ``path`` (links resolved) lies in ``folder``."""
+    return (os.path.realpath(path) + os.sep).startswith(os.path.realpath(folder) + os.sep)
+
+
+def check_outputs(outputs, error, run=None, own=(), inputs=()) -> None:
+    """Refuse, before anything is written, an output that would replace what it must not: a folder, a device,
+    FIFO or socket (atomic writes would put a regular file in its place), a file the command reads, a file of
+    RUN other than the stage's own outputs, two outputs on one file, or a folder that does not exist.
+
+    ``outputs``: (option, path) pairs, a None path skipped; ``error``: the stage's StmclError class;
+    ``run``: the run folder the command reads; ``own``: names in RUN this stage writes (e.g. "view.html");
+    ``inputs``: the other files it reads (the corpus clips, a --path CSV)."""
+    import stat
+
+    read = {os.path.realpath(os.fspath(p)) for p in inputs if p}
+    seen: dict[str, str] = {}
+    for option, path in outputs:
+        if not path:
+            continue
+        path = os.fspath(path)
+        real, what = os.path.realpath(path), f"{option} {path}"
+        if real in seen:
+            raise error(f"{what}: the same file as {seen[real]}; give each output its own name")
+        seen[real] = option
+        try:
+            mode = os.stat(path).st_mode
+        except FileNotFoundError:
+            mode = None
+        except OSError as exc:
+            raise error(f"{what}: cannot use ({exc.strerror or exc})") from None
+        if mode is not None and stat.S_ISDIR(mode):
+            raise error(f"{what}: is a folder; give a file name")
+        if mode is not None and not stat.S_ISREG(mode):
+            raise error(f"{what}: is not a regular file (a device, FIFO or socket); stmcl writes new or regular "
+                        "files only")
+        folder = os.path.dirname(real)
+        if not os.path.isdir(folder):
+            raise error(f"{what}: folder {os.path.dirname(os.path.abspath(path))} does not exist")
+        if not os.access(folder, os.W_OK):
+            raise error(f"{what}: folder {os.path.dirname(os.path.abspath(path))} is not writable")
+        if real in read:
+            raise error(f"{what}: is a file this command reads; write elsewhere")
+        if run is not None and is_inside(path, run):
+            inside = os.path.relpath(real, os.path.realpath(run))
+            first = inside.split(os.sep)[0]
+            if inside not in own and (first in RUN_NAMES or first.startswith(".partial-")):
+                raise error(f"{what}: is the run's own {first}; write elsewhere (outside {run} or another name)")
+
+
 class RunFolder:
     """A run folder: outputs are built in ``RUN/.partial-<pid>/`` and moved in when complete.
 

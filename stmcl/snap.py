@@ -455,25 +455,28 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
     ``keep_failing_cuts``: then the check fails, loudly."""
     import time
 
+    from .lock import stage_lock
     from .run import atomic_write_json
 
     t0 = time.perf_counter()
-    ctx = RunContext.of(run)
-    graph = ctx.graph()
-    snapper = _Snapper(ctx)
-    common, transform_of, hub_report = snapper.common_poses(graph["hubs"])
-    edges, written, edge_report, dropped, checks = _write_clips(snapper, graph, common, transform_of,
-                                                                keep_failing_cuts, progress, jobs)
-    if dropped:
-        _drop_edges(graph, dropped, edges, ctx.corpus.frames)
-    names = snapper.sk.names
-    for hub in graph["hubs"]:
-        hub["common_pose"] = common[hub["id"]].to_json(names)
-        hub["common_velocity"] = common[hub["id"]].velocity_json(names)
-    dropped_list = [{"edge": eid, "reason": why} for eid, why in dropped.items()]
-    graph["snap"] = {"clips": "clips", "edges": written, "command": command, "checks": checks,
-                     "dropped_edges": dropped_list, "fade_seconds": FADE_SECONDS, "blend_frames": BLEND_FRAMES}
-    atomic_write_json(ctx.file("graph.json"), graph)
+    run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
+    with stage_lock(run_path, command or "stmcl snap"):  # no other stage writes RUN meanwhile
+        ctx = RunContext.of(run)
+        graph = ctx.graph()
+        snapper = _Snapper(ctx)
+        common, transform_of, hub_report = snapper.common_poses(graph["hubs"])
+        edges, written, edge_report, dropped, checks = _write_clips(snapper, graph, common, transform_of,
+                                                                    keep_failing_cuts, progress, jobs)
+        if dropped:
+            _drop_edges(graph, dropped, edges, ctx.corpus.frames)
+        names = snapper.sk.names
+        for hub in graph["hubs"]:
+            hub["common_pose"] = common[hub["id"]].to_json(names)
+            hub["common_velocity"] = common[hub["id"]].velocity_json(names)
+        dropped_list = [{"edge": eid, "reason": why} for eid, why in dropped.items()]
+        graph["snap"] = {"clips": "clips", "edges": written, "command": command, "checks": checks,
+                         "dropped_edges": dropped_list, "fade_seconds": FADE_SECONDS, "blend_frames": BLEND_FRAMES}
+        atomic_write_json(ctx.file("graph.json"), graph)
     kept = {g["id"] for g in graph["hubs"]}
     return {"hubs": [h for h in hub_report if h["hub"] in kept], "edges": edge_report, "checks": checks,
             "clips": len(written), "dropped_edges": dropped_list,

@@ -258,20 +258,21 @@ def render_page(data: dict, arrays: dict) -> str:
 def write_view(run, output=None, motions=()) -> dict:
     """Write RUN's page (default RUN/view.html; RUN a folder or a RunContext) atomically; a summary of what
     it holds."""
-    from .run import atomic_write_text
+    from .lock import stage_lock
+    from .run import atomic_write_text, check_outputs
 
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
     output = os.fspath(output) if output else os.path.join(run_path, "view.html")
-    folder = os.path.dirname(os.path.abspath(output))
-    if not os.path.isdir(folder):  # before the run is opened: a typo in -o costs no loading
-        raise ViewError(f"-o {output}: folder {folder} does not exist")
-    ctx = RunContext.of(run)
-    data, arrays = view_data(ctx, motions)
-    page = render_page(data, arrays)
-    try:
-        atomic_write_text(output, page)
-    except OSError as exc:
-        raise ViewError(f"-o {output}: cannot write ({exc.strerror or exc})") from None
+    check_outputs([("-o", output)], ViewError, run_path, own=("view.html",), inputs=motions)  # before loading
+    with stage_lock(run_path, "stmcl view"):  # no other stage writes RUN meanwhile
+        ctx = RunContext.of(run)
+        check_outputs([("-o", output)], ViewError, run_path, own=("view.html",), inputs=[*motions, *ctx.clip_paths])
+        data, arrays = view_data(ctx, motions)
+        page = render_page(data, arrays)
+        try:
+            atomic_write_text(output, page)
+        except OSError as exc:
+            raise ViewError(f"-o {output}: cannot write ({exc.strerror or exc})") from None
     return {"output": output, "bytes": len(page.encode("utf-8")), "edges": len(data["edges"]),
             "hubs": len(data["hubs"]), "frames": int(arrays["positions"].shape[0]),
             "motions": [m["name"] for m in data["motions"]], "overview": data["overview"] is not None}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -10,6 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..bvh import Motion, write_bvh
+from ..context import RunContext
+from ..lock import stage_lock
+from ..run import check_outputs, is_inside
 from .common import _round, _wrap, SynthError
 from .graph import load_graph
 from .walks import frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
@@ -144,7 +148,19 @@ def synth(run, options: SynthOptions) -> dict:
     was not reached."""
     inputs = _check(options)
     t_load = time.perf_counter()
-    g = load_graph(run, options.clips, options.labels, options.label)
+    ctx = RunContext.of(run)
+    outputs = [("-o", options.output), ("--preview", options.preview), ("--gif", options.gif)]
+    check_outputs(outputs, SynthError, ctx.path, inputs=[*ctx.clip_paths, options.path_file, options.commands_file,
+                                                          options.labels])
+    writes_run = any(path and is_inside(path, ctx.path) for _, path in outputs)
+    with stage_lock(ctx.path, "stmcl synth") if writes_run else contextlib.nullcontext():
+        summary = _synth(ctx, options, inputs, t_load)
+    return summary
+
+
+def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) -> dict:
+    """synth once its outputs are checked (and RUN locked when they are inside it)."""
+    g = load_graph(ctx, options.clips, options.labels, options.label)
     t_load = time.perf_counter() - t_load
     t_plan = time.perf_counter()
     walk, info, fpath = _plan(g, options, inputs)
