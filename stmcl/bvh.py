@@ -10,12 +10,12 @@ from __future__ import annotations
 
 import math
 import os
-import stat
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import StmclError
+from .inputs import read_input_bytes
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
@@ -109,19 +109,7 @@ MAX_DEPTH = 256  # joints nested deeper than this are refused (a real rig is a f
 
 
 def _read_text(path) -> str:
-    try:
-        info = os.stat(path)  # follows links: a link to /dev/zero is a device, not a file
-        if not stat.S_ISREG(info.st_mode):
-            kind = ("a FIFO" if stat.S_ISFIFO(info.st_mode) else "a device" if stat.S_ISCHR(info.st_mode)
-                    or stat.S_ISBLK(info.st_mode) else "a folder" if stat.S_ISDIR(info.st_mode) else "not a file")
-            raise BvhError(path, 0, f"{kind}, not a regular file; only BVH files are read")
-        if info.st_size > MAX_BVH_BYTES:
-            raise BvhError(path, 0, f"{info.st_size / 1024 ** 3:.1f} GiB; BVH files over "
-                                    f"{MAX_BVH_BYTES / 1024 ** 3:.0f} GiB are refused")
-        with open(path, "rb") as fh:
-            data = fh.read(MAX_BVH_BYTES + 1)
-    except OSError as exc:
-        raise BvhError(path, 0, f"cannot read file ({exc.strerror or exc})") from None
+    data = read_input_bytes(path, lambda reason: BvhError(path, 0, reason), MAX_BVH_BYTES)  # links followed
     if not data.strip():
         raise BvhError(path, 0, "file is empty; expected a BVH file starting with HIERARCHY")
     if b"\x00" in data:

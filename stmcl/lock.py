@@ -11,6 +11,7 @@ import json
 import logging
 import os
 import socket
+import stat
 import time
 
 from .errors import RunError
@@ -111,6 +112,8 @@ class RunLock:
 
     def _read(self):
         try:
+            if not stat.S_ISREG(os.stat(self.path).st_mode):
+                return None, None  # a FIFO or device here is never opened: unreadable, so never taken over
             with open(self.path, "rb") as fh:
                 raw = fh.read()
         except FileNotFoundError:

@@ -259,13 +259,15 @@ def pid_alive(pid: int) -> bool:
 def read_json(file, error, what: str):
     """The JSON in ``file``; ``error`` (a StmclError class) with a message starting ``what`` when the file
     cannot be read ("cannot read", with the reason) or is not UTF-8 JSON ("not valid JSON")."""
+    from .inputs import read_input_bytes
+
+    data = read_input_bytes(file, lambda reason: error(f"{what}: {reason}"))
     try:
-        with open(file, encoding="utf-8") as fh:
-            return json.load(fh)
-    except OSError as exc:
-        raise error(f"{what}: cannot read ({exc.strerror or exc})") from None
+        return json.loads(data.decode("utf-8"))
     except ValueError as exc:  # not JSON, not UTF-8
         raise error(f"{what}: not valid JSON ({exc})") from None
+    except RecursionError:  # nested deeper than the parser's stack
+        raise error(f"{what}: not valid JSON (nested too deep)") from None
 
 
 def read_manifest(path) -> dict:
@@ -402,7 +404,9 @@ def _open_matches_parquet(file: str, wanted: list):
     import pyarrow.parquet as pq
 
     from .errors import RunError
+    from .inputs import checked_input
 
+    checked_input(file, lambda reason: RunError(f"{file}: {reason}"), limit=None)
     with _reading_parquet(file):
         parquet = pq.ParquetFile(file)
         missing = [k for k in wanted if k not in parquet.schema_arrow.names]
@@ -478,7 +482,9 @@ def _read_matches_csv(file: str) -> dict:
     import csv
 
     from .errors import RunError
+    from .inputs import checked_input
 
+    checked_input(file, lambda reason: RunError(f"{file}: {reason}"), limit=None)
     try:
         with open(file, encoding="utf-8", newline="") as fh:
             rows = list(csv.DictReader(fh))

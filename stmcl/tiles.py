@@ -36,6 +36,7 @@ from .engine.base import tile_grid
 from .engine.minima import HALO, Matches, TileScan, tile_views
 from .frames import clip_of_frames
 from .images import clip_pair_pieces
+from .inputs import checked_input
 from .run import atomic_write_bytes
 
 log = logging.getLogger("stmcl")
@@ -343,7 +344,10 @@ class TileStore:
     def load(self, index: int) -> TileResult | None:
         """The stored result of tile ``index``; None when absent, torn or corrupt (then it is recomputed)."""
         path = self.path(index)
+        if not os.path.lexists(path):
+            return None
         try:
+            checked_input(path, OSError, limit=None)  # a FIFO or device in the store is not waited on or read
             with open(path, "rb") as fh:
                 data = fh.read()
         except FileNotFoundError:

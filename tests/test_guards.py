@@ -111,3 +111,36 @@ def test_every_stage_that_writes_run_waits_for_its_lock(snapped, tmp_path):
     p = stmcl("view", snapped)  # the lock released: the stage runs and releases it again
     assert p.returncode == 0, p.stderr
     assert not (snapped / ".lock").exists()
+
+
+def test_every_input_that_is_not_a_regular_file_is_refused_at_once(snapped, tmp_path):
+    """FIFOs and /dev/zero as every kind of input (option files and the run's own files): exit 2 naming the
+    file within seconds, never a hang or a read until the memory runs out."""
+    fifo, zero = tmp_path / "fifo.csv", tmp_path / "zero.json"
+    os.mkfifo(fifo)
+    zero.symlink_to("/dev/zero")
+    corpus = os.path.dirname(json.loads((snapped / "manifest.json").read_text())["clips"][0]["path"])
+    for bad, kind in ((fifo, "a FIFO"), (zero, "a device")):
+        for args in [("synth", snapped, "--path", bad), ("synth", snapped, "--commands", bad),
+                     ("synth", snapped, "--walk", "2", "--labels", bad), ("graph", snapped, "--force", "--hubs", bad),
+                     ("match", corpus, "-t", "q0.05", "-o", tmp_path / "R", "--joint-weights", bad)]:
+            refused(stmcl(*args, timeout=60), str(bad), kind, "not a regular file")
+    for name in ("manifest.json", "graph.json"):
+        run = tmp_path / f"run-{name}"
+        shutil.copytree(snapped, run)
+        (run / name).unlink()
+        os.mkfifo(run / name)
+        refused(stmcl("synth", run, "--walk", "2", timeout=60), name, "a FIFO")
+    run = tmp_path / "run-matches"
+    shutil.copytree(snapped, run)
+    for name in ("matches.parquet", "matches.csv"):
+        if (run / name).exists():
+            (run / name).unlink()
+            os.mkfifo(run / name)
+    refused(stmcl("graph", run, "--force", timeout=60), "a FIFO")
+
+
+def test_json_nested_too_deep_is_a_clear_error(snapped, tmp_path):
+    deep = tmp_path / "deep.json"
+    deep.write_text("[" * 100_000 + "]" * 100_000)
+    refused(stmcl("graph", snapped, "--force", "--hubs", deep), "nested too deep")

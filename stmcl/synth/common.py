@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import csv
+import io
 import math
 
 import numpy as np
 
 from ..bvh import is_number
 from ..errors import RunError
+from ..inputs import read_input_text
+
+MAX_CSV_BYTES = 64 << 20  # a path, command or label CSV: a million rows is already far more than a plan can use
 
 
 class SynthError(RunError):
@@ -21,13 +25,11 @@ def _wrap(a):
 
 def _csv_rows(path, what: str) -> list[list[str]]:
     """The rows of a UTF-8 CSV file given with option ``what``; SynthError when it cannot be read."""
+    text = read_input_text(path, lambda reason: SynthError(f"{what} {path}: {reason}"), limit=MAX_CSV_BYTES)
     try:
-        with open(path, encoding="utf-8-sig", newline="") as fh:
-            return list(csv.reader(fh))
-    except OSError as exc:
-        raise SynthError(f"{what} {path}: cannot read ({exc.strerror or exc})") from None
-    except UnicodeDecodeError:
-        raise SynthError(f"{what} {path}: not a UTF-8 text CSV file") from None
+        return list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise SynthError(f"{what} {path}: not a CSV file ({exc})") from None
 
 
 def read_points_csv(path, columns: int, what: str):
