@@ -5,6 +5,7 @@ import json
 import click
 
 from .verbosity import is_quiet
+from .numbers import integer, number
 
 
 def _names(text: str) -> list[str]:
@@ -38,9 +39,9 @@ def _engines(ctx, param, value: str) -> list[str]:
               help="OpenCL devices to time the opencl engine on: all (every device whose kernels build), "
                    "default (the one --engine auto takes) or ids from `stmcl devices`.")
 @click.option("--no-shared", is_flag=True, help="Skip the shared corpus (../shared/corpus/bandai-namco).")
-@click.option("--repeat", type=click.IntRange(min=1), default=3, show_default=True, metavar="N",
+@click.option("--repeat", type=integer(min=1), default=3, show_default=True, metavar="N",
               help="Full sweeps per measurement, after a warm-up; the median is reported.")
-@click.option("--sample-rows", type=click.IntRange(min=0), default=8, show_default=True, metavar="N",
+@click.option("--sample-rows", type=integer(min=0), default=8, show_default=True, metavar="N",
               help="Rows for the reference's timing and the error (0: no reference, e.g. for a peak-RSS run).")
 @click.option("--json", "as_json", is_flag=True, help="Print the results as JSON on stdout (the table goes to stderr).")
 @click.option("--json-out", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",

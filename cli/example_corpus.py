@@ -9,11 +9,12 @@ from stmcl.errors import StmclError
 from stmcl.synthetic import make_example_corpus, write_example_inputs
 
 from .verbosity import is_quiet
+from .numbers import integer, number
 
 
 @click.command("example-corpus")
 @click.argument("directory", type=click.Path(file_okay=False))
-@click.option("--seed", type=int, default=0, show_default=True, metavar="N", help="Same seed, same files.")
+@click.option("--seed", type=integer(min=0), default=0, show_default=True, metavar="N", help="Same seed, same files.")
 @click.option("--json", "as_json", is_flag=True, help="Print the written files as JSON on stdout.")
 def command(directory, seed, as_json):
     """Write a synthetic humanoid corpus (walks, turns, stops, runs) as BVH clips into DIRECTORY, with a sample

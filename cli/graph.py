@@ -12,15 +12,16 @@ from stmcl.run import check_outputs
 
 from .options import progress_bar
 from .verbosity import format_number, is_quiet
+from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 
 
 @click.command("graph")
 @click.argument("run", type=click.Path())
-@click.option("--min-members", type=int, default=3, show_default=True, metavar="N",
+@click.option("--min-members", type=integer(), default=3, show_default=True, metavar="N",
               help="A hub needs at least this many members.")
-@click.option("--max-hubs", type=int, default=None, metavar="N", help="Stop after this many hubs.")
+@click.option("--max-hubs", type=integer(), default=None, metavar="N", help="Stop after this many hubs.")
 @click.option("--hubs", "hubs_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
               help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": '
                    'seconds}.')
@@ -28,17 +29,17 @@ log = logging.getLogger("stmcl")
 @click.option("--keep-outliers", is_flag=True,
               help="Keep members farther than the match threshold from their hub's medoid, and those whose motion "
                    "disagrees.")
-@click.option("--max-edge-seconds", type=float, default=2.0, show_default=True, metavar="SECONDS",
+@click.option("--max-edge-seconds", type=number(unlimited=True), default=2.0, show_default=True, metavar="SECONDS",
               help="Responsive graphs: an edge longer than this gets extra hubs inside it (at its best-matching "
                    "frames), or is dropped and reported; 'inf' for no limit.")
 @click.option("--join-components/--no-join-components", default=True, show_default=True,
               help="Give hubs members inside the edges of other strongly connected components, where their "
                    "match sets reach there, so that the components join.")
-@click.option("--component", type=click.IntRange(min=0), default=None, metavar="N",
+@click.option("--component", type=integer(min=0), default=None, metavar="N",
               help="Keep only strongly connected component N (0: the one whose edges carry the most frames; "
                    "graph.json's summary.components lists them). Default: every component with at least 5% of "
                    "the corpus's frames.")
-@click.option("--suggest", "suggest_count", type=int, default=None, metavar="N",
+@click.option("--suggest", "suggest_count", type=integer(), default=None, metavar="N",
               help="Print the N best candidate hubs and exit without building.")
 @click.option("--force", is_flag=True,
               help="Replace a graph that was already snapped: RUN/clips and RUN/view.html, made from the old graph, "

@@ -10,6 +10,7 @@ from stmcl.match import CSV_AUTO_MAX_ROWS, MATCHES_FORMATS, MINIMA, match_corpus
 
 from .options import corpus_options, engine_options, progress_bar
 from .verbosity import format_number, format_timings, is_quiet
+from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 
@@ -22,7 +23,7 @@ log = logging.getLogger("stmcl")
 @click.option("-o", "--output", "run", required=True, type=click.Path(), metavar="RUN", help="Run folder to write.")
 @corpus_options
 @engine_options
-@click.option("--min-gap", type=int, default=None, metavar="FRAMES",
+@click.option("--min-gap", type=integer(), default=None, metavar="FRAMES",
               help="Inside a frame's own clip, matches lie at least this many frames away (default: the window "
                    "length 2h+1).")
 @click.option("--minima", type=click.Choice(MINIMA), default="row", show_default=True,
@@ -36,15 +37,15 @@ log = logging.getLogger("stmcl")
 @click.option("--matches-format", type=click.Choice(MATCHES_FORMATS), default="auto", show_default=True,
               help="matches.parquet (what graph reads) always; matches.csv too: both, or auto (up to "
                    f"{CSV_AUTO_MAX_ROWS:,} matches, ~0.5 GB of text).")
-@click.option("--seed", type=int, default=0, show_default=True, metavar="N",
+@click.option("--seed", type=integer(min=0), default=0, show_default=True, metavar="N",
               help="Seed of the pair sample for quantiles.")
 @click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
-@click.option("--workers", type=int, default=None, metavar="N",
+@click.option("--workers", type=integer(), default=None, metavar="N",
               help="Compute the tiles on a Dask LocalCluster of N worker processes on this machine "
                    "(needs the cluster extra: pip install 'stmcl[cluster]').")
 @click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
               help="Compute the tiles on the running Dask cluster with this scheduler.")
-@click.option("--connect-timeout", type=float, default=10.0, show_default=True, metavar="SECONDS",
+@click.option("--connect-timeout", type=number(), default=10.0, show_default=True, metavar="SECONDS",
               help="Seconds to reach --scheduler and for its first worker to appear; then exit 2.")
 @click.option("--fresh", is_flag=True, help="Ignore (and delete) the finished tiles an interrupted run left "
                                             "in RUN/.tiles instead of reusing them.")

@@ -3,10 +3,11 @@
 import sys
 
 import click
+from .numbers import integer, number
 
 from stmcl.clouds import TAPERS
 from stmcl.engine import ENGINES
-from stmcl.engine.base import DEFAULT_MEMORY_BUDGET_MIB
+from stmcl.engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
 
 
 def corpus_options(f):
@@ -20,7 +21,7 @@ def corpus_options(f):
         click.option("--joints", default=None, metavar="JOINT[,JOINT…]",
                      help="Comma-separated cloud joints (default: all but End Sites and static helpers above the "
                           "motion root)."),
-        click.option("--window-half", type=int, default=None, metavar="FRAMES",
+        click.option("--window-half", type=integer(), default=None, metavar="FRAMES",
                      help="Window half-width h in frames; the window is 2h+1 frames (default round(fps/6): h = 5, "
                           "an 11-frame window, at 30 fps)."),
         click.option("--taper", type=click.Choice(TAPERS), default="none", show_default=True,
@@ -41,9 +42,9 @@ def engine_options(f):
         click.option("--device", default=None, metavar="P:D|NAME",
                      help="OpenCL device: P:D indices (see `stmcl devices`) or a name substring; PYOPENCL_CTX is "
                           "honoured."),
-        click.option("--tile", type=click.IntRange(min=1), default=None, metavar="FRAMES",
+        click.option("--tile", type=integer(min=MIN_TILE), default=None, metavar="FRAMES",
                      help="Tile side in frames (default: from --memory-budget)."),
-        click.option("--memory-budget", type=int, default=DEFAULT_MEMORY_BUDGET_MIB, show_default=True, metavar="MiB",
+        click.option("--memory-budget", type=integer(), default=DEFAULT_MEMORY_BUDGET_MIB, show_default=True, metavar="MiB",
                      help="Memory the engine may use for one tile's buffers, in MiB."),
     ]
     for d in reversed(decorators):

@@ -11,6 +11,7 @@ from stmcl.snap import run_snap
 
 from .options import progress_bar
 from .verbosity import format_percent, is_quiet
+from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 
@@ -22,7 +23,7 @@ log = logging.getLogger("stmcl")
 @click.option("--keep-failing-cuts", is_flag=True,
               help="Keep edges whose cuts stay over the C1 bound or whose feet skate over the bound (by default "
                    "they are dropped from the graph, and the graph pruned again to its strongly connected core).")
-@click.option("--jobs", "-j", type=click.IntRange(min=1), default=None, metavar="N",
+@click.option("--jobs", "-j", type=integer(min=1), default=None, metavar="N",
               help="Processes that snap the edges (default: every CPU this process may use; the clips are the "
                    "same for any number).")
 @click.pass_context

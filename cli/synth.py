@@ -7,17 +7,19 @@ import click
 
 from stmcl.synth import SynthOptions, synth
 from stmcl.synth.paths import DEFAULT_BEAM
+from stmcl.synth.stage import DEFAULT_PLAN_LIMIT
 
 from .verbosity import format_timings, is_quiet
+from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 
 
 @click.command("synth")
 @click.argument("run", type=click.Path())
-@click.option("--walk", "walk_seconds", type=float, default=None, metavar="SECONDS",
+@click.option("--walk", "walk_seconds", type=number(), default=None, metavar="SECONDS",
               help="Random walk of this many seconds.")
-@click.option("--seed", type=int, default=0, show_default=True, metavar="N", help="Seed of --walk: same seed, same "
+@click.option("--seed", type=integer(min=0), default=0, show_default=True, metavar="N", help="Seed of --walk: same seed, same "
                                                                                     "file.")
 @click.option("--path", "path_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Follow the floor polyline in FILE.csv (x,z rows in corpus units, the BVH's, usually cm; header "
@@ -28,13 +30,13 @@ log = logging.getLogger("stmcl")
 @click.option("--commands", "commands_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Steering script: time,heading / time,speed / time,heading,speed rows (seconds, degrees, corpus "
                    "units per second).")
-@click.option("--duration", type=float, default=None, metavar="SECONDS",
+@click.option("--duration", type=number(), default=None, metavar="SECONDS",
               help="Length of a --commands motion in seconds (default: last command + 3 s).")
-@click.option("--start", type=int, default=None, metavar="HUB",
+@click.option("--start", type=integer(), default=None, metavar="HUB",
               help="Start hub id (default: chosen by the planner / the seed).")
-@click.option("--tolerance", type=float, default=None, metavar="LENGTH",
+@click.option("--tolerance", type=number(), default=None, metavar="LENGTH",
               help="--target: arrival tolerance in corpus units (default 6 % of the skeleton's height).")
-@click.option("--heading-tolerance", type=float, default=15.0, show_default=True, metavar="DEG",
+@click.option("--heading-tolerance", type=number(), default=15.0, show_default=True, metavar="DEG",
               help="--target: arrival heading tolerance in degrees.")
 @click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, metavar="FILE.bvh",
               help="Write the motion to FILE.bvh.")
@@ -45,7 +47,10 @@ log = logging.getLogger("stmcl")
 @click.option("--clips", default=None, metavar="GLOB[,GLOB]",
               help="Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; the graph is "
                    "pruned again to a strongly connected core).")
-@click.option("--beam", type=click.IntRange(1, 100_000), default=DEFAULT_BEAM, show_default=True, metavar="N",
+@click.option("--plan-limit", type=number(min=0, min_open=True), default=DEFAULT_PLAN_LIMIT, show_default=True,
+              metavar="SECONDS", help="--path, --target: search at most this long, then write the best motion found "
+                                      "and exit 3.")
+@click.option("--beam", type=integer(1, 100_000), default=DEFAULT_BEAM, show_default=True, metavar="N",
               help="--path: states the search keeps per step (wider: closer to the path, slower).")
 @click.option("--labels", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
               help="Only edges from the clips this clip,label CSV lists (clip names as in the run's manifest).")
@@ -54,7 +59,7 @@ log = logging.getLogger("stmcl")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.pass_context
 def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, duration, start, tolerance,
-            heading_tolerance, output, preview, gif, clips, beam, labels, label, as_json):
+            heading_tolerance, output, preview, gif, clips, plan_limit, beam, labels, label, as_json):
     """Plan a motion on the snapped graph of RUN (`stmcl snap RUN` first) and write it as one BVH."""
     chosen = [m for m, v in (("walk", walk_seconds), ("path", path_file), ("target", target),
                              ("commands", commands_file)) if v is not None]
@@ -67,7 +72,7 @@ def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, dura
     s = synth(run, SynthOptions(mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
                                 commands_file=commands_file, duration=duration, start=start, output=output,
                                 preview=preview, gif=gif, tolerance=tolerance, heading_tolerance=heading_tolerance,
-                                clips=clips, labels=labels, label=label, beam=beam))
+                                clips=clips, labels=labels, label=label, beam=beam, plan_limit=plan_limit))
     m = s["metrics"]
     unknown = (s.get("selection") or {}).get("unknown_clips")
     if unknown:  # a labels file for a larger library is normal, but a typo must not pass unseen
@@ -83,6 +88,8 @@ def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, dura
                 f"({m['path_length']:.1f} long; end error {m['end_error']:.1f})" if mode == "path" else
                 f"the target was not reached (final error {m['final_error']:.1f} corpus units, tolerance "
                 f"{m['tolerance']:.3g})")
+        if m.get("stopped_at_plan_limit"):
+            what += f"; the search stopped at --plan-limit {plan_limit:g} s"
         click.echo(f"stmcl: error: {what}{'; wrote ' + output + ' anyway' if output else ''}", err=True)
         ctx.exit(3)
 

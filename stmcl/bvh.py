@@ -105,6 +105,7 @@ class Motion:
 
 
 MAX_BVH_BYTES = 2 * 1024 ** 3  # a BVH text bigger than this is refused before it is read
+MIN_FRAME_TIME = 1e-6  # seconds: no capture runs at a million frames per second
 MAX_DEPTH = 256  # joints nested deeper than this are refused (a real rig is a few tens deep)
 
 
@@ -272,6 +273,9 @@ def read_bvh(path) -> Motion:
         raise BvhError(path, at + 1, f"expected a number after 'Frame Time:', found {time_text!r}") from None
     if not (math.isfinite(frame_time) and frame_time > 0):
         raise BvhError(path, at + 1, f"Frame Time {time_text} must be a positive number")
+    if frame_time < MIN_FRAME_TIME:  # 5e-324 s: a rate of infinity frames per second
+        raise BvhError(path, at + 1, f"Frame Time {time_text} s is over {1 / MIN_FRAME_TIME:,.0f} frames per second; "
+                                     "expected seconds per frame (e.g. 0.0333333 for 30 fps)")
 
     width = skeleton.channel_count
     if width == 0:  # nothing to read: a skeleton without channels has empty frame lines, one per frame

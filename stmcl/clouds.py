@@ -105,11 +105,22 @@ def load_joint_weights(source, joint_names: list[str]) -> np.ndarray:
     return weights
 
 
+def check_window(window_half: int, longest_clip: int) -> None:
+    """CloudError for a window longer than the longest clip: every window would be one clamped clip end (minutes
+    for nothing), and a huge one would allocate its weights before any other check."""
+    if 2 * window_half + 1 > longest_clip:
+        raise CloudError(f"--window-half {window_half}: a window of {2 * window_half + 1} frames is longer than the "
+                         f"longest clip ({longest_clip} frames); use at most {(longest_clip - 1) // 2}")
+
+
 def make_spec(joint_names: list[str], fps: float, window_half: int | None = None, taper: str = "none",
-              joint_weights=None) -> CloudSpec:
+              joint_weights=None, longest_clip: int | None = None) -> CloudSpec:
+    """The window and weights; ``longest_clip`` (frames), when known, bounds the window before it is made."""
     h = default_window_half(fps) if window_half is None else int(window_half)
     if h < 0:
         raise CloudError(f"window half-width must be ≥ 0, not {h}")
+    if longest_clip is not None:
+        check_window(h, longest_clip)
     wt = time_taper(h, taper)
     if joint_weights is None:
         wj, source = np.ones(len(joint_names)), "uniform"
@@ -175,9 +186,7 @@ def make_features(positions: np.ndarray, clip_lengths, spec: CloudSpec) -> Featu
     if lengths.sum() != positions.shape[0] or np.any(lengths < 1):
         raise CloudError(f"clip lengths {lengths.tolist()} do not cover {positions.shape[0]} frames "
                          "(every clip needs at least one frame)")
-    if spec.window > int(lengths.max()):  # every window would be one clamped clip end: minutes for nothing
-        raise CloudError(f"--window-half {spec.window_half}: a window of {spec.window} frames is longer than the "
-                         f"longest clip ({int(lengths.max())} frames); use at most {(int(lengths.max()) - 1) // 2}")
+    check_window(spec.window_half, int(lengths.max()))
     wj, wt = spec.joint_weights, spec.time_weights
     centroid = np.einsum("k,nkc->nc", wj, positions)
     u = positions - centroid[:, None, :]
@@ -192,5 +201,5 @@ def make_features(positions: np.ndarray, clip_lengths, spec: CloudSpec) -> Featu
     return Features(spec, frames, ux, uz, v, centroid, dx, dz, my, self_term, xbar, zbar)
 
 
-__all__ = ["CloudError", "CloudSpec", "Features", "TAPERS", "default_window_half", "load_joint_weights",
+__all__ = ["CloudError", "CloudSpec", "Features", "TAPERS", "check_window", "default_window_half", "load_joint_weights",
            "make_features", "make_spec", "spec_from_description", "time_taper", "window_clouds", "window_frames"]

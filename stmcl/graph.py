@@ -177,9 +177,10 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants,
 
 
 def _max_frames(ctx: RunContext, options: GraphOptions) -> int | None:
-    if not np.isfinite(options.max_edge_seconds):
+    frames = options.max_edge_seconds * ctx.fps
+    if not np.isfinite(frames) or frames > ctx.corpus.frames:  # no edge is that long: unlimited (1e308 s is inf frames)
         return None
-    return int(np.floor(options.max_edge_seconds * ctx.fps + 1e-9))
+    return int(np.floor(frames + 1e-9))
 
 
 @dataclass

@@ -23,7 +23,7 @@ import numpy as np
 from ._version import __version__
 from .contacts import ContactModel, contact_model, contact_states, find_feet
 from .corpus import Corpus
-from .engine.base import DEFAULT_MEMORY_BUDGET_MIB
+from .engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
 from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from .errors import RunError
 from .matches_files import write_matches_files
@@ -131,6 +131,8 @@ class MatchOptions:
 
     def check(self) -> None:
         """MatchError for an option no run can have: checked before the corpus loads."""
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+            raise MatchError(f"--seed must be a whole number ≥ 0, not {self.seed!r}")
         if self.min_gap is not None and int(self.min_gap) < 1:
             raise MatchError(f"--min-gap must be at least 1, not {int(self.min_gap)}")
         if self.minima not in MINIMA:
@@ -167,7 +169,7 @@ class CorpusOptions:
         corpus = load_corpus(corpus_paths, fps=self.fps, position_channels=self.position_channels,
                              skip_mismatched=self.skip_mismatched, joints=joints or None, progress=progress)
         spec = make_spec(corpus.cloud_joint_names, corpus.fps, window_half=self.window_half, taper=self.taper,
-                         joint_weights=self.joint_weights)
+                         joint_weights=self.joint_weights, longest_clip=max(c.frames for c in corpus.clips))
         return corpus, spec
 
 
@@ -184,8 +186,9 @@ class EngineOptions:
         """EngineError for a tile side no engine can use: checked before the corpus loads."""
         from .engine import EngineError
 
-        if self.tile is not None and self.tile < 1:
-            raise EngineError(f"--tile must be at least 1, not {self.tile}")
+        if self.tile is not None and self.tile < MIN_TILE:
+            raise EngineError(f"--tile must be at least {MIN_TILE} frames (smaller tiles cost more than they save), "
+                              f"not {self.tile}")
 
     def make(self):
         """The engine (OpenCL imported only here); EngineError for a bad choice."""
@@ -303,7 +306,10 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
 def _checked_options(options: MatchOptions, spec, frames: int) -> tuple[str, int]:
     """(images, min_gap) resolved; MatchError for a bad option before any work is done or RUN is touched."""
     options.check()
-    return resolve_images(options.images, frames), spec.window if options.min_gap is None else int(options.min_gap)
+    gap = spec.window if options.min_gap is None else int(options.min_gap)
+    if gap > frames:  # a gap past every frame pair means nothing, and overflows the kernels' 32-bit ints
+        raise MatchError(f"--min-gap {gap}: more than the corpus's {frames} frames; use at most {frames}")
+    return resolve_images(options.images, frames), gap
 
 
 def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, gap: int, engine_settings,

@@ -88,7 +88,7 @@ def test_match_takes_the_command_lines_options_by_name():
     assert (engine.engine, engine.memory_budget, engine.tile) == ("numpy", 64, None)
     with pytest.raises(TypeError, match="no_such_option"):
         stmcl.match("corpus", "run", threshold="q0.05", no_such_option=1)
-    with pytest.raises(stmcl.StmclError, match="--tile must be at least 1"):
+    with pytest.raises(stmcl.StmclError, match="--tile must be at least 32"):
         stmcl.EngineOptions(engine="numpy", tile=0).make()
 
 

@@ -144,3 +144,51 @@ def test_json_nested_too_deep_is_a_clear_error(snapped, tmp_path):
     deep = tmp_path / "deep.json"
     deep.write_text("[" * 100_000 + "]" * 100_000)
     refused(stmcl("graph", snapped, "--force", "--hubs", deep), "nested too deep")
+
+
+def test_values_that_would_exhaust_the_machine_or_crash_are_refused(snapped, tmp_path):
+    """Issue 26's values (items 2 and 7): each is exit 2 with a message within seconds, or a bounded search that
+    stops and says so (exit 3)."""
+    import sys
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_hostile import bvh
+
+    corpus = os.path.dirname(json.loads((snapped / "manifest.json").read_text())["clips"][0]["path"])
+    out = tmp_path / "R"
+    (tmp_path / "far.csv").write_text("x,z\n0,0\n1e300,0\n")
+    (tmp_path / "many.csv").write_text("x,z\n" + "".join(f"{k},{k % 2}\n" for k in range(10_001)))
+    (tmp_path / "typed.csv").write_text("x,z\n0,0\n2_4,0\n")
+    (tmp_path / "empty.csv").write_text("time,heading\n0,\n1,30\n")
+    (tmp_path / "late.csv").write_text("time,heading\n1e9,30\n")
+    (tmp_path / "ft").mkdir()
+    (tmp_path / "ft" / "a.bvh").write_text(bvh(frames=40, frame_time="5e-324"))
+    (tmp_path / "ft" / "b.bvh").write_text(bvh(frames=40))
+    cases = [(("match", corpus, "-t", "q0.05", "-o", out, "--window-half", "1000000000"), "longer than the longest"),
+             (("match", corpus, "-t", "q0.05", "-o", out, "--min-gap", "1000000000000"), "more than the corpus"),
+             (("match", corpus, "-t", "q0.05", "-o", out, "--seed", "-1"), "--seed"),
+             (("match", corpus, "-t", "q0.05", "-o", out, "--tile", "1"), "--tile"),
+             (("match", tmp_path / "ft", "-t", "q0.5", "-o", out), "frames per second"),
+             (("example-corpus", tmp_path / "ec", "--seed", "-1"), "--seed"),
+             (("synth", snapped, "--walk", "5", "--seed", "-1"), "--seed"),
+             (("synth", snapped, "--walk", "1e9"), "at most 3600 s"),
+             (("synth", snapped, "--walk", "2_4"), "ASCII digits"),
+             (("synth", snapped, "--walk", "２４"), "ASCII digits"),
+             (("synth", snapped, "--walk", "1e400"), "too large"),
+             (("synth", snapped, "--target", "1e7,0"), "at most 3600 s"),
+             (("synth", snapped, "--path", tmp_path / "far.csv"), "at most 3600 s"),
+             (("synth", snapped, "--path", tmp_path / "many.csv"), "at most 10,000"),
+             (("synth", snapped, "--path", tmp_path / "typed.csv"), "'2_4' is not a number"),
+             (("synth", snapped, "--commands", tmp_path / "empty.csv"), "the first heading is empty"),
+             (("synth", snapped, "--commands", tmp_path / "late.csv"), "at most 3600 s")]
+    for args, needle in cases:
+        refused(stmcl(*args, timeout=60), needle)
+    assert not out.exists()
+    p = stmcl("synth", snapped, "--walk", "1e-9")  # the shortest walk is one edge, never an IndexError
+    assert p.returncode == 0, p.stderr
+    p = stmcl("synth", snapped, "--target", "3000,0", "--plan-limit", "0.05", timeout=60)
+    assert p.returncode == 3 and "stopped at --plan-limit 0.05 s" in p.stderr, p.stderr
+    run = tmp_path / "RUN2"
+    shutil.copytree(snapped, run)
+    p = stmcl("graph", run, "--force", "--max-edge-seconds", "1e308")  # as unlimited, not an OverflowError
+    assert p.returncode == 0, p.stderr

@@ -377,7 +377,7 @@ def test_bad_path_csv(fake_run, tmp_path, text, needle):
 
 @pytest.mark.parametrize("args,needle", [
     (["--walk", "-1"], "positive"),
-    (["--walk", "nan"], "positive"),
+    (["--walk", "nan"], "not a number"),
     (["--walk", "0"], "positive"),
     (["--target", "1,nan"], "finite"),
     (["--target", "1"], "X,Z"),

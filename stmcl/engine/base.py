@@ -15,6 +15,7 @@ from ..clouds import Features
 from ..errors import StmclError
 from .minima import HALO, scan_tile
 
+MIN_TILE = 32  # frames a side, at least: 1,620 frames in 1-frame tiles made 1.3 M tile files
 DEFAULT_MEMORY_BUDGET_MIB = 512  # MiB the engine may hold for one tile's buffers (match --memory-budget)
 DEFAULT_HOST_BUDGET = DEFAULT_MEMORY_BUDGET_MIB << 20  # the same in bytes
 

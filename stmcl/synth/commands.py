@@ -8,7 +8,7 @@ import numpy as np
 
 from .. import floor
 from ..bvh import is_number
-from .common import _csv_rows, _round, _start_hub, _wrap, SynthError
+from .common import _csv_rows, _round, _start_hub, _wrap, number, SynthError
 from .graph import SnappedGraph
 from .walks import Walk
 
@@ -35,10 +35,13 @@ def read_commands_csv(path) -> dict:
                              f"({','.join(header)})")
         for k, c in zip(header, r):
             if c == "" and k != "time":
+                if not cols[k]:
+                    raise SynthError(f"--commands {path}, line {n}: the first {k} is empty (an empty cell keeps the "
+                                     "value before it, and there is none)")
                 cols[k].append(np.nan)
                 continue
             try:
-                v = float(c)
+                v = number(c)
             except ValueError:
                 raise SynthError(f"--commands {path}, line {n}: {k} {c!r} is not a number") from None
             if not math.isfinite(v):

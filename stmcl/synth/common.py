@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import re
 
 import numpy as np
 
@@ -12,11 +13,30 @@ from ..bvh import is_number
 from ..errors import RunError
 from ..inputs import read_input_text
 
+MAX_MOTION_SECONDS = 3600.0  # the longest motion one synth makes (an hour: 108,000 frames at 30 fps)
+MAX_PATH_POINTS = 10_000  # points of a --path (one a body height apart is 170 m of path)
 MAX_CSV_BYTES = 64 << 20  # a path, command or label CSV: a million rows is already far more than a plan can use
 
 
 class SynthError(RunError):
     """Bad synth input: a run that is not snapped, a malformed CSV, an impossible option."""
+
+
+ASCII_NUMBER = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?|[+-]?(inf|infinity|nan)", re.I)
+
+
+def number(text: str) -> float:
+    """A CSV cell as a number, written as people write one (ASCII digits, point, exponent; inf and nan pass, for
+    the callers' "must be finite"); ValueError for Python's extras (``2_4``, full-width digits) and the rest."""
+    if not ASCII_NUMBER.fullmatch(text.strip()):
+        raise ValueError(text)
+    return float(text)
+
+
+def check_motion_seconds(seconds: float, what: str) -> None:
+    """SynthError for a motion longer than MAX_MOTION_SECONDS (``what`` says whose length it is)."""
+    if seconds > MAX_MOTION_SECONDS:
+        raise SynthError(f"{what}: about {seconds:.4g} s of motion; synth makes at most {MAX_MOTION_SECONDS:g} s")
 
 
 def _wrap(a):
@@ -46,9 +66,9 @@ def read_points_csv(path, columns: int, what: str):
         if len(cells) != columns:
             raise SynthError(f"{what} {path}, line {n}: {len(cells)} values; expected {columns}")
         try:
-            vals = [float(c) for c in cells]
+            vals = [number(c) for c in cells]
         except ValueError:
-            bad = next(c for c in cells if not is_number(c))
+            bad = next(c for c in cells if not ASCII_NUMBER.fullmatch(c))
             raise SynthError(f"{what} {path}, line {n}: {bad!r} is not a number") from None
         if not all(math.isfinite(v) for v in vals):
             raise SynthError(f"{what} {path}, line {n}: values must be finite numbers (found {', '.join(cells)})")

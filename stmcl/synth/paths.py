@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import floor
-from .common import _backtrack, _dedup, _expand_all, _nth_in_group, _start_hub, _wrap, read_points_csv, SynthError
+from .common import (MAX_PATH_POINTS, _backtrack, _dedup, _expand_all, _nth_in_group, _start_hub, _wrap,
+                     read_points_csv, SynthError)
 from .graph import SnappedGraph
 from .walks import Walk
 
@@ -55,6 +57,8 @@ def read_path_csv(path) -> np.ndarray:
         raise SynthError(f"--path {path}: header must be 'x,z', not {','.join(header)!r}")
     if len(pts) < 2:
         raise SynthError(f"--path {path}: a path needs at least two points (x,z rows)")
+    if len(pts) > MAX_PATH_POINTS:
+        raise SynthError(f"--path {path}: {len(pts):,} points; a path may have at most {MAX_PATH_POINTS:,}")
     if np.sum(np.hypot(*np.diff(pts, axis=0).T)) <= 0:
         raise SynthError(f"--path {path}: all points are the same; the path has no length")
     return pts
@@ -89,6 +93,7 @@ class PathSearch:
     end_tol: float = 0.25
     per_bin: int | None = None  # states kept per quarter height of progress (default beam / 12)
     max_seconds: float | None = None
+    deadline: float | None = None  # time.monotonic() at which the search stops with the best walk so far
 
     def __post_init__(self):
         g = self.g
@@ -173,8 +178,11 @@ class PathSearch:
         goal, far = None, None  # (cost, edges); (progress, -cost, edges)
         cq, ca = 0.1 * hgt, math.radians(10)
         sbin = max(1, int(round(0.25 * hgt / sp)))
-        levels = 0
+        levels, stopped = 0, False
         while len(frontier["t"]):
+            if self.deadline is not None and time.monotonic() > self.deadline:
+                stopped = True
+                break
             levels += 1
             p, e, M = _expand_all(g, frontier)
             W = np.stack(floor.compose(tuple(frontier["W"][p].T), tuple(M.T)), -1)
@@ -210,6 +218,7 @@ class PathSearch:
             frontiers.append(frontier)
         edges = goal[1] if goal is not None else (far[2] if far is not None else [])
         return Walk(edges, tuple(W0)), {"levels": levels, "reached_in_search": goal is not None,
+                                        "stopped_at_plan_limit": stopped,
                                         "start_hub": int(g.src[edges[0]]) if edges else None,
                                         "time_cap": round(max_t, 3), "beam": self.beam}
 
@@ -229,10 +238,12 @@ def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:
     return {"cover": cover, "left": left, "end_error": end_error, "reached": end_error <= near and left == 0.0}
 
 
-def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, beam: int = DEFAULT_BEAM) -> tuple[Walk, dict]:
+def plan_path(g: SnappedGraph, path: FloorPath, start: int | None = None, beam: int = DEFAULT_BEAM,
+              deadline: float | None = None) -> tuple[Walk, dict]:
     """The walk :class:`PathSearch` finds for ``path`` (from hub ``start``, or from any hub) with a beam of
-    ``beam`` states (wider: closer to the path, slower; planning time grows about linearly)."""
-    return PathSearch(g, beam=beam).plan(path, start)
+    ``beam`` states (wider: closer to the path, slower; planning time grows about linearly); at ``deadline``
+    (time.monotonic()) the best walk so far."""
+    return PathSearch(g, beam=beam, deadline=deadline).plan(path, start)
 
 
 def shape_paths(height: float) -> dict:

@@ -14,7 +14,7 @@ from ..bvh import Motion, write_bvh
 from ..context import RunContext
 from ..lock import stage_lock
 from ..run import check_outputs, is_inside
-from .common import _round, _wrap, SynthError
+from .common import MAX_MOTION_SECONDS, _round, _wrap, check_motion_seconds, SynthError
 from .graph import load_graph
 from .walks import frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
 from .paths import DEFAULT_BEAM, FloorPath, path_progress, plan_path, read_path_csv
@@ -24,6 +24,7 @@ from .pictures import draw_gif, draw_preview, image_format
 
 
 MODES = ("walk", "path", "target", "commands")
+DEFAULT_PLAN_LIMIT = 300.0  # seconds: a whole library's circle takes a few
 
 
 
@@ -50,6 +51,7 @@ class SynthOptions:
     output: str | None = None  # the BVH to write
     preview: str | None = None  # a PNG/JPEG picture of the motion from above
     gif: str | None = None  # an animated GIF of the whole motion
+    plan_limit: float = DEFAULT_PLAN_LIMIT  # path, target: seconds of search, then the best walk so far (exit 3)
 
 
 def _check(options: SynthOptions) -> dict:
@@ -73,6 +75,7 @@ def _check(options: SynthOptions) -> dict:
         seconds = options.seconds
         if seconds is None or not (math.isfinite(seconds) and seconds > 0):
             raise SynthError(f"--walk: duration must be a positive number of seconds, not {seconds!r}")
+        check_motion_seconds(seconds, f"--walk {seconds:g}")
     elif mode == "path":
         inputs["path"] = read_path_csv(options.path_file)
     elif mode == "target":
@@ -82,6 +85,13 @@ def _check(options: SynthOptions) -> dict:
         duration = options.duration
         if duration is not None and not (math.isfinite(duration) and duration > 0):
             raise SynthError(f"--duration must be a positive number of seconds, not {duration!r}")
+        last = float(inputs["commands"]["time"][-1])
+        check_motion_seconds(duration if duration is not None else last + 3.0,
+                             f"--duration {duration:g}" if duration is not None else f"--commands (last at {last:g} s)")
+    if isinstance(options.seed, bool) or not isinstance(options.seed, int) or options.seed < 0:
+        raise SynthError(f"--seed must be a whole number ≥ 0, not {options.seed!r}")
+    if not (isinstance(options.plan_limit, (int, float)) and options.plan_limit > 0):
+        raise SynthError(f"--plan-limit must be a positive number of seconds, not {options.plan_limit!r}")
     tolerance = options.tolerance
     if tolerance is not None and not (math.isfinite(tolerance) and tolerance > 0):
         raise SynthError(f"--tolerance must be a positive length, not {tolerance!r}")
@@ -91,19 +101,25 @@ def _check(options: SynthOptions) -> dict:
 def _plan(g, options: SynthOptions, inputs: dict):
     """The walk the mode asks for, what the planner says about it, and the floor path (path mode)."""
     mode, start = options.mode, options.start
+    deadline = time.monotonic() + options.plan_limit
     info: dict = {}
     fpath = None
     if mode == "walk":
         walk = plan_random_walk(g, options.seconds, options.seed, start)
         info["start_hub"] = int(g.src[walk.edges[0]])
     elif mode == "path":
-        fpath = FloorPath(inputs["path"], 0.04 * g.height)
-        walk, info = plan_path(g, fpath, start, options.beam)
+        points = inputs["path"]
+        length = float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
+        check_motion_seconds(length / max(g.typical_speed, 1e-9),
+                             f"--path of length {length:.4g} at the graph's typical speed {g.typical_speed:.4g}/s")
+        fpath = FloorPath(points, 0.04 * g.height)  # after the check: it is resampled finely
+        walk, info = plan_path(g, fpath, start, options.beam, deadline)
         if not walk.edges:
             raise SynthError("the planner found no walk")
     elif mode == "target":
         target = inputs["target"]
-        walk, info = plan_target(g, target[:2], target[2], start, options.tolerance, options.heading_tolerance)
+        walk, info = plan_target(g, target[:2], target[2], start, options.tolerance, options.heading_tolerance,
+                                 deadline=deadline)
     else:
         walk, info = plan_commands(g, inputs["commands"], options.duration, start)
     return walk, info, fpath
@@ -123,13 +139,15 @@ def _metrics(g, options: SynthOptions, inputs: dict, walk, info: dict, fpath, xz
                 "reached_end": bool(walked["reached"]),
                 "distance_left": _round(left),
                 "search_levels": info["levels"], "search_beam": info["beam"],
-                "search_reached_end": info["reached_in_search"]}
+                "search_reached_end": info["reached_in_search"],
+                "stopped_at_plan_limit": info["stopped_at_plan_limit"]}
     if mode == "target":
         target = inputs["target"]
         err = float(np.hypot(xz[-1, 0] - target[0], xz[-1, 1] - target[1]))
         metrics = {"target": [target[0], target[1]] + ([target[2]] if target[2] is not None else []),
                    "reached": info["reached"], "time": _round((len(xz) - 1) / g.fps),
-                   "final_error": _round(err), "tolerance": _round(info["tolerance"])}
+                   "final_error": _round(err), "tolerance": _round(info["tolerance"]),
+                   "stopped_at_plan_limit": info["stopped_at_plan_limit"]}
         if target[2] is not None:
             metrics["final_heading_error_deg"] = _round(abs(math.degrees(float(_wrap(psi[-1] - math.radians(
                 target[2]))))), 2)

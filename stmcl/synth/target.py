@@ -3,17 +3,19 @@
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
 from .. import floor
-from .common import _backtrack, _dedup, _expand_all, _start_hub, _wrap, SynthError
+from .common import _backtrack, _dedup, _expand_all, _start_hub, _wrap, check_motion_seconds, SynthError
 from .graph import SnappedGraph
 from .walks import Walk, walk_frames
 
 
 def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = None, tolerance=None,
-                heading_tolerance_deg: float = 15.0, beam: int = 256, max_seconds: float | None = None):
+                heading_tolerance_deg: float = 15.0, beam: int = 256, max_seconds: float | None = None,
+                deadline: float | None = None):
     """Earliest frame (over walks from the origin, facing +Z) within ``tolerance`` of the target.
 
     Level-by-level beam search over (hub, position, heading) with branch and bound: a state whose
@@ -26,6 +28,8 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     tol = 0.06 * g.height if tolerance is None else float(tolerance)
     htol = math.radians(heading_tolerance_deg)
     dist0 = math.hypot(tx, tz)
+    check_motion_seconds(dist0 / max(g.typical_speed, 1e-9),
+                         f"--target {dist0:.4g} away at the graph's typical speed {g.typical_speed:.4g}/s")
     max_t = max_seconds or (3.0 * dist0 / max(g.typical_speed, 1e-9) + 10.0)
     Fmax = int(g.frames.max())
     E = len(g.edge_ids)
@@ -47,8 +51,11 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     best_err, err_walk = np.inf, None
     vmax = max(g.max_speed, 1e-9)
     q = g.height * 0.08
-    levels = 0
+    levels, stopped = 0, False
     while len(frontier["t"]) and levels < 10_000:
+        if deadline is not None and time.monotonic() > deadline:
+            stopped = True
+            break
         levels += 1
         p, e, M = _expand_all(g, frontier)
         W = np.stack(floor.compose(tuple(frontier["W"][p].T), tuple(M.T)), -1)
@@ -91,7 +98,8 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     frames = walk_frames(g, seq[:-1]) + col if len(seq) > 1 else col + 1
     return Walk(seq, floor.identity(), max(int(frames), 1)), {
         "reached": found, "tolerance": tol, "heading_tolerance_deg": heading_tolerance_deg,
-        "start_hub": int(g.src[seq[0]]), "time_cap": round(max_t, 3), "levels": levels}
+        "start_hub": int(g.src[seq[0]]), "time_cap": round(max_t, 3), "levels": levels,
+        "stopped_at_plan_limit": stopped}
 
 
 def parse_target(text):

@@ -95,7 +95,7 @@ def plan_random_walk(g: SnappedGraph, seconds: float, seed: int = 0, start: int 
     want = int(round(seconds * g.fps)) + 1
     used = np.zeros(len(g.edge_ids), dtype=np.int64)
     edges, frames = [], 1
-    while frames < want:
+    while frames < want or not edges:  # one edge at least, however short the duration
         cand = g.out_edges[hub]
         low = cand[used[cand] == used[cand].min()]
         e = int(low[int(rng.integers(len(low)))])
