@@ -87,6 +87,14 @@ class Corpus:
         names = self.skeleton.names
         return [names[j] for j in self.cloud_joints]
 
+    def release_samples(self) -> None:
+        """Drop every clip's channel values and joint positions, keeping the frame counts (zero-width arrays): a
+        match run that owns its corpus does it once the features and contacts are made (0.46 GB on a
+        385,000-frame library), so the matches are merged and written without them."""
+        for c in self.clips:
+            c.motion = Motion(c.motion.skeleton, c.motion.frame_time, np.empty((c.frames, 0)), c.motion.path)
+            c.positions = np.empty((c.frames, 0, 3))
+
     def locate(self, frame: int) -> tuple[int, int]:
         """(clip index, frame in clip) of a corpus frame index."""
         clip = int(clip_of_frames(self.clip_starts, frame))

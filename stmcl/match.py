@@ -226,7 +226,7 @@ def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: 
     timings = {"load": time.perf_counter() - t}
     engine = engine_options.make()
     return run_match(corpus, spec, engine, run_path, options, command=command, progress=progress, timings=timings,
-                     engine_settings=engine_options.settings(engine))
+                     engine_settings=engine_options.settings(engine), release_corpus=True)
 
 
 @dataclass(frozen=True)
@@ -244,7 +244,7 @@ class _Prepared:
 
 
 def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, command="", progress=None,
-              timings=None, engine_settings=None) -> dict:
+              timings=None, engine_settings=None, release_corpus: bool = False) -> dict:
     """The match stage: tiles → matches, images; write RUN atomically; return the manifest.
 
     Tiles run on ``engine`` in this process (default), on a LocalCluster of ``options.workers``
@@ -254,7 +254,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
     off RUN meanwhile. ``command`` is recorded in the lock and the manifest, ``progress`` wraps the
     stream of tile results (a progress bar), ``timings`` (seconds, such as the corpus load) open the
     manifest's. ``engine_settings`` (name, device, host_budget) tells workers how to build their
-    engines (default: ``engine``'s kind on the default device).
+    engines (default: ``engine``'s kind on the default device). ``release_corpus``: the corpus is this run's
+    alone, and its samples go once the features are made (:meth:`Corpus.release_samples`).
     """
     from .cluster import open_client
     from .lock import RunLock
@@ -280,6 +281,8 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
                 handle = stack.enter_context(cluster)
                 timings["cluster_start"] = time.perf_counter() - t
             prepared = _prepare(corpus, spec, engine, options, images, gap, engine_settings, timings)
+            if release_corpus:
+                corpus.release_samples()
             store = TileStore(run_path, prepared.key, prepared.key_params, fresh=options.fresh)
 
             def tile_stage(merger) -> dict:
