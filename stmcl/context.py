@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .run import read_graph, read_manifest, read_match_frames, read_matches
+from .run import check_matches_binding, read_graph, read_manifest, read_match_frames, read_matches
 
 
 class RunContext:
@@ -118,12 +118,30 @@ class RunContext:
 
     def matches(self, columns=None) -> dict:
         """The run's matches (matches.parquet, or an older run's matches.csv), checked against the manifest's
-        clips; ``columns``: only these."""
-        return read_matches(self.path, self.clip_frames, columns)
+        clips and count; ``columns``: only these."""
+        check_matches_binding(self.path, self.manifest)
+        out = read_matches(self.path, self.clip_frames, columns)
+        self._check_count(len(next(iter(out.values()))) if out else None)
+        return out
 
     def match_frames(self) -> tuple:
-        """The matches as corpus-wide frame pairs (rows, cols): :func:`stmcl.run.read_match_frames`."""
-        return read_match_frames(self.path, self.clip_frames)
+        """The matches as corpus-wide frame pairs (rows, cols): :func:`stmcl.run.read_match_frames`, checked
+        against the manifest's clips and count."""
+        check_matches_binding(self.path, self.manifest)
+        rows, cols = read_match_frames(self.path, self.clip_frames)
+        self._check_count(len(rows))
+        return rows, cols
+
+    def _check_count(self, count) -> None:
+        """RunError when the matches file holds another number of matches than the manifest counts (halved,
+        doubled or swapped after the match)."""
+        from .errors import RunError
+
+        want = self.manifest["counts"]["matches"]
+        if count is not None and count != want:
+            name = "matches.parquet" if os.path.exists(self.file("matches.parquet")) else "matches.csv"
+            raise RunError(f"{self.file(name)}: {count} matches, but manifest.json counts {want}: the file is not "
+                           "the one this match wrote; rerun `stmcl match`")
 
     def graph(self, needs: str = "stmcl graph") -> dict:
         """graph.json, checked against the manifest's clips (``needs``: the command that makes it)."""

@@ -311,6 +311,7 @@ def check_manifest(manifest, file) -> None:
 def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
     """RUN/graph.json; RunError naming the stage to run when it is missing or does not parse. With
     ``clip_frames`` (the manifest's frames per clip) its hubs and edges are checked against the corpus."""
+    from ._version import __version__
     from .errors import RunError
     from .schemas import validate
 
@@ -319,6 +320,10 @@ def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
     if not os.path.exists(file):
         raise RunError(f"{path}: no graph here (no graph.json); run `{needs} {path}` first")
     graph = read_json(file, RunError, f"{file}: not a graph written by stmcl graph")
+    version = graph.get("version") if isinstance(graph, dict) else None
+    if isinstance(version, str) and version.split(".")[0] != __version__.split(".")[0]:
+        raise RunError(f"{file}: written by stmcl version {version!r}, which this stmcl {__version__} cannot read; "
+                       f"rerun `stmcl graph {path}`")
     validate(graph, "graph", file, RunError)  # stmcl/schemas/graph.schema.json
     if clip_frames is not None:
         check_graph(graph, clip_frames, file)
@@ -448,6 +453,31 @@ def _parquet_part(file: str, parquet, wanted: list, group: int | None = None) ->
 def _read_matches_parquet(file: str, columns) -> dict:
     wanted = list(columns) if columns is not None else [*MATCH_INTS, *MATCH_FLOATS, "contacts_a", "contacts_b"]
     return _parquet_part(file, _open_matches_parquet(file, wanted), wanted)
+
+
+def check_matches_binding(path, manifest: dict) -> None:
+    """RunError when matches.parquet was written for other clips or settings than the manifest's (its metadata
+    carries the clip names in order, the fps and the window): a manifest whose clips were reordered would
+    otherwise name the wrong clips in every match. An older run's matches.csv carries none: not checked."""
+    from .errors import RunError
+
+    file = os.path.join(os.fspath(path), "matches.parquet")
+    if not os.path.exists(file):
+        return
+    parquet = _open_matches_parquet(file, [])
+    meta = (parquet.schema_arrow.metadata or {}).get(b"stmcl")
+    try:
+        bound = json.loads(meta) if meta else {}
+    except ValueError:
+        raise RunError(f"{file}: its stmcl metadata is not JSON; rerun `stmcl match`") from None
+    names = [c["name"] for c in manifest["clips"]]
+    if "clips" in bound and bound["clips"] != names:
+        raise RunError(f"{file}: written for other clips (or another order) than manifest.json lists; rerun "
+                       "`stmcl match`")
+    for key, value in (("fps", f"{manifest['fps']:g}"), ("window_half", str(manifest["window_half"]))):
+        if key in bound and str(bound[key]) != value:
+            raise RunError(f"{file}: written with {key} {bound[key]}, but manifest.json says {value}; rerun "
+                           "`stmcl match`")
 
 
 def read_match_frames(path, clip_frames) -> tuple:

@@ -192,3 +192,50 @@ def test_values_that_would_exhaust_the_machine_or_crash_are_refused(snapped, tmp
     shutil.copytree(snapped, run)
     p = stmcl("graph", run, "--force", "--max-edge-seconds", "1e308")  # as unlimited, not an OverflowError
     assert p.returncode == 0, p.stderr
+
+
+def _damage(snapped, tmp_path, name, change):
+    run = tmp_path / name
+    shutil.copytree(snapped, run)
+    change(run)
+    return run
+
+
+def _edit_json(file, change):
+    data = json.loads(file.read_text())
+    change(data)
+    file.write_text(json.dumps(data))
+
+
+def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
+    """Issue 26 item 5: a matches file halved or doubled, manifest clips reordered, a graph.json of another major
+    version, a snapped clip outside RUN/clips, a negative motion_root: exit 2 naming the file."""
+    import pyarrow.parquet as pq
+
+    def halve(run):
+        table = pq.read_table(run / "matches.parquet")
+        pq.write_table(table.slice(0, table.num_rows // 2), run / "matches.parquet")
+
+    def double(run):
+        import pyarrow as pa
+
+        table = pq.read_table(run / "matches.parquet")
+        pq.write_table(pa.concat_tables([table, table]), run / "matches.parquet")
+
+    def reorder(run):
+        _edit_json(run / "manifest.json", lambda m: m["clips"].reverse())
+
+    cases = [(halve, ("graph", "--force"), "but manifest.json counts"),
+             (double, ("graph", "--force"), "but manifest.json counts"),
+             (reorder, ("graph", "--force"), "other clips (or another order)"),
+             (lambda run: _edit_json(run / "graph.json", lambda g: g.update(version="2.0.0")),
+              ("synth", "--walk", "2"), "version '2.0.0'"),
+             (lambda run: _edit_json(run / "graph.json", lambda g: g["snap"]["edges"][0].update(file="/etc/passwd")),
+              ("synth", "--walk", "2"), "outside"),
+             (lambda run: _edit_json(run / "graph.json", lambda g: g["snap"]["edges"][0].update(
+                 file="clips/../../" + run.name + "/manifest.json")), ("view",), "outside"),
+             (lambda run: _edit_json(run / "graph.json", lambda g: g["snap"].update(motion_root=-1)),
+              ("synth", "--walk", "2"), "motion_root -1")]
+    for k, (change, (command, *args), needle) in enumerate(cases):
+        run = _damage(snapped, tmp_path, f"run{k}", change)
+        refused(stmcl(command, run, *args), needle)

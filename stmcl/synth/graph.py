@@ -11,6 +11,7 @@ import numpy as np
 from .. import floor
 from ..bvh import Skeleton, read_bvh
 from ..context import RunContext
+from ..run import is_inside
 from ..pose import PoseCodec
 from ..skeleton import forward_kinematics
 from .common import _csv_rows, SynthError
@@ -182,6 +183,9 @@ def _read_clips(ctx: RunContext, edges: dict, files: dict, ids: list[int]):
         if eid not in files:
             raise _not_snapped(ctx.path, f"edge {eid} has no clip in graph.json's 'snap'")
         path = ctx.file(files[eid]["file"])
+        if not is_inside(path, ctx.file("clips")):  # graph.json must not make synth read /etc/passwd
+            raise SynthError(f"{ctx.file('graph.json')}: the snapped clip of edge {eid} is {files[eid]['file']!r}, "
+                             f"outside {ctx.file('clips')}; rerun `stmcl snap {ctx.path}`")
         if not os.path.isfile(path):
             raise _not_snapped(ctx.path, f"clip file {path} of edge {eid} is missing")
         m = read_bvh(path)
@@ -299,8 +303,11 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     ids = sorted(edges)
     skeleton, values, positions, rots = _read_clips(ctx, edges, files, ids)
     root = snap.get("motion_root")
-    if not isinstance(root, int):
+    if isinstance(root, bool) or not isinstance(root, int):
         root = find_motion_root(skeleton, positions)
+    elif not 0 <= root < len(skeleton.joints):
+        raise SynthError(f"{gfile}: snap's motion_root {root} is not a joint of the snapped clips' "
+                         f"{len(skeleton.joints)}; rerun `stmcl snap {ctx.path}`")
     mode = ctx.position_channels
     body = np.array(sorted(PoseCodec(skeleton, root, mode).body_joints()), dtype=np.int64)
     height = max(float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions])), 1e-9)
