@@ -31,17 +31,8 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     check_motion_seconds(dist0 / max(g.typical_speed, 1e-9),
                          f"--target {dist0:.4g} away at the graph's typical speed {g.typical_speed:.4g}/s")
     max_t = max_seconds or (3.0 * dist0 / max(g.typical_speed, 1e-9) + 10.0)
-    Fmax = int(g.frames.max())
-    E = len(g.edge_ids)
-    lxz = np.zeros((E, Fmax, 2))
-    lh = np.zeros((E, Fmax))
-    lok = np.zeros((E, Fmax), dtype=bool)
-    for e in range(E):
-        f = g.frames[e]
-        lxz[e, :f], lxz[e, f:] = g.local_xz[e], g.local_xz[e][-1]
-        lh[e, :f], lh[e, f:] = g.local_heading[e], g.local_heading[e][-1]
-        lok[e, :f] = True
-    frame_t = np.arange(Fmax) / g.fps
+    lxz, lh, lok = _padded_tracks(g)
+    frame_t = np.arange(lxz.shape[1]) / g.fps
     hubs = [_start_hub(g, start)] if start is not None else list(g.hubs)
     n0 = len(hubs)
     frontier = {"last": np.full(n0, -1), "W": np.zeros((n0, 3)), "t": np.zeros(n0), "hub": np.array(hubs),
@@ -100,6 +91,19 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
         "reached": found, "tolerance": tol, "heading_tolerance_deg": heading_tolerance_deg,
         "start_hub": int(g.src[seq[0]]), "time_cap": round(max_t, 3), "levels": levels,
         "stopped_at_plan_limit": stopped}
+
+
+def _padded_tracks(g: SnappedGraph):
+    """Every edge's root track (x, z and heading in its start frame) padded with its last frame to the longest
+    edge's length, and which frames are real: [E, Fmax, 2], [E, Fmax], [E, Fmax] bool."""
+    Fmax, E = int(g.frames.max()), len(g.edge_ids)
+    lxz, lh, lok = np.zeros((E, Fmax, 2)), np.zeros((E, Fmax)), np.zeros((E, Fmax), dtype=bool)
+    for e in range(E):
+        f = g.frames[e]
+        lxz[e, :f], lxz[e, f:] = g.local_xz[e], g.local_xz[e][-1]
+        lh[e, :f], lh[e, f:] = g.local_heading[e], g.local_heading[e][-1]
+        lok[e, :f] = True
+    return lxz, lh, lok
 
 
 def parse_target(text):
