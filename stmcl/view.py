@@ -17,6 +17,7 @@ from __future__ import annotations
 import base64
 import json
 import os
+import re
 import zlib
 from importlib import resources
 
@@ -248,11 +249,14 @@ def render_page(data: dict, arrays: dict) -> str:
     quantized = data.get("quantized", {})
     packed = {k: pack_positions(v, quantized[k]["starts"], quantized[k]["step"]) if k in quantized else _b64(v)
               for k, v in arrays.items()}
-    blob = json.dumps({"data": data, "arrays": packed}, separators=(",", ":"))
-    blob = blob.replace("</", "<\\/")  # never ends the script element early
-    title = f"stmcl view: {data['run']}"
-    return (html.replace("{{TITLE}}", title.replace("&", "&amp;").replace("<", "&lt;"))
-            .replace("/*{{CSS}}*/", css).replace("/*{{DATA}}*/", blob).replace("/*{{JS}}*/", js))
+    # allow_nan=False: a NaN or an infinity would be JSON no browser parses (a dead page); < > & as escapes, so
+    # no name (``</script>``, ``<!--<script>``) can end or re-enter the script element
+    blob = json.dumps({"data": data, "arrays": packed}, separators=(",", ":"), allow_nan=False)
+    blob = blob.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+    title = f"stmcl view: {data['run']}".replace("&", "&amp;").replace("<", "&lt;")
+    inline = {"{{TITLE}}": title, "/*{{CSS}}*/": css, "/*{{DATA}}*/": blob, "/*{{JS}}*/": js}
+    # one pass over the template: what is inlined is never searched for placeholders (a clip named /*{{JS}}*/)
+    return re.sub("|".join(map(re.escape, inline)), lambda m: inline[m.group(0)], html)
 
 
 def write_view(run, output=None, motions=()) -> dict:

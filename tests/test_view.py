@@ -276,3 +276,28 @@ def test_page_steers_on_the_shared_graph(browser, varied_snap, tmp_path):
             want = browser.execute_script("return window.stmclViewer.component(arguments[0])", int(first))
             assert component == want, (first, e)
         assert not _errors(browser), _errors(browser)
+
+
+def test_page_lives_whatever_the_names(browser, example_run, tmp_path):
+    """Issue 26 item 8: clip and joint names that would end or re-enter the script element, or that look like the
+    template's placeholders, leave the page alive: it becomes ready, logs no error and shows the names as text."""
+    from stmcl.view import render_page, view_data
+
+    hostile = ["<!--<script>", "</script><b>x", "/*{{JS}}*/", "{{TITLE}}", "/*{{DATA}}*/ & \u2028"]
+    data, arrays = view_data(example_run)
+    renamed = {c["name"]: hostile[k % len(hostile)] + f" {k}" for k, c in enumerate(data["clips"])}
+    for c in data["clips"]:
+        c["name"] = renamed[c["name"]]
+    for e in data["edges"]:
+        e["clip"] = renamed.get(e["clip"], e["clip"])
+    for k, name in enumerate(hostile):
+        data["joints"][k] = name
+    data["run"] = "/*{{CSS}}*/ <!--<script>"
+    page = tmp_path / "hostile.html"
+    page.write_text(render_page(data, arrays), encoding="utf-8")
+    _open(browser, page)
+    assert _errors(browser) == []
+    shown = browser.execute_script("return JSON.parse(document.getElementById('stmcl-data').textContent).data")
+    assert [c["name"] for c in shown["clips"]] == [c["name"] for c in data["clips"]]
+    assert shown["joints"] == data["joints"] and shown["run"] == data["run"]
+    assert browser.title == f"stmcl view: {data['run']}"
