@@ -233,6 +233,10 @@ def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     if len(a) != len(b):
         extra = (b if len(b) > len(a) else a)[min(len(a), len(b))][0]
         return f"{len(b)} joints where it has {len(a)} (first unmatched: {extra!r})"
+    for ja, jb in zip(ref.joints, other.joints):  # the same names in another rotation order are another skeleton
+        if ja.channels != jb.channels:
+            return (f"joint {jb.name!r} has channels {' '.join(jb.channels) or 'none'} where it has "
+                    f"{' '.join(ja.channels) or 'none'}")
     return None
 
 

@@ -239,3 +239,25 @@ def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
     for k, (change, (command, *args), needle) in enumerate(cases):
         run = _damage(snapped, tmp_path, f"run{k}", change)
         refused(stmcl(command, run, *args), needle)
+
+
+def test_same_joint_names_in_another_rotation_order_are_another_skeleton(tmp_path):
+    """Issue 26 item 6: merged, the clips' Euler angles would be read in the wrong order (snap then failed with a
+    misleading C1 message); refused, naming the joint, or skipped with --skip-mismatched."""
+    import sys
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_hostile import bvh
+
+    corpus, names = tmp_path / "corpus", ["Hips", "LeftFoot", "RightFoot"]
+    corpus.mkdir()
+    for k in range(3):
+        (corpus / f"a{k}.bvh").write_text(bvh(frames=40, names=names))
+    other = bvh(frames=40, names=names).replace("CHANNELS 3 Zrotation Xrotation Yrotation",
+                                             "CHANNELS 3 Yrotation Xrotation Zrotation")
+    (corpus / "b.bvh").write_text(other)
+    refused(stmcl("-q", "match", corpus, "-t", "q0.5", "-o", tmp_path / "R", "--images", "none"),
+            "b.bvh", "'LeftFoot' has channels Yrotation Xrotation Zrotation", "--skip-mismatched")
+    from stmcl.corpus import load_corpus
+
+    assert [c.name for c in load_corpus(corpus, skip_mismatched=True).clips] == ["a0", "a1", "a2"]
