@@ -75,6 +75,23 @@ def _import_dask():
                            f"({exc}); install it with: pip install 'stmcl[cluster]'") from None
 
 
+def _check_address(address: str) -> None:
+    """ClusterError for a scheduler address Dask cannot parse (checked before a Client exists)."""
+    from distributed.comm import parse_address
+    from distributed.comm.addressing import parse_host_port
+    from distributed.comm.registry import backends
+
+    try:
+        scheme, location = parse_address(address)
+        if scheme not in backends:
+            raise ValueError(f"unknown protocol {scheme!r}; Dask knows {', '.join(sorted(backends))}")
+        if scheme in ("tcp", "tls"):
+            parse_host_port(location, 8786)
+    except ValueError as exc:
+        raise ClusterError(f"--scheduler {address}: not a Dask scheduler address ({exc}); e.g. "
+                           "tcp://HOST:8786") from None
+
+
 class open_client:
     """A Dask Client: a LocalCluster of ``workers`` spawned single-threaded processes, or ``scheduler``.
 
@@ -108,6 +125,7 @@ class open_client:
 
         try:
             if self.scheduler:
+                _check_address(self.scheduler)  # a Client half-made from a bad address prints its own traceback
                 try:
                     self.client = Client(self.scheduler, timeout=self.timeout, set_as_default=False)
                 except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError (bad address)

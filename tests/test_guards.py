@@ -261,3 +261,14 @@ def test_same_joint_names_in_another_rotation_order_are_another_skeleton(tmp_pat
     from stmcl.corpus import load_corpus
 
     assert [c.name for c in load_corpus(corpus, skip_mismatched=True).clips] == ["a0", "a1", "a2"]
+
+
+def test_a_bad_scheduler_address_is_one_line(tmp_path, mini_dir):
+    """Issue 26 item 9: a scheduler address Dask cannot parse is refused before a Client exists (a half-made one
+    printed its own traceback after the message)."""
+    pytest.importorskip("distributed")
+    for address, needle in (("notaurl::", "not a Dask scheduler address"), ("nonsense://a:1", "unknown protocol")):
+        p = stmcl("-q", "match", mini_dir, "-t", "q0.05", "-o", tmp_path / "R", "--scheduler", address,
+                  "--connect-timeout", "2", timeout=60)
+        refused(p, needle)
+        assert "Exception ignored" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
