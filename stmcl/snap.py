@@ -389,11 +389,20 @@ def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict
             for task in tasks:
                 yield from _snap_some(task)
             return
-        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks))) as pool:
+        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks)), initializer=_quiet_worker) as pool:
             for part in pool.imap(_snap_some, tasks):
                 yield from part
     finally:
         _WORK = None
+
+
+def _quiet_worker() -> None:
+    """A forked worker ends on the pool's SIGTERM and leaves Ctrl-C to the parent: the command's own handlers,
+    inherited by the fork, printed a traceback from every worker when the pool closed."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,

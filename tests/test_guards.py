@@ -272,3 +272,11 @@ def test_a_bad_scheduler_address_is_one_line(tmp_path, mini_dir):
                   "--connect-timeout", "2", timeout=60)
         refused(p, needle)
         assert "Exception ignored" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+
+
+def test_snap_workers_end_quietly(snapped):
+    """snap's forked workers inherited the command's SIGTERM handler, and the pool's close printed a traceback
+    from each of them (exit 0)."""
+    p = stmcl("snap", snapped, "--jobs", "2")
+    assert p.returncode == 0, p.stderr
+    assert "Traceback" not in p.stderr and "Terminated" not in p.stderr, p.stderr
