@@ -359,6 +359,7 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
     try:
         provenance = {"stmcl_version": __version__, "fps": f"{corpus.fps:g}",
                       "window_half": str(spec.window_half), "weights": spec.describe(),
+                      "position_channels": corpus.position_channels, "threshold": repr(prepared.threshold["value"]),
                       "units": "squared length units of the corpus"}
         if job.images != "none":
             os.makedirs(os.path.join(partial, "distances"))

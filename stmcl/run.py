@@ -343,6 +343,9 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
         raise RunError(f"{file}: has no hubs or no edges; rerun stmcl graph")
     members = {}  # hub id → its members' (clip, frame)
     for h in hubs.values():
+        for m in [*h["members"], h["medoid"]]:
+            if any(isinstance(m[k], bool) or not isinstance(m[k], int) for k in ("clip", "frame")):
+                raise RunError(f"{file}: hub {h['id']}: member {m!r} does not name a clip and frame by whole numbers")
         frames = members[h["id"]] = {(m["clip"], m["frame"]) for m in h["members"]}
         medoid = (h["medoid"]["clip"], h["medoid"]["frame"])
         if medoid not in frames:
@@ -353,6 +356,9 @@ def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -
     ids = set()
     for e in edges:
         eid, a, b, c, s, t = e["id"], e["from"], e["to"], e["clip"], e["start"], e["end"]
+        for name, value in (("id", eid), ("from", a), ("to", b), ("clip", c), ("start", s), ("end", t)):
+            if isinstance(value, bool) or not isinstance(value, int):  # the schema's integer takes 0.0
+                raise RunError(f"{file}: edge {eid}: {name} {value!r} is not a whole number")
         if eid in ids:
             raise RunError(f"{file}: edge id {eid} repeated")
         ids.add(eid)
@@ -474,9 +480,13 @@ def check_matches_binding(path, manifest: dict) -> None:
     if "clips" in bound and bound["clips"] != names:
         raise RunError(f"{file}: written for other clips (or another order) than manifest.json lists; rerun "
                        "`stmcl match`")
-    for key, value in (("fps", f"{manifest['fps']:g}"), ("window_half", str(manifest["window_half"]))):
-        if key in bound and str(bound[key]) != value:
-            raise RunError(f"{file}: written with {key} {bound[key]}, but manifest.json says {value}; rerun "
+    for key, value in (("fps", f"{manifest['fps']:g}"), ("window_half", str(manifest["window_half"])),
+                       ("weights", manifest["weights"]), ("position_channels", manifest.get("position_channels")),
+                       ("threshold", repr(manifest["threshold"]["value"]))):
+        if key in bound and bound[key] != value:
+            said = (f"other {key} than manifest.json's" if isinstance(value, dict) else
+                    f"{key} {bound[key]}, but manifest.json says {value}")
+            raise RunError(f"{file}: written with {said}; rerun "
                            "`stmcl match`")
 
 

@@ -235,7 +235,18 @@ def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
              (lambda run: _edit_json(run / "graph.json", lambda g: g["snap"]["edges"][0].update(
                  file="clips/../../" + run.name + "/manifest.json")), ("view",), "outside"),
              (lambda run: _edit_json(run / "graph.json", lambda g: g["snap"].update(motion_root=-1)),
-              ("synth", "--walk", "2"), "motion_root -1")]
+              ("synth", "--walk", "2"), "motion_root -1"),
+             (lambda run: _edit_json(run / "graph.json", lambda g: g["edges"][0].update(clip=0.0)),
+              ("synth", "--walk", "2"), "is not a whole number"),
+             (lambda run: _edit_json(run / "manifest.json", lambda m: m["clips"][0].pop("sha256")),
+              ("graph", "--force"), "no 'sha256'"),
+             (lambda run: _edit_json(run / "manifest.json", lambda m: m.update(position_channels="add")),
+              ("graph", "--force"), "position_channels replace, but manifest.json says add"),
+             (lambda run: _edit_json(run / "manifest.json", lambda m: m["weights"].update(
+                 joint_weight_values=[0.0] * len(m["weights"]["joint_weight_values"]))),
+              ("graph", "--force"), "other weights"),
+             (lambda run: _edit_json(run / "manifest.json", lambda m: m["threshold"].update(value=1e308)),
+              ("graph", "--force"), "manifest.json says 1e+308")]
     for k, (change, (command, *args), needle) in enumerate(cases):
         run = _damage(snapped, tmp_path, f"run{k}", change)
         refused(stmcl(command, run, *args), needle)
