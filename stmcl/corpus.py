@@ -7,7 +7,6 @@ Frames of all clips are numbered together in clip order ("corpus frame index");
 from __future__ import annotations
 
 import collections
-import hashlib
 import itertools
 import logging
 import math
@@ -17,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .bvh import BvhError, Motion, Skeleton, read_bvh
+from .inputs import file_sha256
 from .errors import StmclError
 from .frames import clip_of_frames
 from .skeleton import (axis_matrices, euler_from_matrix, forward_kinematics, matrix_from_quat,
@@ -216,14 +216,6 @@ def resample(motion: Motion, fps: float) -> Motion:
     return Motion(motion.skeleton, 1.0 / fps, new, motion.path)
 
 
-def _file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     a, b = ref.topology(), other.topology()
     for n, (ja, jb) in enumerate(zip(a, b)):
@@ -346,7 +338,7 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
             raise CorpusError(f"{path}: frame {f} puts a joint at {np.abs(positions[f]).max():.3g} units from the "
                               f"origin; joint positions must be finite and within {MAX_COORDINATE:.0e}")
         name = os.path.splitext(os.path.basename(path))[0]
-        clips.append(Clip(name, os.path.abspath(path), _file_sha256(path), native, resampled, positions))
+        clips.append(Clip(name, os.path.abspath(path), file_sha256(path), native, resampled, positions))
     if target is None and len(rates) > 1:
         raise CorpusError(f"--fps native needs one frame rate, but the files have {sorted(rates)}; "
                           "choose one with --fps N")
@@ -373,7 +365,7 @@ def load_corpus_from_manifest(manifest: dict) -> Corpus:
     for clip in manifest["clips"]:
         if not os.path.isfile(clip["path"]):
             raise CorpusError(f"{clip['path']}: clip {clip['name']!r} of this run is gone; rerun stmcl match")
-        if _file_sha256(clip["path"]) != clip["sha256"]:
+        if file_sha256(clip["path"]) != clip["sha256"]:
             raise CorpusError(f"{clip['path']}: clip {clip['name']!r} changed since the match run "
                               "(sha256 differs); rerun stmcl match")
     corpus = load_corpus(paths, fps=manifest["fps"], position_channels=manifest.get("position_channels", "replace"),

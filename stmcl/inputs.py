@@ -56,6 +56,18 @@ def read_input_text(path, fail, limit: int = MAX_TEXT_BYTES, encoding: str = "ut
         raise fail(f"not UTF-8 text (line {line})") from None
 
 
+def file_sha256(path) -> str:
+    """The SHA-256 of a file's bytes (hex), read a MiB at a time: what the run records of the files it checks
+    when a later stage reads them (corpus clips, snapped clips)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _size(n: int) -> str:
     for unit, scale in (("GiB", 1 << 30), ("MiB", 1 << 20), ("KiB", 1 << 10)):
         if n >= scale:
@@ -63,4 +75,4 @@ def _size(n: int) -> str:
     return f"{n} bytes"
 
 
-__all__ = ["MAX_TEXT_BYTES", "checked_input", "read_input_bytes", "read_input_text"]
+__all__ = ["MAX_TEXT_BYTES", "checked_input", "file_sha256", "read_input_bytes", "read_input_text"]

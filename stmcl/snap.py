@@ -411,6 +411,7 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     import shutil
 
+    from .inputs import file_sha256
     from .run import temp_folder
 
     run_path, fps = snapper.ctx.path, snapper.fps
@@ -420,7 +421,8 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
         edges = graph["edges"]
         done = _snap_edges(snapper, edges, common, transform_of, tmp_dir, jobs)
         for row, end in (progress(done, len(edges)) if progress else done):
-            written.append({"id": row["edge"], "file": f"clips/{row['edge']}.bvh", "frames": row["frames"]})
+            written.append({"id": row["edge"], "file": f"clips/{row['edge']}.bvh", "frames": row["frames"],
+                            "sha256": file_sha256(os.path.join(tmp_dir, f"{row['edge']}.bvh"))})
             edge_report.append(row)
             ends[row["edge"]] = end
         limit = snapper.corpus.median_velocity_change()

@@ -236,6 +236,8 @@ def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
                  file="clips/../../" + run.name + "/manifest.json")), ("view",), "outside"),
              (lambda run: _edit_json(run / "graph.json", lambda g: g["snap"].update(motion_root=-1)),
               ("synth", "--walk", "2"), "motion_root -1"),
+             (lambda run: (run / "clips" / "0.bvh").write_text((run / "clips" / "1.bvh").read_text()),
+              ("synth", "--walk", "2"), "not the clip snap wrote"),
              (lambda run: _edit_json(run / "graph.json", lambda g: g["edges"][0].update(clip=0.0)),
               ("synth", "--walk", "2"), "is not a whole number"),
              (lambda run: _edit_json(run / "manifest.json", lambda m: m["clips"][0].pop("sha256")),

@@ -11,6 +11,7 @@ import numpy as np
 from .. import floor
 from ..bvh import Skeleton, read_bvh
 from ..context import RunContext
+from ..inputs import file_sha256
 from ..run import is_inside
 from ..pose import PoseCodec
 from ..skeleton import forward_kinematics
@@ -188,6 +189,10 @@ def _read_clips(ctx: RunContext, edges: dict, files: dict, ids: list[int]):
                              f"outside {ctx.file('clips')}; rerun `stmcl snap {ctx.path}`")
         if not os.path.isfile(path):
             raise _not_snapped(ctx.path, f"clip file {path} of edge {eid} is missing")
+        sha = files[eid].get("sha256")  # runs snapped before it was recorded have none
+        if sha is not None and file_sha256(path) != sha:
+            raise SynthError(f"{path}: not the clip snap wrote for edge {eid} (its SHA-256 differs from graph.json's); "
+                             f"rerun `stmcl snap {ctx.path}`")
         m = read_bvh(path)
         want = e["end"] - e["start"] + 1
         if m.frames != want:
