@@ -4,21 +4,24 @@ import json
 
 import click
 
+from .numbers import INTEGER, integer
 from .verbosity import is_quiet
-from .numbers import integer, number
 
 
 def _names(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
+MAX_BENCH_FRAMES = 400_000  # a synthetic corpus the size of a whole library (bandai-namco-2: 384,931 frames)
+
+
 def _sizes(ctx, param, value: str) -> list[int]:
-    try:
-        sizes = [int(t) for t in _names(value)]
-    except ValueError:
-        raise click.BadParameter(f"frame counts separated by commas, not {value!r}") from None
-    if any(n < 1 for n in sizes):
-        raise click.BadParameter("every size must be at least 1 frame")
+    names = _names(value)
+    if not names or not all(INTEGER.fullmatch(t) for t in names):
+        raise click.BadParameter(f"frame counts (ASCII digits) separated by commas, not {value!r}")
+    sizes = [int(t) for t in names]
+    if any(n < 1 or n > MAX_BENCH_FRAMES for n in sizes):
+        raise click.BadParameter(f"every size must be 1 to {MAX_BENCH_FRAMES:,} frames")
     return sizes
 
 

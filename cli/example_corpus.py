@@ -8,8 +8,8 @@ import click
 from stmcl.errors import StmclError
 from stmcl.synthetic import make_example_corpus, write_example_inputs
 
+from .numbers import integer
 from .verbosity import is_quiet
-from .numbers import integer, number
 
 
 @click.command("example-corpus")

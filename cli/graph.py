@@ -10,9 +10,9 @@ from stmcl.graph import (GraphError, GraphOptions, component_families, export_fo
                          suggest_hubs)
 from stmcl.run import check_outputs
 
+from .numbers import integer, number
 from .options import progress_bar
 from .verbosity import format_number, is_quiet
-from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 

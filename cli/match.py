@@ -8,9 +8,9 @@ import click
 
 from stmcl.match import CSV_AUTO_MAX_ROWS, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
 
+from .numbers import integer, number
 from .options import corpus_options, engine_options, progress_bar
 from .verbosity import format_number, format_timings, is_quiet
-from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 

@@ -3,7 +3,7 @@
 import sys
 
 import click
-from .numbers import integer, number
+from .numbers import integer
 
 from stmcl.clouds import TAPERS
 from stmcl.engine import ENGINES

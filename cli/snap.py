@@ -9,9 +9,9 @@ import click
 from stmcl.cuts import failed_checks
 from stmcl.snap import run_snap
 
+from .numbers import integer
 from .options import progress_bar
 from .verbosity import format_percent, is_quiet
-from .numbers import integer, number
 
 log = logging.getLogger("stmcl")
 

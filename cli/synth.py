@@ -9,8 +9,8 @@ from stmcl.synth import SynthOptions, synth
 from stmcl.synth.paths import DEFAULT_BEAM
 from stmcl.synth.stage import DEFAULT_PLAN_LIMIT
 
-from .verbosity import format_timings, is_quiet
 from .numbers import integer, number
+from .verbosity import format_timings, is_quiet
 
 log = logging.getLogger("stmcl")
 

@@ -530,7 +530,7 @@ def _read_matches_csv(file: str) -> dict:
             rows = list(csv.DictReader(fh))
     except OSError as exc:
         raise RunError(f"{file}: cannot read ({exc.strerror})") from None
-    except ValueError as exc:  # not UTF-8
+    except (ValueError, csv.Error) as exc:  # not UTF-8; a field over csv's size limit
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
     import numpy as np
 
@@ -539,7 +539,7 @@ def _read_matches_csv(file: str) -> dict:
         out.update({k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in MATCH_FLOATS})
         out["contacts_a"] = [r["contacts_a"] for r in rows]
         out["contacts_b"] = [r["contacts_b"] for r in rows]
-    except (KeyError, ValueError, TypeError) as exc:
+    except (KeyError, ValueError, TypeError, OverflowError) as exc:  # OverflowError: a 30-digit frame
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
     return out
 

@@ -180,7 +180,9 @@ def test_values_that_would_exhaust_the_machine_or_crash_are_refused(snapped, tmp
              (("synth", snapped, "--path", tmp_path / "many.csv"), "at most 10,000"),
              (("synth", snapped, "--path", tmp_path / "typed.csv"), "'2_4' is not a number"),
              (("synth", snapped, "--commands", tmp_path / "empty.csv"), "the first heading is empty"),
-             (("synth", snapped, "--commands", tmp_path / "late.csv"), "at most 3600 s")]
+             (("synth", snapped, "--commands", tmp_path / "late.csv"), "at most 3600 s"),
+             (("bench", "--sizes", "1000000000"), "1 to 400,000 frames"),
+             (("bench", "--sizes", "２４"), "ASCII digits")]
     for args, needle in cases:
         refused(stmcl(*args, timeout=60), needle)
     assert not out.exists()
@@ -225,7 +227,19 @@ def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
     def reorder(run):
         _edit_json(run / "manifest.json", lambda m: m["clips"].reverse())
 
-    cases = [(halve, ("graph", "--force"), "but manifest.json counts"),
+    def csv_row(run, edit):
+        (run / "matches.parquet").unlink()  # an older run: matches.csv only
+        lines = (run / "matches.csv").read_text().splitlines()
+        cells = lines[1].split(",")
+        edit(cells)
+        lines[1] = ",".join(cells)
+        (run / "matches.csv").write_text("\n".join(lines) + "\n")
+
+    cases = [(lambda run: csv_row(run, lambda c: c.__setitem__(1, "1" * 30)), ("graph", "--force"),
+              "not a stmcl matches file"),
+             (lambda run: csv_row(run, lambda c: c.__setitem__(8, "x" * 200_000)), ("graph", "--force"),
+              "not a stmcl matches file"),
+             (halve, ("graph", "--force"), "but manifest.json counts"),
              (double, ("graph", "--force"), "but manifest.json counts"),
              (reorder, ("graph", "--force"), "other clips (or another order)"),
              (lambda run: _edit_json(run / "graph.json", lambda g: g.update(version="2.0.0")),
