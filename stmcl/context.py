@@ -12,7 +12,7 @@ from functools import cached_property
 
 import numpy as np
 
-from .run import check_matches_binding, read_graph, read_manifest, read_match_frames, read_matches
+from .run import check_matches_binding, check_recorded, read_graph, read_manifest, read_match_frames, read_matches
 
 
 class RunContext:
@@ -119,7 +119,7 @@ class RunContext:
     def matches(self, columns=None) -> dict:
         """The run's matches (matches.parquet, or an older run's matches.csv), checked against the manifest's
         clips and count; ``columns``: only these."""
-        check_matches_binding(self.path, self.manifest)
+        self._check_matches_file()
         out = read_matches(self.path, self.clip_frames, columns)
         self._check_count(len(next(iter(out.values()))) if out else None)
         return out
@@ -127,10 +127,17 @@ class RunContext:
     def match_frames(self) -> tuple:
         """The matches as corpus-wide frame pairs (rows, cols): :func:`stmcl.run.read_match_frames`, checked
         against the manifest's clips and count."""
-        check_matches_binding(self.path, self.manifest)
+        self._check_matches_file()
         rows, cols = read_match_frames(self.path, self.clip_frames)
         self._check_count(len(rows))
         return rows, cols
+
+    def _check_matches_file(self) -> None:
+        """The matches file is the one the match wrote (its checksum) for this manifest (clips and settings)."""
+        name = "matches.parquet" if os.path.exists(self.file("matches.parquet")) else "matches.csv"
+        if os.path.exists(self.file(name)):
+            check_recorded(self.path, self.manifest, name)
+        check_matches_binding(self.path, self.manifest)
 
     def _check_count(self, count) -> None:
         """RunError when the matches file holds another number of matches than the manifest counts (halved,

@@ -390,9 +390,12 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         t = time.perf_counter()
         image_list = write_images(partial, blocks, overview, corpus, found, prepared.threshold, provenance)
         timings["images"] = time.perf_counter() - t
+        t = time.perf_counter()
+        checksums = output_checksums(partial, ["matches.parquet", "matches.csv", *(i["file"] for i in image_list)])
+        timings["checksums"] = time.perf_counter() - t
 
         manifest = _manifest(corpus, spec, engine, options, prepared, command, timings, found, tiles, image_list,
-                             with_csv)
+                             with_csv, checksums)
         atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
         folder.commit(["distances", "matches.parquet", "matches.csv", "overview.png", "manifest.json"])
     except BaseException:
@@ -401,6 +404,15 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         folder.abort()
         raise
     return manifest
+
+
+def output_checksums(folder, names) -> dict:
+    """The SHA-256 of each named file that ``folder`` holds, by name: recorded in the manifest, checked by the
+    stages that read them (a matches file or an image changed after the match is refused, not read)."""
+    from .inputs import file_sha256
+
+    return {name: file_sha256(os.path.join(folder, name)) for name in names
+            if os.path.exists(os.path.join(folder, name))}
 
 
 def csv_wanted(matches_format: str, count: int) -> bool:
@@ -446,7 +458,8 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: MatchTally, r
 
 
 def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, command: str,
-              timings: dict, found: MatchTally, tiles: dict, image_list: list, with_csv: bool) -> dict:
+              timings: dict, found: MatchTally, tiles: dict, image_list: list, with_csv: bool,
+              checksums: dict) -> dict:
     """manifest.json: what later stages read from the run (run.check_manifest) and what the run did."""
     job = prepared.job
     return {
@@ -478,7 +491,8 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
                   "cluster": tiles["cluster"]},
         "images": image_list,
         "outputs": {"matches": "matches.parquet", "matches_csv": "matches.csv" if with_csv else None,
-                    "preview": "overview.png" if prepared.overview is not None else None},
+                    "preview": "overview.png" if prepared.overview is not None else None,
+                    "sha256": checksums},
     }
 
 

@@ -461,6 +461,22 @@ def _read_matches_parquet(file: str, columns) -> dict:
     return _parquet_part(file, _open_matches_parquet(file, wanted), wanted)
 
 
+def check_recorded(path, manifest: dict, name: str) -> None:
+    """RunError when RUN/``name`` is not the file the match wrote: its SHA-256 differs from the one the manifest
+    recorded (runs made before checksums were recorded are not checked)."""
+    from .errors import RunError
+    from .inputs import checked_input, file_sha256
+
+    want = ((manifest.get("outputs") or {}).get("sha256") or {}).get(name)
+    file = os.path.join(os.fspath(path), name)
+    if want is None:
+        return
+    checked_input(file, lambda reason: RunError(f"{file}: {reason}"), limit=None)  # a FIFO is not hashed forever
+    if file_sha256(file) != want:
+        raise RunError(f"{file}: not the file the match wrote (its SHA-256 differs from manifest.json's); rerun "
+                       "`stmcl match`")
+
+
 def check_matches_binding(path, manifest: dict) -> None:
     """RunError when matches.parquet was written for other clips or settings than the manifest's (its metadata
     carries the clip names in order, the fps and the window): a manifest whose clips were reordered would

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import json
+import logging
 import os
 import re
 import zlib
@@ -27,6 +28,8 @@ from . import floor
 from .context import RunContext
 from .errors import RunError
 from .images import pyplot
+
+log = logging.getLogger("stmcl")
 
 
 class ViewError(RunError):
@@ -143,9 +146,16 @@ def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
 
     from .images import min_pool, read_exr
 
+    from .run import check_recorded
+
     path = os.path.join(run, "distances", "overview.exr")
     if not os.path.isfile(path):
         return None
+    try:
+        check_recorded(run, manifest, "distances/overview.exr")
+    except RunError as exc:  # as a damaged image: said in the panel and on stderr, the page still made
+        log.warning("%s", exc)
+        return {"error": str(exc)}
     try:
         d, header = read_exr(path)
     except Exception as exc:  # a damaged image must not cost the page: said in the panel instead

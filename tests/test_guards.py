@@ -23,6 +23,20 @@ def refused(p, *needles):
         assert n in p.stderr, p.stderr
 
 
+def refused_here(*args):
+    """``stmcl ARGS`` in this process (click's runner: no interpreter start per case), as a CompletedProcess."""
+    import subprocess
+
+    from click.testing import CliRunner
+
+    from stmcl.cli import main
+
+    r = CliRunner().invoke(main, [str(a) for a in args])
+    if r.exception is not None and not isinstance(r.exception, SystemExit):
+        raise r.exception
+    return subprocess.CompletedProcess(args, r.exit_code, r.stdout, r.stderr if r.stderr else r.output)
+
+
 @pytest.fixture
 def snapped(example_run, tmp_path):
     run = tmp_path / "RUN"
@@ -83,7 +97,7 @@ def test_no_output_replaces_a_device_or_the_runs_inputs(snapped, tmp_path):
                          (("graph", snapped, "--force", "--export", snapped / "manifest.json"),
                           "run's own manifest.json"),
                          (("bench", "--json-out", full[".json"]), "not a regular file")]:
-        refused(stmcl(*args), needle)
+        refused(refused_here(*args), needle)
     assert stat.S_ISCHR(os.stat("/dev/full").st_mode)
     assert open(clip, "rb").read() == before
     assert not (tmp_path / "w.bvh").exists()  # the BVH is not written when the preview's name is refused
@@ -184,7 +198,7 @@ def test_values_that_would_exhaust_the_machine_or_crash_are_refused(snapped, tmp
              (("bench", "--sizes", "1000000000"), "1 to 400,000 frames"),
              (("bench", "--sizes", "２４"), "ASCII digits")]
     for args, needle in cases:
-        refused(stmcl(*args, timeout=60), needle)
+        refused(refused_here(*args), needle)
     assert not out.exists()
     p = stmcl("synth", snapped, "--walk", "1e-9")  # the shortest walk is one edge, never an IndexError
     assert p.returncode == 0, p.stderr
@@ -210,17 +224,24 @@ def _edit_json(file, change):
 
 
 def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
-    """Issue 26 item 5: a matches file halved or doubled, manifest clips reordered, a graph.json of another major
-    version, a snapped clip outside RUN/clips, a negative motion_root: exit 2 naming the file."""
+    """Issue 26 item 5: a matches file changed by a byte (its checksum), halved or doubled (its count, in a run
+    without checksums), manifest clips reordered or its settings edited (the matches' own metadata), a graph.json
+    of another major version, a snapped clip swapped or outside RUN/clips, a negative motion_root: exit 2 naming
+    the file."""
     import pyarrow.parquet as pq
 
+    def unsummed(run):  # a run from before the checksums: the reader's own checks are what stands
+        _edit_json(run / "manifest.json", lambda m: m["outputs"].pop("sha256"))
+
     def halve(run):
+        unsummed(run)
         table = pq.read_table(run / "matches.parquet")
         pq.write_table(table.slice(0, table.num_rows // 2), run / "matches.parquet")
 
     def double(run):
         import pyarrow as pa
 
+        unsummed(run)
         table = pq.read_table(run / "matches.parquet")
         pq.write_table(pa.concat_tables([table, table]), run / "matches.parquet")
 
@@ -228,14 +249,21 @@ def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
         _edit_json(run / "manifest.json", lambda m: m["clips"].reverse())
 
     def csv_row(run, edit):
-        (run / "matches.parquet").unlink()  # an older run: matches.csv only
+        (run / "matches.parquet").unlink()  # an older run: matches.csv only, no checksums recorded
+        unsummed(run)
         lines = (run / "matches.csv").read_text().splitlines()
         cells = lines[1].split(",")
         edit(cells)
         lines[1] = ",".join(cells)
         (run / "matches.csv").write_text("\n".join(lines) + "\n")
 
-    cases = [(lambda run: csv_row(run, lambda c: c.__setitem__(1, "1" * 30)), ("graph", "--force"),
+    def flip_a_byte(file):
+        data = bytearray(file.read_bytes())
+        data[len(data) // 2] ^= 1
+        file.write_bytes(bytes(data))
+
+    cases = [(lambda run: flip_a_byte(run / "matches.parquet"), ("graph", "--force"), "not the file the match wrote"),
+             (lambda run: csv_row(run, lambda c: c.__setitem__(1, "1" * 30)), ("graph", "--force"),
               "not a stmcl matches file"),
              (lambda run: csv_row(run, lambda c: c.__setitem__(8, "x" * 200_000)), ("graph", "--force"),
               "not a stmcl matches file"),
@@ -265,7 +293,7 @@ def test_damage_that_passed_silently_is_refused(snapped, tmp_path):
               ("graph", "--force"), "manifest.json says 1e+308")]
     for k, (change, (command, *args), needle) in enumerate(cases):
         run = _damage(snapped, tmp_path, f"run{k}", change)
-        refused(stmcl(command, run, *args), needle)
+        refused(refused_here(command, run, *args), needle)
 
 
 def test_same_joint_names_in_another_rotation_order_are_another_skeleton(tmp_path):
@@ -307,3 +335,18 @@ def test_snap_workers_end_quietly(snapped):
     p = stmcl("snap", snapped, "--jobs", "2")
     assert p.returncode == 0, p.stderr
     assert "Traceback" not in p.stderr and "Terminated" not in p.stderr, p.stderr
+
+
+def test_a_changed_overview_is_said_and_the_page_still_made(snapped):
+    """The overview image's checksum is checked too: a changed one is a warning and a note in the page's panel (a
+    damaged picture must not cost the page), never shown as the run's distances."""
+    exr = snapped / "distances" / "overview.exr"
+    if not exr.exists():
+        pytest.skip("this run has no overview image")
+    data = bytearray(exr.read_bytes())
+    data[-10] ^= 1
+    exr.write_bytes(bytes(data))
+    p = stmcl("view", snapped)
+    assert p.returncode == 0, p.stderr
+    assert "stmcl: warning:" in p.stderr and "overview.exr: not the file the match wrote" in p.stderr, p.stderr
+    assert "not the file the match wrote" in (snapped / "view.html").read_text()
