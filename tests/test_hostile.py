@@ -179,6 +179,16 @@ def test_damaged_manifest_is_exit_2(small_run, tmp_path, change, needle):
     assert not (run / "graph.json").exists()
 
 
+def _unsummed(run) -> None:
+    """A run from before the manifest recorded its files' checksums (which would refuse every damage first): the
+    readers' own checks are what these tests test."""
+    import json
+
+    m = json.loads((run / "manifest.json").read_text())
+    m["outputs"].pop("sha256", None)
+    (run / "manifest.json").write_text(json.dumps(m))
+
+
 @pytest.mark.parametrize("edit,needle", [
     (lambda rows: rows[:1] + [b"\xff" + rows[1]] + rows[2:], "not a stmcl matches file"),
     (lambda rows: rows[:1] + [b"99" + rows[1][rows[1].index(b","):]] + rows[2:], "row 2: clip_a is not a clip"),
@@ -190,6 +200,7 @@ def test_damaged_matches_is_exit_2(small_run, tmp_path, edit, needle):
 
     run = tmp_path / "RUN"
     shutil.copytree(small_run, run)
+    _unsummed(run)
     (run / "matches.parquet").unlink()  # a run made before the Parquet file: graph reads its CSV
     rows = (run / "matches.csv").read_bytes().split(b"\n")
     (run / "matches.csv").write_bytes(b"\n".join(edit(rows)))
@@ -228,6 +239,7 @@ def test_damaged_matches_parquet_is_exit_2(small_run, tmp_path, damage, needle):
 
     run = tmp_path / "RUN"
     shutil.copytree(small_run, run)
+    _unsummed(run)
     damage(run)
     t = time.perf_counter()
     p = stmcl("graph", run)
