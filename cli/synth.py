@@ -111,6 +111,11 @@ def _print_summary(s: dict, mode: str, output) -> None:
         lat = [c["latency"] for c in m["commands"] if c["latency"] is not None]
         line += f"; command latency max {max(lat):.2f} s" if lat else ""
     click.echo(line + (f"; wrote {output}" if output else "; planned only: -o FILE.bvh writes the motion"), err=True)
+    if s.get("preview"):
+        click.echo(f"wrote {s['preview']} (the motion seen from above)", err=True)
+    if s.get("gif"):
+        gif = s["gif"]
+        click.echo(f"wrote {gif['file']} ({gif['frames']} frames at {gif['fps']:g} fps, {gif['seconds']:g} s)", err=True)
     if mode == "commands":
         for c in m["commands"]:
             click.echo("  " + _command_row(c), err=True)

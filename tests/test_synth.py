@@ -533,3 +533,19 @@ def test_an_edge_from_a_hub_that_does_not_exist(fake_run, tmp_path):
     (run / "graph.json").write_text(json.dumps(graph))
     r = cli("synth", run, "--walk", "5")
     assert r.exit_code == 2 and "edge 0" in r.output and "hub 999 does not exist" in r.output, r.output
+
+
+def test_gif_frames_show_the_figure_and_the_command_says_what_it_wrote(fake_run, tmp_path):
+    """The GIF is drawn straight into palette images (a matplotlib figure per frame took 15 s for 30 s of
+    motion): every frame shows the stick figure; the command says which pictures it wrote."""
+    import numpy as np
+    from PIL import Image
+
+    r = cli("synth", fake_run, "--walk", 4, "--gif", tmp_path / "w.gif", "--preview", tmp_path / "w.png")
+    assert r.exit_code == 0, r.output
+    assert f"wrote {tmp_path / 'w.gif'} (" in r.output and f"wrote {tmp_path / 'w.png'}" in r.output, r.output
+    with Image.open(tmp_path / "w.gif") as im:
+        for k in range(im.n_frames):
+            im.seek(k)
+            dark = np.asarray(im.convert("L")) < 64
+            assert 50 < dark.sum() < 0.2 * dark.size, (k, int(dark.sum()))  # a figure, not a blank or a blot

@@ -125,14 +125,16 @@ def gif_timing(frames: int, fps: float, want_fps: float = 15.0, max_frames: int 
     return idx, np.maximum(np.diff(stamps), 1) * 10, rate
 
 
+GIF_SIDE = 400  # pixels a side of the animated GIF
+
+
 def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
-    """An animated stick figure (oblique view following the root) of the whole motion, drawn with
-    matplotlib and written with Pillow; returns the frames shown and their rate."""
+    """An animated stick figure (oblique view following the root) of the whole motion, drawn straight into
+    Pillow images (a matplotlib figure saved per frame took 15 s for 30 s of motion); returns the frames shown
+    and their rate."""
     import io
 
-    from PIL import Image
-
-    plt = pyplot()
+    from PIL import Image, ImageDraw
 
     idx, delays, rate = gif_timing(len(positions), g.fps)
     bones = _bones(g.skeleton, g.body)
@@ -146,28 +148,24 @@ def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
 
     scr = project(positions)
     trail = project(np.stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]], -1))
-    h = g.height
-    fig, ax = plt.subplots(figsize=(5, 5), dpi=80)
-    lines = [ax.plot([], [], "k-", lw=1.5)[0] for _ in bones]
-    tr, = ax.plot([], [], "-", color="C0", lw=1, alpha=0.6)
-    ax.set_aspect("equal")
-    ax.set_xticks([])
-    ax.set_yticks([])
-    label = ax.set_title("")
-    images = []
+    h, side = g.height, GIF_SIDE
+    scale = side / (1.8 * h)  # the view: 0.9 h either side of the root, 1.0 h below it and 0.8 h above
     total = (len(positions) - 1) / g.fps
+    palette = [255, 255, 255, 0, 0, 0, 31, 119, 180]  # 0 white, 1 black (figure, text), 2 blue (trail)
+    images = []
     for f in idx:
         c = scr[f, g.motion_root]
-        for ln, (a, b) in zip(lines, bones):
-            ln.set_data([scr[f, a, 0], scr[f, b, 0]], [scr[f, a, 1], scr[f, b, 1]])
-        tr.set_data(trail[: f + 1, 0], trail[: f + 1, 1])
-        ax.set_xlim(c[0] - 0.9 * h, c[0] + 0.9 * h)
-        ax.set_ylim(c[1] - 1.0 * h, c[1] + 0.8 * h)
-        label.set_text(f"{f / g.fps:.2f} s of {total:.2f} s")
-        buf = io.BytesIO()
-        fig.savefig(buf, format="png")
-        images.append(Image.open(buf).convert("RGB").quantize(16))
-    plt.close(fig)
+        shift, flip = np.array([c[0] - 0.9 * h, c[1] + 0.8 * h]), np.array([scale, -scale])
+        img = Image.new("P", (side, side), 0)  # drawn in the palette's colours: no quantizing a frame
+        img.putpalette(palette)
+        draw = ImageDraw.Draw(img)
+        if f > 0:
+            draw.line(((trail[:f + 1] - shift) * flip).ravel().tolist(), fill=2, width=1)
+        joints = ((scr[f] - shift) * flip).tolist()
+        for a, b in bones:
+            draw.line(joints[a] + joints[b], fill=1, width=2)
+        draw.text((8, 6), f"{f / g.fps:.2f} s of {total:.2f} s", fill=1)
+        images.append(img)
     out = io.BytesIO()
     images[0].save(out, format="GIF", save_all=True, append_images=images[1:], duration=[int(d) for d in delays],
                    loop=0)
