@@ -247,18 +247,6 @@ def test_alignments_match_reference(bandai_run, oracle):
 
 # --- 4. EXR images and the preview -------------------------------------------------------------
 
-def _imageio_read(path):
-    import imageio.v3 as iio
-
-    errors = []
-    for kw in ({}, {"plugin": "opencv"}):
-        try:
-            return np.asarray(iio.imread(path, **kw))
-        except Exception as exc:  # no backend: OSError / ImportError / ValueError
-            errors.append(f"{kw or 'default'}: {type(exc).__name__}: {str(exc).splitlines()[0][:120]}")
-    return "; ".join(errors)
-
-
 @requires_corpus
 def test_exr_blocks_equal_oracle(bandai_run, oracle):
     from stmcl.images import read_exr
@@ -287,17 +275,25 @@ def test_exr_blocks_equal_oracle(bandai_run, oracle):
 
 
 @requires_corpus
-def test_exr_readable_by_imageio(bandai_run, oracle):
+def test_exr_readable_by_openimageio(bandai_run, oracle):
+    """Another reader than our own (OpenImageIO, what compositing tools read EXR with; imageio's wheels here have
+    no EXR backend, nor has OpenCV 5's): the same values, and the clip names as attributes."""
+    oiio = pytest.importorskip("OpenImageIO", reason="pip install oiio-python (in the test extras)")
     from stmcl.images import read_exr
 
     run, _ = bandai_run
-    path = run / "distances" / "0000_0001.exr"
-    got = _imageio_read(path)
-    if isinstance(got, str):
-        pytest.skip(f"imageio has no EXR backend here (no opencv/freeimage plugin): {got}")
-    d, _ = read_exr(path)
-    assert np.squeeze(got).shape == d.shape
-    assert np.abs(np.squeeze(got).astype(np.float64) - d).max() <= oracle["bound"]
+    for path in sorted((run / "distances").glob("*.exr"))[:3] + [run / "distances" / "overview.exr"]:
+        inp = oiio.ImageInput.open(str(path))
+        assert inp is not None, oiio.geterror()
+        spec, got = inp.spec(), np.squeeze(inp.read_image(oiio.FLOAT))
+        inp.close()
+        d, header = read_exr(path)
+        assert got.shape == d.shape and spec.nchannels == 1
+        assert np.abs(got.astype(np.float64) - d).max() == 0, path  # float32 in, float32 out
+        attributes = {a.name: a.value for a in spec.extra_attribs}
+        for key in ("clip_a", "clip_b", "fps"):
+            if key in header:
+                assert str(attributes[key]) == str(header[key]).strip("b'\""), (path, key)
 
 
 @requires_corpus
