@@ -15,6 +15,7 @@ base64: about 10× smaller than float32, so a library's graph stays a page a bro
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import logging
 import os
@@ -273,12 +274,14 @@ def write_view(run, output=None, motions=()) -> dict:
     """Write RUN's page (default RUN/view.html; RUN a folder or a RunContext) atomically; a summary of what
     it holds."""
     from .lock import stage_lock
-    from .run import atomic_write_text, check_outputs
+    from .run import atomic_write_text, check_outputs, is_inside
 
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
     output = os.fspath(output) if output else os.path.join(run_path, "view.html")
     check_outputs([("-o", output)], ViewError, run_path, own=("view.html",), inputs=motions)  # before loading
-    with stage_lock(run_path, "stmcl view"):  # no other stage writes RUN meanwhile
+    # the lock only when the page goes into RUN: a run on a read-only archive can still be viewed with -o elsewhere
+    writes_run = is_inside(output, run_path)
+    with stage_lock(run_path, "stmcl view") if writes_run else contextlib.nullcontext():
         ctx = RunContext.of(run)
         check_outputs([("-o", output)], ViewError, run_path, own=("view.html",), inputs=[*motions, *ctx.clip_paths])
         data, arrays = view_data(ctx, motions)

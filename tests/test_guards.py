@@ -127,6 +127,18 @@ def test_every_stage_that_writes_run_waits_for_its_lock(snapped, tmp_path):
     assert not (snapped / ".lock").exists()
 
 
+def test_stages_that_only_read_run_take_no_lock(snapped, tmp_path):
+    """view -o and synth -o outside RUN only read it: they run while another process holds the lock, and write
+    nothing into RUN, so a run on a read-only archive can still be played."""
+    before = sorted(p.name for p in snapped.iterdir())
+    with RunLock(snapped, "a test holding the run"):
+        p = stmcl("view", snapped, "-o", tmp_path / "v.html")
+        assert p.returncode == 0 and (tmp_path / "v.html").exists(), p.stderr
+        p = stmcl("synth", snapped, "--walk", "2", "-o", tmp_path / "w.bvh")
+        assert p.returncode == 0 and (tmp_path / "w.bvh").exists(), p.stderr
+    assert sorted(p.name for p in snapped.iterdir()) == before
+
+
 def test_every_input_that_is_not_a_regular_file_is_refused_at_once(snapped, tmp_path):
     """FIFOs and /dev/zero as every kind of input (option files and the run's own files): exit 2 naming the
     file within seconds, never a hang or a read until the memory runs out."""
