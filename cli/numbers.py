@@ -13,8 +13,7 @@ import re
 
 import click
 
-INTEGER = re.compile(r"[+-]?[0-9]+")
-NUMBER = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?")
+from stmcl.numfmt import DECIMAL_TEXT as NUMBER, INTEGER_TEXT as INTEGER
 
 
 class _Written:

@@ -132,11 +132,15 @@ class RunContext:
         self._check_count(len(rows))
         return rows, cols
 
+    @property
+    def _matches_name(self) -> str:
+        """The matches file the readers read: matches.parquet, or an older run's matches.csv."""
+        return "matches.parquet" if os.path.exists(self.file("matches.parquet")) else "matches.csv"
+
     def _check_matches_file(self) -> None:
         """The matches file is the one the match wrote (its checksum) for this manifest (clips and settings)."""
-        name = "matches.parquet" if os.path.exists(self.file("matches.parquet")) else "matches.csv"
-        if os.path.exists(self.file(name)):
-            check_recorded(self.path, self.manifest, name)
+        if os.path.exists(self.file(self._matches_name)):
+            check_recorded(self.path, self.manifest, self._matches_name)
         check_matches_binding(self.path, self.manifest)
 
     def _check_count(self, count) -> None:
@@ -146,8 +150,7 @@ class RunContext:
 
         want = self.manifest["counts"]["matches"]
         if count is not None and count != want:
-            name = "matches.parquet" if os.path.exists(self.file("matches.parquet")) else "matches.csv"
-            raise RunError(f"{self.file(name)}: {count} matches, but manifest.json counts {want}: the file is not "
+            raise RunError(f"{self.file(self._matches_name)}: {count} matches, but manifest.json counts {want}: the file is not "
                            "the one this match wrote; rerun `stmcl match`")
 
     def graph(self, needs: str = "stmcl graph") -> dict:

@@ -9,7 +9,14 @@ that value alone is formatted by Python, so every output equals ``format(float(x
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
+
+# numbers as people write them, in ASCII (Python's int() and float() also take 2_4 and full-width digits): what
+# the command line (cli/numbers.py) and synth's CSV files accept
+INTEGER_TEXT = re.compile(r"[+-]?[0-9]+")
+DECIMAL_TEXT = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?")
 
 _NUL = 0
 _DIGIT = ord("0")

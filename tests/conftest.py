@@ -186,6 +186,16 @@ def example_run(tmp_path_factory):
     return run
 
 
+@pytest.fixture
+def snapped(example_run, tmp_path):
+    """A copy of the snapped example run that a test may change."""
+    import shutil
+
+    run = tmp_path / "RUN"
+    shutil.copytree(example_run, run)
+    return run
+
+
 def fake_snap(run) -> None:
     """Stand-in for `stmcl snap RUN`: RUN/clips/<id>.bvh cut from the corpus (frames start..end), and a
     "snap" section in graph.json. The cuts are plain (C0 only up to the match distance)."""

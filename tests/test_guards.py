@@ -37,13 +37,6 @@ def refused_here(*args):
     return subprocess.CompletedProcess(args, r.exit_code, r.stdout, r.stderr if r.stderr else r.output)
 
 
-@pytest.fixture
-def snapped(example_run, tmp_path):
-    run = tmp_path / "RUN"
-    shutil.copytree(example_run, run)
-    return run
-
-
 def test_check_outputs_refuses_what_it_must_not_replace(tmp_path):
     run = tmp_path / "RUN"
     (run / "clips").mkdir(parents=True)

@@ -4,18 +4,10 @@ the JSON Schemas against the files the stages write, and a stage that would make
 from __future__ import annotations
 
 import json
-import shutil
 
 import pytest
 
 from conftest import run_ok, stmcl
-
-
-@pytest.fixture
-def snapped(example_run, tmp_path):
-    run = tmp_path / "RUN"
-    shutil.copytree(example_run, run)
-    return run
 
 
 def test_graph_json_names_its_clips(example_run):

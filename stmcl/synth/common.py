@@ -12,6 +12,7 @@ import numpy as np
 from ..bvh import is_number
 from ..errors import RunError
 from ..inputs import read_input_text
+from ..numfmt import DECIMAL_TEXT
 
 MAX_MOTION_SECONDS = 3600.0  # the longest motion one synth makes (an hour: 108,000 frames at 30 fps)
 MAX_PATH_POINTS = 10_000  # points of a --path (one a body height apart is 170 m of path)
@@ -22,7 +23,7 @@ class SynthError(RunError):
     """Bad synth input: a run that is not snapped, a malformed CSV, an impossible option."""
 
 
-ASCII_NUMBER = re.compile(r"[+-]?([0-9]+(\.[0-9]*)?|\.[0-9]+)([eE][+-]?[0-9]+)?|[+-]?(inf|infinity|nan)", re.I)
+ASCII_NUMBER = re.compile(DECIMAL_TEXT.pattern + r"|[+-]?(inf|infinity|nan)", re.I)
 
 
 def number(text: str) -> float:
