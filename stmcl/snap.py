@@ -31,6 +31,7 @@ from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
 from .pose import (PoseCodec, PoseParts, apply_floor_transform, quat_average, quat_conj,
                    quat_exp, quat_log, quat_mul)
 from .skeleton import forward_kinematics
+from .workers import can_fork, default_jobs, fork_pool
 
 log = logging.getLogger(__name__)
 FADE_SECONDS = 1.0
@@ -231,12 +232,15 @@ class _Snapper:
             trs = [(0.0, 0.0, 0.0) if fr == base else (th[k], x0[k], z0[k]) for k, fr in enumerate(frames)]
             cp = common_pose([self.clip_parts(c) for c, _ in members], [f for _, f in members], trs)
             common[hub["id"]] = cp
-            moved = 0.0
-            for (c, f), tr in zip(members, trs):
-                transform_of[(hub["id"], c, f)] = floor.invert(tr)
-                placed = _with_helpers(cp.placed(floor.invert(tr))[1], self.clip_parts(c), f)
-                moved = max(moved, float(np.linalg.norm(self.positions(placed)[0] - self.corpus.clips[c].positions[f],
-                                                        axis=1).max()))
+            inverse = [floor.invert(tr) for tr in trs]
+            for (c, f), inv in zip(members, inverse):
+                transform_of[(hub["id"], c, f)] = inv
+            # the common pose at every member's place at once (one FK call, not one per member), with its helpers
+            at_members = cp.parts.frames(np.zeros(len(members), dtype=np.int64))
+            at_members.helper_values = np.concatenate([self.clip_parts(c).helper_values[f:f + 1] for c, f in members])
+            placed = self.positions(apply_floor_transform(at_members, *(np.array(v) for v in zip(*inverse))))
+            source = np.stack([self.corpus.clips[c].positions[f] for c, f in members])
+            moved = float(np.linalg.norm(placed - source, axis=2).max())
             report.append({"hub": hub["id"], "members": len(members), "max_joint_move": round(moved, 4),
                            "max_joint_move_fraction_of_height": round(moved / self.height, 5)})
         return common, transform_of, report
@@ -279,7 +283,8 @@ class _Snapper:
 
         m = read_bvh(path)
         # body joints only: static helpers above the motion root do not move with the body
-        return forward_kinematics(self.sk, m.values, self.codec.mode)[0][[0, 1, 2, -3, -2, -1]][:, self.corpus.cloud_joints]
+        ends = m.values[[0, 1, 2, -3, -2, -1]]  # FK of those frames only: each frame's positions are its own
+        return forward_kinematics(self.sk, ends, self.codec.mode)[0][:, self.corpus.cloud_joints]
 
 
 def skate_limit_of(height: float, fps: float) -> float:
@@ -350,14 +355,6 @@ def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_li
 EDGES_PER_TASK = 8  # edges a worker snaps per task: few enough for the progress bar, many enough to amortize
 
 
-def default_jobs() -> int:
-    """The CPUs this process may run on."""
-    try:
-        return max(1, len(os.sched_getaffinity(0)))
-    except AttributeError:  # not Linux
-        return max(1, os.cpu_count() or 1)
-
-
 _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what forked workers inherit
 
 
@@ -378,31 +375,20 @@ def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
 def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
     """Every edge snapped (as _snap_some), in edge order; on ``jobs`` processes (forked: the corpus and common
     poses are shared, not copied) where the platform forks and the graph is large enough to gain from it."""
-    import multiprocessing
-
     global _WORK
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
     tasks = [edges[k:k + EDGES_PER_TASK] for k in range(0, len(edges), EDGES_PER_TASK)]
     _WORK = (snapper, common, transform_of, folder)
     try:
-        if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
+        if jobs == 1 or len(tasks) < 2 or not can_fork():
             for task in tasks:
                 yield from _snap_some(task)
             return
-        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks)), initializer=_quiet_worker) as pool:
+        with fork_pool(min(jobs, len(tasks))) as pool:
             for part in pool.imap(_snap_some, tasks):
                 yield from part
     finally:
         _WORK = None
-
-
-def _quiet_worker() -> None:
-    """A forked worker ends on the pool's SIGTERM and leaves Ctrl-C to the parent: the command's own handlers,
-    inherited by the fork, printed a traceback from every worker when the pool closed."""
-    import signal
-
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
@@ -503,5 +489,5 @@ def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:
     return out
 
 
-__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "default_jobs", "displacement_weights", "run_snap",
+__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "displacement_weights", "run_snap",
            "skate_checks", "snap_edge"]
