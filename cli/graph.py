@@ -47,13 +47,10 @@ log = logging.getLogger("stmcl")
 @click.option("--export", "export", type=click.Path(dir_okay=False), default=None, metavar="FILE.graphml|FILE.json",
               help="Also write the graph for other tools: GraphML, or node-link JSON (networkx reads both as a "
                    "MultiDiGraph: one node per hub, one edge per graph edge).")
-@click.option("--jobs", "-j", type=integer(min=1), default=None, metavar="N",
-              help="Processes that make the candidate hubs (default: every CPU this process may use; the graph is "
-                   "the same for any number).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
 @click.pass_context
 def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, join_components,
-            component, suggest_count, force, export, jobs, as_json):
+            component, suggest_count, force, export, as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
     if min_members < 1:
         raise click.BadParameter("must be at least 1", param_hint="--min-members")
@@ -77,7 +74,7 @@ def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers
         return
     options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
                            keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds,
-                           join_components=join_components, component=component, force=force, jobs=jobs)
+                           join_components=join_components, component=component, force=force)
     if export:
         export_format(export)  # a bad name or place is refused before the graph is built
         check_outputs([("--export", export)], GraphError, run)

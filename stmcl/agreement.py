@@ -109,10 +109,6 @@ class MotionAgreement:
             return len(members)
         return int(np.unique(self.contacts[members].reshape(len(members), -1), axis=0, return_counts=True)[1].max())
 
-    def forget(self) -> None:
-        """No kept turned terms (see :meth:`_turned`): the next check computes its own."""
-        self._last = None
-
     def _turned(self, members: np.ndarray, medoid: int) -> list[np.ndarray]:
         """centre, before, after and velocity of each member, turned into the medoid's frame. The last
         set's are kept: a hub drops its disagreeing members one at a time, mostly around one medoid."""

@@ -21,7 +21,6 @@ from .frames import clip_of_frames
 from .graph_picture import LABELS_UP_TO, draw_graph
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
 from .matchsets import MatchSets, PairMemo
-from .workers import default_jobs
 
 
 log = logging.getLogger("stmcl")
@@ -101,7 +100,6 @@ class GraphOptions:
     # COMPONENT_KEEP_SHARE of the corpus's frames (and the first, the one with the most)
     join_components: bool = True  # hubs get members inside other components' edges, which joins them
     force: bool = False  # replace a graph that was snapped (its clips and page go with it)
-    jobs: int | None = None  # processes that make the candidate hubs (None: every CPU); the graph is the same for any
 
     def check(self) -> None:
         """GraphError for options no graph can be built with (the CLI says the same as a usage error)."""
@@ -115,8 +113,6 @@ class GraphOptions:
             raise GraphError(f"--component must be 0 or more, not {self.component!r}")
         if self.hubs_only and not self.hubs_file:
             raise GraphError("--hubs-only needs --hubs FILE.json")
-        if self.jobs is not None and not (isinstance(self.jobs, int) and self.jobs >= 1):
-            raise GraphError(f"--jobs must be at least 1, not {self.jobs!r}")
 
 
 def _clip_frame(ctx: RunContext, frame: int) -> tuple[int, int]:
@@ -164,7 +160,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants,
                                 VELOCITY_WEIGHT / ctx.window, plants)
     motion_bound = ctx.corpus.median_velocity_change()
     chooser = HubChooser(sets, pairs.distance, ctx.threshold, ctx.min_gap, options.keep_outliers, agreement,
-                         motion_bound, pairs, default_jobs() if options.jobs is None else options.jobs)
+                         motion_bound, pairs)
     hubs = chooser.choose(options.min_members, options.max_hubs, by_hand, options.hubs_only, progress)
     max_frames = _max_frames(ctx, options)
     split = joined = 0

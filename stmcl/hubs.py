@@ -7,7 +7,6 @@ its motion disagrees with the others' (the cut through it would jump). Frames ar
 
 from __future__ import annotations
 
-import bisect
 import heapq
 from collections import Counter
 from dataclasses import dataclass, field
@@ -18,7 +17,6 @@ from .agreement import Peeling
 from .errors import RunError
 from .matchsets import MatchSets, PairMemo, medoid_of
 from .run import read_json
-from .workers import can_fork, fork_pool
 
 
 class GraphError(RunError):
@@ -83,16 +81,14 @@ class HubChooser:
     so, one at a time, is the member whose motion disagrees most with the others
     (``disagreement(members, medoid)``, see :class:`MotionAgreement`) while that exceeds ``motion_bound``.
     ``memo``, a :class:`PairMemo` of ``distance``'s alignments when given, computes each candidate set's
-    pairs at once. With ``jobs`` > 1 the greedy candidates are made ahead on that many worker processes
-    (:class:`_Ahead`); the hubs are the same bits for any number.
+    pairs at once.
     """
 
     def __init__(self, sets: MatchSets, distance, threshold: float, gap: int, keep_outliers: bool = False,
-                 disagreement=None, motion_bound: float = float("inf"), memo: PairMemo | None = None,
-                 jobs: int = 1):
+                 disagreement=None, motion_bound: float = float("inf"), memo: PairMemo | None = None):
         self.sets, self.distance, self.threshold, self.gap = sets, distance, threshold, gap
         self.keep_outliers, self.disagreement, self.motion_bound = keep_outliers, disagreement, motion_bound
-        self.memo, self.jobs = memo, jobs
+        self.memo = memo
         self.available = np.ones(len(sets.members), dtype=bool)
         self.hubs: list[Hub] = []
 
@@ -105,16 +101,11 @@ class HubChooser:
 
     def make(self, seed: int, hand: bool, min_members: int) -> Hub | None:
         """The hub of seed's match set (available members only), or None when too few members stay."""
-        if not self.available[seed]:
+        sets, gap, available, distance = self.sets, self.gap, self.available, self.distance
+        m = sets.members[seed]
+        m = m[available[m]]
+        if not available[seed]:
             return None
-        m = self.sets.members[seed]
-        return self.make_from(seed, m[self.available[m]], hand, min_members)
-
-    def make_from(self, seed: int, m: np.ndarray, hand: bool, min_members: int) -> Hub | None:
-        """:meth:`make` of seed with these members available. A function of its arguments alone (the pair and
-        motion caches start empty), so a worker process makes the same hub to the bit (:class:`_Ahead`)."""
-        sets, gap, distance = self.sets, self.gap, self.distance
-        self._forget()
         most_alike = getattr(self.disagreement, "most_alike", None)
         feet_decide = (most_alike is not None and not hand and not self.keep_outliers
                        and np.isfinite(self.motion_bound))
@@ -170,14 +161,7 @@ class HubChooser:
             m = np.delete(m, worst)
         if len(m) < fewest:
             return None
-        return Hub(-1, int(seed), m, int(m[mi]), row, outliers, hand)  # its id when taken
-
-    def _forget(self) -> None:
-        """Empty the pair and motion caches: what follows computes the same bits whatever came before."""
-        if self.memo is not None:
-            self.memo.forget()
-        if hasattr(self.disagreement, "forget"):
-            self.disagreement.forget()
+        return Hub(len(self.hubs), int(seed), m, int(m[mi]), row, outliers, hand)
 
     def _drop_around(self, m: np.ndarray, mi: int, square: np.ndarray, keep: np.ndarray, fewest: int) -> list[int]:
         """The members (indices into m) that the drop loop of :meth:`make` drops, in order, while the medoid m[mi]
@@ -239,7 +223,6 @@ class HubChooser:
         return False
 
     def take(self, hub: Hub) -> None:
-        hub.id = len(self.hubs)
         self.hubs.append(hub)
         self.available[hub.members] = False
         self.available[block_frames(hub.members, self.sets.clip_of, self.sets.clip_starts, self.gap)] = False
@@ -259,28 +242,25 @@ class HubChooser:
         clips, counts = sets.scores()
         heap = [(-int(c), -int(k), int(f)) for f, (c, k) in enumerate(zip(clips, counts)) if k >= min_members]
         heapq.heapify(heap)
-        length = len(heap)
-        with _Ahead(self, heap, min_members, self.jobs) as queue:
-            steps = self._greedy(queue, min_members, max_hubs)
-            for _ in progress(steps, length) if progress is not None else steps:
-                pass
+        steps = self._greedy(heap, min_members, max_hubs)
+        for _ in progress(steps, len(heap)) if progress is not None else steps:
+            pass
         return self.hubs
 
-    def _greedy(self, queue: "_Ahead", min_members: int, max_hubs: int | None):
+    def _greedy(self, heap: list, min_members: int, max_hubs: int | None):
         """The greedy hubs from the queue of (−clips, −members, frame), best first; yields after each step."""
         sets, available = self.sets, self.available
-        while queue and (max_hubs is None or len(self.hubs) < max_hubs):
-            (neg_clips, neg_count, f), made = queue.pop()
+        while heap and (max_hubs is None or len(self.hubs) < max_hubs):
+            neg_clips, neg_count, f = heapq.heappop(heap)
             yield f
             if not available[f]:
                 continue
             clips, count = sets.score(f, available)
             if (clips, count) != (-neg_clips, -neg_count):  # stale score: requeue with the current one
                 if count >= min_members:
-                    queue.push((-clips, -count, f))
+                    heapq.heappush(heap, (-clips, -count, f))
                 continue
-            # the score unchanged is the same available members (they only ever go): what was made ahead holds
-            hub = made.get() if made is not None else self.make(f, False, min_members)
+            hub = self.make(f, False, min_members)
             if hub is None:
                 available[f] = False
                 continue
@@ -341,7 +321,6 @@ class HubChooser:
     def _join_one(self, components: list, edges: list, rejected: set) -> bool:
         """Add the best joining member to a hub (see join_components); False when no candidate passes."""
         sets, available = self.sets, self.available
-        self._forget()
         inside = np.full(len(sets.members), -1, dtype=np.int64)  # frame → the component whose edge holds it
         by_id = {e.id: e for e in edges}
         comp_of = np.full(len(self.hubs), -1, dtype=np.int64)
@@ -387,73 +366,6 @@ class HubChooser:
             available[block_frames(np.array([g]), sets.clip_of, sets.clip_starts, self.gap)] = False
             return True
         return False
-
-
-_AHEAD: HubChooser | None = None  # the chooser whose candidates forked workers make (what they inherit)
-
-
-def _make_ahead(seed: int, members: np.ndarray, min_members: int) -> Hub | None:
-    return _AHEAD.make_from(seed, members, False, min_members)
-
-
-class _Ahead:
-    """The greedy loop's queue of (−clips, −members, frame), best first, with the next candidates' hubs made
-    ahead on worker processes (forked: they share the match sets and tables).
-
-    About 93 % of the candidate sets of a library fail, and a failed one marks only its seed unavailable, so
-    the candidates are mostly independent: the next ``AHEAD_PER_JOB`` per worker are made from the members
-    available when they are queued, and the loop takes such a result only where the candidate's score is
-    unchanged when its turn comes (members only ever go, so the same count is the same members); otherwise
-    it requeues or makes it itself, as without workers. :meth:`HubChooser.make_from` is a function of its
-    arguments alone, so the hubs are the same bits for any number of workers."""
-
-    AHEAD_PER_JOB = 3
-    MIN_CANDIDATES = 256  # fewer: not worth forking
-
-    def __init__(self, chooser: HubChooser, heap: list, min_members: int, jobs: int):
-        self.chooser, self.heap, self.min_members = chooser, heap, min_members
-        self.ahead: list = []  # sorted (entry, result or None), taken from the heap before their turn
-        self.pool, self.depth, self.making = None, 0, 0  # making: results in self.ahead
-        if jobs > 1 and len(heap) >= self.MIN_CANDIDATES and can_fork():
-            global _AHEAD
-            _AHEAD = chooser
-            self.pool, self.depth = fork_pool(jobs), jobs * self.AHEAD_PER_JOB
-
-    def __enter__(self) -> "_Ahead":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        global _AHEAD
-        if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
-            _AHEAD = None
-
-    def __bool__(self) -> bool:
-        return bool(self.heap or self.ahead)
-
-    def push(self, entry: tuple) -> None:
-        heapq.heappush(self.heap, entry)
-
-    def pop(self) -> tuple[tuple, object]:
-        """The best entry, and its hub being made ahead (an AsyncResult) or None."""
-        self._fill()
-        if self.heap and (not self.ahead or self.heap[0] < self.ahead[0][0]):
-            return heapq.heappop(self.heap), None
-        entry, made = self.ahead.pop(0)
-        self.making -= made is not None
-        return entry, made
-
-    def _fill(self) -> None:
-        sets, available = self.chooser.sets, self.chooser.available
-        while self.heap and self.making < self.depth:
-            entry = heapq.heappop(self.heap)
-            f, made = entry[2], None
-            if available[f] and sets.score(f, available) == (-entry[0], -entry[1]):
-                m = sets.members[f]
-                made = self.pool.apply_async(_make_ahead, (f, m[available[m]], self.min_members))
-                self.making += 1
-            bisect.insort(self.ahead, (entry, made), key=lambda item: item[0])
 
 
 def choose_hubs(sets: MatchSets, distance, threshold: float, gap: int, min_members: int = 3,

@@ -127,11 +127,6 @@ class PairMemo:
     def __init__(self, alignments, square_of=None):
         self.alignments = alignments
         self.square_of = square_of  # frames → (D, θ) of every two of them, [n, n] each, when there is a faster way
-        self.forget()
-
-    def forget(self) -> None:
-        """No prepared set: every call computes until the next :meth:`prepare` (so what a hub's choice gets does
-        not depend on which set was prepared before it, and a worker process gets the same bits)."""
         self.frames = np.zeros(0, dtype=np.int64)
         self.d = self.theta = np.zeros((0, 0))
 

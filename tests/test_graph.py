@@ -1116,28 +1116,6 @@ def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
     assert len(chosen[0]) > 10 and chosen[0] == chosen[1]
 
 
-def test_hubs_made_ahead_on_workers_are_the_hubs_made_in_turn(bandai_match, monkeypatch):
-    """graph --jobs N makes the next candidates ahead on N forked workers (hubs._Ahead): the same hubs, members,
-    medoids, distances and outliers, to the bit, as one process making each in its turn, pools or not."""
-    import stmcl.hubs as hubs_module
-    from stmcl.context import RunContext
-
-    graph = importlib_graph()
-    ctx = RunContext(bandai_match)
-    sets = graph.MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
-    plants = graph._contacts(ctx)[1]
-    pools = []
-    fork_pool = hubs_module.fork_pool
-    monkeypatch.setattr(hubs_module, "fork_pool", lambda jobs: pools.append(jobs) or fork_pool(jobs))
-    chosen = {}
-    for jobs in (1, 3):
-        hubs = graph._choose(ctx, sets, graph.GraphOptions(jobs=jobs), plants)[0]
-        chosen[jobs] = [(h.id, h.seed, h.medoid, h.members.tolist(), h.distance_to_medoid.tolist(), h.outliers)
-                        for h in hubs]
-    assert pools == [3]  # one pool, for the greedy hubs with 3 jobs
-    assert len(chosen[1]) > 10 and chosen[1] == chosen[3]
-
-
 def test_peeling_drops_as_the_loop_does_on_one_cut_matrix():
     """Peeling (large sets' drop loop on one cut matrix): after every drop its worst() equals worst_cuts of the
     members still in, so it drops in the order the one-at-a-time loop drops on that matrix; NaN cuts (clip
