@@ -36,8 +36,9 @@ class Clip:
     path: str
     sha256: str
     native_fps: float
-    motion: Motion  # channel values resampled to the corpus rate
+    motion: Motion  # channel values resampled to the corpus rate, on the corpus's skeleton
     positions: np.ndarray  # [F, J, 3] float64, every joint of the skeleton (End Sites included)
+    end_sites_replaced: int = 0  # End Site OFFSETs of its file that differed from the corpus skeleton's
 
     @property
     def frames(self) -> int:
@@ -232,6 +233,41 @@ def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     return None
 
 
+OFFSET_TOLERANCE = 1e-3  # × the longest bone: OFFSETs closer than this are one skeleton (print rounding)
+
+
+def placing_offsets(skeleton: Skeleton, position_channels: str) -> np.ndarray:
+    """[J, 3]: each joint's OFFSET where it places the joint, NaN where X/Y/Z position channels replace it."""
+    offsets = skeleton.offsets
+    if position_channels == "replace":
+        for n, j in enumerate(skeleton.joints):
+            if {"Xposition", "Yposition", "Zposition"} <= set(j.channels):
+                offsets[n] = np.nan
+    return offsets
+
+
+def offset_mismatch(ref: Skeleton, other: Skeleton, position_channels: str) -> tuple[str | None, list[int]]:
+    """Whether ``other`` (the same joints and channels as ``ref``) is another body: a message naming the joint
+    whose placing OFFSET differs most, when one other than an End Site differs by more than OFFSET_TOLERANCE of
+    the longest bone; and the End Sites whose OFFSETs differ (no channel moves them: the tips of the last
+    bones, which exporters write as they like; the corpus uses ``ref``'s)."""
+    a, b = placing_offsets(ref, position_channels), placing_offsets(other, position_channels)
+    longest = float(np.nanmax(np.linalg.norm(a, axis=1), initial=0.0))
+    gap = np.nan_to_num(np.abs(a - b).max(axis=1), nan=0.0)
+    tips = [n for n, j in enumerate(ref.joints) if j.end_site and gap[n] > 0]
+    body = np.where([not j.end_site for j in ref.joints], gap, 0.0)
+    worst = int(np.argmax(body))
+    if body[worst] <= OFFSET_TOLERANCE * longest:
+        return None, tips
+    name = ref.joints[worst].name
+    return (f"joint {name!r} has OFFSET {_xyz(b[worst])} where it has {_xyz(a[worst])} (another body: stmcl "
+            "matches and snaps clips of one skeleton; retarget the clips onto one first)"), tips
+
+
+def _xyz(v: np.ndarray) -> str:
+    return " ".join(f"{x:.6g}" for x in v)
+
+
 def _is_ancestor_or_self(skeleton: Skeleton, a: int, b: int) -> bool:
     while b >= 0:
         if b == a:
@@ -312,14 +348,21 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     rates = set()
     ref_path, skeleton, motions = _read_files(paths, progress, skip_mismatched)
     (budget, budget_from), held = memory_budget(), 0.0
+    body, body_path = None, ref_path  # the first clip's skeleton: its OFFSETs are the corpus's
     for path, motion in motions:
-        diff = _first_difference(skeleton, motion.skeleton)
+        diff, tips, against = _first_difference(skeleton, motion.skeleton), [], ref_path
+        if not diff and body is not None:
+            (diff, tips), against = offset_mismatch(body, motion.skeleton, position_channels), body_path
         if diff:
-            msg = f"{path}: skeleton differs from {ref_path}: {diff}"
+            msg = f"{path}: skeleton differs from {against}: {diff}"
             if skip_mismatched:
                 log.warning("skipping %s", msg)
                 continue
             raise CorpusError(msg + " (use --skip-mismatched to skip such files)")
+        if body is None:
+            body, body_path = motion.skeleton, path
+        elif motion.skeleton is not body:  # converted, not merged: FK, snap and synth see one body
+            motion = Motion(body, motion.frame_time, motion.values, motion.path)
         native = motion.fps
         rates.add(round(native, 4))
         frames = resampled_frames(motion, target)
@@ -338,7 +381,7 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
             raise CorpusError(f"{path}: frame {f} puts a joint at {np.abs(positions[f]).max():.3g} units from the "
                               f"origin; joint positions must be finite and within {MAX_COORDINATE:.0e}")
         name = os.path.splitext(os.path.basename(path))[0]
-        clips.append(Clip(name, os.path.abspath(path), file_sha256(path), native, resampled, positions))
+        clips.append(Clip(name, os.path.abspath(path), file_sha256(path), native, resampled, positions, len(tips)))
     if target is None and len(rates) > 1:
         raise CorpusError(f"--fps native needs one frame rate, but the files have {sorted(rates)}; "
                           "choose one with --fps N")
@@ -347,6 +390,11 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     if len(set(names)) != len(names):
         dup = next(n for n in names if names.count(n) > 1)
         raise CorpusError(f"two clips are named {dup!r}; clip names (file names without .bvh) must be unique")
+    converted = [c for c in clips if c.end_sites_replaced]
+    if converted:
+        log.info("%d of %d clips have other End Site OFFSETs than %s: the corpus uses its (End Sites carry no motion)",
+                 len(converted), len(clips), clips[0].path)
+    skeleton = body if body is not None else skeleton
     root = find_motion_root(skeleton, [c.positions for c in clips])
     if joints:
         index = {n: i for i, n in enumerate(skeleton.names)}

@@ -465,8 +465,10 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
     return {
         "version": __version__,
         "command": command,
-        "clips": [{"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps,
-                   "sha256": c.sha256, "native_fps": c.native_fps} for c in corpus.clips],
+        "clips": [dict({"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps,
+                        "sha256": c.sha256, "native_fps": c.native_fps},
+                       **({"end_sites_replaced": c.end_sites_replaced} if c.end_sites_replaced else {}))
+                  for c in corpus.clips],
         "joints": corpus.cloud_joint_names,
         "fps": corpus.fps,
         "window_half": spec.window_half,

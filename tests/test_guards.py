@@ -8,9 +8,10 @@ import os
 import shutil
 import stat
 
+import numpy as np
 import pytest
 
-from conftest import stmcl
+from conftest import run_ok, stmcl
 from stmcl.errors import StmclError
 from stmcl.lock import RunLock
 from stmcl.run import check_outputs
@@ -321,6 +322,50 @@ def test_same_joint_names_in_another_rotation_order_are_another_skeleton(tmp_pat
     from stmcl.corpus import load_corpus
 
     assert [c.name for c in load_corpus(corpus, skip_mismatched=True).clips] == ["a0", "a1", "a2"]
+
+
+def test_a_bone_of_another_length_is_another_body_and_end_site_tips_are_converted(tmp_path):
+    """Issue 26 item 6: a skeleton is its OFFSETs too. A bone of another length is another body: refused, naming
+    the joint (or skipped with --skip-mismatched), never merged. An End Site's OFFSET (no channel moves it) is
+    converted: the first clip's is used, and the manifest counts it. OFFSETs that position channels replace, or
+    that differ by print rounding, are one skeleton."""
+    import sys
+
+    sys.path.insert(0, os.path.dirname(__file__))
+    from test_hostile import bvh
+    from stmcl.corpus import load_corpus
+
+    def with_offset(joint: str, offset: str) -> str:
+        lines = bvh(frames=40, names=["Hips", "LeftFoot", "RightFoot"]).splitlines()
+        at = next(n for n, line in enumerate(lines) if line.strip().endswith(joint)) + 2
+        assert "OFFSET" in lines[at], lines[at]
+        lines[at] = lines[at].split("OFFSET")[0] + f"OFFSET {offset}"
+        return "\n".join(lines) + "\n"
+
+    corpus = tmp_path / "corpus"
+    corpus.mkdir()
+    (corpus / "a0.bvh").write_text(bvh(frames=40, names=["Hips", "LeftFoot", "RightFoot"]))
+    (corpus / "a1.bvh").write_text(bvh(frames=40, names=["Hips", "LeftFoot", "RightFoot"]).replace(
+        "End Site { OFFSET 0 5 0 }", "End Site { OFFSET 0 7 0 }"))
+    (corpus / "a2.bvh").write_text(with_offset("LeftFoot", "0 10.000001 0"))  # print rounding
+    (corpus / "a3.bvh").write_text(with_offset("Hips", "0 50 0"))  # its position channels replace it
+    (corpus / "b.bvh").write_text(with_offset("RightFoot", "0 13 0"))
+    p = stmcl("-q", "match", corpus, "-t", "q0.5", "-o", tmp_path / "R", "--images", "none")
+    refused(p, "b.bvh", "'RightFoot' has OFFSET 0 13 0 where it has 0 10 0", "another body", "--skip-mismatched")
+    assert not (tmp_path / "R").exists()
+    c = load_corpus(corpus, skip_mismatched=True)
+    assert [x.name for x in c.clips] == ["a0", "a1", "a2", "a3"]
+    assert [x.end_sites_replaced for x in c.clips] == [0, 1, 0, 0]
+    assert all(x.motion.skeleton is c.skeleton for x in c.clips)
+    tip = len(c.skeleton.joints) - 1  # the End Site: 5 units from its joint in every clip, a1's too
+    assert np.allclose(np.linalg.norm(c.clips[1].positions[:, tip] - c.clips[1].positions[:, tip - 1], axis=1), 5.0)
+    corpus_ok = tmp_path / "ok"
+    corpus_ok.mkdir()
+    for name in ("a0", "a1", "a2", "a3"):
+        (corpus_ok / f"{name}.bvh").write_bytes((corpus / f"{name}.bvh").read_bytes())
+    run_ok("-q", "match", corpus_ok, "-t", "1", "-o", tmp_path / "OK", "--images", "none")
+    clips = json.loads((tmp_path / "OK" / "manifest.json").read_text())["clips"]
+    assert [x.get("end_sites_replaced") for x in clips] == [None, 1, None, None]
 
 
 def test_a_bad_scheduler_address_is_one_line(tmp_path, mini_dir):
