@@ -3,21 +3,29 @@
 import sys
 
 import click
-from .numbers import integer
+from .numbers import integer, number
 
+from stmcl.axes import UNITS_IN_CM, UP_AXES
 from stmcl.clouds import TAPERS
 from stmcl.engine import ENGINES
 from stmcl.engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
 
 
 def corpus_options(f):
-    """--fps, --position-channels, --skip-mismatched, --joints, window and weights."""
+    """--fps, --position-channels, --skip-mismatched, --up, --units, --scale, --joints, window and weights."""
     decorators = [
         click.option("--fps", default="30", show_default=True, metavar="FPS|native",
                      help="Resample every clip to FPS frames per second, or keep the files' rate: 'native'."),
         click.option("--position-channels", type=click.Choice(["replace", "add"]), default="replace",
                      show_default=True, help="Whether position channels replace OFFSET (most exporters) or add to it."),
         click.option("--skip-mismatched", is_flag=True, help="Skip files whose skeleton differs, with a warning."),
+        click.option("--up", type=click.Choice(UP_AXES), default="y", show_default=True,
+                     help="The files' vertical axis: z turns every clip Y-up as it is loaded (the roots' rotations "
+                          "and translations; what snap and synth write is Y-up)."),
+        click.option("--units", type=click.Choice(list(UNITS_IN_CM)), default=None,
+                     help="The files' length unit, converted to centimetres on load (m: lengths × 100)."),
+        click.option("--scale", type=number(min=1e-6, max=1e6), default=None, metavar="FACTOR",
+                     help="Multiply every length (OFFSETs, position channels) by FACTOR on load; not with --units."),
         click.option("--joints", default=None, metavar="JOINT[,JOINT…]",
                      help="Comma-separated cloud joints (default: all but End Sites and static helpers above the "
                           "motion root)."),

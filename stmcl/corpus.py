@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .axes import check_up, oriented, vertical_axis
 from .bvh import BvhError, Motion, Skeleton, read_bvh
 from .inputs import file_sha256
 from .errors import StmclError
@@ -53,6 +54,8 @@ class Corpus:
     position_channels: str
     motion_root: int  # topmost joint whose position changes over the corpus
     cloud_joints: list[int]  # joints kept in the point cloud, by index into skeleton.joints
+    up: str = "y"  # the files' vertical axis (turned Y-up on load)
+    scale: float = 1.0  # the files' lengths × this on load
 
     @property
     def frame_counts(self) -> np.ndarray:
@@ -333,15 +336,18 @@ def _read_files(paths: list[str], progress, skip_mismatched: bool):
 
 
 def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", skip_mismatched: bool = False,
-                joints: list[str] | None = None, progress=None) -> Corpus:
+                joints: list[str] | None = None, progress=None, up: str = "y", scale: float = 1.0) -> Corpus:
     """Load BVH clips of one skeleton; raise CorpusError/BvhError on bad input.
 
     ``source``: a folder (searched recursively, sorted), a BVH file, or a list of them. ``fps``: frames per
     second every clip is resampled to (integer ratios keep every r-th frame, others slerp), or "native".
     ``position_channels``: "replace" (position channels replace the OFFSET) or "add". ``joints``: names of
     the point-cloud joints (default: all but End Sites and static helpers above the motion root).
-    ``progress`` wraps the list of files as they are read. Joint positions are in the files' units.
+    ``progress`` wraps the list of files as they are read. ``up``: the files' vertical axis, "y" or "z" (turned
+    Y-up), and ``scale``: what their lengths are multiplied by (see :mod:`stmcl.axes`). Joint positions are in
+    the files' units × scale.
     """
+    check_up(up)
     target = parse_fps(fps)
     paths = list_bvh_files(source)
     clips: list[Clip] = []
@@ -350,6 +356,7 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     (budget, budget_from), held = memory_budget(), 0.0
     body, body_path = None, ref_path  # the first clip's skeleton: its OFFSETs are the corpus's
     for path, motion in motions:
+        motion = oriented(motion, up, scale)
         diff, tips, against = _first_difference(skeleton, motion.skeleton), [], ref_path
         if not diff and body is not None:
             (diff, tips), against = offset_mismatch(body, motion.skeleton, position_channels), body_path
@@ -395,6 +402,7 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
         log.info("%d of %d clips have other End Site OFFSETs than %s: the corpus uses its (End Sites carry no motion)",
                  len(converted), len(clips), clips[0].path)
     skeleton = body if body is not None else skeleton
+    _warn_if_not_y_up([c.positions for c in clips], up)
     root = find_motion_root(skeleton, [c.positions for c in clips])
     if joints:
         index = {n: i for i, n in enumerate(skeleton.names)}
@@ -404,7 +412,18 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
         cloud = [index[n] for n in joints]
     else:
         cloud = default_cloud_joints(skeleton, root)
-    return Corpus(skeleton, clips, corpus_fps, position_channels, root, cloud)
+    return Corpus(skeleton, clips, corpus_fps, position_channels, root, cloud, up, scale)
+
+
+def _warn_if_not_y_up(positions: list[np.ndarray], up: str) -> None:
+    """A warning when the bodies, as loaded, extend along another axis than Y most (a Z-up file read as Y-up:
+    its matches and contacts are wrong without a word otherwise)."""
+    axis, extent = vertical_axis(positions)
+    if axis != "y" and extent["xyz".index(axis)] > 1.5 * extent[1]:
+        hint = "rerun with --up z" if axis == "z" and up == "y" else "check --up"
+        log.warning("the clips look %s-up, not Y-up: their bodies extend %.3g units along %s and %.3g along Y "
+                    "(the median over frames); %s", axis.upper(), extent["xyz".index(axis)], axis.upper(),
+                    extent[1], hint)
 
 
 def load_corpus_from_manifest(manifest: dict) -> Corpus:
@@ -417,7 +436,7 @@ def load_corpus_from_manifest(manifest: dict) -> Corpus:
             raise CorpusError(f"{clip['path']}: clip {clip['name']!r} changed since the match run "
                               "(sha256 differs); rerun stmcl match")
     corpus = load_corpus(paths, fps=manifest["fps"], position_channels=manifest.get("position_channels", "replace"),
-                         joints=manifest["joints"])
+                         joints=manifest["joints"], up=manifest.get("up", "y"), scale=manifest.get("scale", 1.0))
     if [c.frames for c in corpus.clips] != [c["frames"] for c in manifest["clips"]]:
         raise CorpusError("the clips' frame counts differ from the run's manifest; rerun stmcl match")
     return corpus

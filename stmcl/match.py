@@ -157,9 +157,13 @@ class CorpusOptions:
     window_half: int | None = None  # window half-width h in frames; None: round(fps / 6)
     taper: str = "none"  # time weights over the window, one of clouds.TAPERS
     joint_weights: str | dict | None = None  # a JSON file or a {joint: weight} mapping; unlisted joints weigh 1
+    up: str = "y"  # the files' vertical axis: "y", or "z" (turned Y-up on load)
+    units: str | None = None  # the files' length unit (axes.UNITS_IN_CM), converted to centimetres
+    scale: float | None = None  # or any factor the lengths are multiplied by (not with units)
 
     def load(self, corpus_paths, progress=None):
         """(corpus, cloud spec) of BVH folders or files; ``progress`` wraps the files as they are read."""
+        from .axes import length_scale
         from .clouds import make_spec
         from .corpus import load_corpus
 
@@ -167,7 +171,8 @@ class CorpusOptions:
         if isinstance(joints, str):
             joints = [j.strip() for j in joints.split(",") if j.strip()]
         corpus = load_corpus(corpus_paths, fps=self.fps, position_channels=self.position_channels,
-                             skip_mismatched=self.skip_mismatched, joints=joints or None, progress=progress)
+                             skip_mismatched=self.skip_mismatched, joints=joints or None, progress=progress,
+                             up=self.up, scale=length_scale(self.units, self.scale))
         spec = make_spec(corpus.cloud_joint_names, corpus.fps, window_half=self.window_half, taper=self.taper,
                          joint_weights=self.joint_weights, longest_clip=max(c.frames for c in corpus.clips))
         return corpus, spec
@@ -479,6 +484,8 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
         "same_contacts": options.same_contacts,
         "contacts": prepared.model.describe(corpus.skeleton.names),
         "position_channels": corpus.position_channels,
+        "up": corpus.up,
+        "scale": corpus.scale,
         "device": engine.device,
         "engine": engine.name,
         "timings": {k: round(v, 4) for k, v in timings.items()},

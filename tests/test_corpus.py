@@ -491,3 +491,69 @@ def test_global_quaternions_match_rotation_matrices():
     np.testing.assert_allclose(np.linalg.norm(q, axis=-1), 1.0, atol=1e-12)
     assert np.all(q[..., 0] >= 0)  # w ≥ 0: one hemisphere
     np.testing.assert_allclose(matrix_from_quat(q), forward_kinematics(motion.skeleton, motion.values)[1], atol=1e-12)
+
+
+@requires_corpus
+def test_z_up_metre_copies_load_as_the_originals(tmp_path, caplog):
+    """Issue 25 item 2: copies of real clips turned Z-up and written in metres load, with --up z --units m, as
+    the same bodies (every joint within 1e-3 cm: the BVH text's rounding); read as Y-up they are warned about."""
+    from stmcl.axes import Z_UP_TO_Y_UP, turned
+    from stmcl.bvh import write_bvh
+
+    originals = sorted(MINI_DIR.glob("*.bvh"))[:2]
+    for path in originals:
+        write_bvh(tmp_path / path.name, turned(read_bvh(path), Z_UP_TO_Y_UP.T, 0.01))
+    plain = load_corpus(originals)
+    with caplog.at_level(logging.WARNING, logger="stmcl.corpus"):
+        load_corpus(tmp_path)
+    assert "look Z-up" in caplog.text and "--up z" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="stmcl.corpus"):
+        copies = load_corpus(tmp_path, up="z", scale=100.0)
+    assert "look" not in caplog.text
+    assert (copies.up, copies.scale, copies.motion_root) == ("z", 100.0, plain.motion_root)
+    for a, b in zip(plain.clips, copies.clips):
+        np.testing.assert_allclose(b.positions, a.positions, atol=1e-3)
+
+
+@requires_corpus
+def test_z_up_metre_copies_match_as_the_originals(tmp_path):
+    """The same matches, to the frame, from the originals and from Z-up metre copies matched with --up z --units m;
+    the manifest records the conversion, and graph (which reloads the clips through it) builds the same hubs."""
+    import json
+
+    from conftest import run_ok
+    from stmcl.axes import Z_UP_TO_Y_UP, turned
+    from stmcl.bvh import write_bvh
+
+    copies = tmp_path / "copies"
+    copies.mkdir()
+    for path in sorted(MINI_DIR.glob("*.bvh")):
+        write_bvh(copies / path.name, turned(read_bvh(path), Z_UP_TO_Y_UP.T, 0.01))
+    runs = {}
+    for name, source, extra in (("plain", MINI_DIR, ()), ("copies", copies, ("--up", "z", "--units", "m"))):
+        runs[name] = tmp_path / name
+        run_ok("-q", "match", source, "-t", "40", "-o", runs[name], "--images", "none", "--matches-format", "both",
+               *extra)
+        run_ok("-q", "graph", runs[name], "--min-members", "2")
+    rows = {n: (r / "matches.csv").read_text().splitlines() for n, r in runs.items()}
+    frames = {n: [line.split(",")[:4] for line in v] for n, v in rows.items()}
+    assert len(frames["plain"]) > 100 and frames["plain"] == frames["copies"]
+    manifest = json.loads((runs["copies"] / "manifest.json").read_text())
+    assert (manifest["up"], manifest["scale"]) == ("z", 100.0)
+    hubs = {n: [[(m["clip"], m["frame"]) for m in h["members"]] for h in json.loads((r / "graph.json").read_text())["hubs"]]
+            for n, r in runs.items()}
+    assert hubs["plain"] and hubs["plain"] == hubs["copies"]
+
+
+def test_units_and_scale_are_one_or_the_other():
+    from stmcl.axes import AxesError, check_up, length_scale
+
+    assert (length_scale(None, None), length_scale("m", None), length_scale("in", None), length_scale(None, 0.5)) == \
+        (1.0, 100.0, 2.54, 0.5)
+    for units, scale, needle in (("m", 2.0, "not both"), ("furlong", None, "--units must be one of"),
+                                 (None, 0.0, "--scale must be"), (None, float("nan"), "--scale must be")):
+        with pytest.raises(AxesError, match=needle):
+            length_scale(units, scale)
+    with pytest.raises(AxesError, match="--up must be one of y, z"):
+        check_up("x")
