@@ -195,7 +195,28 @@ def test_page_plays_and_steers_on_the_example_graph(browser, example_run, tmp_pa
     _shot(browser, "example-steered-120")
     reached = [t for t, err in errors if err <= 20.0]
     assert reached, f"the heading never came within 20° of the command: {errors[-5:]}"
+    _left_key_turns_left(browser)
     assert not _errors(browser), _errors(browser)
+
+
+def _left_key_turns_left(browser):
+    """Issue 25 item 1: ← adds 30° to the commanded heading, and three of them take the character to its own
+    left: from heading h it faces (sin h, cos h) in (x, z) and its left is (cos h, −sin h) (Y up, facing +Z the
+    left hip is at +X). The page shows the actual speed too."""
+    from selenium.webdriver.common.keys import Keys
+
+    s0 = browser.execute_script("return window.stmclViewer.state()")
+    body = browser.find_element("tag name", "body")
+    for _ in range(3):
+        body.send_keys(Keys.ARROW_LEFT)
+    s1 = browser.execute_script("return window.stmclViewer.state()")
+    assert (s1["command"]["heading"] - s0["command"]["heading"]) % 360 == pytest.approx(90.0)
+    time.sleep(5.0)
+    s2 = browser.execute_script("return window.stmclViewer.state()")
+    h = np.radians(s0["heading"])
+    moved = np.subtract(s2["position"], s0["position"])
+    assert moved @ [np.cos(h), -np.sin(h)] > 0.2 * np.linalg.norm(moved), (s0, s2)
+    assert s2["speed"] > 0
 
 
 def test_page_panels(browser, example_run, tmp_path):

@@ -278,7 +278,7 @@ async function decodeArrays(arrays, quantized, shapes) {
     }
     if (player.mode === "steer") {
       lines.push(`command (orange): heading ${player.command.heading.toFixed(0)}°, speed ${player.command.speed.toFixed(0)} units/s`);
-      lines.push(`actual (blue):    heading ${s.heading.toFixed(0)}°`);
+      lines.push(`actual (blue):    heading ${s.heading.toFixed(0)}°, speed ${s.speed.toFixed(0)} units/s`);
     }
     if (player.mode === "hub") lines.push(`hub ${D.hubs[player.selectedHub].hub}: common pose and ${D.hubs[player.selectedHub].count - 1} members`);
     if (player.mode === "motion") lines.push(`${player.motion.name}: frame ${Math.floor(player.t * player.motion.fps)} of ${player.motion.frames}`);
@@ -286,11 +286,21 @@ async function decodeArrays(arrays, quantized, shapes) {
   }
 
   // --- state for people and machines ------------------------------------------------------------
+  const pace = { time: null, x: 0, z: 0, speed: 0 };  // the root's ground speed over the last ~0.25 s of play
+  function actualSpeed(cur) {
+    const dt = player.time - pace.time;
+    if (pace.time === null || dt < 0 || dt > 1.0) Object.assign(pace, { time: player.time, x: cur.frame[1], z: cur.frame[2] });
+    else if (dt >= 0.25) {
+      pace.speed = Math.hypot(cur.frame[1] - pace.x, cur.frame[2] - pace.z) / dt;
+      Object.assign(pace, { time: player.time, x: cur.frame[1], z: cur.frame[2] });
+    }
+    return pace.speed;
+  }
   function state(cur = currentPose()) {
     const e = player.mode === "steer" || player.mode === "edge" ? edges[player.e].id : null;
     return { time: player.time, hub: player.mode === "hub" ? D.hubs[player.selectedHub].hub : player.hub, edge: e,
       heading: e === null ? null : deg(wrap(cur.frame[0])), position: [cur.frame[1], cur.frame[2]], mode: player.mode,
-      playing: player.playing, command: { ...player.command }, frames };
+      speed: actualSpeed(cur), playing: player.playing, command: { ...player.command }, frames };
   }
   function steer(headingDeg, speed) {
     player.command.heading = deg(wrap(rad(headingDeg)));
@@ -449,8 +459,10 @@ async function decodeArrays(arrays, quantized, shapes) {
 
   // --- input ----------------------------------------------------------------------------------
   function steerKey(what) {
-    if (what === "left") steer(player.command.heading - 30);
-    else if (what === "right") steer(player.command.heading + 30);
+    // +heading turns the character to its own left (heading 0 faces +Z, 90° faces +X: counter-clockwise seen
+    // from above, Y up), as synth's headings do
+    if (what === "left") steer(player.command.heading + 30);
+    else if (what === "right") steer(player.command.heading - 30);
     else if (what === "faster") steer(player.command.heading, player.command.speed + 0.25 * H);
     else if (what === "slower") steer(player.command.heading, player.command.speed - 0.25 * H);
   }
