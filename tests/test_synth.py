@@ -317,6 +317,20 @@ def test_gif_and_preview(fake_run, tmp_path):
     assert r.exit_code == 0 and "planned only: -o FILE.bvh writes the motion" in r.output, r.output
 
 
+def test_gif_view_is_not_a_mirror_image():
+    """Issue 25 item 1: the GIF's camera is a true view of a Y-up right-handed world: screen right × screen up =
+    toward the camera, for any azimuth; points nearer the camera are drawn lower (it looks down on the floor)."""
+    from stmcl.synth.pictures import oblique
+
+    for azimuth in (0.0, 35.0, 120.0):
+        basis = oblique(np.eye(3), azimuth, 0.0)  # rows: where +X, +Y, +Z land on the screen
+        right, up = basis[:, 0], basis[:, 1]  # the world vectors along screen right and screen up
+        toward = np.cross(right, up)
+        a = np.radians(azimuth)
+        assert np.allclose(toward, [np.sin(a), 0.0, np.cos(a)])
+        assert oblique(np.array(toward), azimuth, 20.0)[1] < 0 < oblique(-np.array(toward), azimuth, 20.0)[1]
+
+
 def test_gif_timing_long_motions():
     """A long motion is shown whole at a lower rate, not cut: the delays add up to its duration."""
     from stmcl.synth import gif_timing

@@ -44,9 +44,10 @@ def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, ta
     for n, f in enumerate(shown):
         ax.annotate(str(n + 1), (xz[f, 0], xz[f, 1]), textcoords="offset points", xytext=(4, 4), fontsize=8)
     ax.set_aspect("equal", adjustable="datalim")
+    ax.invert_yaxis()  # the floor seen from above (Y up): +X right, +Z down, so a left turn is drawn as one
     ax.legend(loc="best", fontsize=8)
     ax.set_xlabel("x (corpus units)")
-    ax.set_ylabel("z (corpus units)")
+    ax.set_ylabel("z (corpus units), seen from above")
     if summary:
         ax.set_title(preview_title(summary), fontsize=10)
     bones = _bones(g.skeleton, g.body)
@@ -128,6 +129,18 @@ def gif_timing(frames: int, fps: float, want_fps: float = 15.0, max_frames: int 
 GIF_SIDE = 400  # pixels a side of the animated GIF
 
 
+def oblique(p: np.ndarray, azimuth: float = 35.0, elevation: float = 20.0) -> np.ndarray:
+    """Screen (right, up) of points [..., 3] seen by a camera above the floor (Y up, right-handed), turned
+    ``azimuth`` degrees about Y from looking along −Z: at azimuth 0 +X is to the right and +Z toward the camera
+    (right × up = toward: a true view, not a mirror image, which looking along +Z with +X to the right was:
+    every left turn drawn as a right one), and nearer points lower."""
+    az, el = math.radians(azimuth), math.radians(elevation)
+    x, y, z = p[..., 0], p[..., 1], p[..., 2]
+    right = math.cos(az) * x - math.sin(az) * z
+    toward = math.sin(az) * x + math.cos(az) * z  # toward the camera
+    return np.stack([right, y * math.cos(el) - toward * math.sin(el)], -1)
+
+
 def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
     """An animated stick figure (oblique view following the root) of the whole motion, drawn straight into
     Pillow images (a matplotlib figure saved per frame took 15 s for 30 s of motion); returns the frames shown
@@ -138,16 +151,8 @@ def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
 
     idx, delays, rate = gif_timing(len(positions), g.fps)
     bones = _bones(g.skeleton, g.body)
-    az, el = math.radians(35), math.radians(20)
-
-    def project(p):
-        x, y, z = p[..., 0], p[..., 1], p[..., 2]
-        u = math.cos(az) * x - math.sin(az) * z
-        w = math.sin(az) * x + math.cos(az) * z
-        return np.stack([u, y * math.cos(el) + w * math.sin(el)], -1)
-
-    scr = project(positions)
-    trail = project(np.stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]], -1))
+    scr = oblique(positions)
+    trail = oblique(np.stack([xz[:, 0], np.zeros(len(xz)), xz[:, 1]], -1))
     h, side = g.height, GIF_SIDE
     scale = side / (1.8 * h)  # the view: 0.9 h either side of the root, 1.0 h below it and 0.8 h above
     total = (len(positions) - 1) / g.fps
