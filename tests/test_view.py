@@ -219,6 +219,33 @@ def _left_key_turns_left(browser):
     assert s2["speed"] > 0
 
 
+def test_page_layout_at_small_and_large_windows(browser, example_run, tmp_path):
+    """Issue 25 item 1: at 900×600 and 1920×1080 the header is one line, the steering buttons and the canvas lie
+    inside the window, and the side panel keeps its place."""
+    _open(browser, page(example_run, tmp_path))
+    try:
+        for width, height in ((900, 600), (1920, 1080)):
+            browser.set_window_size(width, height)
+            time.sleep(0.5)
+            box = browser.execute_script("""
+                const r = (el) => { const b = el.getBoundingClientRect(); return [b.left, b.top, b.right, b.bottom]; };
+                return {w: innerWidth, h: innerHeight, header: r(document.querySelector("header")),
+                        canvas: r(document.getElementById("view")), aside: r(document.querySelector("aside")),
+                        buttons: [...document.querySelectorAll("#steer button")].map(r),
+                        controls: [...document.querySelectorAll("header > label:not([hidden]), header > button, header > input")].map(r)};""")
+            w, h = box["w"], box["h"]
+            assert box["header"][3] - box["header"][1] < 45, (width, box["header"])  # one line of controls
+            for left, top, right, bottom in box["buttons"] + [box["canvas"]]:
+                assert 0 <= left < right <= w and 0 <= top < bottom <= h, (width, height, box)
+            assert all(right <= w for _, _, right, _ in box["controls"]), (width, box["controls"])  # none cut off
+            assert box["aside"][2] <= w and box["aside"][2] - box["aside"][0] >= 200, box
+            assert box["canvas"][2] - box["canvas"][0] >= 300, box
+            _shot(browser, f"example-layout-{width}x{height}")
+    finally:
+        browser.set_window_size(1400, 900)
+    assert not _errors(browser), _errors(browser)
+
+
 def test_page_panels(browser, example_run, tmp_path):
     """Clicking a hub shows its members, an edge plays it, a clip row plays its first edge; --motion plays."""
     walk = tmp_path / "walk.bvh"

@@ -329,8 +329,9 @@ async function decodeArrays(arrays, quantized, shapes) {
     highlight();
   }
   modeSel.addEventListener("change", () => setMode(modeSel.value));
-  document.getElementById("title").textContent = `stmcl view: ${D.run}`;
-  document.getElementById("summary").textContent =
+  const title = document.getElementById("title"), summary = document.getElementById("summary");
+  title.textContent = title.title = `stmcl view: ${D.run}`;  // cut short in a narrow header: whole on hover
+  summary.textContent = summary.title =
     `${D.summary.hubs ?? D.hubs.length} hubs, ${D.summary.edges ?? edges.length} edges, ${FPS} fps` +
     (D.summary.coverage != null ? `, coverage ${(100 * D.summary.coverage).toFixed(1)} %` : "");
   const playBtn = document.getElementById("play");
