@@ -256,3 +256,69 @@ def test_real_files_mutated(tmp_path, real_files, data):
             b[at] = value
         out = bytes(b)
     _read_bvh_bytes(tmp_path, out)
+
+
+# --- a skeleton's identity and its conversion on load (issues 25 and 26) ------------------------------------
+
+def _chain(order: str, root_offset=(0.0, 90.0, 0.0), leg=(10.0, -40.0, 0.0), tip=(0.0, -40.0, 0.0)) -> bytes:
+    """BVH bytes of a root (6 channels, rotations in ``order``) with one leg, four frames of motion."""
+    rot = " ".join(f"{a}rotation" for a in order)
+    frames = ["10 95 -3 20 -35 60 5 10 15", "12 94 -1 25 -30 70 10 5 15", "14 93 1 30 -25 80 15 0 15",
+              "16 92 3 35 -20 90 20 -5 15"]
+    return (f"HIERARCHY\nROOT Hips\n{{\n  OFFSET {' '.join(map(str, root_offset))}\n  CHANNELS 6 Xposition Yposition "
+            f"Zposition {rot}\n  JOINT Leg\n  {{\n    OFFSET {' '.join(map(str, leg))}\n    CHANNELS 3 {rot}\n"
+            f"    End Site\n    {{\n      OFFSET {' '.join(map(str, tip))}\n    }}\n  }}\n}}\nMOTION\nFrames: 4\n"
+            f"Frame Time: 0.0333333\n" + "\n".join(frames) + "\n").encode()
+
+
+ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]
+
+
+@settings(max_examples=60, **FIXED)
+@given(order=st.sampled_from(ORDERS), up=st.sampled_from(["y", "z"]), scale=st.floats(0.01, 100.0),
+       mode=st.sampled_from(["replace", "add"]))
+def test_a_turned_and_scaled_file_is_the_same_body(tmp_path, order, up, scale, mode):
+    """Whatever the root's rotation order and the position-channel mode: a copy turned by the inverse of --up's
+    turn and scaled by 1/scale, loaded with --up and --scale, puts every joint where the original has it (FK of
+    the converted channels, so the conversion is of the motion, not of its reading)."""
+    from stmcl.axes import TURN_OF, oriented, turned
+    from stmcl.skeleton import forward_kinematics
+
+    (tmp_path / "chain.bvh").write_bytes(_chain(order))
+    original = read_bvh(tmp_path / "chain.bvh")
+    copy = turned(original, TURN_OF[up].T, 1.0 / scale)
+    back = oriented(copy, up, scale)
+    want = forward_kinematics(original.skeleton, original.values, mode)[0]
+    np.testing.assert_allclose(forward_kinematics(back.skeleton, back.values, mode)[0], want, atol=1e-9 * max(1, scale))
+    seen = forward_kinematics(copy.skeleton, copy.values, mode)[0]  # the copy itself, rows: p @ turn / scale
+    np.testing.assert_allclose(seen @ TURN_OF[up].T * scale, want, atol=1e-9 * max(1, scale), rtol=1e-9)
+
+
+@settings(max_examples=80, **FIXED)
+@given(joint=st.sampled_from(["Leg", "tip", "Hips"]), delta=st.floats(-50.0, 50.0), axis=st.integers(0, 2))
+def test_an_offset_is_the_skeleton_unless_channels_replace_it(joint, delta, axis):
+    """A bone OFFSET moved by more than OFFSET_TOLERANCE of the longest bone is another body (named); by less, or an
+    End Site's by any amount, or one that position channels replace, is the same skeleton (the tip counted)."""
+    from stmcl.bvh import Joint, Skeleton
+    from stmcl.corpus import OFFSET_TOLERANCE, offset_mismatch
+
+    def skeleton(shift: dict) -> Skeleton:
+        base = {"Hips": [0.0, 90.0, 0.0], "Leg": [10.0, -40.0, 0.0], "tip": [0.0, -40.0, 0.0]}
+        for name, (k, d) in shift.items():
+            base[name][k] += d
+        six = ["Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation"]
+        return Skeleton([Joint("Hips", -1, np.array(base["Hips"]), six),
+                         Joint("Leg", 0, np.array(base["Leg"]), six[3:]),
+                         Joint("tip", 1, np.array(base["tip"]), [], True)])
+
+    ref, other = skeleton({}), skeleton({joint: (axis, delta)})
+    message, tips = offset_mismatch(ref, other, "replace")
+    longest = float(np.linalg.norm([10.0, -40.0, 0.0]))
+    if joint == "Leg" and abs(delta) > OFFSET_TOLERANCE * longest:
+        assert message is not None and "'Leg'" in message and "another body" in message
+    else:
+        assert message is None
+    assert tips == ([2] if np.any(other.offsets[2] != ref.offsets[2]) else [])
+    message_add, _ = offset_mismatch(ref, other, "add")  # adding position channels: the root's OFFSET places it
+    if joint == "Hips" and abs(delta) > OFFSET_TOLERANCE * float(np.linalg.norm([0.0, 90.0, 0.0])):
+        assert message_add is not None and "'Hips'" in message_add

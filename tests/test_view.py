@@ -196,7 +196,19 @@ def test_page_plays_and_steers_on_the_example_graph(browser, example_run, tmp_pa
     reached = [t for t, err in errors if err <= 20.0]
     assert reached, f"the heading never came within 20° of the command: {errors[-5:]}"
     _left_key_turns_left(browser)
+    _camera_goes_behind(browser)
     assert not _errors(browser), _errors(browser)
+
+
+def _camera_goes_behind(browser):
+    """c puts the camera behind the character (its eye opposite the heading), and c again lets it be."""
+    browser.find_element("tag name", "body").send_keys("c")
+    time.sleep(2.5)
+    s = browser.execute_script("return window.stmclViewer.state()")
+    assert s["camera"]["behind"], s["camera"]
+    assert abs((s["camera"]["yaw"] - (s["heading"] + 180) + 180) % 360 - 180) < 25, s
+    browser.find_element("tag name", "body").send_keys("c")
+    assert not browser.execute_script("return window.stmclViewer.state()")["camera"]["behind"]
 
 
 def _left_key_turns_left(browser):

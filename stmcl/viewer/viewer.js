@@ -162,6 +162,7 @@ async function decodeArrays(arrays, quantized, shapes) {
   const canvas = document.getElementById("view");
   const ctx = canvas.getContext("2d");
   const cam = { yaw: rad(35), pitch: rad(18), dist: 3.2 * H, target: [0, 0.5 * H + D.floor_y, 0] };
+  const behind = document.getElementById("behind");
   let frames = 0;
   function resize() {
     const r = canvas.getBoundingClientRect(), dpr = window.devicePixelRatio || 1;
@@ -242,6 +243,9 @@ async function decodeArrays(arrays, quantized, shapes) {
       cam.target[0] += (cur.frame[1] - cam.target[0]) * k;
       cam.target[2] += (cur.frame[2] - cam.target[2]) * k;
     }
+    if (behind.checked && player.mode !== "hub") {  // the eye at −(sin h, cos h): behind a character facing h
+      cam.yaw += wrap(cur.frame[0] + Math.PI - cam.yaw) * 0.08;
+    }
     const C = camera();
     drawFloor(C);
     if (player.mode === "motion") {
@@ -300,7 +304,8 @@ async function decodeArrays(arrays, quantized, shapes) {
     const e = player.mode === "steer" || player.mode === "edge" ? edges[player.e].id : null;
     return { time: player.time, hub: player.mode === "hub" ? D.hubs[player.selectedHub].hub : player.hub, edge: e,
       heading: e === null ? null : deg(wrap(cur.frame[0])), position: [cur.frame[1], cur.frame[2]], mode: player.mode,
-      speed: actualSpeed(cur), playing: player.playing, command: { ...player.command }, frames };
+      speed: actualSpeed(cur), playing: player.playing, command: { ...player.command }, frames,
+      camera: { yaw: deg(wrap(cam.yaw)), behind: behind.checked } };
   }
   function steer(headingDeg, speed) {
     player.command.heading = deg(wrap(rad(headingDeg)));
@@ -471,6 +476,7 @@ async function decodeArrays(arrays, quantized, shapes) {
   window.addEventListener("keydown", (ev) => {
     const k = { ArrowLeft: "left", ArrowRight: "right", ArrowUp: "faster", ArrowDown: "slower" }[ev.key];
     if (k) { steerKey(k); ev.preventDefault(); } else if (ev.key === " ") { togglePlay(); ev.preventDefault(); }
+    else if (ev.key === "c") behind.checked = !behind.checked;
   });
   let drag = null;
   canvas.addEventListener("mousedown", (ev) => { drag = [ev.clientX, ev.clientY]; });
