@@ -299,6 +299,7 @@ def test_fuzzed_bvh_raises_only_bvh_errors(tmp_path):
 
 def test_fuzzed_manifest_raises_only_run_errors(small_run, tmp_path):
     """Every field of a real manifest replaced by values of other types and ranges: RunError or accepted."""
+    import copy
     import json
     import random
 
@@ -314,12 +315,13 @@ def test_fuzzed_manifest_raises_only_run_errors(small_run, tmp_path):
         m = json.loads(json.dumps(base))
         for _ in range(rng.randrange(1, 4)):
             key = rng.choice(sorted(m))
+            value = copy.deepcopy(rng.choice(odd))  # a copy: one odd list put inside itself is a cycle
             if isinstance(m[key], dict) and m[key] and rng.random() < 0.5:
-                m[key][rng.choice(sorted(m[key]))] = rng.choice(odd)
+                m[key][rng.choice(sorted(m[key]))] = value
             elif isinstance(m[key], list) and m[key] and rng.random() < 0.5:
-                m[key][rng.randrange(len(m[key]))] = rng.choice(odd)
+                m[key][rng.randrange(len(m[key]))] = value
             else:
-                m[key] = rng.choice(odd)
+                m[key] = value
         (run / "manifest.json").write_text(json.dumps(m))
         try:
             read_manifest(run)
