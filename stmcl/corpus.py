@@ -402,8 +402,8 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
         log.info("%d of %d clips have other End Site OFFSETs than %s: the corpus uses its (End Sites carry no motion)",
                  len(converted), len(clips), clips[0].path)
     skeleton = body if body is not None else skeleton
-    _warn_if_not_y_up([c.positions for c in clips], up)
     root = find_motion_root(skeleton, [c.positions for c in clips])
+    _warn_if_not_y_up([c.positions for c in clips], skeleton, root, up)
     if joints:
         index = {n: i for i, n in enumerate(skeleton.names)}
         unknown = [n for n in joints if n not in index]
@@ -415,10 +415,12 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     return Corpus(skeleton, clips, corpus_fps, position_channels, root, cloud, up, scale)
 
 
-def _warn_if_not_y_up(positions: list[np.ndarray], up: str) -> None:
+def _warn_if_not_y_up(positions: list[np.ndarray], skeleton: Skeleton, root: int, up: str) -> None:
     """A warning when the bodies, as loaded, extend along another axis than Y most (a Z-up file read as Y-up:
-    its matches and contacts are wrong without a word otherwise)."""
-    axis, extent = vertical_axis(positions)
+    its matches and contacts are wrong without a word otherwise). The body: the motion root and the joints below
+    it (a static helper at the origin would stretch the extent along the way the clips travel)."""
+    body = sorted(n for n in range(len(skeleton.joints)) if _is_ancestor_or_self(skeleton, root, n))
+    axis, extent = vertical_axis([p[:, body] for p in positions])
     if axis != "y" and extent["xyz".index(axis)] > 1.5 * extent[1]:
         hint = "rerun with --up z" if axis == "z" and up == "y" else "check --up"
         log.warning("the clips look %s-up, not Y-up: their bodies extend %.3g units along %s and %.3g along Y "
