@@ -31,7 +31,6 @@ from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
 from .pose import (PoseCodec, PoseParts, apply_floor_transform, quat_average, quat_conj,
                    quat_exp, quat_log, quat_mul)
 from .skeleton import forward_kinematics
-from .workers import can_fork, default_jobs, fork_pool
 
 log = logging.getLogger(__name__)
 FADE_SECONDS = 1.0
@@ -355,6 +354,14 @@ def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_li
 EDGES_PER_TASK = 8  # edges a worker snaps per task: few enough for the progress bar, many enough to amortize
 
 
+def default_jobs() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
 _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what forked workers inherit
 
 
@@ -375,20 +382,31 @@ def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
 def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
     """Every edge snapped (as _snap_some), in edge order; on ``jobs`` processes (forked: the corpus and common
     poses are shared, not copied) where the platform forks and the graph is large enough to gain from it."""
+    import multiprocessing
+
     global _WORK
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
     tasks = [edges[k:k + EDGES_PER_TASK] for k in range(0, len(edges), EDGES_PER_TASK)]
     _WORK = (snapper, common, transform_of, folder)
     try:
-        if jobs == 1 or len(tasks) < 2 or not can_fork():
+        if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
             for task in tasks:
                 yield from _snap_some(task)
             return
-        with fork_pool(min(jobs, len(tasks))) as pool:
+        with multiprocessing.get_context("fork").Pool(min(jobs, len(tasks)), initializer=_quiet_worker) as pool:
             for part in pool.imap(_snap_some, tasks):
                 yield from part
     finally:
         _WORK = None
+
+
+def _quiet_worker() -> None:
+    """A forked worker ends on the pool's SIGTERM and leaves Ctrl-C to the parent: the command's own handlers,
+    inherited by the fork, printed a traceback from every worker when the pool closed."""
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
@@ -489,5 +507,5 @@ def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:
     return out
 
 
-__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "displacement_weights", "run_snap",
+__all__ = ["CommonPose", "FADE_SECONDS", "SnapError", "common_pose", "default_jobs", "displacement_weights", "run_snap",
            "skate_checks", "snap_edge"]
