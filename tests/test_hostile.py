@@ -329,6 +329,43 @@ def test_fuzzed_manifest_raises_only_run_errors(small_run, tmp_path):
             pass
 
 
+def test_the_fast_schema_check_says_yes_only_where_jsonschema_does(small_run, example_run):
+    """stmcl.schemas trusts jsonschema-rs's yes (for speed on a library's graph.json): on real files with fields
+    replaced by odd values, anywhere in the tree, its yes must be jsonschema's, or a bad file would pass."""
+    import copy
+    import json
+    import random
+
+    from stmcl.schemas import _fast_validator, _validator
+
+    odd = [None, True, -1, 0, 2.5, 1e308, "x", "", [], [None], {}, {"value": "x"}, [1.5, -2]]
+    rng = random.Random(1)
+    for name, file in (("manifest", small_run / "manifest.json"), ("graph", example_run / "graph.json")):
+        base = json.loads(file.read_text())
+        assert _fast_validator(name).is_valid(base) and _validator(name).is_valid(base)
+        differ = refused = 0
+        for _ in range(400):
+            doc = copy.deepcopy(base)
+            for _ in range(rng.randrange(1, 3)):
+                node, parent, key = doc, None, None
+                while True:  # a random walk down the tree, stopping at some depth
+                    keys = sorted(node) if isinstance(node, dict) else range(len(node))
+                    if not keys:
+                        break
+                    parent, key = node, rng.choice(list(keys))
+                    if not isinstance(node[key], (dict, list)) or rng.random() < 0.3:
+                        break
+                    node = node[key]
+                if parent is not None:
+                    parent[key] = copy.deepcopy(rng.choice(odd))
+            fast, full = _fast_validator(name).is_valid(doc), _validator(name).is_valid(doc)
+            assert not fast or full, (name, json.dumps(doc)[:300])
+            differ += fast != full
+            refused += not full
+        assert refused >= 100, f"{name}: only {refused} of 400 mutated files were bad: the test tests little"
+        assert differ <= 4, f"{name}: jsonschema-rs refused {differ} files jsonschema accepts (each a slow path)"
+
+
 # --- what killed runs leave: the next run on the folder cleans what no live process holds, and says so ------
 
 def test_leftovers_of_killed_runs_are_cleaned_by_the_next_run(small_run, tmp_path):

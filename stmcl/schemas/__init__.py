@@ -32,6 +32,16 @@ def _validator(name: str):
     return Draft202012Validator(schema(name))
 
 
+@lru_cache(maxsize=None)
+def _fast_validator(name: str):
+    """jsonschema-rs's validator of the same schema: ~200× jsonschema's speed on a library's graph.json (1.3 s
+    → 7 ms on a tenth of bandai-namco-2's), which every later stage reads. Only its yes is used; a no is
+    explained by jsonschema's best_match, whose messages the errors quote."""
+    import jsonschema_rs
+
+    return jsonschema_rs.validator_for(schema(name))
+
+
 def _where(path) -> str:
     out = ""
     for part in path:
@@ -58,7 +68,7 @@ def validate(obj, name: str, file, error) -> None:
 
     if not isinstance(obj, dict):
         raise error(f"{file}: not a {name} file written by stmcl (a JSON object was expected)")
-    bad = best_match(_validator(name).iter_errors(obj))
+    bad = None if _fast_validator(name).is_valid(obj) else best_match(_validator(name).iter_errors(obj))
     if bad is not None:
         path = list(bad.absolute_path)
         top = schema(name)["properties"].get(path[0], {}) if path else {}
