@@ -357,12 +357,20 @@ def format_bvh(motion: Motion, precision: int = 9) -> str:
     return "\n".join(out) + "\n"
 
 
-def write_bvh(path, motion: Motion, precision: int = 9) -> None:
-    """Write atomically: a temporary name in the same folder, renamed when complete."""
-    from .run import atomic_write_text
+def as_written(values: np.ndarray, precision: int = 9) -> np.ndarray:
+    """Channel values as :func:`format_bvh` writes them and :func:`read_bvh` reads them back (each rounded to
+    ``precision`` significant digits), without the text: what a reader of the file will play."""
+    values = np.asarray(values, dtype=np.float64) + 0.0
+    return np.array([float(f"{v:.{precision}g}") for v in values.ravel().tolist()]).reshape(values.shape)
 
-    atomic_write_text(path, format_bvh(motion, precision))
+
+def write_bvh(path, motion: Motion, precision: int = 9, fsync: bool = True) -> None:
+    """Write atomically: a temporary name in the same folder, renamed when complete (fsynced unless told not
+    to: files in a folder that is synced and renamed as a whole)."""
+    from .run import atomic_write_bytes
+
+    atomic_write_bytes(path, format_bvh(motion, precision).encode("utf-8"), fsync)
 
 
-__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "format_bvh", "is_number", "read_bvh", "write_bvh", "ALL_CHANNELS",
+__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "as_written", "format_bvh", "is_number", "read_bvh", "write_bvh", "ALL_CHANNELS",
            "POSITION_CHANNELS", "ROTATION_CHANNELS"]

@@ -276,13 +276,13 @@ class _Snapper:
                         "foot_skate_after_cleanup": round(skate_after, 4),
                         "cleanup": "fallback: as displaced" if fallback else "applied"}
 
-    def cut_end(self, path: str) -> np.ndarray:
-        """An edge clip's cloud joints' positions in its first and last three frames, read back from its file."""
-        from .bvh import read_bvh
+    def cut_end(self, values: np.ndarray) -> np.ndarray:
+        """An edge clip's cloud joints' positions in its first and last three frames, from its channel values as
+        its file holds them (:func:`as_written`: the same bits as reading the file back, without parsing it)."""
+        from .bvh import as_written
 
-        m = read_bvh(path)
         # body joints only: static helpers above the motion root do not move with the body
-        ends = m.values[[0, 1, 2, -3, -2, -1]]  # FK of those frames only: each frame's positions are its own
+        ends = as_written(values[[0, 1, 2, -3, -2, -1]])  # FK of those frames only: each frame's positions are its own
         return forward_kinematics(self.sk, ends, self.codec.mode)[0][:, self.corpus.cloud_joints]
 
 
@@ -373,9 +373,9 @@ def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
     out = []
     for e in edges:
         values, row = snapper.snap(e, common, transform_of)
-        path = os.path.join(folder, f"{e['id']}.bvh")
-        write_bvh(path, Motion(snapper.sk, 1.0 / snapper.fps, values))
-        out.append((row, snapper.cut_end(path)))
+        # not fsynced one by one: the folder is synced once, then renamed into place (_write_clips)
+        write_bvh(os.path.join(folder, f"{e['id']}.bvh"), Motion(snapper.sk, 1.0 / snapper.fps, values), fsync=False)
+        out.append((row, snapper.cut_end(values)))
     return out
 
 
@@ -451,6 +451,7 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
         checks.update(skate_checks(edge_report, snapper.height, fps))
         checks["ok"] = bool(checks["c0_ok"] and checks["c1_ok"] and checks["foot_skate_ok"]
                             and checks["foot_skate_improved"])
+        os.sync()  # every clip on disk before the folder appears: one flush, not one fsync per clip
         final = os.path.join(run_path, "clips")
         if os.path.isdir(final):
             shutil.rmtree(final)
