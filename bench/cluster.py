@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     from stmcl.clouds import make_spec
     from stmcl.corpus import load_corpus
     from stmcl.engine import get_engine
-    from stmcl.match import MatchOptions, run_match
+    from stmcl.stages.match import MatchOptions, run_match
 
     corpus_dir = args.corpus or next((str(p) for p in DEFAULT if p.is_dir()), None)
     if corpus_dir is None:

@@ -63,7 +63,7 @@ def kept_shares(run: Path) -> tuple[float, float]:
 
 
 def path_rows(run: Path, tmp: Path) -> dict:
-    from stmcl.synth import load_graph, shape_paths
+    from stmcl.stages.synth import load_graph, shape_paths
 
     height = load_graph(run).height
     out = {}

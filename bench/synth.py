@@ -55,7 +55,7 @@ def paths(speed: float, seconds: float) -> dict:
 def shape_table(run, clips=None) -> None:
     """Every shape through `synth()` as the CLI runs it: reached, distance left, deviations in % of the body
     height (issue 13's bounds: mean ≤ 6 %, max ≤ 25 %), planning seconds per 10 s of motion."""
-    from stmcl.synth import SynthOptions, load_graph, shape_paths, synth
+    from stmcl.stages.synth import SynthOptions, load_graph, shape_paths, synth
 
     g = load_graph(run, clips)
     print(f"\n{run}{' --clips ' + clips if clips else ''}: {len(g.hubs)} hubs, {len(g.edge_ids)} edges, body "
@@ -75,8 +75,8 @@ def shape_table(run, clips=None) -> None:
 
 
 def main(argv):
-    from stmcl.synth import FloorPath, frames_to_path_end, plan_path, load_graph, plan_random_walk, plan_target, \
-        root_track, synthesize
+    from stmcl.stages.synth import FloorPath, frames_to_path_end, plan_path, load_graph, plan_random_walk, \
+        plan_target, root_track, synthesize
 
     with tempfile.TemporaryDirectory() as tmp:
         run = Path(argv[0]) if argv else make_run(Path(tmp))

@@ -6,8 +6,8 @@ import sys
 
 import click
 
-from stmcl.graph import (GraphError, GraphOptions, component_families, export_format, export_graph, run_graph,
-                         suggest_hubs)
+from stmcl.stages.graph import (GraphError, GraphOptions, component_families, export_format, export_graph,
+                                run_graph, suggest_hubs)
 from stmcl.run import check_outputs
 
 from .numbers import integer, number

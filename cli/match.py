@@ -6,7 +6,7 @@ import sys
 
 import click
 
-from stmcl.match import CSV_AUTO_MAX_ROWS, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
+from stmcl.stages.match import CSV_AUTO_MAX_ROWS, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
 
 from .numbers import integer, number
 from .options import corpus_options, engine_options, progress_bar

@@ -6,8 +6,8 @@ import sys
 
 import click
 
-from stmcl.cuts import failed_checks
-from stmcl.snap import run_snap
+from stmcl.stages.cuts import failed_checks
+from stmcl.stages.snap import run_snap
 
 from .numbers import integer
 from .options import progress_bar

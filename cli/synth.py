@@ -5,9 +5,9 @@ import logging
 
 import click
 
-from stmcl.synth import SynthOptions, synth
-from stmcl.synth.paths import DEFAULT_BEAM
-from stmcl.synth.stage import DEFAULT_PLAN_LIMIT
+from stmcl.stages.synth import SynthOptions, synth
+from stmcl.stages.synth.paths import DEFAULT_BEAM
+from stmcl.stages.synth.stage import DEFAULT_PLAN_LIMIT
 
 from .numbers import integer, number
 from .verbosity import format_timings, is_quiet

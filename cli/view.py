@@ -5,7 +5,7 @@ import os
 
 import click
 
-from stmcl.view import write_view
+from stmcl.stages.view import write_view
 
 from .verbosity import is_quiet
 

@@ -17,18 +17,18 @@ Lengths are in corpus units, times in seconds, D and the threshold in squared co
 
 from ._version import __version__
 
-# the functions replace their modules' names here (issue 23 moves the stages so that nothing is shadowed)
+# the stages' modules are in stmcl.stages: these functions shadow none of them
 from .api import (Corpus, CorpusOptions, EngineOptions, GraphOptions, MatchOptions, RunContext,  # noqa: E402
                   SynthOptions, example_corpus, graph, load_corpus, match, open_run, snap, suggest_hubs, synth,
                   view)
 from .bvh import BvhError  # noqa: E402
 from .corpus import CorpusError  # noqa: E402
 from .errors import RunError, StmclError  # noqa: E402
-from .hubs import GraphError  # noqa: E402
-from .match import MatchError  # noqa: E402
-from .snap import SnapError  # noqa: E402
-from .synth.common import SynthError  # noqa: E402
-from .view import ViewError  # noqa: E402
+from .stages.hubs import GraphError  # noqa: E402
+from .stages.match import MatchError  # noqa: E402
+from .stages.snap import SnapError  # noqa: E402
+from .stages.synth.common import SynthError  # noqa: E402
+from .stages.view import ViewError  # noqa: E402
 
 __all__ = [
     "__version__",

@@ -14,9 +14,8 @@ says so), the distance D and the threshold T in squared corpus units; angles are
 (θ in matches.csv) and degrees where the command line takes degrees (headings of ``target``, steering
 commands, ``heading_tolerance``; heading 0 faces +Z, 90 faces +X).
 
-The stage modules are imported here, with ``import stmcl``, because the functions share their names
-(``stmcl.match`` is the function; ``from stmcl.match import MatchOptions`` still reaches the module).
-What is slow to import (pyopencl, matplotlib, scipy, dask) loads only when a stage needs it.
+The stage modules live in :mod:`stmcl.stages` (``stmcl.match`` is this function, ``stmcl.stages.match``
+its module, which nothing shadows). What is slow to import (pyopencl, matplotlib, scipy, dask) loads only when a stage needs it.
 """
 
 from __future__ import annotations
@@ -26,11 +25,11 @@ from dataclasses import replace
 
 from .context import RunContext
 from .corpus import Corpus, load_corpus
-from .graph import GraphOptions, run_graph, suggest_hubs as _suggest_hubs
-from .match import CorpusOptions, EngineOptions, MatchOptions, match_corpus, match_settings
-from .snap import run_snap
-from .synth import SynthOptions, synth as _synth
-from .view import write_view
+from .stages.graph import GraphOptions, run_graph, suggest_hubs as _suggest_hubs
+from .stages.match import CorpusOptions, EngineOptions, MatchOptions, match_corpus, match_settings
+from .stages.snap import run_snap
+from .stages.synth import SynthOptions, synth as _synth
+from .stages.view import write_view
 
 __all__ = ["Corpus", "CorpusOptions", "EngineOptions", "GraphOptions", "MatchOptions", "RunContext", "SynthOptions",
            "example_corpus", "graph", "load_corpus", "match", "open_run", "snap", "suggest_hubs", "synth", "view"]

@@ -16,8 +16,8 @@ import pytest
 import stmcl
 
 ROOT = Path(__file__).resolve().parents[1]
-PUBLIC_MODULES = ["bvh", "corpus", "clouds", "match", "context", "hubs", "graph", "snap", "synth", "view", "floor",
-                  "errors", "run", "api"]
+PUBLIC_MODULES = ["bvh", "corpus", "clouds", "stages.match", "context", "stages.hubs", "stages.graph", "stages.snap",
+                  "stages.synth", "stages.view", "floor", "errors", "run", "api"]
 STAGES = ["example_corpus", "load_corpus", "match", "graph", "suggest_hubs", "snap", "synth", "view", "open_run"]
 
 
@@ -47,16 +47,26 @@ def test_import_stmcl_loads_no_heavy_module():
     assert out.stdout.split() == ["False"] * 5
 
 
-def test_stage_names_stay_functions_once_their_modules_are_imported():
-    # the functions share their modules' names: importing a module (as the stages do) must not replace them
-    code = ("import stmcl.match, stmcl.graph, stmcl.snap, stmcl.synth.stage, stmcl.view, stmcl.cli, stmcl\n"
-            "from stmcl.match import MatchOptions\n"
-            "from stmcl.synth import SynthOptions\n"
-            "print(all(callable(getattr(stmcl, n)) and not isinstance(getattr(stmcl, n), type(stmcl))\n"
-            "          for n in ('match', 'graph', 'snap', 'synth', 'view')), MatchOptions.__module__)")
+def test_no_function_of_the_package_face_shadows_a_module():
+    """Issue 23: the stages live in stmcl.stages, so `import stmcl.stages.match` then `stmcl.stages.match.MatchOptions`
+    works for every stage module, the face's stage names stay functions after every module is imported, and no
+    attribute of the face has the name of one of its submodules unless it is that submodule."""
+    code = ("import importlib, pkgutil, types, stmcl, stmcl.stages\n"
+            "import stmcl.stages.match, stmcl.stages.graph, stmcl.stages.hubs, stmcl.stages.snap, stmcl.stages.cuts\n"
+            "import stmcl.stages.footplants, stmcl.stages.synth, stmcl.stages.view, stmcl.cli\n"
+            "reached = [stmcl.stages.match.MatchOptions, stmcl.stages.graph.GraphOptions,\n"
+            "           stmcl.stages.hubs.HubChooser, stmcl.stages.snap.run_snap, stmcl.stages.cuts.junction_cuts,\n"
+            "           stmcl.stages.footplants.clean_feet, stmcl.stages.synth.SynthOptions,\n"
+            "           stmcl.stages.view.write_view]\n"
+            "for package in (stmcl, stmcl.stages):\n"
+            "    for info in pkgutil.iter_modules(package.__path__):\n"
+            "        module = importlib.import_module(f'{package.__name__}.{info.name}')\n"
+            "        assert getattr(package, info.name) is module, (package.__name__, info.name)\n"
+            "print(all(isinstance(getattr(stmcl, n), types.FunctionType)\n"
+            "          for n in ('match', 'graph', 'snap', 'synth', 'view')), stmcl.MatchOptions.__module__)")
     out = _python("-c", code)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["True", "stmcl.match"]
+    assert out.stdout.split() == ["True", "stmcl.stages.match"]
 
 
 def test_public_names_exist_and_are_documented():
@@ -79,7 +89,7 @@ def test_public_names_exist_and_are_documented():
 
 
 def test_match_takes_the_command_lines_options_by_name():
-    from stmcl.match import match_settings
+    from stmcl.stages.match import match_settings
 
     options, corpus, engine = match_settings(threshold="q0.05", fps="native", joints="Hips,Head", min_gap=4,
                                              engine="numpy", memory_budget=64)

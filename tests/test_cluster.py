@@ -274,7 +274,7 @@ def _crash_after(k):
 def test_changed_parameters_and_fresh_invalidate_tiles(reference, tmp_path):
     """In-process: runs that die after 4 tiles; reruns with other parameters, with fresh, with the same."""
     _need_mini()
-    from stmcl.match import MatchOptions, run_match
+    from stmcl.stages.match import MatchOptions, run_match
 
     corpus, spec, engine = _load_mini()
     run = tmp_path / "RUN"

@@ -717,7 +717,7 @@ def _line_sets(positions):
 
 
 def test_members_within_T_of_the_final_medoid():
-    from stmcl.hubs import choose_hubs
+    from stmcl.stages.hubs import choose_hubs
 
     sets, distance = _line_sets([0, 1, 2, 8, 9, 15, 19])  # medoid 8 drops 19; the rest tie 2 and 8, argmin takes 2
     hubs = choose_hubs(sets, distance, threshold=10, gap=1, min_members=3)
@@ -727,7 +727,7 @@ def test_members_within_T_of_the_final_medoid():
 
 
 def test_hand_picked_pose_stays_in_its_hub():
-    from stmcl.hubs import choose_hubs
+    from stmcl.stages.hubs import choose_hubs
 
     sets, distance = _line_sets([100, 0, 1, 2])  # the picked pose (frame 0) is far from the others
     hubs = choose_hubs(sets, distance, threshold=50, gap=1, min_members=1, by_hand=[0], hubs_only=True)
@@ -807,7 +807,7 @@ def test_members_agree_in_motion(bandai_graph, manifest):
 
 def test_step_seconds_from_foot_strikes():
     """Strikes of either foot, within clips only; too few strikes or no feet: the default, said so."""
-    from stmcl.graph import DEFAULT_STEP_SECONDS, step_seconds
+    from stmcl.stages.graph import DEFAULT_STEP_SECONDS, step_seconds
 
     gait = np.array((["L-"] * 5 + ["LR"] * 2 + ["-R"] * 5 + ["LR"] * 2) * 6)  # a strike every 7 frames
     assert step_seconds(gait, np.array([0]), 30.0) == (pytest.approx(7 / 30), "median time between foot strikes")
@@ -820,8 +820,8 @@ def test_step_seconds_from_foot_strikes():
 # --- components: every one reported, the kept one by frames, none dropped silently (issue 22) -------------
 
 def test_strong_components_ranked_by_frames_not_hubs():
-    from stmcl.graph import strong_components
-    from stmcl.hubs import Edge
+    from stmcl.stages.graph import strong_components
+    from stmcl.stages.hubs import Edge
 
     # hubs 0-1-2 in a cycle of short edges (3 hubs, 30 frames); hubs 3-4 in a cycle of long edges (2 hubs,
     # 200 frames); 2 → 3 joins them one way only; hub 5 has no edge inside any cycle
@@ -837,7 +837,7 @@ def test_strong_components_ranked_by_frames_not_hubs():
                                           ("dataset-2_walk-turn-left_elderly_012", "dataset-2_walk-turn-left"),
                                           ("run_fast_3", "run_fast"), ("walk01", "walk"), ("jog", "jog"), ("007", "007")])
 def test_clip_family(name, family):
-    from stmcl.graph import clip_family
+    from stmcl.stages.graph import clip_family
 
     assert clip_family(name) == family
 
@@ -900,7 +900,7 @@ def test_large_dropped_component_is_warned_about(bandai_match, tmp_path):
 def _two_loops(reach_frame: int = 220):
     """Two clip pieces that never meet: hub 0 loops in clip 0 (frames 10 → 50), hub 1 in clip 2 (210 → 230);
     frame 10's match set reaches ``reach_frame``."""
-    from stmcl.hubs import Hub, HubChooser
+    from stmcl.stages.hubs import Hub, HubChooser
     from stmcl.matchsets import MatchSets
 
     starts = np.arange(0, 401, 100)
@@ -913,7 +913,7 @@ def _two_loops(reach_frame: int = 220):
 
 @pytest.mark.parametrize("case", ["joins", "too far", "moves unlike", "outside every edge"])
 def test_join_components_gives_a_hub_a_member_in_the_other(case):
-    from stmcl.hubs import build_edges, strong_components
+    from stmcl.stages.hubs import build_edges, strong_components
 
     sets, Hub, HubChooser = _two_loops(reach_frame=300 if case == "outside every edge" else 220)
     far = case == "too far"
@@ -1047,13 +1047,13 @@ def test_motion_terms_and_cuts_around_a_medoid_are_the_full_checks(bandai_match)
 def importlib_graph():
     import importlib
 
-    return importlib.import_module("stmcl.graph")  # the module, which the package's graph() function shadows
+    return importlib.import_module("stmcl.stages.graph")
 
 
 def test_one_member_per_neighbourhood_is_the_walk_in_closeness_order():
     """one_per_neighbourhood, which walks only the members with a clip neighbour within the gap, keeps what the
     walk over every member (seed first, then closest, then frame) keeps."""
-    from stmcl.hubs import one_per_neighbourhood
+    from stmcl.stages.hubs import one_per_neighbourhood
 
     rng = np.random.default_rng(2)
     starts = np.array([0, 40, 41, 130, 300])
@@ -1099,7 +1099,7 @@ def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
     outliers that the full pass per dropped member chooses (no peeling in either: the pass drops one at a time)."""
     from stmcl.agreement import MotionAgreement
     from stmcl.context import RunContext
-    from stmcl.hubs import HubChooser
+    from stmcl.stages.hubs import HubChooser
 
     graph = importlib_graph()
     ctx = RunContext(bandai_match)
@@ -1150,9 +1150,9 @@ def test_large_sets_keep_hubs_that_pass_the_exact_check(bandai_match):
     import importlib
 
     from stmcl.context import RunContext
-    from stmcl.hubs import HubChooser
+    from stmcl.stages.hubs import HubChooser
 
-    graph = importlib.import_module("stmcl.graph")
+    graph = importlib.import_module("stmcl.stages.graph")
     ctx = RunContext(bandai_match)
     sets = graph.MatchSets.from_pairs(*ctx.match_frames(), ctx.corpus.clip_starts)
     plants = graph._contacts(ctx)[1]
@@ -1177,7 +1177,7 @@ def test_graph_picture_at_scale(tmp_path):
     from PIL import Image
 
     from stmcl.graph_picture import IDS_UP_TO, LABELS_UP_TO, draw_graph, ring_layout
-    from stmcl.hubs import Edge, Hub
+    from stmcl.stages.hubs import Edge, Hub
 
     rng = np.random.default_rng(1)
 

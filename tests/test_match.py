@@ -87,7 +87,7 @@ def oracle():
 
 
 def oracle_keys(o, T, mode):
-    from stmcl.match import matches_from_matrix
+    from stmcl.stages.match import matches_from_matrix
 
     m = matches_from_matrix(o["D"], o["clip_of"], T, o["spec"].window, mode)
     keep = o["contacts"][m.rows] == o["contacts"][m.cols]
@@ -203,7 +203,7 @@ def test_matches_equal_oracle_row(bandai_run, oracle):
 def test_threshold_is_oracle_quantile(bandai_run, oracle):
     """The resolved q0.01 equals the same seeded sample's quantile under the float64 engine."""
     from stmcl.engine import NumpyEngine
-    from stmcl.match import sample_distances
+    from stmcl.stages.match import sample_distances
 
     run, _ = bandai_run
     T = json.loads((run / "manifest.json").read_text())["threshold"]["value"]
@@ -596,7 +596,7 @@ def test_scan_equals_whole_matrix_numpy():
     """In-process: the host scan over 64-frame tiles (float64 numpy) equals matches_from_matrix."""
     from stmcl.engine import NumpyEngine
     from stmcl.engine.minima import Matches, TileScan
-    from stmcl.match import matches_from_matrix
+    from stmcl.stages.match import matches_from_matrix
 
     corpus, spec, f = _mini_features()
     engine = NumpyEngine(np.float64, tile=64)
@@ -638,7 +638,7 @@ def test_device_scan_equals_host_scan(tile, device):
     _opencl_or_skip()
     from stmcl.engine.minima import Matches, TileScan, scan_tile
     from stmcl.engine.opencl import OpenCLEngine
-    from stmcl.match import matches_from_matrix
+    from stmcl.stages.match import matches_from_matrix
 
     engine = OpenCLEngine(device=opencl_device(device), poison=True)
     for name, f, starts in _scan_cases():
@@ -776,7 +776,7 @@ def test_matches_stream_by_band_into_fixed_row_groups_and_preview_marks():
     and MatchMarks flags exactly the pixels np.unique of every match's pixel gives."""
     from stmcl.engine.minima import Matches
     from stmcl.images import MatchMarks, Overview
-    from stmcl.match import MatchTally
+    from stmcl.stages.match import MatchTally
     from stmcl.matches_files import row_groups
 
     rng = np.random.default_rng(11)

@@ -287,7 +287,7 @@ def test_c1(run):
 def test_c1_discontinuity_every_pair(run):
     """The velocity jump at every cut, as the difference of the one-sided (second-order) velocities
     on either side, is within the corpus median velocity change: graph keeps only hub members whose
-    motion agrees (see stmcl.graph.MotionAgreement), and snap gives each edge the common velocity."""
+    motion agrees (see stmcl.stages.graph.MotionAgreement), and snap gives each edge the common velocity."""
     bound = corpus_velocity_change(run)
     _, _, disc = junctions(run)
     print(f"\n[{run.name}] discontinuity over {len(disc)} pairs: max {disc.max():.3g} (bound {bound:.3g})")
@@ -334,7 +334,7 @@ def test_foot_skate(run):
 def test_foot_skate_recomputed_from_files(run):
     """The report's after-cleanup skate equals the skate of the written files (original plant masks)."""
     from stmcl.contacts import ContactModel, find_legs, planted_joints
-    from stmcl.footplants import foot_skate
+    from stmcl.stages.footplants import foot_skate
 
     sk = run.skeleton
     model = ContactModel.from_description(run.manifest["contacts"], sk.names)
@@ -366,7 +366,7 @@ def test_foot_skate_every_edge(run):
 
 @pytest.mark.parametrize("n", [5, 15, 21, 40, 90])
 def test_displacement_weights(n):
-    from stmcl.snap import displacement_weights
+    from stmcl.stages.snap import displacement_weights
 
     fps, window = 30.0, 11
     w = displacement_weights(n, fps, window)
@@ -426,7 +426,7 @@ def same_rotation(a, b, atol):
 
 @pytest.mark.parametrize("n", [6, 15, 40, 90])
 def test_snap_edge_hits_targets(n):
-    from stmcl.snap import snap_edge
+    from stmcl.stages.snap import snap_edge
 
     rng = np.random.default_rng(n)
     parts = random_parts(rng, n + 1)
@@ -518,7 +518,7 @@ def walking_clip():
 def test_clean_feet_pins_ankle_and_protects_hub_frames():
     from stmcl.pose import PoseCodec
     from stmcl.contacts import find_legs
-    from stmcl.footplants import BLEND_FRAMES, clean_feet
+    from stmcl.stages.footplants import BLEND_FRAMES, clean_feet
 
     f, m, pos, root = walking_clip()
     sk = m.skeleton
@@ -560,7 +560,7 @@ def test_clean_feet_protects_planted_hub_frames():
     """A plant reaching a hub frame: the hub frames stay bit for bit, the run is pinned where the hub has it."""
     from stmcl.pose import PoseCodec
     from stmcl.contacts import find_legs
-    from stmcl.footplants import clean_feet
+    from stmcl.stages.footplants import clean_feet
 
     f, m, pos, root = walking_clip()
     sk = m.skeleton
@@ -585,7 +585,7 @@ def test_clean_feet_protects_planted_hub_frames():
 
 
 def test_contact_anchors():
-    from stmcl.footplants import BLEND_FRAMES, contact_anchors
+    from stmcl.stages.footplants import BLEND_FRAMES, contact_anchors
 
     n = 30
     # one run over the whole edge: glides from frame 0's place to frame n's

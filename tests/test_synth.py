@@ -156,7 +156,7 @@ def test_walk_seeds_deterministic_and_varied(fake_run, tmp_path):
 
 
 def test_walk_avoids_repeating_edges(fake_run):
-    from stmcl.synth import load_graph, plan_random_walk
+    from stmcl.stages.synth import load_graph, plan_random_walk
 
     g = load_graph(fake_run)
     walk = plan_random_walk(g, 40.0, seed=1)
@@ -170,7 +170,7 @@ def test_walk_avoids_repeating_edges(fake_run):
 
 def test_walk_follows_the_graph_and_lines_up(fake_run):
     """Consecutive clips differ by the planner's junction transform: predicted root track == written one."""
-    from stmcl.synth import load_graph, plan_random_walk, root_track, synthesize
+    from stmcl.stages.synth import load_graph, plan_random_walk, root_track, synthesize
     from stmcl import floor
 
     g = load_graph(fake_run)
@@ -194,7 +194,7 @@ def test_walk_follows_the_graph_and_lines_up(fake_run):
 def test_junctions_c0_c1_on_snap_output(snapped_run):
     from stmcl.corpus import load_corpus_from_manifest
     from stmcl.run import read_manifest
-    from stmcl.synth import load_graph, placements, plan_random_walk, synthesize
+    from stmcl.stages.synth import load_graph, placements, plan_random_walk, synthesize
     from stmcl.skeleton import forward_kinematics
 
     g = load_graph(snapped_run)
@@ -235,7 +235,7 @@ def test_junction_alignment_is_the_direct_one_on_snap_output(snapped_run):
     alignment of e'’s first pose onto e's last (one per junction), because snapped edges start and end
     exactly at their hubs' common poses."""
     from stmcl import floor
-    from stmcl.synth import load_graph
+    from stmcl.stages.synth import load_graph
 
     g = load_graph(snapped_run)
     w = np.full(len(g.body), 1.0 / len(g.body))
@@ -320,7 +320,7 @@ def test_gif_and_preview(fake_run, tmp_path):
 def test_gif_view_is_not_a_mirror_image():
     """Issue 25 item 1: the GIF's camera is a true view of a Y-up right-handed world: screen right × screen up =
     toward the camera, for any azimuth; points nearer the camera are drawn lower (it looks down on the floor)."""
-    from stmcl.synth.pictures import oblique
+    from stmcl.stages.synth.pictures import oblique
 
     for azimuth in (0.0, 35.0, 120.0):
         basis = oblique(np.eye(3), azimuth, 0.0)  # rows: where +X, +Y, +Z land on the screen
@@ -333,7 +333,7 @@ def test_gif_view_is_not_a_mirror_image():
 
 def test_gif_timing_long_motions():
     """A long motion is shown whole at a lower rate, not cut: the delays add up to its duration."""
-    from stmcl.synth import gif_timing
+    from stmcl.stages.synth import gif_timing
 
     for frames, fps in [(3001, 30.0), (601, 30.0), (2, 30.0), (12001, 120.0)]:
         idx, delays, rate = gif_timing(frames, fps)
@@ -515,7 +515,7 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     runs it: the end reached with nothing of the path left, deviations within a loose guard (the bench
     table has the numbers against the issue's 6 % / 25 %), planning within 1 s per 10 s of motion plus
     the search's start-up."""
-    from stmcl.synth import SynthOptions, shape_paths, synth
+    from stmcl.stages.synth import SynthOptions, shape_paths, synth
 
     if graph == "shared" and not BANDAI_DIR.is_dir():  # its run falls back to the example graph: covered below
         pytest.skip(f"{BANDAI_DIR} absent")
@@ -525,7 +525,7 @@ def test_issue13_paths(graph, shape, request, tmp_path):
     if (graph, shape) in _NOT_YET:
         request.applymarker(pytest.mark.xfail(strict=True, reason="the search does not get past a bend this "
                                               "graph's motions do not turn within half a body height of"))
-    from stmcl.synth import load_graph
+    from stmcl.stages.synth import load_graph
 
     h = load_graph(run).height
     pts = shape_paths(h)[shape]

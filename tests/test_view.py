@@ -58,9 +58,9 @@ def test_packed_positions_round_trip():
     import importlib
     import zlib
 
-    from stmcl.view import ViewError, pack_positions, unpack_positions
+    from stmcl.stages.view import ViewError, pack_positions, unpack_positions
 
-    view = importlib.import_module("stmcl.view")  # the module, which the package's view() function shadows
+    view = importlib.import_module("stmcl.stages.view")
 
     rng = np.random.default_rng(7)
     walk = np.cumsum(rng.normal(0, 3.0, size=(500, 22, 3)), axis=0) + 1e4
@@ -290,8 +290,8 @@ def test_page_panels(browser, example_run, tmp_path):
 def test_page_decodes_what_synth_plays(browser, example_run, tmp_path):
     """The page's decoded joint positions equal view_data's float arrays within half a quantization step (and
     float32 rounding), and its junctions A(e, e') equal synth's (float64 both sides)."""
-    from stmcl.synth import load_graph
-    from stmcl.view import view_data
+    from stmcl.stages.synth import load_graph
+    from stmcl.stages.view import view_data
 
     _open(browser, page(example_run, tmp_path))
     data, arrays = view_data(example_run)
@@ -341,7 +341,7 @@ def test_page_steers_on_the_shared_graph(browser, varied_snap, tmp_path):
 def test_page_lives_whatever_the_names(browser, example_run, tmp_path):
     """Issue 26 item 8: clip and joint names that would end or re-enter the script element, or that look like the
     template's placeholders, leave the page alive: it becomes ready, logs no error and shows the names as text."""
-    from stmcl.view import render_page, view_data
+    from stmcl.stages.view import render_page, view_data
 
     hostile = ["<!--<script>", "</script><b>x", "/*{{JS}}*/", "{{TITLE}}", "/*{{DATA}}*/ & \u2028"]
     data, arrays = view_data(example_run)

@@ -13,10 +13,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .agreement import Peeling
-from .errors import RunError
-from .matchsets import MatchSets, PairMemo, medoid_of
-from .run import read_json
+from ..agreement import Peeling
+from ..errors import RunError
+from ..matchsets import MatchSets, PairMemo, medoid_of
+from ..run import read_json
 
 
 class GraphError(RunError):

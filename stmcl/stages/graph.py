@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .agreement import VELOCITY_WEIGHT, MotionAgreement
-from .context import RunContext
-from .frames import clip_of_frames
-from .graph_picture import LABELS_UP_TO, draw_graph
+from ..agreement import VELOCITY_WEIGHT, MotionAgreement
+from ..context import RunContext
+from ..frames import clip_of_frames
+from ..graph_picture import LABELS_UP_TO, draw_graph
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
-from .matchsets import MatchSets, PairMemo
+from ..matchsets import MatchSets, PairMemo
 
 
 log = logging.getLogger("stmcl")
@@ -137,7 +137,7 @@ def suggest_hubs(run, count: int) -> list[dict]:
 
 def _contacts(ctx: RunContext):
     """Per-frame contact states (for the report) and foot plants (for hub members to agree on), or None."""
-    from .contacts import contact_states, foot_plants
+    from ..contacts import contact_states, foot_plants
 
     model = ctx.contact_model
     if model is None:
@@ -338,7 +338,7 @@ def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> di
 
 def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, options: GraphOptions,
                 motion_bound: float, command: str) -> dict:
-    from ._version import __version__
+    from .._version import __version__
 
     new_id, fps = pruned.new_id, ctx.fps
     component_of = {i: n for n, c in enumerate(pruned.components) for i in c.edges}
@@ -404,8 +404,8 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "", pr
     import os
     import time
 
-    from .lock import stage_lock
-    from .run import atomic_write_json, later_outputs, remove_later_outputs
+    from ..lock import stage_lock
+    from ..run import atomic_write_json, later_outputs, remove_later_outputs
 
     t0 = time.perf_counter()
     options.check()
@@ -502,7 +502,7 @@ def export_graph(graph: dict, path) -> str:
     and name, start and end frame, seconds). Returns the format written."""
     import json
 
-    from .run import atomic_write_text
+    from ..run import atomic_write_text
 
     fmt = export_format(path)
     nodes, edges = export_tables(graph)

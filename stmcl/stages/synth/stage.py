@@ -10,10 +10,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..bvh import Motion, write_bvh
-from ..context import RunContext
-from ..lock import stage_lock
-from ..run import check_outputs, is_inside
+from ...bvh import Motion, write_bvh
+from ...context import RunContext
+from ...lock import stage_lock
+from ...run import check_outputs, is_inside
 from .common import _round, _wrap, check_motion_seconds, SynthError
 from .graph import load_graph
 from .walks import frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize

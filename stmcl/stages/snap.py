@@ -22,15 +22,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import floor
-from .errors import RunError
-from .contacts import ContactModel, find_legs, planted_joints
-from .context import RunContext
+from .. import floor
+from ..errors import RunError
+from ..contacts import ContactModel, find_legs, planted_joints
+from ..context import RunContext
 from .cuts import edges_failing_c1, junction_cuts, junction_checks
 from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
-from .pose import (PoseCodec, PoseParts, apply_floor_transform, quat_average, quat_conj,
+from ..pose import (PoseCodec, PoseParts, apply_floor_transform, quat_average, quat_conj,
                    quat_exp, quat_log, quat_mul)
-from .skeleton import forward_kinematics
+from ..skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
 FADE_SECONDS = 1.0
@@ -279,7 +279,7 @@ class _Snapper:
     def cut_end(self, values: np.ndarray) -> np.ndarray:
         """An edge clip's cloud joints' positions in its first and last three frames, from its channel values as
         its file holds them (:func:`as_written`: the same bits as reading the file back, without parsing it)."""
-        from .bvh import as_written
+        from ..bvh import as_written
 
         # body joints only: static helpers above the motion root do not move with the body
         ends = as_written(values[[0, 1, 2, -3, -2, -1]])  # FK of those frames only: each frame's positions are its own
@@ -367,7 +367,7 @@ _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what fork
 
 def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
     """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
-    from .bvh import Motion, write_bvh
+    from ..bvh import Motion, write_bvh
 
     snapper, common, transform_of, folder = _WORK
     out = []
@@ -415,8 +415,8 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     import shutil
 
-    from .inputs import file_sha256
-    from .run import temp_folder
+    from ..inputs import file_sha256
+    from ..run import temp_folder
 
     run_path, fps = snapper.ctx.path, snapper.fps
     tmp_dir = temp_folder(".clips-partial-", run_path)
@@ -471,8 +471,8 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
     ``keep_failing_cuts``: then the check fails, loudly."""
     import time
 
-    from .lock import stage_lock
-    from .run import atomic_write_json
+    from ..lock import stage_lock
+    from ..run import atomic_write_json
 
     t0 = time.perf_counter()
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)

@@ -9,10 +9,10 @@ import re
 
 import numpy as np
 
-from ..bvh import is_number
-from ..errors import RunError
-from ..inputs import read_input_text
-from ..numfmt import DECIMAL_TEXT
+from ...bvh import is_number
+from ...errors import RunError
+from ...inputs import read_input_text
+from ...numfmt import DECIMAL_TEXT
 
 MAX_MOTION_SECONDS = 3600.0  # the longest motion one synth makes (an hour: 108,000 frames at 30 fps)
 MAX_PATH_POINTS = 10_000  # points of a --path (one a body height apart is 170 m of path)

@@ -8,13 +8,13 @@ from functools import cached_property
 
 import numpy as np
 
-from .. import floor
-from ..bvh import Skeleton, read_bvh
-from ..context import RunContext
-from ..inputs import file_sha256
-from ..run import is_inside
-from ..pose import PoseCodec
-from ..skeleton import forward_kinematics
+from ... import floor
+from ...bvh import Skeleton, read_bvh
+from ...context import RunContext
+from ...inputs import file_sha256
+from ...run import is_inside
+from ...pose import PoseCodec
+from ...skeleton import forward_kinematics
 from .common import _csv_rows, SynthError
 
 
@@ -291,7 +291,7 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     RunContext). ``clips`` (comma-separated shell patterns of clip names) or ``labels`` (a clip,label CSV,
     with ``label``: the labels to keep) keeps only the edges from those clips (see restrict_edges); the
     graph's ``selection`` says how."""
-    from ..corpus import find_motion_root
+    from ...corpus import find_motion_root
 
     ctx = RunContext.of(run)
     gfile = ctx.file("graph.json")

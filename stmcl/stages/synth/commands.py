@@ -6,8 +6,8 @@ import math
 
 import numpy as np
 
-from .. import floor
-from ..bvh import is_number
+from ... import floor
+from ...bvh import is_number
 from .common import _csv_rows, _round, _start_hub, _wrap, number, SynthError
 from .graph import SnappedGraph
 from .walks import Walk

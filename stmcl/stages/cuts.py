@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import floor
+from .. import floor
 
 
 PAIRS_PER_BATCH = 1 << 14  # cuts computed at once: temporaries are [cuts, 3 frames, joints, 3] float64

@@ -20,17 +20,17 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ._version import __version__
-from .contacts import ContactModel, contact_model, contact_states, find_feet
-from .corpus import Corpus
-from .engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
-from .engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
-from .errors import RunError
-from .matches_files import write_matches_files
+from .._version import __version__
+from ..contacts import ContactModel, contact_model, contact_states, find_feet
+from ..corpus import Corpus
+from ..engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
+from ..engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
+from ..errors import RunError
+from ..matches_files import write_matches_files
 
 if TYPE_CHECKING:
-    from .images import Overview
-    from .tiles import TileJob
+    from ..images import Overview
+    from ..tiles import TileJob
 
 log = logging.getLogger(__name__)
 QUANTILES_REPORTED = (0.001, 0.01, 0.05, 0.1, 0.25, 0.5)
@@ -163,9 +163,9 @@ class CorpusOptions:
 
     def load(self, corpus_paths, progress=None):
         """(corpus, cloud spec) of BVH folders or files; ``progress`` wraps the files as they are read."""
-        from .axes import length_scale
-        from .clouds import make_spec
-        from .corpus import load_corpus
+        from ..axes import length_scale
+        from ..clouds import make_spec
+        from ..corpus import load_corpus
 
         joints = self.joints
         if isinstance(joints, str):
@@ -189,7 +189,7 @@ class EngineOptions:
 
     def check(self) -> None:
         """EngineError for a tile side no engine can use: checked before the corpus loads."""
-        from .engine import EngineError
+        from ..engine import EngineError
 
         if self.tile is not None and self.tile < MIN_TILE:
             raise EngineError(f"--tile must be at least {MIN_TILE} frames (smaller tiles cost more than they save), "
@@ -197,7 +197,7 @@ class EngineOptions:
 
     def make(self):
         """The engine (OpenCL imported only here); EngineError for a bad choice."""
-        from .engine import get_engine
+        from ..engine import get_engine
 
         self.check()
         return get_engine(self.engine, device=self.device, host_budget=int(self.memory_budget) << 20, tile=self.tile)
@@ -262,10 +262,10 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
     engines (default: ``engine``'s kind on the default device). ``release_corpus``: the corpus is this run's
     alone, and its samples go once the features are made (:meth:`Corpus.release_samples`).
     """
-    from .cluster import open_client
-    from .lock import RunLock
-    from .run import RunFolder
-    from .tiles import TileStore, compute_tiles
+    from ..cluster import open_client
+    from ..lock import RunLock
+    from ..run import RunFolder
+    from ..tiles import TileStore, compute_tiles
 
     images, gap = _checked_options(options, spec, corpus.frames)
     cluster = (open_client(options.workers, options.scheduler, options.connect_timeout)
@@ -324,9 +324,9 @@ def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, g
              timings: dict) -> _Prepared:
     """Features, contact model and states, the threshold resolved from a sample, the TileJob, the Overview
     and the tiles' key: all a tile's values depend on, so the key can tell which saved tiles still fit."""
-    from .clouds import make_features
-    from .images import Overview
-    from .tiles import TileJob, run_key
+    from ..clouds import make_features
+    from ..images import Overview
+    from ..tiles import TileJob, run_key
 
     t = time.perf_counter()
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
@@ -354,9 +354,9 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
     """Every output into RUN's partial folder, moved into RUN when all are complete (a failure leaves RUN
     as it was); return the manifest. The clip-pair images are opened first: ``tile_stage`` fills them as
     the tiles arrive, so no tile is kept until the end."""
-    from .images import BlockImages, MatchMarks, preload_matplotlib
-    from .run import atomic_write_json
-    from .tiles import Merger
+    from ..images import BlockImages, MatchMarks, preload_matplotlib
+    from ..run import atomic_write_json
+    from ..tiles import Merger
 
     job, overview = prepared.job, prepared.overview
     partial = folder.begin()
@@ -414,7 +414,7 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
 def output_checksums(folder, names) -> dict:
     """The SHA-256 of each named file that ``folder`` holds, by name: recorded in the manifest, checked by the
     stages that read them (a matches file or an image changed after the match is refused, not read)."""
-    from .inputs import file_sha256
+    from ..inputs import file_sha256
 
     return {name: file_sha256(os.path.join(folder, name)) for name in names
             if os.path.exists(os.path.join(folder, name))}
@@ -448,7 +448,7 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: MatchTally, r
     return the manifest's image list."""
     import os
 
-    from .images import write_exr, write_preview_png
+    from ..images import write_exr, write_preview_png
 
     image_list = blocks.finish() if blocks is not None else []
     if overview is not None:
@@ -525,10 +525,10 @@ def clean_leftovers(run_path) -> list[str]:
     import json
     import shutil
 
-    from .errors import RunError
-    from .lock import RunLock
-    from .run import RunFolder
-    from .tiles import TILES_DIR
+    from ..errors import RunError
+    from ..lock import RunLock
+    from ..run import RunFolder
+    from ..tiles import TILES_DIR
 
     try:
         lock = RunLock(run_path, "stmcl match (cleaning up)").acquire()  # takes over a stale lock, and says so
@@ -562,7 +562,7 @@ def _remove_if_unused(run_path, remove_folder: bool) -> None:
     """A run that failed before its first tile leaves no tile folder, nor a run folder it created, behind."""
     import shutil
 
-    from .tiles import TILES_DIR
+    from ..tiles import TILES_DIR
 
     tiles = os.path.join(os.fspath(run_path), TILES_DIR)
     if os.path.isdir(tiles) and not any(n.endswith(".tile") for _, _, fs in os.walk(tiles) for n in fs):

@@ -7,10 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import floor
-from ..bvh import Motion
-from ..pose import PoseCodec, apply_floor_transform
-from ..skeleton import forward_kinematics
+from ... import floor
+from ...bvh import Motion
+from ...pose import PoseCodec, apply_floor_transform
+from ...skeleton import forward_kinematics
 from .common import _start_hub, SynthError
 from .graph import SnappedGraph, root_floor_track
 

@@ -7,8 +7,8 @@ import os
 
 import numpy as np
 
-from ..bvh import Skeleton
-from ..images import pyplot
+from ...bvh import Skeleton
+from ...images import pyplot
 from .common import SynthError
 from .graph import SnappedGraph
 
@@ -75,7 +75,7 @@ def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, ta
         a.set_xlabel("along travel", fontsize=7)
         a.set_title(f"{n + 1}: {f / g.fps:.1f} s", fontsize=8)
     fig.tight_layout()
-    from ..run import atomic_save_figure
+    from ...run import atomic_save_figure
 
     atomic_save_figure(fig, path, format=image_format(path, "--preview"))
 
@@ -174,7 +174,7 @@ def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
     out = io.BytesIO()
     images[0].save(out, format="GIF", save_all=True, append_images=images[1:], duration=[int(d) for d in delays],
                    loop=0)
-    from ..run import atomic_write_bytes
+    from ...run import atomic_write_bytes
 
     atomic_write_bytes(path, out.getvalue())
     return {"frames": len(idx), "fps": round(rate, 4), "seconds": round(float(np.sum(delays)) / 1000, 3)}

@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 
-from .. import floor
+from ... import floor
 from .common import _backtrack, _dedup, _expand_all, _start_hub, _wrap, check_motion_seconds, SynthError
 from .graph import SnappedGraph
 from .walks import Walk, walk_frames

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import floor
+from ... import floor
 from .common import (MAX_PATH_POINTS, _backtrack, _dedup, _expand_all, _nth_in_group, _start_hub, _wrap,
                      read_points_csv, SynthError)
 from .graph import SnappedGraph

@@ -3,7 +3,7 @@
 The page carries everything inline (script, style, data; no network, no server): the skeleton, every
 edge's snapped clip as global joint positions in its native place, each edge's ``arrive`` and ``leave``
 transforms (the junction alignment A(e, e') = arrive[e] · leave[e']⁻¹ exactly as
-:func:`stmcl.synth.placements` composes them), hub members aligned to their medoid with the common pose, the
+:func:`stmcl.stages.synth.placements` composes them), hub members aligned to their medoid with the common pose, the
 distance overview (when the run has one) and any BVH motions given with ``--motion``.
 
 Joint positions travel quantized (POSITION_STEPS steps per body height, under a millimetre for a person),
@@ -25,10 +25,10 @@ from importlib import resources
 
 import numpy as np
 
-from . import floor
-from .context import RunContext
-from .errors import RunError
-from .images import pyplot
+from .. import floor
+from ..context import RunContext
+from ..errors import RunError
+from ..images import pyplot
 
 log = logging.getLogger("stmcl")
 
@@ -145,9 +145,9 @@ def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
     most ``limit`` pixels a side), with the frames each pixel stands for and the clips' first frames."""
     import io
 
-    from .images import min_pool, read_exr
+    from ..images import min_pool, read_exr
 
-    from .run import check_recorded
+    from ..run import check_recorded
 
     path = os.path.join(run, "distances", "overview.exr")
     if not os.path.isfile(path):
@@ -178,8 +178,8 @@ def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
 
 def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.ndarray]:
     """A BVH file's joint positions [F, J, 3] and what the page needs to draw it (its own skeleton)."""
-    from .bvh import read_bvh
-    from .skeleton import forward_kinematics
+    from ..bvh import read_bvh
+    from ..skeleton import forward_kinematics
 
     try:
         m = read_bvh(path)
@@ -273,8 +273,8 @@ def render_page(data: dict, arrays: dict) -> str:
 def write_view(run, output=None, motions=()) -> dict:
     """Write RUN's page (default RUN/view.html; RUN a folder or a RunContext) atomically; a summary of what
     it holds."""
-    from .lock import stage_lock
-    from .run import atomic_write_text, check_outputs, is_inside
+    from ..lock import stage_lock
+    from ..run import atomic_write_text, check_outputs, is_inside
 
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
     output = os.fspath(output) if output else os.path.join(run_path, "view.html")

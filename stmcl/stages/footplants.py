@@ -7,9 +7,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .contacts import Leg, plant_intervals
-from .pose import PoseCodec, PoseParts, quat_exp
-from .skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
+from ..contacts import Leg, plant_intervals
+from ..pose import PoseCodec, PoseParts, quat_exp
+from ..skeleton import forward_kinematics, matrix_from_quat, quat_from_matrix
 
 BLEND_FRAMES = 3
 HUB_EASE_FRAMES = 3  # foot corrections ease in over this many frames from a hub frame
