@@ -44,7 +44,6 @@ log = logging.getLogger("stmcl")
 TILE_FORMAT = 2  # 2: int32 frames, raw arrays behind a JSON header
 TILE_MAGIC = b"STMCL-TILE\x01\n"
 TILES_DIR = ".tiles"
-TEST_DELAY_ENV = "STMCL_TEST_TILE_DELAY"  # seconds slept per tile (tests: make runs slow enough to interrupt)
 
 
 # --- the task unit ----------------------------------------------------------------------------
@@ -119,9 +118,6 @@ class TileResult:
 
 def tile_result(found, job: TileJob, index: int) -> TileResult:
     """A TileResult from one tile's TileFindings: its candidates, overview minima and clip-pair pieces."""
-    delay = float(os.environ.get(TEST_DELAY_ENV) or 0)
-    if delay > 0:
-        time.sleep(delay)
     m = found.matches
     res = TileResult(index, m.rows, m.cols, m.distance, list(found.pooled))
     if found.tile is not None:

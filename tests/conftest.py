@@ -119,6 +119,18 @@ def opencl_engine(request):
 STMCL = Path(sys.executable).parent / "stmcl"  # the console script of the installed package
 
 
+def slow_tiles_env(delay: float = 0.0, env: dict | None = None) -> dict:
+    """The environment for a stmcl process whose every tile sleeps ``delay`` seconds (none when 0): a run slow
+    enough to interrupt. tests/slow_tiles/sitecustomize.py does it, outside the package."""
+    env = dict(os.environ if env is None else env)
+    env.pop("STMCL_TEST_TILE_DELAY", None)
+    if delay:
+        env["STMCL_TEST_TILE_DELAY"] = str(delay)
+        here = str(Path(__file__).resolve().parent / "slow_tiles")
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (here, env.get("PYTHONPATH")) if p)
+    return env
+
+
 def stmcl(*args, timeout=300, **kw) -> subprocess.CompletedProcess:
     """Run the `stmcl` console script as a user would (a separate process, no stdin)."""
     if not STMCL.exists():

@@ -1,6 +1,6 @@
 """Tiles on Dask, resumable runs and the run lock (issue 8): loopback only, every test bounded in time.
 
-The mini corpus with 64-frame tiles gives 10 tiles; ``STMCL_TEST_TILE_DELAY`` (seconds per tile)
+The mini corpus with 64-frame tiles gives 10 tiles; ``slow_tiles_env(delay)`` (seconds per tile, conftest)
 slows a run down enough to kill it, or one of its workers, in the middle of its distance stage.
 Tests that need Dask skip (with the reason) where the ``cluster`` extra is not installed.
 """
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import MINI_DIR
+from conftest import MINI_DIR, slow_tiles_env
 
 STMCL = Path(sys.executable).parent / "stmcl"
 HAVE_DASK = all(importlib.util.find_spec(m) is not None for m in ("dask", "distributed"))
@@ -54,11 +54,7 @@ def _need_mini():
 
 
 def _env(delay: float = 0.0) -> dict:
-    env = dict(os.environ)
-    env.pop("STMCL_TEST_TILE_DELAY", None)
-    if delay:
-        env["STMCL_TEST_TILE_DELAY"] = str(delay)
-    return env
+    return slow_tiles_env(delay)
 
 
 def stmcl(*args, timeout=120, delay=0.0) -> subprocess.CompletedProcess:

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from conftest import (BANDAI_DIR, MINI_DIR, STMCL, opencl_device, opencl_device_params, opencl_devices_that_build,
-                      requires_corpus, run_ok, stmcl)
+                      requires_corpus, run_ok, slow_tiles_env, stmcl)
 
 MANIFEST_KEYS = ("version", "command", "clips", "joints", "fps", "window_half", "weights", "threshold",
                  "device", "timings", "counts", "images")
@@ -397,7 +397,7 @@ def test_sigkill_then_rerun(bandai_run, tmp_path):
     if not STMCL.exists():
         pytest.skip(f"console script {STMCL} not installed")
     run = tmp_path / "RUN"
-    slow = dict(os.environ, STMCL_TEST_TILE_DELAY="0.05")  # 78 tiles: ≥ 4 s in the distance stage on any machine
+    slow = slow_tiles_env(0.05)  # 78 tiles: ≥ 4 s in the distance stage on any machine
     proc = subprocess.Popen([str(STMCL), "match", str(BANDAI_DIR), "--threshold", "q0.01", "-o", str(run)],
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=slow)
     try:
