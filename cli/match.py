@@ -6,7 +6,7 @@ import sys
 
 import click
 
-from stmcl.stages.match import CSV_AUTO_MAX_ROWS, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
+from stmcl.stages.match import CSV_AUTO_MAX_ROWS, IMAGES, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
 
 from .numbers import integer, number
 from .options import corpus_options, engine_options, progress_bar
@@ -32,7 +32,7 @@ log = logging.getLogger("stmcl")
               help="Keep only matches whose foot-contact states agree.")
 @click.option("--feet", default=None, metavar="L=JOINT,…;R=JOINT,…",
               help="Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' (default: found by name).")
-@click.option("--images", type=click.Choice(["auto", "all", "overview", "none"]), default="auto",
+@click.option("--images", type=click.Choice(IMAGES), default="auto",
               show_default=True, help="Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.")
 @click.option("--matches-format", type=click.Choice(MATCHES_FORMATS), default="auto", show_default=True,
               help="matches.parquet (what graph reads) always; matches.csv too: both, or auto (up to "

@@ -9,6 +9,7 @@ from stmcl.axes import UNITS_IN_CM, UP_AXES
 from stmcl.clouds import TAPERS
 from stmcl.engine import ENGINES
 from stmcl.engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
+from stmcl.skeleton import POSITION_MODES
 
 
 def corpus_options(f):
@@ -16,7 +17,7 @@ def corpus_options(f):
     decorators = [
         click.option("--fps", default="30", show_default=True, metavar="FPS|native",
                      help="Resample every clip to FPS frames per second, or keep the files' rate: 'native'."),
-        click.option("--position-channels", type=click.Choice(["replace", "add"]), default="replace",
+        click.option("--position-channels", type=click.Choice(POSITION_MODES), default="replace",
                      show_default=True, help="Whether position channels replace OFFSET (most exporters) or add to it."),
         click.option("--skip-mismatched", is_flag=True, help="Skip files whose skeleton differs, with a warning."),
         click.option("--up", type=click.Choice(UP_AXES), default="y", show_default=True,
