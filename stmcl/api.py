@@ -15,7 +15,8 @@ says so), the distance D and the threshold T in squared corpus units; angles are
 commands, ``heading_tolerance``; heading 0 faces +Z, 90 faces +X).
 
 The stage modules live in :mod:`stmcl.stages` (``stmcl.match`` is this function, ``stmcl.stages.match``
-its module, which nothing shadows). What is slow to import (pyopencl, matplotlib, scipy, dask) loads only when a stage needs it.
+its module, which nothing shadows). What is slow to import (pyopencl, matplotlib, scipy, dask) loads only
+when a stage needs it.
 """
 
 from __future__ import annotations

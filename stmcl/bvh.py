@@ -372,5 +372,5 @@ def write_bvh(path, motion: Motion, precision: int = 9, fsync: bool = True) -> N
     atomic_write_bytes(path, format_bvh(motion, precision).encode("utf-8"), fsync)
 
 
-__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "as_written", "format_bvh", "is_number", "read_bvh", "write_bvh", "ALL_CHANNELS",
-           "POSITION_CHANNELS", "ROTATION_CHANNELS"]
+__all__ = ["BvhError", "Joint", "Motion", "Skeleton", "as_written", "format_bvh", "is_number", "read_bvh", "write_bvh",
+           "ALL_CHANNELS", "POSITION_CHANNELS", "ROTATION_CHANNELS"]

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from conftest import corpus_params
-from stmcl.bvh import BvhError, Joint, Motion, Skeleton, format_bvh, read_bvh, write_bvh
+from stmcl.bvh import BvhError, Joint, Motion, Skeleton, as_written, format_bvh, read_bvh, write_bvh
 
 # --------------------------------------------------------------------------------------------
 # a small synthetic file, written as lines so tests can name line numbers exactly
@@ -256,11 +256,14 @@ def test_round_trip_full_precision_values(tmp_path):
     rng = np.random.default_rng(42)
     a = read_bvh(write(tmp_path, text_of(ANY_CHANNELS)))
     a.values = rng.normal(0, 100, (7, a.skeleton.channel_count)) * 10.0 ** rng.integers(-8, 4, (7, 12))
+    a.values[0, :3] = [-0.0, 0.0, -1e-300]
     a.skeleton.joints[1].offset = np.array([1 / 3, -2 / 7, 1e-7 / 3])
     for precision, rtol in [(9, 5e-9), (15, 5e-15)]:
         path = tmp_path / f"p{precision}.bvh"
         write_bvh(path, a, precision=precision)
         assert_same_motion(a, read_bvh(path), rtol=rtol)
+        # snap measures its cuts on as_written instead of reading each clip back: the file's values to the bit
+        np.testing.assert_array_equal(as_written(a.values, precision), read_bvh(path).values)
 
 
 def test_round_trip_no_channels_at_all(tmp_path):
