@@ -10,12 +10,15 @@
  *   (A + iB)(i + 1, j + 1) = (A + iB)(i, j) + conj(E_i) E_j − conj(L_i) L_j − T conj(δ_i) δ_j
  * with L_i = d_i,0 (first frame), E_i = m(frame after the window) − centroid_i, δ_i = centroid_{i+1} − centroid_i.
  *
- * Anchors make every value independent of the tiling (bit for bit): a pair (i, j) restarts
- * (direct T-term sum) when i ≡ 0 (mod R) (absolute row index), when i or j is the first window
- * of its clip, or j = 0; otherwise it slides from (i − 1, j − 1). So float32 drift is bounded by
- * R steps, and each pair's value is a function of the pair alone. The host computes P from row
- * ra = r0 − r0 mod R and column ca = max(0, c0 − R + 1) (the anchors of the tile's pairs).
- * Work-item: a strip of R rows sb … sb + R − 1 (sb ≡ 0 mod R) and, at step k (row sb + k), the 8
+ * Anchors make every value independent of the tiling and of where the clips lie in the corpus (bit
+ * for bit): a pair (i, j) restarts (direct T-term sum) when i starts a strip — i − s ≡ 0 (mod R),
+ * s the first window of i's clip —, when j is the first window of its clip, or j = 0; otherwise it
+ * slides from (i − 1, j − 1). So float32 drift is bounded by R steps, and each pair's value is a
+ * function of the two clips and the frames' places in them alone (a clip added before them changes
+ * no bit: what lets `stmcl match --update` reuse old distances). ``strips`` lists every strip's
+ * first row (the host's, from the extended starts) and then the row count; the tile's strips are
+ * strips[s0 …]. The host computes P from row ra = strips[s0] and column ca = max(0, c0 − R + 1).
+ * Work-item: a strip of ≤ R rows sb … (one clip's, sb = strips[s0 + gid1]) and, at step k (row sb + k), the 8
  * columns c0 + a + k … + 7 (a parallelogram along the diagonal; a = 8·gid0 − 8·AL may be negative
  * to cover the tile's left columns). Rows before r0 and lanes outside [c0, c0 + nc) are computed
  * (anchor history, or on extrapolated addresses: P and the column arrays have margins) but never
@@ -72,14 +75,15 @@ __kernel void window_slide(__global const float *P, const int poff, const int nf
                            __global const float *rw,
                            __global const int *ce, __global const float *cw, const int cstride,
                            const int T, const float w,
-                           const int r0, const int nr, const int ra, const int F0,
+                           const int r0, const int nr, __global const int *strips, const int s0, const int F0,
                            const int c0, const int nc, const int ca, const int G0,
                            __global float *D, const int dpitch, const int upper)
 {
     const int a = (int)get_global_id(0) * 8 - 8 * AL;   /* lane 0's column at step 0, tile-relative */
-    const int sb = ra + (int)get_global_id(1) * R;       /* the strip's first row (absolute, ≡ 0 mod R) */
+    const int s = s0 + (int)get_global_id(1);
+    const int sb = strips[s];                            /* the strip's first row (absolute) */
     if (sb >= r0 + nr || a >= nc) return;
-    const int ns = IMIN(R, r0 + nr - sb);
+    const int ns = IMIN(strips[s + 1], r0 + nr) - sb;
     if (a + ns + 6 < 0) return;
     if (upper && sb > c0 + a + 7) return;                /* i − j = sb − (c0 + a) − lane on every step */
     const int plane = nf * pitch;

@@ -589,3 +589,33 @@ def test_stmcl_devices_cli():
     from stmcl.cli import main
     runner = CliRunner()
     _check_devices_output(runner.invoke(main, ["devices"]), runner.invoke(main, ["devices", "--json"]))
+
+
+def test_a_clip_pairs_distances_do_not_depend_on_where_the_clips_lie(tiling_subset, opencl_engine):
+    """The same clips after a 37-frame clip (their frames shifted by 37 ≢ 0 mod 16, the slide's strip) and in
+    another order give the same float32 bits for every pair of frames on the OpenCL engine: what `stmcl match
+    --update` relies on when it keeps old distances and computes only those of added clips. (The numpy engine's
+    BLAS products are not: their bits follow the tile's shape, and an update on it recomputes every pair.)"""
+    from stmcl.clouds import make_features
+
+    fa, spec = tiling_subset["fa"], tiling_subset["spec"]
+    engine = opencl_engine
+    pos = np.stack([fa.ux, np.zeros_like(fa.ux), fa.uz], axis=2)  # any positions do; only their layout moves
+    rng = np.random.default_rng(3)
+    pos = pos + rng.normal(0, 3, pos.shape)
+    counts = [57, 41, 90, 33]  # four clips of the subset's frames, lengths ≢ 0 mod 16
+    pos = pos[:sum(counts)]
+    starts = np.r_[0, np.cumsum(counts)]
+    clips = [pos[starts[k]:starts[k + 1]] for k in range(4)]
+    extra = rng.normal(0, 20, (37,) + pos.shape[1:])
+    base = engine.matrix(make_features(pos, counts, spec))
+    order = [0, 3, 1, 2]
+    moved_pos = np.concatenate([extra] + [clips[k] for k in order])
+    moved = engine.matrix(make_features(moved_pos, [37] + [counts[k] for k in order], spec))
+    at = {k: 37 + sum(counts[o] for o in order[:order.index(k)]) for k in range(4)}
+    for a in range(4):
+        for b in range(4):
+            old = base[starts[a]:starts[a + 1], starts[b]:starts[b + 1]]
+            new = moved[at[a]:at[a] + counts[a], at[b]:at[b] + counts[b]]
+            if (a <= b) == (order.index(a) <= order.index(b)):  # the row clip before the column clip in both
+                assert np.array_equal(old, new), (a, b, float(np.max(np.abs(old - new))))

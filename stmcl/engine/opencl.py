@@ -99,7 +99,8 @@ class _DeviceFeatures:
             mf = cl.mem_flags
             buf = lambda a: cl.Buffer(self._ctx, mf.READ_ONLY | mf.COPY_HOST_PTR, hostbuf=np.ascontiguousarray(a))
             rs = (self.win_rows[0], self.win_rows[1], self.win_rows[2], buf(rw.astype(np.float32)))
-            self.slide = (rs, (buf(ce), buf(cw), stride))
+            strips = WindowSlideKernel.strip_starts(self.ext_start)
+            self.slide = (rs, (buf(ce), buf(cw), stride), (strips, buf(strips)))
         return self.slide
 
 
@@ -229,7 +230,12 @@ class OpenCLEngine(Engine):
         upper = symmetric and c0 >= r0 and c1 >= r1 and c0 < r1
         # extended-frame ranges of the tile's windows (starts increase with the window index);
         # window_slide also needs its pairs' anchors, up to R − 1 rows and columns before the tile
-        ra, ca = self.slide.anchors(r0, c0) if self._uniform is not None else (r0, c0)
+        ra, ca = r0, c0
+        if self._uniform is not None:
+            rs, _, (strips, strips_buf) = da.slide_data(self.slide.OFF)
+            _, cs, _ = db.slide_data(self.slide.OFF)
+            s0, s1, ca = self.slide.anchors(strips, r0, r1, c0)
+            ra = int(strips[s0])
         F0, F1 = int(da.ext_start[ra]), int(da.ext_start[r1 - 1]) + T
         G0, G1 = int(db.ext_start[ca]), int(db.ext_start[c1 - 1]) + T
         nf, ng = F1 - F0, G1 - G0
@@ -243,10 +249,8 @@ class OpenCLEngine(Engine):
         self.products(self.queue, da.row_frames, db.col_frames, J, F0, nf, G0, ng, db.col_stride, pitch, P, poff,
                       upper=upper)
         if self._uniform is not None:
-            rs, _ = da.slide_data(self.slide.OFF)
-            _, cs = db.slide_data(self.slide.OFF)
-            self.slide(self.queue, P, poff, nf, pitch, rs, cs, T, self._uniform, r0, nr, ra, F0, c0, nc, ca, G0,
-                       D, nc, upper=upper)
+            self.slide(self.queue, P, poff, nf, pitch, rs, cs, T, self._uniform, r0, nr, strips_buf, s0, s1, F0,
+                       c0, nc, ca, G0, D, nc, upper=upper)
         else:
             self.window(self.queue, P, poff, nf, pitch, da.win_rows, db.win_cols, self._wt, T,
                         r0, nr, F0, c0, nc, G0, db.win_stride, D, nc, upper=upper)

@@ -230,29 +230,47 @@ class WindowSlideKernel(_Kernel):
 
     file, entry = "window_slide.cl", "window_slide"
     ARGS = ("P poff:int nf:int pitch:int re rdx rdz rw ce cw cstride:int T:int w:float "
-            "r0:int nr:int ra:int F0:int c0:int nc:int ca:int G0:int D dpitch:int upper:int")
+            "r0:int nr:int strips s0:int F0:int c0:int nc:int ca:int G0:int D dpitch:int upper:int")
     R, COLS, OFF = 16, 8, 32
 
     def __init__(self, ctx, device):
         super().__init__(ctx, device, {"R": self.R, "OFF": self.OFF})
         self.left = (self.R + 6) // 8  # extra lane blocks left of the tile (a < 0)
 
-    def anchors(self, r0: int, c0: int) -> tuple[int, int]:
-        """First row and column whose frames P must hold for a tile at (r0, c0): the pairs' anchors."""
-        return r0 - r0 % self.R, max(0, c0 - (self.R - 1))
+    PAD = 1024  # sentinel entries after the strip table: work-items of a rounded-up grid read one and stop
 
-    def __call__(self, queue, P, poff, nf, pitch, rs, cs, T, w, r0, nr, ra, F0, c0, nc, ca, G0, out, dpitch,
-                 local0=16, upper=False):
+    @classmethod
+    def strip_starts(cls, ext_start: np.ndarray) -> np.ndarray:
+        """Every strip's first row: each clip's (a clip starts where the extended starts jump) and every
+        R rows after it in that clip; then the row count, PAD + 1 times (window_slide.cl's ``strips``)."""
+        n = len(ext_start)
+        first = np.ones(n, dtype=bool)
+        first[1:] = np.diff(ext_start) != 1
+        clip_start = np.maximum.accumulate(np.where(first, np.arange(n), 0))
+        starts = np.nonzero((np.arange(n) - clip_start) % cls.R == 0)[0]
+        return np.concatenate([starts, np.full(cls.PAD + 1, n)]).astype(np.int32)
+
+    def anchors(self, strips: np.ndarray, r0: int, r1: int, c0: int) -> tuple[int, int, int]:
+        """(s0, s1, ca) for a tile of rows r0 … r1 − 1 from column c0: its strips are strips[s0:s1]; P must
+        hold rows from strips[s0] and columns from ca (the pairs' anchors)."""
+        s0 = int(np.searchsorted(strips, r0, side="right")) - 1
+        s1 = int(np.searchsorted(strips, r1, side="left"))
+        return s0, s1, max(0, c0 - (self.R - 1))
+
+    def __call__(self, queue, P, poff, nf, pitch, rs, cs, T, w, r0, nr, strips, s0, s1, F0, c0, nc, ca, G0, out,
+                 dpitch, local0=16, upper=False):
         """rs: (extended starts, dx, dz, rw); cs: (extended starts, cw, cw stride), both from
-        _DeviceFeatures.slide_data; P holds rows from ra and columns from ca (anchors())."""
+        _DeviceFeatures.slide_data; strips: its strip table (buffer) and the tile's strips s0 … s1 − 1;
+        P holds rows from the first strip's start and columns from ca (anchors())."""
         local = self.local_2d(local0)
-        gsize = (round_up(self.left + (nc + self.COLS - 1) // self.COLS, local[0]),
-                 round_up((r0 + nr - ra + self.R - 1) // self.R, local[1]))
+        gsize = (round_up(self.left + (nc + self.COLS - 1) // self.COLS, local[0]), round_up(s1 - s0, local[1]))
+        if gsize[1] - (s1 - s0) > self.PAD:
+            raise ValueError("window_slide: a local size beyond the strip table's padding")
         re, rdx, rdz, rw = rs
         ce, cw, cstride = cs
         return self.enqueue(queue, gsize, local, P=P, poff=poff, nf=nf, pitch=pitch, re=re, rdx=rdx, rdz=rdz, rw=rw,
-                            ce=ce, cw=cw, cstride=cstride, T=T, w=w, r0=r0, nr=nr, ra=ra, F0=F0, c0=c0, nc=nc, ca=ca,
-                            G0=G0, D=out, dpitch=dpitch, upper=int(upper))
+                            ce=ce, cw=cw, cstride=cstride, T=T, w=w, r0=r0, nr=nr, strips=strips, s0=s0, F0=F0,
+                            c0=c0, nc=nc, ca=ca, G0=G0, D=out, dpitch=dpitch, upper=int(upper))
 
 
 class PairAlignmentKernel(_Kernel):
