@@ -17,9 +17,9 @@ log = logging.getLogger("stmcl")
 
 @click.command("match")
 @click.argument("corpus", nargs=-1, required=True, type=click.Path())
-@click.option("--threshold", "-t", required=True, metavar="D|qQUANTILE",
+@click.option("--threshold", "-t", default=None, metavar="D|qQUANTILE",
               help="Match threshold: an absolute D (squared corpus units, e.g. cm²) or a quantile of the "
-                   "distances such as q0.01.")
+                   "distances such as q0.01. Needed, except with --update (the run's own D is kept).")
 @click.option("-o", "--output", "run", required=True, type=click.Path(), metavar="RUN", help="Run folder to write.")
 @corpus_options
 @engine_options
@@ -40,6 +40,10 @@ log = logging.getLogger("stmcl")
 @click.option("--seed", type=integer(min=0), default=0, show_default=True, metavar="N",
               help="Seed of the pair sample for quantiles.")
 @click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
+@click.option("--update", is_flag=True,
+              help="Bring the finished run in RUN up to date with CORPUS: pairs of unchanged clips (by content) are "
+                   "kept, those of added and changed clips computed, removed clips dropped; the run's threshold D is "
+                   "kept. Makes a new run when RUN has none; changes nothing when nothing changed.")
 @click.option("--workers", type=integer(), default=None, metavar="N",
               help="Compute the tiles on a Dask LocalCluster of N worker processes on this machine "
                    "(needs the cluster extra: pip install 'stmcl[cluster]').")
@@ -66,17 +70,26 @@ def command(ctx, corpus, run, as_json, **params):
         manifest = match_corpus(corpus, run, options, corpus_settings, engine_settings,
                                 command=" ".join(["stmcl"] + sys.argv[1:]), progress=wrap, load_progress=loading)
     th = manifest["threshold"]
+    update = manifest.get("update")
     summary = {"run": run, "threshold": th["value"], "threshold_given": th["given"], "quantiles": th["quantiles"],
                "counts": manifest["counts"], "tiles": manifest["tiles"], "timings": manifest["timings"],
                "device": manifest["device"],
                "paths": {"manifest": f"{run}/manifest.json", "matches": f"{run}/matches.parquet",
                          "matches_csv": f"{run}/matches.csv" if manifest["outputs"]["matches_csv"] else None,
                          "preview": f"{run}/overview.png" if manifest["outputs"]["preview"] else None}}
+    if params["update"]:
+        summary["update"] = update or {"up_to_date": False, "new_run": True}
     _log_details(manifest)
     if as_json:
         click.echo(json.dumps(summary, indent=2))
     elif not quiet:
+        if update and update.get("up_to_date"):
+            click.echo(f"{run} is up to date: the same {manifest['counts']['clips']} files (SHA-256) and options; "
+                       "nothing rewritten", err=True)
+            return
         _print_summary(manifest, run)
+        if update:
+            _print_update(update)
 
 
 def _print_summary(manifest: dict, run) -> None:
@@ -89,6 +102,19 @@ def _print_summary(manifest: dict, run) -> None:
     if tl["reused"]:
         click.echo(f"tiles: {tl['reused']} of {tl['count']} reused from an interrupted run, "
                    f"{tl['computed']} computed", err=True)
+
+
+def _print_update(update: dict) -> None:
+    names = lambda key: f"{len(update[key])} {key}" + (f" ({', '.join(update[key][:3])}"
+                                                      f"{', …' if len(update[key]) > 3 else ''})" if update[key] else "")
+    total = update["pairs_computed"] + update["pairs_reused"]
+    click.echo(f"update: {names('added')}, {names('changed')}, {names('removed')}; {update['reused_clips']} clips "
+               f"kept their pairs: {update['pairs_computed']:,} of {total:,} frame pairs computed", err=True)
+    if update["moved"]:
+        click.echo(f"update: {names('moved')} recomputed too: same files, but their window features or foot-contact "
+                   "states moved with the corpus (its contact floor and limits are the whole corpus's)", err=True)
+    if update["all_computed_because"]:
+        click.echo(f"update: every pair was computed: {update['all_computed_because']}", err=True)
 
 
 def _log_details(manifest: dict) -> None:

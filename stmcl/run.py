@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import os
 import tempfile
 
@@ -109,7 +110,6 @@ def later_outputs(run_path, stage: str) -> list[str]:
 
 def remove_later_outputs(run_path, stage: str) -> list[str]:
     """Remove what later stages made from ``stage``'s old outputs (rerun with --force), and say so."""
-    import logging
     import shutil
 
     gone = later_outputs(run_path, stage)
@@ -211,27 +211,50 @@ class RunFolder:
             if name.startswith(".partial-"):
                 pid = name.split("-")[1]
                 if not (pid.isdigit() and pid_alive(int(pid))):
-                    shutil.rmtree(os.path.join(self.path, name), ignore_errors=True)
-                    gone.append(os.path.join(self.path, name))
+                    partial = os.path.join(self.path, name)
+                    if os.path.exists(os.path.join(partial, self.COMMITTING)):
+                        self._move_in(partial)  # killed while moving its outputs in: finish that, don't undo it
+                        logging.getLogger(__name__).warning("finished moving in the outputs of %s, a run killed "
+                                                            "while it moved them", partial)
+                    shutil.rmtree(partial, ignore_errors=True)
+                    gone.append(partial)
         return gone
 
+    COMMITTING = ".committing"  # in a partial folder: its outputs are complete and being moved into RUN
+
     def commit(self, names: list[str]) -> None:
-        """Move the named outputs from the partial folder into RUN; manifest.json last."""
+        """Move the named outputs from the partial folder into RUN; manifest.json last. A marker written first
+        lets the next run finish a commit that a kill interrupted (:meth:`remove_dead_partials`)."""
         import shutil
 
+        made = {n: os.path.lexists(os.path.join(self.partial, n)) for n in names}
+        atomic_write_text(os.path.join(self.partial, self.COMMITTING),
+                          "".join(f"{'made' if m else 'none'} {n}\n" for n, m in made.items()))
+        self._move_in(self.partial)
+        shutil.rmtree(self.partial, ignore_errors=True)
+
+    def _move_in(self, partial) -> None:
+        """What ``partial`` holds into RUN (replacing the old outputs and the later stages' ones), manifest last."""
+        import shutil
+
+        if not os.path.lexists(os.path.join(partial, self.MANIFEST)):
+            return  # moved in already: the run is finished
+        with open(os.path.join(partial, self.COMMITTING), encoding="utf-8") as fh:
+            made = {line[5:]: line[:4] == "made" for line in fh.read().split("\n") if line}
         manifest = os.path.join(self.path, self.MANIFEST)
         if os.path.exists(manifest):
             os.unlink(manifest)  # from here on the old run no longer looks finished
-            remove_later_outputs(self.path, "match")  # a graph of the old run would not fit the new one
-        for name in [n for n in names if n != self.MANIFEST] + [self.MANIFEST]:
-            src, dst = os.path.join(self.partial, name), os.path.join(self.path, name)
+        remove_later_outputs(self.path, "match")  # a graph of the old run would not fit the new one
+        for name in [n for n in made if n != self.MANIFEST] + [self.MANIFEST]:
+            src, dst = os.path.join(partial, name), os.path.join(self.path, name)
+            if made[name] and not os.path.lexists(src):
+                continue  # moved in before a kill
             if os.path.isdir(dst) and not os.path.islink(dst):
                 shutil.rmtree(dst)
             elif os.path.lexists(dst):
                 os.unlink(dst)  # an old run's output this run does not replace must not linger
-            if os.path.exists(src):
+            if made[name]:
                 os.replace(src, dst)
-        shutil.rmtree(self.partial, ignore_errors=True)
 
     def abort(self) -> None:
         import shutil

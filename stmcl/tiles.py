@@ -62,9 +62,17 @@ class TileJob:
     images: str  # "all", "overview" or "none"
     overview_factor: int
     halo: int = HALO
+    core_list: tuple | None = None  # explicit cores (an update's pairs of changed clips); None: the whole grid
 
     def cores(self) -> list[tuple[int, int, int, int]]:
+        if self.core_list is not None:
+            return list(self.core_list)
         return tile_grid(self.frames, self.frames, self.side, True)
+
+    def pairs(self) -> int:
+        """How many distinct frame pairs (i ≤ j) the cores compute."""
+        return sum((r1 - r0) * (r1 - r0 + 1) // 2 if r0 == c0 else (r1 - r0) * (c1 - c0)
+                   for r0, r1, c0, c1 in self.cores())
 
     def scan(self) -> TileScan:
         """What each tile keeps: candidates; the pooled overview unless images are off; the whole tile
@@ -172,8 +180,8 @@ def stream_tiles(engine, features, job: TileJob, indices):
     """(index, TileFindings) for the listed core indices of the grid, in the order given (all of them,
     or the missing ones of a resumed run), from the engine's own scan."""
     indices = list(indices)
-    found = engine.scan(features, job.scan(), tile=job.side,
-                        only=None if indices == list(range(len(job.cores()))) else indices)
+    cores = job.cores()
+    found = engine.scan(features, job.scan(), tile=job.side, cores=[cores[i] for i in indices])
     yield from zip(indices, found)
 
 
@@ -237,7 +245,16 @@ class Merger:
         if res.index in self._seen:
             return  # a tile computed twice (a retried task): identical, keep one
         self._seen.add(res.index)
-        rows, cols, d = res.rows, res.cols, res.d
+        self.add_found(res.rows, res.cols, res.d)
+        if self.overview is not None:
+            for gr, gc, v in res.overview:
+                self.overview.add_pooled(gr, gc, v)
+        if self.blocks is not None and self.job.images == "all":
+            for piece in res.blocks:
+                self.blocks.add_piece(*piece)
+
+    def add_found(self, rows, cols, d) -> None:
+        """Candidates (both views) into their bands, filtered by ``keep``: a tile's, or an update's reused ones."""
         if self.keep is not None and len(rows):
             kept = self.keep(rows, cols)
             rows, cols, d = rows[kept], cols[kept], d[kept]
@@ -252,12 +269,6 @@ class Merger:
                     if b not in self._bands:
                         self._bands[b] = _Band(b * self.BAND_ROWS)
                     self._bands[b].append(rows[lo:hi], cols[lo:hi], d[lo:hi])
-        if self.overview is not None:
-            for gr, gc, v in res.overview:
-                self.overview.add_pooled(gr, gc, v)
-        if self.blocks is not None and self.job.images == "all":
-            for piece in res.blocks:
-                self.blocks.add_piece(*piece)
 
     @property
     def count(self) -> int:
@@ -300,6 +311,8 @@ def run_key(corpus, features, spec, engine_name: str, engine_dtype: str, job: Ti
         "images": job.images, "overview_factor": job.overview_factor, "tile": job.side, "halo": job.halo,
         "engine": engine_name, "engine_dtype": engine_dtype, "features_sha256": h.hexdigest(),
     }
+    if job.core_list is not None:
+        params["cores_sha256"] = hashlib.sha256(np.asarray(job.core_list, dtype=np.int64).tobytes()).hexdigest()
     key = hashlib.sha256(json.dumps(params, sort_keys=True).encode()).hexdigest()[:32]
     return key, params
 

@@ -108,19 +108,23 @@ class Engine:
     def tile_size(self, a: Features) -> int:
         raise NotImplementedError
 
-    def grid(self, a: Features, b: Features | None = None, tile: int | None = None, only=None) -> list:
-        """The tile cores ``tiles`` yields: tile_grid, or its entries at the indices ``only``."""
+    def grid(self, a: Features, b: Features | None = None, tile: int | None = None, only=None, cores=None) -> list:
+        """The tile cores ``tiles`` yields: tile_grid, or its entries at the indices ``only``, or ``cores``
+        ((r0, r1, c0, c1) each, on or above the diagonal: an update's pairs of changed clips)."""
+        if cores is not None:
+            return [tuple(int(x) for x in core) for core in cores]
         side = tile or self.fixed_tile or self.tile_size(a)
         cores = tile_grid(a.count, (a if b is None else b).count, side, b is None)
         return cores if only is None else [cores[i] for i in only]
 
-    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None):
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None,
+              cores=None):
         """Yield Tiles whose cores cover D(a, b) (upper triangle incl. diagonal when b is None);
         ``only`` (indices into the grid) computes just those tiles, in that order (resumed runs)."""
         check_features(a, b)
         symmetric = b is None
         other = a if symmetric else b
-        cores = self.grid(a, b, tile, only)
+        cores = self.grid(a, b, tile, only, cores)
         self._prepare(a, other)
         for core in cores:
             r0, r1 = max(core[0] - halo, 0), min(core[1] + halo, a.count)
@@ -130,12 +134,12 @@ class Engine:
                 _mirror_lower(d, r0, r1, c0, c1)
             yield Tile(r0, r1, c0, c1, d, core)
 
-    def scan(self, a: Features, scan, tile: int | None = None, only=None):
+    def scan(self, a: Features, scan, tile: int | None = None, only=None, cores=None):
         """Yield the TileFindings (minima.TileScan: candidates, pooled overview, the tile if kept) of every
         tile of a's symmetric grid, with a one-frame halo, in grid order (or the order of ``only``).
         Here on the host from tiles(); the OpenCL engine does it on the device."""
         clip_of = scan.clip_of()
-        for t in self.tiles(a, None, tile=tile, halo=HALO, only=only):
+        for t in self.tiles(a, None, tile=tile, halo=HALO, only=only, cores=cores):
             yield scan_tile(t, scan, clip_of)
 
     def tile_count(self, a: Features, b: Features | None = None, tile: int | None = None) -> int:

@@ -299,7 +299,7 @@ class OpenCLEngine(Engine):
 
         yield from self._pipelined(self.grid(a, b, tile, only), halo, a.count, other.count, start, finish)
 
-    def scan(self, a: Features, scan: TileScan, tile: int | None = None, only=None):
+    def scan(self, a: Features, scan: TileScan, tile: int | None = None, only=None, cores=None):
         """Engine.scan on the device: per tile, the distances, the candidates (compacted at an atomic
         counter), the pooled overview, and only those come back — the whole tile only for keep_tile."""
         check_features(a, None)
@@ -371,7 +371,7 @@ class OpenCLEngine(Engine):
                 tile = Tile(*extent, d, core)
             return TileFindings(tuple(core), matches, pooled, tile)
 
-        yield from self._pipelined(self.grid(a, None, tile, only), HALO, n_all, n_all, start, finish)
+        yield from self._pipelined(self.grid(a, None, tile, only, cores), HALO, n_all, n_all, start, finish)
 
     def _candidates(self, slot):
         """Slot's candidate list buffer (row, column, D bits per entry), its counter and capacity."""

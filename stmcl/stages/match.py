@@ -110,7 +110,8 @@ class MatchOptions:
     """What a match run is asked for, one field per option of ``stmcl match`` (same names, same defaults);
     the corpus, its cloud weights and the engine come apart, loaded as the other stages load them."""
 
-    threshold: str | float  # an absolute D (squared length units of the corpus) or a quantile such as "q0.01"
+    threshold: str | float | None  # an absolute D (squared length units of the corpus) or a quantile such as
+    # "q0.01"; None only with update (the run's own)
     min_gap: int | None = None  # frames between a match and its own frame in one clip; None: the window, 2h+1
     minima: str = "row"  # one of MINIMA: "row" (per-row local minima) or "2d" (2-D minima of each clip pair)
     same_contacts: bool = True  # keep only matches whose foot-contact states agree
@@ -119,6 +120,7 @@ class MatchOptions:
     matches_format: str = "auto"  # one of MATCHES_FORMATS: matches.parquet always; matches.csv too ("auto": small runs)
     seed: int = 0  # seed of the pair sample that a quantile threshold is read from
     force: bool = False  # replace a finished run in RUN
+    update: bool = False  # bring the finished run in RUN up to date, reusing its unchanged clip pairs (match_update)
     fresh: bool = False  # delete the tiles an interrupted run left in RUN/.tiles instead of reusing them
     workers: int | None = None  # compute the tiles on a Dask LocalCluster of this many processes
     scheduler: str | None = None  # or on the running Dask cluster at this address (tcp://HOST:PORT)
@@ -141,7 +143,13 @@ class MatchOptions:
         if self.matches_format not in MATCHES_FORMATS:
             raise MatchError(f"--matches-format must be one of {', '.join(MATCHES_FORMATS)}, "
                              f"not {self.matches_format!r}")
-        parse_threshold(self.threshold)
+        if self.update and self.force:
+            raise MatchError("--update keeps what it can of the run in RUN, --force replaces it: give one of them")
+        if self.threshold is None:
+            if not self.update:
+                raise MatchError("--threshold is needed (it may be left out with --update: the run's own is kept)")
+        else:
+            parse_threshold(self.threshold)
 
 
 @dataclass(frozen=True)
@@ -223,14 +231,27 @@ def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: 
                  load_progress=None) -> dict:
     """``stmcl match`` from BVH paths: load the corpus, make the engine, :func:`run_match`; return the manifest.
     ``load_progress`` wraps the files as they load, ``progress`` the tiles as they arrive."""
+    from .match_update import given_options, read_previous, unchanged_run
+
     options.check()  # a typo in an option costs no loading
     engine_options.check()
+    given, previous = given_options(options, corpus_options, engine_options), None
+    if options.update:
+        clean_leftovers(run_path)  # finishes an update killed while it moved its outputs in
+        previous = read_previous(run_path)
+        if previous is None and options.threshold is None:
+            raise MatchError(f"{run_path}: no finished run to update, and no --threshold for a new one")
+        t = time.perf_counter()
+        if unchanged_run(corpus_paths, previous, options, corpus_options, engine_options):
+            log.info("%s is up to date: the same files and options; nothing was rewritten", run_path)
+            return dict(previous, update={"up_to_date": True, "checked_seconds": round(time.perf_counter() - t, 3)})
     t = time.perf_counter()
     corpus, spec = corpus_options.load(corpus_paths, load_progress)
     timings = {"load": time.perf_counter() - t}
     engine = engine_options.make()
     return run_match(corpus, spec, engine, run_path, options, command=command, progress=progress, timings=timings,
-                     engine_settings=engine_options.settings(engine), release_corpus=True)
+                     engine_settings=engine_options.settings(engine), release_corpus=True, previous=previous,
+                     given_options=given)
 
 
 @dataclass(frozen=True)
@@ -245,10 +266,13 @@ class _Prepared:
     overview: Overview | None  # None with images "none"
     key: str  # which saved tiles fit this run (tiles.run_key)
     key_params: dict  # what the key covers, saved beside the tiles
+    digests: list  # per clip, what its distances and matches depend on (match_update.clip_digests)
+    plan: object = None  # an update's match_update.UpdatePlan; None for a whole run
 
 
 def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, command="", progress=None,
-              timings=None, engine_settings=None, release_corpus: bool = False) -> dict:
+              timings=None, engine_settings=None, release_corpus: bool = False, previous: dict | None = None,
+              given_options: dict | None = None) -> dict:
     """The match stage: tiles → matches, images; write RUN atomically; return the manifest.
 
     Tiles run on ``engine`` in this process (default), on a LocalCluster of ``options.workers``
@@ -259,7 +283,9 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
     stream of tile results (a progress bar), ``timings`` (seconds, such as the corpus load) open the
     manifest's. ``engine_settings`` (name, device, host_budget) tells workers how to build their
     engines (default: ``engine``'s kind on the default device). ``release_corpus``: the corpus is this run's
-    alone, and its samples go once the features are made (:meth:`Corpus.release_samples`).
+    alone, and its samples go once the features are made (:meth:`Corpus.release_samples`). ``previous``: the
+    manifest of the finished run an update (``options.update``) brings up to date (:mod:`.match_update`);
+    ``given_options``: the options as given, recorded for the next update's check.
     """
     from ..cluster import open_client
     from ..lock import RunLock
@@ -269,34 +295,44 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
     images, gap = _checked_options(options, spec, corpus.frames)
     cluster = (open_client(options.workers, options.scheduler, options.connect_timeout)
                if options.distributed else None)  # checks the cluster options
-    if not options.force and os.path.exists(os.path.join(run_path, RunFolder.MANIFEST)):
+    replace = options.force or options.update
+    if not replace and os.path.exists(os.path.join(run_path, RunFolder.MANIFEST)):
         clean_leftovers(run_path)  # what a killed run left, even when this one is refused
-    RunFolder(run_path, force=options.force)  # a finished run without --force: refuse before taking the lock
+    RunFolder(run_path, force=replace)  # a finished run without --force: refuse before taking the lock
     existed = os.path.isdir(run_path)
     lock = RunLock(run_path, command).acquire()
     ok, store = False, None
     try:
         with contextlib.ExitStack() as stack:
-            folder = RunFolder(run_path, force=options.force)  # again, under the lock
+            folder = RunFolder(run_path, force=replace)  # again, under the lock
             timings = dict(timings or {})
             handle = None
             if cluster is not None:  # first, so an unreachable scheduler fails fast
                 t = time.perf_counter()
                 handle = stack.enter_context(cluster)
                 timings["cluster_start"] = time.perf_counter() - t
-            prepared = _prepare(corpus, spec, engine, options, images, gap, engine_settings, timings)
+            prepared = _prepare(corpus, spec, engine, options, images, gap, engine_settings, timings, previous,
+                                run_path)
             if release_corpus:
                 corpus.release_samples()
             store = TileStore(run_path, prepared.key, prepared.key_params, fresh=options.fresh)
 
             def tile_stage(merger) -> dict:
                 """Every tile into ``merger``; then the cluster stops, before the outputs are written."""
+                if prepared.plan is not None and prepared.plan.reusing:
+                    from .match_update import reused_matches
+
+                    t = time.perf_counter()
+                    for rows, cols, d in reused_matches(run_path, prepared.plan, corpus.clip_starts):
+                        merger.add_found(rows, cols, d)
+                    timings["matches_reused"] = time.perf_counter() - t
                 tiles = compute_tiles(engine, prepared.features, prepared.job, store, merger, handle, progress,
                                       timings)
                 stack.close()
                 return tiles
 
-            manifest = _write_run(folder, corpus, spec, engine, options, prepared, tile_stage, command, timings)
+            manifest = _write_run(folder, corpus, spec, engine, options, prepared, tile_stage, command, timings,
+                                  given_options)
         store.remove()  # finished: the tiles are in the outputs now
         ok = True
     except OSError as exc:
@@ -320,36 +356,51 @@ def _checked_options(options: MatchOptions, spec, frames: int) -> tuple[str, int
 
 
 def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, gap: int, engine_settings,
-             timings: dict) -> _Prepared:
-    """Features, contact model and states, the threshold resolved from a sample, the TileJob, the Overview
-    and the tiles' key: all a tile's values depend on, so the key can tell which saved tiles still fit."""
+             timings: dict, previous: dict | None = None, run_path=None) -> _Prepared:
+    """Features, contact model and states, the threshold resolved from a sample (an update's: the run's), the
+    TileJob (an update's: the pairs of its changed clips), the Overview and the tiles' key: all a tile's values
+    depend on, so the key can tell which saved tiles still fit."""
     from ..clouds import make_features
     from ..images import Overview
     from ..tiles import TileJob, run_key
+    from .match_update import clip_digests, cross_cores, plan_update, refuse_differences, threshold_kept
 
     t = time.perf_counter()
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
-    model = contact_model(corpus, find_feet(corpus.skeleton.names, options.feet))
+    feet = find_feet(corpus.skeleton.names, options.feet)
+    model = contact_model(corpus, feet)
     contacts = contact_states(corpus, model)
+    digests = clip_digests(corpus, features, contacts)
     timings["features"] = time.perf_counter() - t
 
+    plan, kept = None, False
     t = time.perf_counter()
-    resolved = resolve_threshold(options.threshold, sample_distances(engine, features, seed=options.seed))
+    if previous is not None:
+        refuse_differences(previous, corpus, spec, gap, options, model.describe(corpus.skeleton.names).get("feet"))
+        kept = threshold_kept(previous, options.threshold)
+        plan = plan_update(previous, corpus, digests, engine, images, kept, run_path)
+        if plan.reason is not None:
+            log.warning("--update: every pair is computed: %s", plan.reason)
+    if kept:
+        resolved = dict(previous["threshold"], kept_from_the_run=True)  # q0.01 would move with every clip added
+    else:
+        resolved = resolve_threshold(options.threshold, sample_distances(engine, features, seed=options.seed))
     timings["threshold"] = time.perf_counter() - t
 
     side = engine.fixed_tile or engine.tile_size(features)
     settings = tuple(engine_settings) if engine_settings else (engine.name, None, engine.host_budget)
     overview = Overview(corpus.frames) if images != "none" else None
+    cores = tuple(cross_cores(corpus.clip_starts, plan.changed_mask, int(side))) if plan and plan.reusing else None
     job = TileJob(engine=settings, side=int(side), frames=corpus.frames,
                   clip_starts=tuple(int(x) for x in corpus.clip_starts), threshold=float(resolved["value"]),
                   min_gap=gap, minima=options.minima, images=images,
-                  overview_factor=overview.factor if overview is not None else 1)
+                  overview_factor=overview.factor if overview is not None else 1, core_list=cores)
     key, key_params = run_key(corpus, features, spec, engine.name, str(getattr(engine, "dtype", "")), job)
-    return _Prepared(features, model, contacts, resolved, job, overview, key, key_params)
+    return _Prepared(features, model, contacts, resolved, job, overview, key, key_params, digests, plan)
 
 
 def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, tile_stage,
-               command: str, timings: dict) -> dict:
+               command: str, timings: dict, given_options: dict | None = None) -> dict:
     """Every output into RUN's partial folder, moved into RUN when all are complete (a failure leaves RUN
     as it was); return the manifest. The clip-pair images are opened first: ``tile_stage`` fills them as
     the tiles arrive, so no tile is kept until the end."""
@@ -399,7 +450,7 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         timings["checksums"] = time.perf_counter() - t
 
         manifest = _manifest(corpus, spec, engine, options, prepared, command, timings, found, tiles, image_list,
-                             with_csv, checksums)
+                             with_csv, checksums, given_options)
         atomic_write_json(os.path.join(partial, "manifest.json"), manifest)
         folder.commit(["distances", "matches.parquet", "matches.csv", "overview.png", "manifest.json"])
     except BaseException:
@@ -463,16 +514,19 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: MatchTally, r
 
 def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Prepared, command: str,
               timings: dict, found: MatchTally, tiles: dict, image_list: list, with_csv: bool,
-              checksums: dict) -> dict:
+              checksums: dict, given_options: dict | None = None) -> dict:
     """manifest.json: what later stages read from the run (run.check_manifest) and what the run did."""
     job = prepared.job
+    total = corpus.frames * (corpus.frames + 1) // 2
+    update = {} if prepared.plan is None else {"update": prepared.plan.report(job.pairs(), total)}
     return {
         "version": __version__,
         "command": command,
         "clips": [dict({"name": c.name, "path": c.path, "frames": c.frames, "fps": corpus.fps,
-                        "sha256": c.sha256, "native_fps": c.native_fps},
+                        "sha256": c.sha256, "native_fps": c.native_fps, "digest": digest},
                        **({"end_sites_replaced": c.end_sites_replaced} if c.end_sites_replaced else {}))
-                  for c in corpus.clips],
+                  for c, digest in zip(corpus.clips, prepared.digests)],
+        "options": given_options,
         "joints": corpus.cloud_joint_names,
         "fps": corpus.fps,
         "window_half": spec.window_half,
@@ -501,6 +555,7 @@ def _manifest(corpus: Corpus, spec, engine, options: MatchOptions, prepared: _Pr
         "outputs": {"matches": "matches.parquet", "matches_csv": "matches.csv" if with_csv else None,
                     "preview": "overview.png" if prepared.overview is not None else None,
                     "sha256": checksums},
+        **update,
     }
 
 
