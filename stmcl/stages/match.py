@@ -436,6 +436,11 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
         def alignment(rows, cols):
             return engine.pairs(prepared.features, None, rows, cols)[1:]
 
+        if prepared.plan is not None and prepared.plan.reusing:  # the run's alignments of its kept pairs
+            from .match_update import ReusedAlignment
+
+            alignment = ReusedAlignment(folder.path, prepared.plan, corpus.clip_starts, alignment)
+
         with_csv = csv_wanted(options.matches_format, merger.total)
         found = MatchTally(MatchMarks(overview, corpus.frames) if overview is not None else None)
         write_matches_files(partial, corpus, found.counted(merger.sorted_bands()), alignment, prepared.contacts,

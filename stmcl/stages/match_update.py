@@ -234,11 +234,12 @@ def cross_cores(clip_starts, changed: np.ndarray, side: int) -> list[tuple[int, 
     return cores
 
 
-def reused_matches(run_path, plan: UpdatePlan, clip_starts):
+def reused_matches(run_path, plan: UpdatePlan, clip_starts, alignment: bool = False):
     """(rows, cols, D) of the run's matches between two unchanged clips, in the grown corpus's frames, a row group
-    at a time (each sorted by row: the clips keep their order)."""
+    at a time (each sorted by row: the clips keep their order); ``alignment``: (rows, cols, θ, x0, z0)."""
     import pyarrow.parquet as pq
 
+    columns = ["clip_a", "frame_a", "clip_b", "frame_b"] + (["theta", "x0", "z0"] if alignment else ["distance"])
     old_count = len(plan.previous["clips"])
     old_to_new = np.full(old_count, -1, dtype=np.int64)
     kept = np.nonzero(plan.old_index >= 0)[0]
@@ -247,16 +248,57 @@ def reused_matches(run_path, plan: UpdatePlan, clip_starts):
     path = os.path.join(os.fspath(run_path), "matches.parquet")
     try:
         file = pq.ParquetFile(path)
-        for batch in file.iter_batches(columns=["clip_a", "frame_a", "clip_b", "frame_b", "distance"],
-                                       batch_size=1 << 20):
-            ca, fa, cb, fb, d = (batch.column(i).to_numpy() for i in range(5))
+        for batch in file.iter_batches(columns=columns, batch_size=1 << 20):
+            ca, fa, cb, fb, *values = (batch.column(i).to_numpy() for i in range(len(columns)))
             na, nb = old_to_new[ca], old_to_new[cb]
             keep = (na >= 0) & (nb >= 0)
-            yield (starts[na[keep]] + fa[keep]).astype(np.int32), (starts[nb[keep]] + fb[keep]).astype(np.int32), \
-                d[keep].astype(np.float32)
+            yield ((starts[na[keep]] + fa[keep]).astype(np.int32), (starts[nb[keep]] + fb[keep]).astype(np.int32),
+                   *(v[keep].astype(np.float32) for v in values))
     except OSError as exc:
         raise RunError(f"{path}: cannot read the run's matches to reuse them ({exc})") from exc
 
 
-__all__ = ["UpdatePlan", "clip_digests", "cross_cores", "given_options", "plan_update", "read_previous",
+class ReusedAlignment:
+    """``alignment(rows, cols)`` for the matches files of an update: (θ, x0, z0) of the matches between unchanged
+    clips read back from the run's matches.parquet (the same bits the engine gives: a pair's alignment depends on
+    its two frames alone), the others' from ``compute``. The matches come in sorted order and the reused ones
+    keep their order, so one pass over the old file serves them all; each reused pair is checked to be the one
+    the old file holds next."""
+
+    def __init__(self, run_path, plan: UpdatePlan, clip_starts, compute):
+        from ..frames import clip_of_frames
+
+        self.compute, self.clip_of = compute, clip_of_frames(clip_starts)
+        self.kept = plan.old_index >= 0
+        self.old = reused_matches(run_path, plan, clip_starts, alignment=True)
+        self.buffer: list[np.ndarray] = [np.zeros(0, np.int32)] * 2 + [np.zeros(0, np.float32)] * 3
+        self.reused = 0
+
+    def _take(self, k: int) -> list[np.ndarray]:
+        while len(self.buffer[0]) < k:
+            more = next(self.old, None)
+            if more is None:
+                raise RuntimeError("the run's matches.parquet holds fewer reused matches than the update kept")
+            self.buffer = [np.concatenate([a, b]) for a, b in zip(self.buffer, more)]
+        out = [a[:k] for a in self.buffer]
+        self.buffer = [a[k:] for a in self.buffer]
+        return out
+
+    def __call__(self, rows, cols):
+        reused = self.kept[self.clip_of[rows]] & self.kept[self.clip_of[cols]]
+        theta, x0, z0 = (np.empty(len(rows), np.float32) for _ in range(3))
+        k = int(np.count_nonzero(reused))
+        if k:
+            old_rows, old_cols, *values = self._take(k)
+            if not (np.array_equal(old_rows, rows[reused]) and np.array_equal(old_cols, cols[reused])):
+                raise RuntimeError("an update's reused matches are not the run's, in its order")
+            theta[reused], x0[reused], z0[reused] = values
+            self.reused += k
+        if k < len(rows):
+            new = ~reused
+            theta[new], x0[new], z0[new] = self.compute(rows[new], cols[new])
+        return theta, x0, z0
+
+
+__all__ = ["ReusedAlignment", "UpdatePlan", "clip_digests", "cross_cores", "given_options", "plan_update", "read_previous",
            "refuse_differences", "reused_matches", "threshold_kept", "unchanged_run"]
