@@ -45,6 +45,10 @@ HOW_FIELDS = {"force", "fresh", "update", "workers", "scheduler", "connect_timeo
 ENGINE_FIELDS = {"engine"}  # of EngineOptions: tile, budget and device change no bit on one device
 
 
+class UpdateRefused(RunError):
+    """An update whose settings differ from the run's (exit 2)."""
+
+
 def given_options(options, corpus_options, engine_options) -> dict:
     """The options as given (manifest ``options``): what :func:`unchanged_run` compares without loading."""
     out = {f.name: getattr(options, f.name) for f in fields(options) if f.name not in HOW_FIELDS}
@@ -136,10 +140,8 @@ class UpdatePlan:
 
 
 def refuse_differences(previous: dict, corpus, spec, gap: int, options, feet: dict) -> None:
-    """MatchError naming each setting that differs from the run's: its distances could not be reused, and a
+    """UpdateRefused naming each setting that differs from the run's: its distances could not be reused, and a
     silently different run under the old name is worse than a refusal."""
-    from .match import MatchError
-
     theirs = {"fps": previous["fps"], "window half-width": previous["window_half"], "weights": previous["weights"],
               "joints": previous["joints"], "position channels": previous.get("position_channels", "replace"),
               "up axis": previous.get("up", "y"), "scale": previous.get("scale", 1.0),
@@ -156,7 +158,7 @@ def refuse_differences(previous: dict, corpus, spec, gap: int, options, feet: di
 
     differ = [f"{k}: the run's {shown(theirs[k])}, now {shown(ours[k])}" for k in theirs if theirs[k] != ours[k]]
     if differ:
-        raise MatchError("--update refused, these settings differ from the run's (its distances would not fit): "
+        raise UpdateRefused("--update refused, these settings differ from the run's (its distances would not fit): "
                          + "; ".join(differ) + ". Give the run's settings, or --force for a new run")
 
 
@@ -300,5 +302,5 @@ class ReusedAlignment:
         return theta, x0, z0
 
 
-__all__ = ["ReusedAlignment", "UpdatePlan", "clip_digests", "cross_cores", "given_options", "plan_update", "read_previous",
+__all__ = ["ReusedAlignment", "UpdatePlan", "UpdateRefused", "clip_digests", "cross_cores", "given_options", "plan_update", "read_previous",
            "refuse_differences", "reused_matches", "threshold_kept", "unchanged_run"]
