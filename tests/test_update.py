@@ -6,6 +6,7 @@ workers give the same bytes; the README's cron line works as written. On a share
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import re
@@ -48,13 +49,22 @@ def library(folder: Path, clips: int = 36, hold_every: int = 6) -> tuple[Path, l
 
 
 def change_one_value(path: Path) -> None:
-    """The first motion line's last value + 0.5: a changed clip that is still valid BVH."""
-    lines = path.read_text().split("\n")
-    at = next(i for i, line in enumerate(lines) if line.strip().startswith("Frame Time")) + 1
-    words = lines[at].split()
-    words[-1] = repr(float(words[-1]) + 0.5)
-    lines[at] = " ".join(words)
-    path.write_text("\n".join(lines))
+    """bench/update.py's: the first motion line's last value + 0.5 (a changed clip, still valid BVH)."""
+    spec = importlib.util.spec_from_file_location("stmcl_bench_update", README.parent / "bench" / "update.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    bench.change_one_value(path)
+
+
+def grown(tmp_path, clips: int = 36) -> tuple[Path, list[Path], Path, dict]:
+    """(library, the clips added to it, RUN, the base run's summary): a run of the library without every 6th clip,
+    then those clips put back."""
+    lib, held = library(tmp_path, clips)
+    run = tmp_path / "run"
+    base = match_json(lib, "-o", run, "--threshold", "q0.01", *COMMON)
+    for f in held:
+        shutil.copy(f, lib / f.name)
+    return lib, held, run, base
 
 
 def match_json(*args, env=None) -> dict:
@@ -99,11 +109,7 @@ def test_the_cross_of_the_changed_clips_covers_each_of_their_pairs_once():
 # --- the update against a fresh run ---------------------------------------------------------------------
 
 def test_an_update_writes_the_bytes_of_a_fresh_run_of_the_grown_corpus(tmp_path):
-    lib, held = library(tmp_path)
-    run = tmp_path / "run"
-    base = match_json(lib, "-o", run, "--threshold", "q0.01", *COMMON)
-    for f in held:
-        shutil.copy(f, lib / f.name)
+    lib, held, run, base = grown(tmp_path)
     present = sorted(lib.glob("*.bvh"))
     old = [f for f in present if f.name not in {h.name for h in held}]
     changed, removed = old[4], old[9]
@@ -179,11 +185,7 @@ def test_a_killed_update_leaves_the_run_readable_and_the_next_one_finishes_it(tm
     from stmcl.inputs import file_sha256
     from stmcl.run import read_manifest
 
-    lib, held = library(tmp_path)
-    run = tmp_path / "run"
-    base = match_json(lib, "-o", run, "--threshold", "q0.01", *COMMON)
-    for f in held:
-        shutil.copy(f, lib / f.name)
+    lib, held, run, base = grown(tmp_path)
     args = [str(STMCL), "match", str(lib), "-o", str(run), *COMMON, "--update"]
     for sig, after in ((signal.SIGKILL, 2.5), (signal.SIGTERM, 3.5), (signal.SIGKILL, 5.0)):
         p = subprocess.Popen(args, env=slow_tiles_env(0.3), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -223,11 +225,7 @@ def test_a_commit_killed_while_moving_outputs_in_is_finished_by_the_next_run(tmp
 
 def test_an_update_on_dask_workers_writes_the_same_bytes(tmp_path):
     pytest.importorskip("distributed")
-    lib, held = library(tmp_path, clips=18)
-    run = tmp_path / "run"
-    base = match_json(lib, "-o", run, "--threshold", "q0.01", *COMMON)
-    for f in held:
-        shutil.copy(f, lib / f.name)
+    lib, held, run, base = grown(tmp_path, clips=18)
     summary = match_json(lib, "-o", run, *COMMON, "--update", "--workers", "2")
     assert summary["tiles"]["where"] == "2 local worker processes" and summary["update"]["pairs_computed"] > 0
     fresh = tmp_path / "fresh"
