@@ -52,14 +52,10 @@ log = logging.getLogger("stmcl")
 def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, join_components,
             component, suggest_count, force, export, as_json):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
-    if min_members < 1:
-        raise click.BadParameter("must be at least 1", param_hint="--min-members")
-    if max_hubs is not None and max_hubs < 1:
-        raise click.BadParameter("must be at least 1", param_hint="--max-hubs")
-    if hubs_only and not hubs_file:
-        raise click.UsageError("--hubs-only needs --hubs FILE.json")
-    if not max_edge_seconds > 0:
-        raise click.BadParameter("must be positive (inf: no limit)", param_hint="--max-edge-seconds")
+    options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
+                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds,
+                           join_components=join_components, component=component, force=force)
+    options.check()  # the one place graph's options are checked (GraphError: exit 2, naming the option)
     if suggest_count is not None and suggest_count < 1:
         raise click.BadParameter("must be at least 1", param_hint="--suggest")
     if suggest_count is not None:
@@ -72,9 +68,6 @@ def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers
                 click.echo(f"{s['clip']:<44} {s['frame']:>6} {s['time']:>7.2f} {s['members']:>8} "
                            f"{s['clips_covered']:>6}")
         return
-    options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds,
-                           join_components=join_components, component=component, force=force)
     if export:
         export_format(export)  # a bad name or place is refused before the graph is built
         check_outputs([("--export", export)], GraphError, run)

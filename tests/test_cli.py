@@ -11,7 +11,7 @@ import shutil
 
 import pytest
 
-from conftest import MINI_DIR, cli_ok, stmcl
+from conftest import MINI_DIR, cli, cli_ok, stmcl
 
 
 @pytest.mark.parametrize("where", ["under-a-file", "empty"])
@@ -251,3 +251,19 @@ def test_example_corpus_writes_synth_inputs_that_match_skips_and_synth_follows(e
     assert (tmp_path / "path.bvh").is_file() and (tmp_path / "steer.bvh").is_file()
     assert _example_inputs(tmp_path) == {"path": str(tmp_path / "corpus" / "path.csv"),
                                          "commands": str(tmp_path / "corpus" / "steer.csv")}
+
+
+@pytest.mark.parametrize("args", [["--min-members", "0"], ["--max-hubs", "0"], ["--hubs-only"],
+                                  ["--max-edge-seconds", "0"]])
+def test_graph_options_are_checked_in_one_place_the_cli_and_the_api_say_the_same(tmp_path, args):
+    """cli/graph.py calls GraphOptions.check (issue 23 item 3): the CLI's refusal is the API's GraphError, word for
+    word, before any run folder is read."""
+    from stmcl.stages.graph import GraphError, GraphOptions
+
+    names = {"--min-members": "min_members", "--max-hubs": "max_hubs", "--max-edge-seconds": "max_edge_seconds"}
+    settings = {names[args[0]]: float(args[1]) if "seconds" in args[0] else int(args[1])} if len(args) == 2 \
+        else {"hubs_only": True}
+    with pytest.raises(GraphError) as api:
+        GraphOptions(**settings).check()
+    r = cli("graph", tmp_path / "no-run", *args)
+    assert r.exit_code == 2 and f"stmcl: error: {api.value}" in r.output, r.output

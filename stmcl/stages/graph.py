@@ -108,7 +108,7 @@ class GraphOptions:
         if self.max_hubs is not None and not (isinstance(self.max_hubs, int) and self.max_hubs >= 1):
             raise GraphError(f"--max-hubs must be at least 1, not {self.max_hubs!r}")
         if not self.max_edge_seconds > 0:
-            raise GraphError(f"--max-edge-seconds must be positive, not {self.max_edge_seconds}")
+            raise GraphError(f"--max-edge-seconds must be positive (inf: no limit), not {self.max_edge_seconds}")
         if self.component is not None and not (isinstance(self.component, int) and self.component >= 0):
             raise GraphError(f"--component must be 0 or more, not {self.component!r}")
         if self.hubs_only and not self.hubs_file:
