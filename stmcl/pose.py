@@ -97,6 +97,71 @@ class PoseParts:
         return PoseParts(self.root_pos[sl], self.root_rot[sl], self.local_rot[sl], self.local_pos[sl],
                          self.helper_values[sl])
 
+    # --- pose arithmetic: differences and velocities are PoseDeltas (rotations as rotation vectors) ---
+
+    def minus(self, other: "PoseParts") -> "PoseDelta":
+        """What takes ``other`` to this pose, frame by frame: self = other.plus(self.minus(other))."""
+        return PoseDelta(self.root_pos - other.root_pos, quat_log(quat_mul(self.root_rot, quat_conj(other.root_rot))),
+                         quat_log(quat_mul(self.local_rot, quat_conj(other.local_rot))),
+                         self.local_pos - other.local_pos)
+
+    def plus(self, delta: "PoseDelta", steps: float | None = None) -> "PoseParts":
+        """This pose moved by ``delta`` (``steps`` times it: a velocity over that many frames); rotations
+        exp(ω) · q. The helper channels stay."""
+        d = delta if steps is None else delta.times(steps)
+        out = self.copy()
+        out.root_pos = self.root_pos + d.root_pos
+        out.root_rot = quat_mul(quat_exp(d.root_rot), self.root_rot)
+        out.local_rot = quat_mul(quat_exp(d.local_rot), self.local_rot)
+        out.local_pos = self.local_pos + d.local_pos
+        return out
+
+    def velocity_at(self, t: int) -> "PoseDelta":
+        """Per-frame velocity at frame t (central difference; one-sided at the ends)."""
+        n = self.root_pos.shape[0]
+        a, b = max(t - 1, 0), min(t + 1, n - 1)
+        return self.frames(slice(b, b + 1)).minus(self.frames(slice(a, a + 1))).times(1.0 / max(b - a, 1))
+
+    def neighbour(self, t: int, step: int) -> "PoseParts":
+        """Frame t + step, one frame; past an end, extrapolated with the one-sided velocity at t."""
+        n = self.root_pos.shape[0]
+        if 0 <= t + step < n:
+            return self.frames(slice(t + step, t + step + 1))
+        one = self.frames(slice(t, t + 1))
+        if n < 2:
+            return one
+        return one.plus(self.velocity_at(t), step)
+
+    @staticmethod
+    def mean(poses: list["PoseParts"]) -> "PoseParts":
+        """The average pose (quaternions by their dominant eigenvector); the first's helper channels."""
+        return PoseParts(np.mean([p.root_pos for p in poses], axis=0), quat_average(np.stack([p.root_rot for p in poses])),
+                         quat_average(np.stack([p.local_rot for p in poses])),
+                         np.mean([p.local_pos for p in poses], axis=0), poses[0].helper_values)
+
+
+@dataclass
+class PoseDelta:
+    """A difference of two poses or a velocity, in the tangent space: positions as offsets, rotations as
+    rotation vectors (axis × angle, radians), each shaped as the PoseParts fields it applies to."""
+
+    root_pos: np.ndarray
+    root_rot: np.ndarray
+    local_rot: np.ndarray
+    local_pos: np.ndarray
+
+    def times(self, factor: float) -> "PoseDelta":
+        return PoseDelta(factor * self.root_pos, factor * self.root_rot, factor * self.local_rot,
+                         factor * self.local_pos)
+
+    @staticmethod
+    def weighted(weights: np.ndarray, deltas: list["PoseDelta"]) -> "PoseDelta":
+        """Σ_k weights[:, k] · deltas[k] (each delta one frame): [n] frames of blended deltas."""
+        def blend(name):
+            return np.tensordot(weights, np.stack([getattr(d, name)[0] for d in deltas]), axes=(1, 0))
+
+        return PoseDelta(blend("root_pos"), blend("root_rot"), blend("local_rot"), blend("local_pos"))
+
 
 class PoseCodec:
     """Channel values ⇄ PoseParts for one skeleton."""

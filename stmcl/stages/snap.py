@@ -28,8 +28,7 @@ from ..contacts import ContactModel, find_legs, planted_joints
 from ..context import RunContext
 from .cuts import edges_failing_c1, junction_cuts, junction_checks
 from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
-from ..pose import (PoseCodec, PoseParts, apply_floor_transform, quat_average, quat_conj,
-                   quat_exp, quat_log, quat_mul)
+from ..pose import PoseCodec, PoseDelta, PoseParts, apply_floor_transform
 from ..skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -38,50 +37,6 @@ FADE_SECONDS = 1.0
 
 class SnapError(RunError):
     """A run that cannot be snapped (no graph, a graph.json inconsistent with its run)."""
-
-
-# --- per-frame parts and their velocities -------------------------------------------------
-
-def _central_velocity(parts: PoseParts, t: int) -> dict:
-    """Per-frame velocity at frame t (central difference; one-sided at clip ends)."""
-    n = parts.root_pos.shape[0]
-    a, b = max(t - 1, 0), min(t + 1, n - 1)
-    span = max(b - a, 1)
-    return {
-        "root_pos": (parts.root_pos[b] - parts.root_pos[a]) / span,
-        "root_rot": quat_log(quat_mul(parts.root_rot[b], quat_conj(parts.root_rot[a]))) / span,
-        "local_rot": quat_log(quat_mul(parts.local_rot[b], quat_conj(parts.local_rot[a]))) / span,
-        "local_pos": (parts.local_pos[b] - parts.local_pos[a]) / span,
-    }
-
-
-def advance(parts: PoseParts, velocity: dict, steps: float) -> PoseParts:
-    """One frame moved by ``steps`` frames of velocity (rotations: exp(ω·steps) · q)."""
-    out = parts.copy()
-    out.root_pos = parts.root_pos + steps * velocity["root_pos"]
-    out.root_rot = quat_mul(quat_exp(steps * velocity["root_rot"]), parts.root_rot)
-    out.local_rot = quat_mul(quat_exp(steps * velocity["local_rot"]), parts.local_rot)
-    out.local_pos = parts.local_pos + steps * velocity["local_pos"]
-    return out
-
-
-def _neighbour(parts: PoseParts, t: int, step: int) -> PoseParts:
-    """Frame t + step of a clip; past a clip end, extrapolated with the one-sided velocity at t."""
-    n = parts.root_pos.shape[0]
-    if 0 <= t + step < n:
-        return parts.frames(slice(t + step, t + step + 1))
-    one = parts.frames(slice(t, t + 1))
-    if n < 2:
-        return one
-    return advance(one, _central_velocity(parts, t), step)
-
-
-def _average(frames: list[PoseParts]) -> PoseParts:
-    return PoseParts(np.mean([p.root_pos for p in frames], axis=0),
-                     quat_average(np.stack([p.root_rot for p in frames])),
-                     quat_average(np.stack([p.local_rot for p in frames])),
-                     np.mean([p.local_pos for p in frames], axis=0),
-                     frames[0].helper_values)
 
 
 @dataclass
@@ -98,10 +53,9 @@ class CommonPose:
     next: PoseParts
 
     @property
-    def velocity(self) -> dict:
-        return {"root_pos": (self.next.root_pos[0] - self.prev.root_pos[0]) / 2,
-                "root_rot": quat_log(quat_mul(self.next.root_rot[0], quat_conj(self.prev.root_rot[0]))) / 2,
-                "local_rot": quat_log(quat_mul(self.next.local_rot[0], quat_conj(self.prev.local_rot[0]))) / 2}
+    def velocity(self) -> PoseDelta:
+        """The members' mean velocity at the hub, per frame: (next − prev) / 2."""
+        return self.next.minus(self.prev).times(0.5)
 
     def placed(self, transform) -> tuple[PoseParts, PoseParts, PoseParts]:
         """T × (prev, F_S, next) for transform = (θ, x0, z0)."""
@@ -115,28 +69,21 @@ class CommonPose:
 
     def velocity_json(self, names) -> dict:
         v = self.velocity
-        return {"root_position_per_frame": v["root_pos"].round(6).tolist(),
-                "root_angular_per_frame": v["root_rot"].round(9).tolist(),
-                "local_angular_per_frame": {n: w.round(9).tolist() for n, w in zip(names, v["local_rot"])}}
+        return {"root_position_per_frame": v.root_pos[0].round(6).tolist(),
+                "root_angular_per_frame": v.root_rot[0].round(9).tolist(),
+                "local_angular_per_frame": {n: w.round(9).tolist() for n, w in zip(names, v.local_rot[0])}}
 
 
 def common_pose(member_parts: list[PoseParts], member_frames: list[int], transforms) -> CommonPose:
     """Average of the members (each a frame of its clip's parts) and of their neighbours, in the base frame."""
     out = []
     for step in (-1, 0, 1):
-        out.append(_average([apply_floor_transform(_neighbour(p, t, step), *tr)
-                             for p, t, tr in zip(member_parts, member_frames, transforms)]))
+        out.append(PoseParts.mean([apply_floor_transform(p.neighbour(t, step), *tr)
+                                   for p, t, tr in zip(member_parts, member_frames, transforms)]))
     return CommonPose(out[1], out[0], out[2])
 
 
 # --- displacement maps ---------------------------------------------------------------------
-
-def _difference(target: PoseParts, orig: PoseParts) -> dict:
-    return {"root_pos": target.root_pos - orig.root_pos,
-            "root_rot": quat_log(quat_mul(target.root_rot, quat_conj(orig.root_rot))),
-            "local_rot": quat_log(quat_mul(target.local_rot, quat_conj(orig.local_rot))),
-            "local_pos": target.local_pos - orig.local_pos}
-
 
 def displacement_weights(n: int, fps: float, window: int):
     """Weights [n+1, 4] of the four end conditions (d(0), d(1), d(n−1), d(n)) for every frame 0..n."""
@@ -174,21 +121,11 @@ def displacement_weights(n: int, fps: float, window: int):
 def snap_edge(parts: PoseParts, start_targets, end_targets, fps: float, window: int) -> PoseParts:
     """parts over an edge's frames 0..n, displaced so frames 0, 1, n−1, n hit the targets exactly."""
     n = parts.root_pos.shape[0] - 1
-    conditions = [_difference(start_targets[0], parts.frames(slice(0, 1))),
-                  _difference(start_targets[1], parts.frames(slice(1, 2))),
-                  _difference(end_targets[1], parts.frames(slice(n - 1, n))),
-                  _difference(end_targets[0], parts.frames(slice(n, n + 1)))]
-    w = displacement_weights(n, fps, window)
-
-    def blend(key):
-        stack = np.stack([c[key][0] for c in conditions])  # [4, ...]
-        return np.tensordot(w, stack, axes=(1, 0))
-
-    out = parts.copy()
-    out.root_pos = parts.root_pos + blend("root_pos")
-    out.root_rot = quat_mul(quat_exp(blend("root_rot")), parts.root_rot)
-    out.local_rot = quat_mul(quat_exp(blend("local_rot")), parts.local_rot)
-    out.local_pos = parts.local_pos + blend("local_pos")
+    conditions = [start_targets[0].minus(parts.frames(slice(0, 1))),
+                  start_targets[1].minus(parts.frames(slice(1, 2))),
+                  end_targets[1].minus(parts.frames(slice(n - 1, n))),
+                  end_targets[0].minus(parts.frames(slice(n, n + 1)))]
+    out = parts.plus(PoseDelta.weighted(displacement_weights(n, fps, window), conditions))
     # the end frames exactly (no round-off from the weights)
     for idx, target in ((0, start_targets[0]), (n, end_targets[0])):
         out.root_pos[idx], out.root_rot[idx] = target.root_pos[0], target.root_rot[0]
