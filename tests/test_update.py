@@ -34,10 +34,20 @@ def need_sample() -> list[Path]:
     return files
 
 
-def library(folder: Path, clips: int = 36, hold_every: int = 6) -> tuple[Path, list[Path]]:
-    """FOLDER/lib with ``clips`` of the sample (every 2nd, so both kinds of motion), all but every
-    ``hold_every``-th; the held ones are returned, to be added later."""
-    files = need_sample()[::2][:clips]
+def tenth_of_the_library(folder: Path) -> list[Path]:
+    """The library's 10 % sample (every 10th of its 2,902 clips: 291 clips, 38,427 frames), unpacked into FOLDER."""
+    tool = CORPUS_DIR.parent / "tools" / "library.py"
+    if not tool.exists():
+        pytest.skip(f"{tool} is not there (../shared beside the checkout)")
+    subprocess.run([sys.executable, str(tool), str(folder), "--every", "10"], check=True, capture_output=True,
+                   timeout=120)
+    return sorted(folder.glob("*.bvh"))
+
+
+def library(folder: Path, clips: int = 36, hold_every: int = 6, files=None) -> tuple[Path, list[Path]]:
+    """FOLDER/lib with ``clips`` of ``files`` (default: every 2nd of the sample, so both kinds of motion), all but
+    every ``hold_every``-th; the held ones are returned, to be added later."""
+    files = (need_sample()[::2] if files is None else files)[:clips]
     lib, held = folder / "lib", []
     lib.mkdir()
     for k, f in enumerate(files):
@@ -56,10 +66,10 @@ def change_one_value(path: Path) -> None:
     bench.change_one_value(path)
 
 
-def grown(tmp_path, clips: int = 36) -> tuple[Path, list[Path], Path, dict]:
-    """(library, the clips added to it, RUN, the base run's summary): a run of the library without every 6th clip,
-    then those clips put back."""
-    lib, held = library(tmp_path, clips)
+def grown(tmp_path, clips: int = 36, hold_every: int = 6, files=None) -> tuple[Path, list[Path], Path, dict]:
+    """(library, the clips added to it, RUN, the base run's summary): a run of the library without every
+    ``hold_every``-th clip, then those clips put back."""
+    lib, held = library(tmp_path, clips, hold_every, files)
     run = tmp_path / "run"
     base = match_json(lib, "-o", run, "--threshold", "q0.01", *COMMON)
     for f in held:
@@ -109,10 +119,12 @@ def test_the_cross_of_the_changed_clips_covers_each_of_their_pairs_once():
 # --- the update against a fresh run ---------------------------------------------------------------------
 
 def test_an_update_writes_the_bytes_of_a_fresh_run_of_the_grown_corpus(tmp_path):
-    lib, held, run, base = grown(tmp_path)
+    """On the library's 10 % sample: 6 clips added, one changed, one removed."""
+    files = tenth_of_the_library(tmp_path / "tenth")
+    lib, held, run, base = grown(tmp_path, clips=len(files), hold_every=50, files=files)
     present = sorted(lib.glob("*.bvh"))
     old = [f for f in present if f.name not in {h.name for h in held}]
-    changed, removed = old[4], old[9]
+    changed, removed = old[40], old[200]
     change_one_value(changed)
     removed.unlink()
     up = match_json(lib, "-o", run, "--threshold", "q0.01", *COMMON, "--update")["update"]
@@ -121,7 +133,7 @@ def test_an_update_writes_the_bytes_of_a_fresh_run_of_the_grown_corpus(tmp_path)
     assert up["all_computed_because"] is None
     assert up["reused_clips"] == len(present) - 1 - len(held) - 1 - len(up["moved"]) > 0
     total = up["pairs_computed"] + up["pairs_reused"]
-    assert 0 < up["pairs_computed"] < 0.5 * total
+    assert 0 < up["pairs_computed"] < 0.1 * total, up  # 7 of 291 clips: about 5 % of the pairs
     manifest = json.loads((run / "manifest.json").read_text())
     assert manifest["threshold"]["given"] == "q0.01"
     assert manifest["threshold"]["value"] == base["threshold"]  # the run's D, not the grown corpus's quantile
