@@ -257,10 +257,20 @@ class RunFolder:
                 os.replace(src, dst)
 
     def abort(self) -> None:
+        """Remove the partial folder; but once its outputs were being moved in (the marker), finish that
+        instead: a half-moved run is neither the old nor the new one (a SIGTERM can land between two renames)."""
         import shutil
 
-        if getattr(self, "partial", None):
-            shutil.rmtree(self.partial, ignore_errors=True)
+        partial = getattr(self, "partial", None)
+        if partial and os.path.exists(os.path.join(partial, self.COMMITTING)):
+            try:
+                self._move_in(partial)
+            except Exception:  # noqa: BLE001 - left for the next run, which finishes it (remove_dead_partials)
+                logging.getLogger(__name__).warning("%s: could not finish moving the outputs in; the next run on %s "
+                                                    "will", partial, self.path)
+                return
+        if partial:
+            shutil.rmtree(partial, ignore_errors=True)
         if getattr(self, "created", False):
             try:
                 os.rmdir(self.path)  # we made it and nothing else is in it

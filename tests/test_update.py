@@ -278,3 +278,32 @@ def test_the_readmes_nightly_cron_line_runs_as_written_twice_with_a_clip_added_b
     assert len(lines) == 2, "the cron line's --json summaries did not land in its log"
     assert lines[0]["update"]["new_run"] is True
     assert lines[1]["update"]["added"] == [held[0].stem]
+
+
+def test_a_commit_interrupted_in_this_process_is_finished_not_undone(tmp_path, monkeypatch):
+    """A SIGTERM (an exception here) between two of the commit's renames: abort() finishes the move."""
+    from stmcl.run import RunFolder
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "manifest.json").write_text("old")
+    folder = RunFolder(run, force=True)
+    partial = Path(folder.begin())
+    for name in ("matches.parquet", "manifest.json"):
+        (partial / name).write_text("new")
+    real, calls = os.replace, []
+
+    def replace_then_stop(src, dst):
+        calls.append(os.path.basename(dst))
+        real(src, dst)
+        if calls[-1] == "matches.parquet":
+            raise KeyboardInterrupt  # what the SIGTERM handler raises: matches.parquet moved in, the manifest not
+
+    monkeypatch.setattr(os, "replace", replace_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        folder.commit(["matches.parquet", "manifest.json"])
+    monkeypatch.setattr(os, "replace", real)
+    assert (run / "matches.parquet").read_text() == "new" and not (run / "manifest.json").exists()
+    folder.abort()
+    assert (run / "manifest.json").read_text() == "new" and (run / "matches.parquet").read_text() == "new"
+    assert not partial.exists()
