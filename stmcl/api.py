@@ -61,12 +61,13 @@ def example_corpus(directory, seed: int = 0) -> list[str]:
     return make_example_corpus(directory, seed=seed)
 
 
-def match(corpus, run, threshold, *, progress=None, **settings) -> dict:
+def match(corpus, run, threshold=None, *, progress=None, **settings) -> dict:
     """``stmcl match CORPUS... --threshold T -o RUN``: find the match frames of every frame of ``corpus``
     (a BVH folder, searched recursively, or file, or a list of them: one skeleton) and write the run
     folder ``run``; return its manifest (manifest.json's content).
 
-    ``threshold``: an absolute D (squared corpus units) or a quantile of the sampled distances, "q0.01".
+    ``threshold``: an absolute D (squared corpus units) or a quantile of the sampled distances, "q0.01"; None only
+    with ``update=True`` (a finished run brought up to date, its own threshold kept: the manifest's ``update``).
     ``settings``: every other option of ``stmcl match`` by name, e.g. ``fps=30`` (frames per second, or
     "native"), ``window_half=5`` (frames), ``joints="Hips,Head"``, ``images="none"``, ``engine="numpy"``,
     ``memory_budget=512`` (MiB), ``force=True``: the fields of :class:`MatchOptions`, :class:`CorpusOptions`
