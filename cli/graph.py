@@ -10,7 +10,8 @@ from stmcl.stages.graph import (GraphError, GraphOptions, component_families, ex
                                 run_graph, suggest_hubs)
 from stmcl.run import check_outputs
 
-from .numbers import integer, number
+from .fields import field_options
+from .numbers import integer
 from .options import progress_bar
 from .verbosity import format_number, is_quiet
 
@@ -19,42 +20,19 @@ log = logging.getLogger("stmcl")
 
 @click.command("graph")
 @click.argument("run", type=click.Path())
-@click.option("--min-members", type=integer(), default=3, show_default=True, metavar="N",
-              help="A hub needs at least this many members.")
-@click.option("--max-hubs", type=integer(), default=None, metavar="N", help="Stop after this many hubs.")
-@click.option("--hubs", "hubs_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.json",
-              help='JSON list of poses that become hubs: {"clip": name, "frame": n} or {"clip": name, "time": '
-                   'seconds}.')
-@click.option("--hubs-only", is_flag=True, help="Use only the hand-picked hubs.")
-@click.option("--keep-outliers", is_flag=True,
-              help="Keep members farther than the match threshold from their hub's medoid, and those whose motion "
-                   "disagrees.")
-@click.option("--max-edge-seconds", type=number(unlimited=True), default=2.0, show_default=True, metavar="SECONDS",
-              help="Responsive graphs: an edge longer than this gets extra hubs inside it (at its best-matching "
-                   "frames), or is dropped and reported; 'inf' for no limit.")
-@click.option("--join-components/--no-join-components", default=True, show_default=True,
-              help="Give hubs members inside the edges of other strongly connected components, where their "
-                   "match sets reach there, so that the components join.")
-@click.option("--component", type=integer(min=0), default=None, metavar="N",
-              help="Keep only strongly connected component N (0: the one whose edges carry the most frames; "
-                   "graph.json's summary.components lists them). Default: every component with at least 5% of "
-                   "the corpus's frames.")
+@field_options(GraphOptions, ["min_members", "max_hubs", "hubs_file", "hubs_only", "keep_outliers",
+                               "max_edge_seconds", "join_components", "component"])
 @click.option("--suggest", "suggest_count", type=integer(), default=None, metavar="N",
               help="Print the N best candidate hubs and exit without building.")
-@click.option("--force", is_flag=True,
-              help="Replace a graph that was already snapped: RUN/clips and RUN/view.html, made from the old graph, "
-                   "are removed (run `stmcl snap` again).")
+@field_options(GraphOptions, ["force"])
 @click.option("--export", "export", type=click.Path(dir_okay=False), default=None, metavar="FILE.graphml|FILE.json",
               help="Also write the graph for other tools: GraphML, or node-link JSON (networkx reads both as a "
                    "MultiDiGraph: one node per hub, one edge per graph edge).")
 @click.option("--json", "as_json", is_flag=True, help="Print the summary (or suggestions) as JSON on stdout.")
 @click.pass_context
-def command(ctx, run, min_members, max_hubs, hubs_file, hubs_only, keep_outliers, max_edge_seconds, join_components,
-            component, suggest_count, force, export, as_json):
+def command(ctx, run, suggest_count, export, as_json, **fields):
     """Build the snap-together graph of the match run RUN: RUN/graph.json and RUN/graph.png."""
-    options = GraphOptions(min_members=min_members, max_hubs=max_hubs, hubs_file=hubs_file, hubs_only=hubs_only,
-                           keep_outliers=keep_outliers, max_edge_seconds=max_edge_seconds,
-                           join_components=join_components, component=component, force=force)
+    options = GraphOptions(**fields)  # its fields are the options above: declared once, on GraphOptions
     options.check()  # the one place graph's options are checked (GraphError: exit 2, naming the option)
     if suggest_count is not None and suggest_count < 1:
         raise click.BadParameter("must be at least 1", param_hint="--suggest")

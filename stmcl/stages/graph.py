@@ -21,6 +21,7 @@ from ..frames import clip_of_frames
 from ..graph_picture import LABELS_UP_TO, draw_graph
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
 from ..matchsets import MatchSets, PairMemo
+from ..option_fields import check_fields, option, positive, whole
 
 
 log = logging.getLogger("stmcl")
@@ -90,27 +91,31 @@ MAX_EDGE_SECONDS = 2.0  # the paper's clips are short: a character is never lock
 class GraphOptions:
     """The choices of ``stmcl graph``, named as its options."""
 
-    min_members: int = 3  # a hub needs at least this many members
-    max_hubs: int | None = None  # stop after this many hubs
-    hubs_file: str | None = None  # JSON list of hand-picked poses that become hubs first
-    hubs_only: bool = False  # only the hand-picked hubs
-    keep_outliers: bool = False  # keep members farther than T from their medoid or moving unlike the others
-    max_edge_seconds: float = MAX_EDGE_SECONDS  # longer edges get hubs inside them, or go; inf: no limit
-    component: int | None = None  # keep only this strongly connected component; None: every one with at least
-    # COMPONENT_KEEP_SHARE of the corpus's frames (and the first, the one with the most)
-    join_components: bool = True  # hubs get members inside other components' edges, which joins them
-    force: bool = False  # replace a graph that was snapped (its clips and page go with it)
+    min_members: int = option(3, "A hub needs at least this many members.", "integer", metavar="N",
+                              show_default=True, check=whole(1))
+    max_hubs: int | None = option(None, "Stop after this many hubs.", "integer", metavar="N", check=whole(1))
+    hubs_file: str | None = option(None, 'JSON list of poses that become hubs: {"clip": name, "frame": n} or '
+                                   '{"clip": name, "time": seconds}.', "file", flag="--hubs", metavar="FILE.json")
+    hubs_only: bool = option(False, "Use only the hand-picked hubs.", "flag")
+    keep_outliers: bool = option(False, "Keep members farther than the match threshold from their hub's medoid, "
+                                 "and those whose motion disagrees.", "flag")
+    max_edge_seconds: float = option(MAX_EDGE_SECONDS, "Responsive graphs: an edge longer than this gets extra hubs "
+                                     "inside it (at its best-matching frames), or is dropped and reported; 'inf' "
+                                     "for no limit.", "number-or-inf", metavar="SECONDS", show_default=True,
+                                     check=positive("must be positive (inf: no limit)"))
+    component: int | None = option(None, "Keep only strongly connected component N (0: the one whose edges carry "
+                                   "the most frames; graph.json's summary.components lists them). Default: every "
+                                   "component with at least 5% of the corpus's frames.", "integer>=0", metavar="N",
+                                   check=whole(0))
+    join_components: bool = option(True, "Give hubs members inside the edges of other strongly connected "
+                                   "components, where their match sets reach there, so that the components join.",
+                                   "switch", show_default=True)
+    force: bool = option(False, "Replace a graph that was already snapped: RUN/clips and RUN/view.html, made from "
+                         "the old graph, are removed (run `stmcl snap` again).", "flag")
 
     def check(self) -> None:
-        """GraphError for options no graph can be built with (the CLI says the same as a usage error)."""
-        if not (isinstance(self.min_members, int) and self.min_members >= 1):
-            raise GraphError(f"--min-members must be at least 1, not {self.min_members!r}")
-        if self.max_hubs is not None and not (isinstance(self.max_hubs, int) and self.max_hubs >= 1):
-            raise GraphError(f"--max-hubs must be at least 1, not {self.max_hubs!r}")
-        if not self.max_edge_seconds > 0:
-            raise GraphError(f"--max-edge-seconds must be positive (inf: no limit), not {self.max_edge_seconds}")
-        if self.component is not None and not (isinstance(self.component, int) and self.component >= 0):
-            raise GraphError(f"--component must be 0 or more, not {self.component!r}")
+        """GraphError for options no graph can be built with, naming the option (the CLI says the same)."""
+        check_fields(self, GraphError)
         if self.hubs_only and not self.hubs_file:
             raise GraphError("--hubs-only needs --hubs FILE.json")
 
