@@ -9,8 +9,17 @@ from stmcl.option_fields import default_of, flag_of, option_spec
 
 from .numbers import integer, number
 
-TYPES = {"integer": lambda: integer(), "integer>=0": lambda: integer(min=0), "number-or-inf": lambda: number(unlimited=True),
-         "file": lambda: click.Path(dir_okay=False)}
+def _type(spec):
+    lo, hi = spec.bounds or (None, None)
+    if spec.kind == "integer":
+        return integer(lo, hi)
+    if spec.kind == "number":
+        return number(lo, hi, min_open=spec.min_open)
+    if spec.kind == "number-or-inf":
+        return number(unlimited=True)
+    if spec.kind == "file":
+        return click.Path(dir_okay=False)
+    return None  # text: click's string
 
 
 def field_options(cls, names: list[str]):
@@ -29,16 +38,17 @@ def field_options(cls, names: list[str]):
 def _click_option(f):
     spec = option_spec(f)
     flag = flag_of(f)
+    names = ([spec.short] if spec.short else []) + [flag]
     kw = {"default": default_of(f), "help": spec.help}
     if spec.metavar:
         kw["metavar"] = spec.metavar
     if spec.show_default:
         kw["show_default"] = True
     if spec.kind == "flag":
-        return click.option(flag, f.name, is_flag=True, **kw)
+        return click.option(*names, f.name, is_flag=True, **kw)
     if spec.kind == "switch":
         return click.option(f"{flag}/--no-{flag[2:]}", f.name, **kw)
-    return click.option(flag, f.name, type=TYPES[spec.kind](), **kw)
+    return click.option(*names, f.name, type=_type(spec), **kw)
 
 
 __all__ = ["field_options"]

@@ -6,10 +6,8 @@ import logging
 import click
 
 from stmcl.stages.synth import SynthOptions, synth
-from stmcl.stages.synth.paths import DEFAULT_BEAM
-from stmcl.stages.synth.stage import DEFAULT_PLAN_LIMIT
 
-from .numbers import integer, number
+from .fields import field_options
 from .verbosity import format_timings, is_quiet
 
 log = logging.getLogger("stmcl")
@@ -17,62 +15,23 @@ log = logging.getLogger("stmcl")
 
 @click.command("synth")
 @click.argument("run", type=click.Path())
-@click.option("--walk", "walk_seconds", type=number(), default=None, metavar="SECONDS",
-              help="Random walk of this many seconds.")
-@click.option("--seed", type=integer(min=0), default=0, show_default=True, metavar="N", help="Seed of --walk: same seed, same "
-                                                                                    "file.")
-@click.option("--path", "path_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
-              help="Follow the floor polyline in FILE.csv (x,z rows in corpus units, the BVH's, usually cm; header "
-                   "'x,z' optional), from the origin facing +Z.")
-@click.option("--target", default=None, metavar="X,Z[,DEG]",
-              help="Reach X,Z (corpus units), facing DEG degrees if given (0 = facing +Z, 90 = +X), from the origin "
-                   "facing +Z, as soon as the graph allows.")
-@click.option("--commands", "commands_file", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
-              help="Steering script: time,heading / time,speed / time,heading,speed rows (seconds, degrees, corpus "
-                   "units per second).")
-@click.option("--duration", type=number(), default=None, metavar="SECONDS",
-              help="Length of a --commands motion in seconds (default: last command + 3 s).")
-@click.option("--start", type=integer(), default=None, metavar="HUB",
-              help="Start hub id (default: chosen by the planner / the seed).")
-@click.option("--tolerance", type=number(), default=None, metavar="LENGTH",
-              help="--target: arrival tolerance in corpus units (default 6 % of the skeleton's height).")
-@click.option("--heading-tolerance", type=number(), default=15.0, show_default=True, metavar="DEG",
-              help="--target: arrival heading tolerance in degrees.")
-@click.option("-o", "--output", type=click.Path(dir_okay=False), default=None, metavar="FILE.bvh",
-              help="Write the motion to FILE.bvh.")
-@click.option("--preview", type=click.Path(dir_okay=False), default=None, metavar="FILE.png",
-              help="PNG: top-down root trajectory and a filmstrip of poses.")
-@click.option("--gif", type=click.Path(dir_okay=False), default=None, metavar="FILE.gif",
-              help="Animated stick figure (needs pillow).")
-@click.option("--clips", default=None, metavar="GLOB[,GLOB]",
-              help="Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; the graph is "
-                   "pruned again to a strongly connected core).")
-@click.option("--plan-limit", type=number(min=0, min_open=True), default=DEFAULT_PLAN_LIMIT, show_default=True,
-              metavar="SECONDS", help="--path, --target: search at most this long, then write the best motion found "
-                                      "and exit 3.")
-@click.option("--beam", type=integer(1, 100_000), default=DEFAULT_BEAM, show_default=True, metavar="N",
-              help="--path: states the search keeps per step (wider: closer to the path, slower).")
-@click.option("--labels", type=click.Path(dir_okay=False), default=None, metavar="FILE.csv",
-              help="Only edges from the clips this clip,label CSV lists (clip names as in the run's manifest).")
-@click.option("--label", default=None, metavar="NAME[,NAME]",
-              help="With --labels: only the clips with these labels, e.g. 'locomotion'.")
+@field_options(SynthOptions, ["seconds", "seed", "path_file", "target", "commands_file", "duration", "start",
+                              "tolerance", "heading_tolerance", "output", "preview", "gif", "clips", "plan_limit", "beam",
+                              "labels", "label"])
 @click.option("--json", "as_json", is_flag=True, help="Print the summary as JSON on stdout.")
 @click.pass_context
-def command(ctx, run, walk_seconds, seed, path_file, target, commands_file, duration, start, tolerance,
-            heading_tolerance, output, preview, gif, clips, plan_limit, beam, labels, label, as_json):
+def command(ctx, run, as_json, **fields):
     """Plan a motion on the snapped graph of RUN (`stmcl snap RUN` first) and write it as one BVH."""
-    chosen = [m for m, v in (("walk", walk_seconds), ("path", path_file), ("target", target),
-                             ("commands", commands_file)) if v is not None]
+    chosen = [m for m, v in (("walk", fields["seconds"]), ("path", fields["path_file"]), ("target", fields["target"]),
+                             ("commands", fields["commands_file"])) if v is not None]
     if len(chosen) != 1:
         raise click.UsageError("give exactly one of --walk SECONDS, --path FILE.csv, --target X,Z[,H], "
                                "--commands FILE.csv")
     mode = chosen[0]
-    if duration is not None and mode != "commands":
+    if fields["duration"] is not None and mode != "commands":
         raise click.UsageError("--duration goes with --commands")
-    s = synth(run, SynthOptions(mode, seconds=walk_seconds, seed=seed, path_file=path_file, target=target,
-                                commands_file=commands_file, duration=duration, start=start, output=output,
-                                preview=preview, gif=gif, tolerance=tolerance, heading_tolerance=heading_tolerance,
-                                clips=clips, labels=labels, label=label, beam=beam, plan_limit=plan_limit))
+    s = synth(run, SynthOptions(mode, **fields))  # its fields are the options above: declared once
+    labels, output, plan_limit = fields["labels"], fields["output"], fields["plan_limit"]
     m = s["metrics"]
     unknown = (s.get("selection") or {}).get("unknown_clips")
     if unknown:  # a labels file for a larger library is normal, but a typo must not pass unseen

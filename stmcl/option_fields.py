@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, Callable
 
-KINDS = ("integer", "integer>=0", "number-or-inf", "file", "flag", "switch")
+KINDS = ("integer", "number", "number-or-inf", "text", "file", "flag", "switch")
 
 
 @dataclass(frozen=True)
@@ -20,7 +20,10 @@ class OptionSpec:
     help: str
     kind: str  # one of KINDS: "switch" is a --name/--no-name pair, "flag" a bare --name
     flag: str | None = None  # the long option; default: --field-name
+    short: str | None = None  # a one-letter option too, e.g. "-o"
     metavar: str | None = None
+    bounds: tuple | None = None  # integer or number: (min, max), None for no bound on a side
+    min_open: bool = False  # number: min itself excluded
     show_default: bool = False
     check: tuple[Callable[[Any], bool], str] | None = None  # (holds for a good value, what a bad one is told)
 

@@ -105,7 +105,7 @@ class GraphOptions:
                                      check=positive("must be positive (inf: no limit)"))
     component: int | None = option(None, "Keep only strongly connected component N (0: the one whose edges carry "
                                    "the most frames; graph.json's summary.components lists them). Default: every "
-                                   "component with at least 5% of the corpus's frames.", "integer>=0", metavar="N",
+                                   "component with at least 5% of the corpus's frames.", "integer", bounds=(0, None), metavar="N",
                                    check=whole(0))
     join_components: bool = option(True, "Give hubs members inside the edges of other strongly connected "
                                    "components, where their match sets reach there, so that the components join.",

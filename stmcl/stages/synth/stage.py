@@ -13,6 +13,7 @@ import numpy as np
 from ...bvh import Motion, write_bvh
 from ...context import RunContext
 from ...lock import stage_lock
+from ...option_fields import option
 from ...run import check_outputs, is_inside
 from .common import _round, _wrap, check_motion_seconds, SynthError
 from .graph import load_graph
@@ -34,24 +35,43 @@ class SynthOptions:
     """The choices of ``stmcl synth``, named as its options. Lengths are in corpus units, times in seconds,
     angles in degrees."""
 
-    mode: str = "walk"  # one of MODES
-    seconds: float | None = None  # walk: how long
-    seed: int = 0  # walk: the random choices
-    path_file: str | None = None  # path: x,z rows
-    target: str | None = None  # target: "x,z[,heading]" (corpus units, degrees)
-    commands_file: str | None = None  # commands: time,heading / time,speed rows
-    duration: float | None = None  # commands: how long (default: past the last command)
-    start: int | None = None  # start hub (default: chosen by the mode)
-    tolerance: float | None = None  # target: how near is reached (default: from the body height)
-    heading_tolerance: float = 15.0  # target: degrees
-    clips: str | None = None  # only edges from clips matching these comma-separated patterns
-    labels: str | None = None  # only edges from the clips this clip,label CSV lists
-    label: str | None = None  # with labels: only these labels (comma-separated)
-    beam: int = DEFAULT_BEAM  # path: states kept per search level
-    output: str | None = None  # the BVH to write
-    preview: str | None = None  # a PNG/JPEG picture of the motion from above
-    gif: str | None = None  # an animated GIF of the whole motion
-    plan_limit: float = DEFAULT_PLAN_LIMIT  # path, target: seconds of search, then the best walk so far (exit 3)
+    mode: str = "walk"  # one of MODES (the CLI: which of --walk, --path, --target, --commands is given)
+    seconds: float | None = option(None, "Random walk of this many seconds.", "number", flag="--walk",
+                                   metavar="SECONDS")
+    seed: int = option(0, "Seed of --walk: same seed, same file.", "integer", bounds=(0, None), metavar="N",
+                       show_default=True)
+    path_file: str | None = option(None, "Follow the floor polyline in FILE.csv (x,z rows in corpus units, the BVH's, "
+                                   "usually cm; header 'x,z' optional), from the origin facing +Z.", "file",
+                                   flag="--path", metavar="FILE.csv")
+    target: str | None = option(None, "Reach X,Z (corpus units), facing DEG degrees if given (0 = facing +Z, 90 = +X), "
+                                "from the origin facing +Z, as soon as the graph allows.", "text", metavar="X,Z[,DEG]")
+    commands_file: str | None = option(None, "Steering script: time,heading / time,speed / time,heading,speed rows "
+                                       "(seconds, degrees, corpus units per second).", "file", flag="--commands",
+                                       metavar="FILE.csv")
+    duration: float | None = option(None, "Length of a --commands motion in seconds (default: last command + 3 s).",
+                                    "number", metavar="SECONDS")
+    start: int | None = option(None, "Start hub id (default: chosen by the planner / the seed).", "integer",
+                               metavar="HUB")
+    tolerance: float | None = option(None, "--target: arrival tolerance in corpus units (default 6 % of the "
+                                     "skeleton's height).", "number", metavar="LENGTH")
+    heading_tolerance: float = option(15.0, "--target: arrival heading tolerance in degrees.", "number",
+                                      metavar="DEG", show_default=True)
+    clips: str | None = option(None, "Only edges from clips whose names match, e.g. '*walk*,*run*' (hubs stay shared; "
+                               "the graph is pruned again to a strongly connected core).", "text",
+                               metavar="GLOB[,GLOB]")
+    labels: str | None = option(None, "Only edges from the clips this clip,label CSV lists (clip names as in the "
+                                "run's manifest).", "file", metavar="FILE.csv")
+    label: str | None = option(None, "With --labels: only the clips with these labels, e.g. 'locomotion'.", "text",
+                               metavar="NAME[,NAME]")
+    beam: int = option(DEFAULT_BEAM, "--path: states the search keeps per step (wider: closer to the path, slower).",
+                       "integer", bounds=(1, 100_000), metavar="N", show_default=True)
+    output: str | None = option(None, "Write the motion to FILE.bvh.", "file", short="-o", metavar="FILE.bvh")
+    preview: str | None = option(None, "PNG: top-down root trajectory and a filmstrip of poses.", "file",
+                                 metavar="FILE.png")
+    gif: str | None = option(None, "Animated stick figure (needs pillow).", "file", metavar="FILE.gif")
+    plan_limit: float = option(DEFAULT_PLAN_LIMIT, "--path, --target: search at most this long, then write the best "
+                               "motion found and exit 3.", "number", bounds=(0, None), min_open=True,
+                               metavar="SECONDS", show_default=True)
 
 
 def _check(options: SynthOptions) -> dict:
