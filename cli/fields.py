@@ -19,6 +19,8 @@ def _type(spec):
         return number(unlimited=True)
     if spec.kind == "file":
         return click.Path(dir_okay=False)
+    if spec.kind == "choice":
+        return click.Choice(list(spec.choices))
     return None  # text: click's string
 
 

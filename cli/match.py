@@ -6,10 +6,10 @@ import sys
 
 import click
 
-from stmcl.stages.match import CSV_AUTO_MAX_ROWS, IMAGES, MATCHES_FORMATS, MINIMA, match_corpus, match_settings
+from stmcl.stages.match import CorpusOptions, EngineOptions, MatchOptions, match_corpus, match_settings
 
-from .numbers import integer, number
-from .options import corpus_options, engine_options, progress_bar
+from .fields import field_options
+from .options import progress_bar
 from .verbosity import format_number, format_timings, is_quiet
 
 log = logging.getLogger("stmcl")
@@ -17,42 +17,13 @@ log = logging.getLogger("stmcl")
 
 @click.command("match")
 @click.argument("corpus", nargs=-1, required=True, type=click.Path())
-@click.option("--threshold", "-t", default=None, metavar="D|qQUANTILE",
-              help="Match threshold: an absolute D (squared corpus units, e.g. cm²) or a quantile of the "
-                   "distances such as q0.01. Needed, except with --update (the run's own D is kept).")
+@field_options(MatchOptions, ["threshold"])
 @click.option("-o", "--output", "run", required=True, type=click.Path(), metavar="RUN", help="Run folder to write.")
-@corpus_options
-@engine_options
-@click.option("--min-gap", type=integer(), default=None, metavar="FRAMES",
-              help="Inside a frame's own clip, matches lie at least this many frames away (default: the window "
-                   "length 2h+1).")
-@click.option("--minima", type=click.Choice(MINIMA), default="row", show_default=True,
-              help="row: the seed's per-row local minima; 2d: Kovar's 2-D minima of each clip-pair block.")
-@click.option("--same-contacts/--no-same-contacts", default=True, show_default=True,
-              help="Keep only matches whose foot-contact states agree.")
-@click.option("--feet", default=None, metavar="L=JOINT,…;R=JOINT,…",
-              help="Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' (default: found by name).")
-@click.option("--images", type=click.Choice(IMAGES), default="auto",
-              show_default=True, help="Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.")
-@click.option("--matches-format", type=click.Choice(MATCHES_FORMATS), default="auto", show_default=True,
-              help="matches.parquet (what graph reads) always; matches.csv too: both, or auto (up to "
-                   f"{CSV_AUTO_MAX_ROWS:,} matches, ~0.5 GB of text).")
-@click.option("--seed", type=integer(min=0), default=0, show_default=True, metavar="N",
-              help="Seed of the pair sample for quantiles.")
-@click.option("--force", is_flag=True, help="Replace a finished run in RUN.")
-@click.option("--update", is_flag=True,
-              help="Bring the finished run in RUN up to date with CORPUS: pairs of unchanged clips (by content) are "
-                   "kept, those of added and changed clips computed, removed clips dropped; the run's threshold D is "
-                   "kept. Makes a new run when RUN has none; changes nothing when nothing changed.")
-@click.option("--workers", type=integer(), default=None, metavar="N",
-              help="Compute the tiles on a Dask LocalCluster of N worker processes on this machine "
-                   "(needs the cluster extra: pip install 'stmcl[cluster]').")
-@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
-              help="Compute the tiles on the running Dask cluster with this scheduler.")
-@click.option("--connect-timeout", type=number(), default=10.0, show_default=True, metavar="SECONDS",
-              help="Seconds to reach --scheduler and for its first worker to appear; then exit 2.")
-@click.option("--fresh", is_flag=True, help="Ignore (and delete) the finished tiles an interrupted run left "
-                                            "in RUN/.tiles instead of reusing them.")
+@field_options(CorpusOptions, ["fps", "position_channels", "skip_mismatched", "up", "units", "scale", "joints",
+                               "window_half", "taper", "joint_weights"])
+@field_options(EngineOptions, ["engine", "device", "tile", "memory_budget"])
+@field_options(MatchOptions, ["min_gap", "minima", "same_contacts", "feet", "images", "matches_format", "seed", "force",
+                              "update", "workers", "scheduler", "connect_timeout", "fresh"])
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON summary on stdout.")
 @click.pass_context
 def command(ctx, corpus, run, as_json, **params):
@@ -62,9 +33,8 @@ def command(ctx, corpus, run, as_json, **params):
     after a crash computes only the missing ones. RUN/.lock keeps a second run off RUN (exit 2).
     """
     quiet = is_quiet(ctx)
-    # the parameters fall into three groups, each named as its options are: the match options, the corpus
-    # options and the engine options (--engine's is engine_name here)
-    params["engine"] = params.pop("engine_name")
+    # the parameters fall into three groups, each named as its options are: the fields of MatchOptions,
+    # CorpusOptions and EngineOptions
     options, corpus_settings, engine_settings = match_settings(**params)
     with progress_bar(None, "loading clips", quiet) as loading, progress_bar(None, "distance tiles", quiet) as wrap:
         manifest = match_corpus(corpus, run, options, corpus_settings, engine_settings,

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, Callable
 
-KINDS = ("integer", "number", "number-or-inf", "text", "file", "flag", "switch")
+KINDS = ("integer", "number", "number-or-inf", "text", "choice", "file", "flag", "switch")
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,7 @@ class OptionSpec:
     metavar: str | None = None
     bounds: tuple | None = None  # integer or number: (min, max), None for no bound on a side
     min_open: bool = False  # number: min itself excluded
+    choices: tuple | None = None  # choice: the values taken
     show_default: bool = False
     check: tuple[Callable[[Any], bool], str] | None = None  # (holds for a good value, what a bad one is told)
 

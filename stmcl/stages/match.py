@@ -20,12 +20,17 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._version import __version__
+from ..axes import UNITS_IN_CM, UP_AXES
+from ..clouds import TAPERS
 from ..contacts import ContactModel, contact_model, contact_states, find_feet
 from ..corpus import Corpus
+from ..engine import ENGINES
 from ..engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
 from ..engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from ..errors import RunError
 from ..matches_files import write_matches_files
+from ..option_fields import option
+from ..skeleton import POSITION_MODES
 
 if TYPE_CHECKING:
     from ..images import Overview
@@ -110,21 +115,37 @@ class MatchOptions:
     """What a match run is asked for, one field per option of ``stmcl match`` (same names, same defaults);
     the corpus, its cloud weights and the engine come apart, loaded as the other stages load them."""
 
-    threshold: str | float | None  # an absolute D (squared length units of the corpus) or a quantile such as
-    # "q0.01"; None only with update (the run's own)
-    min_gap: int | None = None  # frames between a match and its own frame in one clip; None: the window, 2h+1
-    minima: str = "row"  # one of MINIMA: "row" (per-row local minima) or "2d" (2-D minima of each clip pair)
-    same_contacts: bool = True  # keep only matches whose foot-contact states agree
-    feet: str | None = None  # foot joints, "L=LeftFoot,LeftToe;R=RightFoot,RightToe"; None: found by name
-    images: str = "auto"  # one of IMAGES; "auto": every clip pair's EXR up to IMAGES_ALL_UP_TO frames
-    matches_format: str = "auto"  # one of MATCHES_FORMATS: matches.parquet always; matches.csv too ("auto": small runs)
-    seed: int = 0  # seed of the pair sample that a quantile threshold is read from
-    force: bool = False  # replace a finished run in RUN
-    update: bool = False  # bring the finished run in RUN up to date, reusing its unchanged clip pairs (match_update)
-    fresh: bool = False  # delete the tiles an interrupted run left in RUN/.tiles instead of reusing them
-    workers: int | None = None  # compute the tiles on a Dask LocalCluster of this many processes
-    scheduler: str | None = None  # or on the running Dask cluster at this address (tcp://HOST:PORT)
-    connect_timeout: float = 10.0  # seconds to reach the scheduler and for its first worker to appear
+    threshold: str | float | None = option(None, "Match threshold: an absolute D (squared corpus units, e.g. cm²) or a "
+                                           "quantile of the distances such as q0.01. Needed, except with --update "
+                                           "(the run's own D is kept).", "text", short="-t", metavar="D|qQUANTILE")
+    min_gap: int | None = option(None, "Inside a frame's own clip, matches lie at least this many frames away "
+                                 "(default: the window length 2h+1).", "integer", metavar="FRAMES")
+    minima: str = option("row", "row: the seed's per-row local minima; 2d: Kovar's 2-D minima of each clip-pair "
+                         "block.", "choice", choices=MINIMA, show_default=True)
+    same_contacts: bool = option(True, "Keep only matches whose foot-contact states agree.", "switch",
+                                 show_default=True)
+    feet: str | None = option(None, "Foot joints, e.g. 'L=LeftFoot,LeftToe;R=RightFoot,RightToe' (default: found by "
+                              "name).", "text", metavar="L=JOINT,…;R=JOINT,…")
+    images: str = option("auto", "Distance EXRs: all clip pairs (auto: up to 20,000 frames), overview only, none.",
+                         "choice", choices=IMAGES, show_default=True)
+    matches_format: str = option("auto", "matches.parquet (what graph reads) always; matches.csv too: both, or auto "
+                                 f"(up to {CSV_AUTO_MAX_ROWS:,} matches, ~0.5 GB of text).", "choice",
+                                 choices=MATCHES_FORMATS, show_default=True)
+    seed: int = option(0, "Seed of the pair sample for quantiles.", "integer", bounds=(0, None), metavar="N",
+                       show_default=True)
+    force: bool = option(False, "Replace a finished run in RUN.", "flag")
+    update: bool = option(False, "Bring the finished run in RUN up to date with CORPUS: pairs of unchanged clips (by "
+                          "content) are kept, those of added and changed clips computed, removed clips dropped; the "
+                          "run's threshold D is kept. Makes a new run when RUN has none; changes nothing when nothing "
+                          "changed.", "flag")
+    workers: int | None = option(None, "Compute the tiles on a Dask LocalCluster of N worker processes on this machine "
+                                 "(needs the cluster extra: pip install 'stmcl[cluster]').", "integer", metavar="N")
+    scheduler: str | None = option(None, "Compute the tiles on the running Dask cluster with this scheduler.", "text",
+                                   metavar="tcp://HOST:PORT")
+    connect_timeout: float = option(10.0, "Seconds to reach --scheduler and for its first worker to appear; then exit "
+                                    "2.", "number", metavar="SECONDS", show_default=True)
+    fresh: bool = option(False, "Ignore (and delete) the finished tiles an interrupted run left in RUN/.tiles instead "
+                         "of reusing them.", "flag")
 
     @property
     def distributed(self) -> bool:
@@ -157,16 +178,25 @@ class CorpusOptions:
     """How ``stmcl match`` reads its corpus and makes the clouds, one field per corpus option (same names,
     same defaults)."""
 
-    fps: str | float = "30"  # resample every clip to this many frames per second, or "native"
-    position_channels: str = "replace"  # position channels "replace" the OFFSET (most exporters) or "add" to it
-    skip_mismatched: bool = False  # skip files whose skeleton differs from most files', with a warning
-    joints: str | list[str] | None = None  # cloud joints, comma-separated or a list; None: all but End Sites
-    window_half: int | None = None  # window half-width h in frames; None: round(fps / 6)
-    taper: str = "none"  # time weights over the window, one of clouds.TAPERS
-    joint_weights: str | dict | None = None  # a JSON file or a {joint: weight} mapping; unlisted joints weigh 1
-    up: str = "y"  # the files' vertical axis: "y", or "z" (turned Y-up on load)
-    units: str | None = None  # the files' length unit (axes.UNITS_IN_CM), converted to centimetres
-    scale: float | None = None  # or any factor the lengths are multiplied by (not with units)
+    fps: str | float = option("30", "Resample every clip to FPS frames per second, or keep the files' rate: 'native'.",
+                              "text", metavar="FPS|native", show_default=True)
+    position_channels: str = option("replace", "Whether position channels replace OFFSET (most exporters) or add to "
+                                    "it.", "choice", choices=POSITION_MODES, show_default=True)
+    skip_mismatched: bool = option(False, "Skip files whose skeleton differs, with a warning.", "flag")
+    up: str = option("y", "The files' vertical axis: z turns every clip Y-up as it is loaded (the roots' rotations and "
+                     "translations; what snap and synth write is Y-up).", "choice", choices=UP_AXES, show_default=True)
+    units: str | None = option(None, "The files' length unit, converted to centimetres on load (m: lengths × 100).",
+                               "choice", choices=tuple(UNITS_IN_CM))
+    scale: float | None = option(None, "Multiply every length (OFFSETs, position channels) by FACTOR on load; not with "
+                                 "--units.", "number", bounds=(1e-6, 1e6), metavar="FACTOR")
+    joints: str | list[str] | None = option(None, "Comma-separated cloud joints (default: all but End Sites and static "
+                                            "helpers above the motion root).", "text", metavar="JOINT[,JOINT…]")
+    window_half: int | None = option(None, "Window half-width h in frames; the window is 2h+1 frames (default "
+                                     "round(fps/6): h = 5, an 11-frame window, at 30 fps).", "integer",
+                                     metavar="FRAMES")
+    taper: str = option("none", "Time weights over the window.", "choice", choices=TAPERS, show_default=True)
+    joint_weights: str | dict | None = option(None, "JSON file {joint name: weight}; unlisted joints weigh 1.", "file",
+                                              metavar="FILE.json")
 
     def load(self, corpus_paths, progress=None):
         """(corpus, cloud spec) of BVH folders or files; ``progress`` wraps the files as they are read."""
@@ -189,10 +219,15 @@ class CorpusOptions:
 class EngineOptions:
     """Which engine computes the distances, one field per engine option of ``stmcl match``."""
 
-    engine: str = "auto"  # "auto" (OpenCL on a device that builds the kernels, else numpy), "opencl", "numpy"
-    device: str | None = None  # OpenCL device: "P:D" indices or a name substring; None: PYOPENCL_CTX or the default
-    tile: int | None = None  # tile side in frames; None: from the memory budget
-    memory_budget: int = DEFAULT_MEMORY_BUDGET_MIB  # MiB the engine may use for one tile's buffers
+    engine: str = option("auto", "Distance engine: auto is OpenCL on the first device whose compiler builds the "
+                         "kernels (GPUs first; `stmcl devices`), else numpy with a warning; opencl never falls back.",
+                         "choice", choices=ENGINES, show_default=True)
+    device: str | None = option(None, "OpenCL device: P:D indices (see `stmcl devices`) or a name substring; "
+                                "PYOPENCL_CTX is honoured.", "text", metavar="P:D|NAME")
+    tile: int | None = option(None, "Tile side in frames (default: from --memory-budget).", "integer",
+                              bounds=(MIN_TILE, None), metavar="FRAMES")
+    memory_budget: int = option(DEFAULT_MEMORY_BUDGET_MIB, "Memory the engine may use for one tile's buffers, in MiB.",
+                                "integer", metavar="MiB", show_default=True)
 
     def check(self) -> None:
         """EngineError for a tile side no engine can use: checked before the corpus loads."""
