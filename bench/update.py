@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import filecmp
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -58,6 +57,10 @@ def main() -> None:
     ap.add_argument("--add-every", type=int, default=100, help="hold back every N-th clip of the sample, then add it")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--keep", type=Path, help="work in this folder and keep it (default: a temporary one)")
+    ap.add_argument("--fresh-from", type=Path, metavar="DIR",
+                    help="skip step 5: compare with DIR/fresh, an earlier run's fresh step on this machine (its wall "
+                         "time from DIR's --json report, given as --fresh-report)")
+    ap.add_argument("--fresh-report", type=Path, metavar="FILE.json", help="the --json report that holds DIR's fresh row")
     args = ap.parse_args()
     work = args.keep or Path(tempfile.mkdtemp(prefix="stmcl-update-bench-"))
     work.mkdir(parents=True, exist_ok=True)
@@ -94,8 +97,12 @@ def main() -> None:
         rows["same"]["rewrote"] = sorted(k for k, v in outputs_state(run).items() if before.get(k) != v)
         change_one_value(sorted(lib.iterdir())[len(files) // 2])
         step("change", "--update", "--threshold", "q0.01")
-        shutil.rmtree(fresh, ignore_errors=True)
-        step("fresh", "--threshold", threshold, target=fresh)
+        if args.fresh_from:  # the same grown and changed corpus: the same fresh run
+            fresh = args.fresh_from / "fresh"
+            rows["fresh"] = dict(json.loads(args.fresh_report.read_text())["rows"]["fresh"], reused_from=str(fresh))
+        else:
+            shutil.rmtree(fresh, ignore_errors=True)
+            step("fresh", "--threshold", threshold, target=fresh)
         same_bytes = filecmp.cmp(run / "matches.parquet", fresh / "matches.parquet", shallow=False)
         full = rows["fresh"]["wall_s"]
         report = {"every": args.every, "add_every": args.add_every, "threshold": base["threshold"],

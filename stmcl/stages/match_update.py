@@ -239,6 +239,7 @@ def cross_cores(clip_starts, changed: np.ndarray, side: int) -> list[tuple[int, 
 def reused_matches(run_path, plan: UpdatePlan, clip_starts, alignment: bool = False):
     """(rows, cols, D) of the run's matches between two unchanged clips, in the grown corpus's frames, a row group
     at a time (each sorted by row: the clips keep their order); ``alignment``: (rows, cols, θ, x0, z0)."""
+    import pyarrow as pa
     import pyarrow.parquet as pq
 
     columns = ["clip_a", "frame_a", "clip_b", "frame_b"] + (["theta", "x0", "z0"] if alignment else ["distance"])
@@ -250,8 +251,11 @@ def reused_matches(run_path, plan: UpdatePlan, clip_starts, alignment: bool = Fa
     path = os.path.join(os.fspath(run_path), "matches.parquet")
     try:
         file = pq.ParquetFile(path)
-        for batch in file.iter_batches(columns=columns, batch_size=1 << 20):
+        for group in range(file.num_row_groups):  # not iter_batches: its pool kept 2.6 GB of a library's file
+            batch = file.read_row_group(group, columns=columns, use_threads=False)
             ca, fa, cb, fb, *values = (batch.column(i).to_numpy() for i in range(len(columns)))
+            del batch
+            pa.default_memory_pool().release_unused()
             na, nb = old_to_new[ca], old_to_new[cb]
             keep = (na >= 0) & (nb >= 0)
             yield ((starts[na[keep]] + fa[keep]).astype(np.int32), (starts[nb[keep]] + fb[keep]).astype(np.int32),
