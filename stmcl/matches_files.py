@@ -108,8 +108,11 @@ def write_matches_files(folder, corpus: Corpus, chunks, alignment, contacts, pro
     names, codes = np.unique(np.asarray(contacts).astype(str), return_inverse=True)
     dictionary, codes = pa.array(names.tolist(), pa.string()), codes.astype(np.int8)
     with contextlib.ExitStack() as files:
+        # dictionary encoding for the contact codes only: on the clips, frames and floats it cost 46 s instead of
+        # 25 s of a library's 187 M rows and made the file larger (3.38 GB instead of 2.89; bench/NOTES.md)
         parquet = files.enter_context(pq.ParquetWriter(files.enter_context(
-            atomic_writer(os.path.join(folder, "matches.parquet"))), schema, compression="zstd"))
+            atomic_writer(os.path.join(folder, "matches.parquet"))), schema, compression="zstd",
+            use_dictionary=["contacts_a", "contacts_b"]))
         csv = files.enter_context(atomic_writer(os.path.join(folder, "matches.csv"))) if with_csv else None
         if csv is not None:
             csv.write((MATCH_HEADER + "\n").encode())
