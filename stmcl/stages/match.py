@@ -536,8 +536,6 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: MatchTally, r
                  provenance: dict) -> list:
     """Finish the clip-pair EXRs (written as their tiles arrived), write the overview EXR and its PNG;
     return the manifest's image list."""
-    import os
-
     from ..images import write_exr, write_preview_png
 
     image_list = blocks.finish() if blocks is not None else []
@@ -619,7 +617,6 @@ def clean_leftovers(run_path) -> list[str]:
     import json
     import shutil
 
-    from ..errors import RunError
     from ..lock import RunLock
     from ..run import RunFolder
     from ..tiles import TILES_DIR
