@@ -31,6 +31,8 @@ from ..errors import RunError
 from ..matches_files import write_matches_files
 from ..option_fields import option
 from ..skeleton import POSITION_MODES
+from .match_update import (ReusedAlignment, clip_digests, cross_cores, given_options, plan_update, read_previous,
+                           refuse_differences, reused_matches, threshold_kept, unchanged_run)
 
 if TYPE_CHECKING:
     from ..images import Overview
@@ -266,8 +268,6 @@ def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: 
                  load_progress=None) -> dict:
     """``stmcl match`` from BVH paths: load the corpus, make the engine, :func:`run_match`; return the manifest.
     ``load_progress`` wraps the files as they load, ``progress`` the tiles as they arrive."""
-    from .match_update import given_options, read_previous, unchanged_run
-
     options.check()  # a typo in an option costs no loading
     engine_options.check()
     given, previous = given_options(options, corpus_options, engine_options), None
@@ -355,8 +355,6 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
             def tile_stage(merger) -> dict:
                 """Every tile into ``merger``; then the cluster stops, before the outputs are written."""
                 if prepared.plan is not None and prepared.plan.reusing:
-                    from .match_update import reused_matches
-
                     t = time.perf_counter()
                     for rows, cols, d in reused_matches(run_path, prepared.plan, corpus.clip_starts):
                         merger.add_found(rows, cols, d)
@@ -398,7 +396,6 @@ def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, g
     from ..clouds import make_features
     from ..images import Overview
     from ..tiles import TileJob, run_key
-    from .match_update import clip_digests, cross_cores, plan_update, refuse_differences, threshold_kept
 
     t = time.perf_counter()
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
@@ -472,8 +469,6 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
             return engine.pairs(prepared.features, None, rows, cols)[1:]
 
         if prepared.plan is not None and prepared.plan.reusing:  # the run's alignments of its kept pairs
-            from .match_update import ReusedAlignment
-
             alignment = ReusedAlignment(folder.path, prepared.plan, corpus.clip_starts, alignment)
 
         with_csv = csv_wanted(options.matches_format, merger.total)

@@ -278,7 +278,6 @@ class ReusedAlignment:
         self.kept = plan.old_index >= 0
         self.old = reused_matches(run_path, plan, clip_starts, alignment=True)
         self.buffer: list[np.ndarray] = [np.zeros(0, np.int32)] * 2 + [np.zeros(0, np.float32)] * 3
-        self.reused = 0
 
     def _take(self, k: int) -> list[np.ndarray]:
         while len(self.buffer[0]) < k:
@@ -299,7 +298,6 @@ class ReusedAlignment:
             if not (np.array_equal(old_rows, rows[reused]) and np.array_equal(old_cols, cols[reused])):
                 raise RuntimeError("an update's reused matches are not the run's, in its order")
             theta[reused], x0[reused], z0[reused] = values
-            self.reused += k
         if k < len(rows):
             new = ~reused
             theta[new], x0[new], z0[new] = self.compute(rows[new], cols[new])
