@@ -71,9 +71,9 @@ def main(ctx):
 
 
 def _register():
-    from . import bench, devices, example_corpus, graph, match, snap, synth, view  # noqa: F401
+    from . import bench, devices, example_corpus, export, graph, match, snap, synth, view  # noqa: F401
 
-    for module in (example_corpus, devices, match, graph, snap, synth, view, bench):
+    for module in (example_corpus, devices, match, graph, snap, synth, view, export, bench):
         main.add_command(verbosity_options(module.command))
 
 

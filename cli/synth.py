@@ -69,7 +69,7 @@ def _print_summary(s: dict, mode: str, output) -> None:
     elif mode == "commands":
         lat = [c["latency"] for c in m["commands"] if c["latency"] is not None]
         line += f"; command latency max {max(lat):.2f} s" if lat else ""
-    click.echo(line + (f"; wrote {output}" if output else "; planned only: -o FILE.bvh writes the motion"), err=True)
+    click.echo(line + (f"; wrote {output}" if output else "; planned only: -o FILE.bvh (or FILE.glb) writes the motion"), err=True)
     if s.get("preview"):
         click.echo(f"wrote {s['preview']} (the motion seen from above)", err=True)
     if s.get("gif"):

@@ -19,11 +19,12 @@ from ._version import __version__
 
 # the stages' modules are in stmcl.stages: these functions shadow none of them
 from .api import (Corpus, CorpusOptions, EngineOptions, GraphOptions, MatchOptions, RunContext,  # noqa: E402
-                  SynthOptions, example_corpus, graph, load_corpus, match, open_run, snap, suggest_hubs, synth,
-                  view)
+                  SynthOptions, example_corpus, export, graph, load_corpus, match, open_run, snap, suggest_hubs,
+                  synth, view)
 from .bvh import BvhError  # noqa: E402
 from .corpus import CorpusError  # noqa: E402
 from .errors import RunError, StmclError  # noqa: E402
+from .stages.export import ExportError  # noqa: E402
 from .stages.hubs import GraphError  # noqa: E402
 from .stages.match import MatchError  # noqa: E402
 from .stages.snap import SnapError  # noqa: E402
@@ -33,10 +34,10 @@ from .stages.view import ViewError  # noqa: E402
 __all__ = [
     "__version__",
     # the stages
-    "example_corpus", "load_corpus", "match", "graph", "suggest_hubs", "snap", "synth", "view", "open_run",
+    "example_corpus", "load_corpus", "match", "graph", "suggest_hubs", "snap", "synth", "view", "export", "open_run",
     # their options and what they return or take
     "CorpusOptions", "EngineOptions", "MatchOptions", "GraphOptions", "SynthOptions", "Corpus", "RunContext",
     # errors: StmclError is the base of every one (the command line's exit code 2)
     "StmclError", "RunError", "BvhError", "CorpusError", "MatchError", "GraphError", "SnapError", "SynthError",
-    "ViewError",
+    "ViewError", "ExportError",
 ]

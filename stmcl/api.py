@@ -30,10 +30,12 @@ from .stages.graph import GraphOptions, run_graph, suggest_hubs as _suggest_hubs
 from .stages.match import CorpusOptions, EngineOptions, MatchOptions, match_corpus, match_settings
 from .stages.snap import run_snap
 from .stages.synth import SynthOptions, synth as _synth
+from .stages.export import run_export
 from .stages.view import write_view
 
 __all__ = ["Corpus", "CorpusOptions", "EngineOptions", "GraphOptions", "MatchOptions", "RunContext", "SynthOptions",
-           "example_corpus", "graph", "load_corpus", "match", "open_run", "snap", "suggest_hubs", "synth", "view"]
+           "example_corpus", "export", "graph", "load_corpus", "match", "open_run", "snap", "suggest_hubs", "synth",
+           "view"]
 
 
 def _call(name: str, *args, **kwargs) -> str:
@@ -136,6 +138,12 @@ def view(run, output=None, motions=()) -> dict:
     RUN's snapped graph, with the BVH files ``motions`` to play beside it; return the summary ``--json``
     prints (``output``, ``bytes``, ``hubs``, ``edges``, ``frames``, ``motions``)."""
     return write_view(run, output, motions)
+
+
+def export(run, outputs, clips: str | None = None) -> dict:
+    """``stmcl export RUN -o FILE…``: write each of ``outputs`` (a path or a list; the format by the ending:
+    .glb, .runtime.json, .graphml, .json) from RUN, which stays as it is; return what each holds."""
+    return run_export(run, [outputs] if isinstance(outputs, (str, os.PathLike)) else list(outputs), clips)
 
 
 def open_run(run) -> RunContext:

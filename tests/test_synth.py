@@ -312,9 +312,9 @@ def test_gif_and_preview(fake_run, tmp_path):
     assert r.exit_code == 2 and "a .gif file" in r.output
     for bad in ("walk.fbx", "walk"):  # synth writes BVH text: a name that says otherwise is refused, not written
         r = cli("synth", fake_run, "--walk", 2, "-o", tmp_path / bad)
-        assert r.exit_code == 2 and "name the file .bvh" in r.output and not (tmp_path / bad).exists(), r.output
+        assert r.exit_code == 2 and "name the file .bvh or .glb" in r.output and not (tmp_path / bad).exists(), r.output
     r = cli("synth", fake_run, "--walk", 2)  # no -o: it says that nothing was written
-    assert r.exit_code == 0 and "planned only: -o FILE.bvh writes the motion" in r.output, r.output
+    assert r.exit_code == 0 and "planned only: -o FILE.bvh (or FILE.glb) writes the motion" in r.output, r.output
 
 
 def test_gif_view_is_not_a_mirror_image():

@@ -12,6 +12,7 @@ import numpy as np
 
 from ...bvh import Motion, write_bvh
 from ...context import RunContext
+from ...gltf import write_glb
 from ...lock import stage_lock
 from ...option_fields import option
 from ...run import check_outputs, is_inside
@@ -25,6 +26,7 @@ from .pictures import draw_gif, draw_preview, image_format
 
 
 MODES = ("walk", "path", "target", "commands")
+OUTPUT_ENDINGS = (".bvh", ".glb")
 DEFAULT_PLAN_LIMIT = 300.0  # seconds: a whole library's circle takes a few
 
 
@@ -65,7 +67,8 @@ class SynthOptions:
                                metavar="NAME[,NAME]")
     beam: int = option(DEFAULT_BEAM, "--path: states the search keeps per step (wider: closer to the path, slower).",
                        "integer", bounds=(1, 100_000), metavar="N", show_default=True)
-    output: str | None = option(None, "Write the motion to FILE.bvh.", "file", short="-o", metavar="FILE.bvh")
+    output: str | None = option(None, "Write the motion to FILE.bvh, or FILE.glb (glTF 2.0 binary, metres).", "file",
+                                short="-o", metavar="FILE.bvh|FILE.glb")
     preview: str | None = option(None, "PNG: top-down root trajectory and a filmstrip of poses.", "file",
                                  metavar="FILE.png")
     gif: str | None = option(None, "Animated stick figure (needs pillow).", "file", metavar="FILE.gif")
@@ -79,8 +82,8 @@ def _check(options: SynthOptions) -> dict:
     mode = options.mode
     if mode not in MODES:
         raise SynthError(f"unknown mode {mode!r}")
-    if options.output and os.path.splitext(os.fspath(options.output))[1].lower() != ".bvh":
-        raise SynthError(f"-o {options.output}: synth writes BVH; name the file .bvh")
+    if options.output and os.path.splitext(os.fspath(options.output))[1].lower() not in OUTPUT_ENDINGS:
+        raise SynthError(f"-o {options.output}: synth writes BVH or glTF binary; name the file .bvh or .glb")
     if options.preview:
         image_format(options.preview, "--preview")
     if options.gif:
@@ -178,6 +181,14 @@ def _metrics(g, options: SynthOptions, inputs: dict, walk, info: dict, fpath, xz
             "repeated_edges": len(walk.edges) - len(set(walk.edges))}
 
 
+def write_motion(path, motion: Motion, position_channels: str) -> None:
+    """The motion as BVH or, for a .glb, as glTF 2.0 binary: one animation named 'synth' (see stmcl.gltf)."""
+    if os.path.splitext(os.fspath(path))[1].lower() == ".glb":
+        write_glb(path, motion.skeleton, [("synth", motion.values)], motion.fps, position_channels)
+    else:
+        write_bvh(path, motion)
+
+
 def synth(run, options: SynthOptions) -> dict:
     """Plan a walk in the snapped graph of RUN (a folder or a RunContext), write it as one BVH, return the
     summary. ``options.clips``: only edges from clips matching these comma-separated patterns (e.g.
@@ -227,7 +238,7 @@ def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) 
         "output": os.fspath(output) if output else None,
     }
     if output:
-        write_bvh(output, motion)
+        write_motion(output, motion, g.position_channels)
     if preview:
         draw_preview(preview, g, positions, xz, junction_frames(g, walk), fpath, inputs.get("target"), summary)
         summary["preview"] = os.fspath(preview)
