@@ -11,7 +11,7 @@ import bpy
 
 path, out = sys.argv[sys.argv.index("--") + 1:]
 bpy.ops.wm.read_factory_settings(use_empty=True)
-bpy.ops.import_scene.gltf(filepath=path)
+bpy.ops.import_scene.gltf(filepath=path, import_shading="FLAT")  # NORMALS (the default) fails on numpy 1.24 (np.bool)
 armatures = [o for o in bpy.data.objects if o.type == "ARMATURE"]
 result = {"armatures": len(armatures), "fps": bpy.context.scene.render.fps,
           "meshes": sum(o.type == "MESH" for o in bpy.data.objects), "actions": {}}
