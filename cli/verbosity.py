@@ -98,6 +98,7 @@ def verbosity_options(command: click.Command) -> click.Command:
     """A subcommand's -q/-v (added to the group's counts), and a debug line with its parameters when it starts."""
     command = count_options(command)
     inner = command.callback
+    assert inner is not None  # every subcommand is a @click.command function
 
     @functools.wraps(inner)
     def callback(*args, **params):

@@ -19,8 +19,8 @@ from ._version import __version__
 
 # the stages' modules are in stmcl.stages: these functions shadow none of them
 from .api import (Corpus, CorpusOptions, EngineOptions, GraphOptions, MatchOptions, RunContext,  # noqa: E402
-                  SynthOptions, example_corpus, export, graph, load_corpus, match, open_run, snap, suggest_hubs,
-                  synth, view)
+                  SynthMotion, SynthOptions, example_corpus, export, graph, load_corpus, match, open_run, snap,
+                  suggest_hubs, synth, view)
 from .bvh import BvhError  # noqa: E402
 from .corpus import CorpusError  # noqa: E402
 from .errors import RunError, StmclError  # noqa: E402
@@ -36,7 +36,8 @@ __all__ = [
     # the stages
     "example_corpus", "load_corpus", "match", "graph", "suggest_hubs", "snap", "synth", "view", "export", "open_run",
     # their options and what they return or take
-    "CorpusOptions", "EngineOptions", "MatchOptions", "GraphOptions", "SynthOptions", "Corpus", "RunContext",
+    "CorpusOptions", "EngineOptions", "MatchOptions", "GraphOptions", "SynthOptions", "SynthMotion", "Corpus",
+    "RunContext",
     # errors: StmclError is the base of every one (the command line's exit code 2)
     "StmclError", "RunError", "BvhError", "CorpusError", "MatchError", "GraphError", "SnapError", "SynthError",
     "ViewError", "ExportError",

@@ -37,7 +37,7 @@ class MotionAgreement:
         self.positions = positions  # [N, J, 3] body joints; each frame's motion terms come from it when asked for
         self.clip = clip_of_frames(clip_starts)
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
-        self._last = None  # (medoid, frames, their turned arrays): see _turned
+        self._last: tuple[int, np.ndarray, np.ndarray] | None = None  # (medoid, frames, their turned arrays): _turned
         self.velocity_weight = velocity_weight
         self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
         if contacts is not None:
@@ -148,7 +148,7 @@ class CutsAround:
         self.other = None  # members whose feet land or lift around the hub unlike the medoid's
         if agreement.contacts is not None:
             self.other = np.any(agreement.contacts[members] != agreement.contacts[medoid], axis=1)
-        self.terms = None  # MotionAgreement._terms of every member, once a check needs them
+        self.terms: tuple | None = None  # MotionAgreement._terms of every member, once a check needs them
 
     def cuts(self, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
         if self.other is not None and self.other[alive].any():
@@ -207,6 +207,7 @@ class Peeling:
         self.row_bad -= self.bad[:, k]
         self.col_bad -= self.bad[k, :]
         if self.sums is not None:
+            assert self.square is not None  # sums come from it
             self.sums -= self.square[:, k]
         rows = np.nonzero(self.alive & (self.row_at == k))[0]
         if len(rows):

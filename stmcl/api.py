@@ -22,18 +22,18 @@ when a stage needs it.
 from __future__ import annotations
 
 import os
-from dataclasses import replace
-
 from .context import RunContext
 from .corpus import Corpus, load_corpus
-from .stages.graph import GraphOptions, run_graph, suggest_hubs as _suggest_hubs
+from .option_fields import options_with
+from .stages.graph import GraphError, GraphOptions, run_graph, suggest_hubs as _suggest_hubs
 from .stages.match import CorpusOptions, EngineOptions, MatchOptions, match_corpus, match_settings
 from .stages.snap import run_snap
-from .stages.synth import SynthOptions, synth as _synth
+from .stages.synth import SynthError, SynthMotion, SynthOptions, synth_motion
 from .stages.export import run_export
 from .stages.view import write_view
 
-__all__ = ["Corpus", "CorpusOptions", "EngineOptions", "GraphOptions", "MatchOptions", "RunContext", "SynthOptions",
+__all__ = ["Corpus", "CorpusOptions", "EngineOptions", "GraphOptions", "MatchOptions", "RunContext", "SynthMotion",
+           "SynthOptions",
            "example_corpus", "export", "graph", "load_corpus", "match", "open_run", "snap", "suggest_hubs", "synth",
            "view"]
 
@@ -45,9 +45,6 @@ def _call(name: str, *args, **kwargs) -> str:
     return f"stmcl.{name}({', '.join(shown)})"
 
 
-def _options(cls, options, changes: dict):
-    """``options`` (default: ``cls()``) with the fields named in ``changes`` replaced."""
-    return replace(options if options is not None else cls(), **changes)
 
 
 def _path(run):
@@ -94,7 +91,7 @@ def graph(run, options: GraphOptions | None = None, **changes) -> dict:
     (which strongly connected component to keep, an index into ``["summary"]["components"]``; 0: most frames).
     ``run``: a finished match run's folder, or an :func:`open_run` context (the corpus loaded once).
     """
-    options = _options(GraphOptions, options, changes)
+    options = options_with(GraphOptions, options, changes, GraphError)
     return run_graph(run, options, command=_call("graph", _path(run), options))
 
 
@@ -120,17 +117,23 @@ def snap(run, *, keep_failing_cuts: bool = False, progress=None, jobs: int | Non
 
 
 def synth(run, options: SynthOptions | None = None, **changes) -> dict:
-    """``stmcl synth RUN``: plan a motion on the snapped graph, write it (``output``: a BVH file) and return
-    the summary ``--json`` prints (``duration`` in seconds, ``frames``, ``edges``, ``metrics``, ``ok``).
+    """``stmcl synth RUN``: plan a motion on the snapped graph, write it (``output``: a .bvh or .glb file, if
+    given) and return the summary ``--json`` prints (``duration`` in seconds, ``frames``, ``edges``,
+    ``metrics``, ``ok``) with the motion itself under ``["motion"]``: a :class:`SynthMotion` (``fps``,
+    ``frames``, ``joint_names``, ``values`` [F, C] as the BVH holds them, ``positions`` [F, J, 3] and
+    ``rotations`` [F, J, 4] global, quaternions w, x, y, z; corpus units, Y up).
 
     ``options`` (default :class:`SynthOptions`: a random walk) and ``changes``, its fields by name: ``mode``
-    ("walk", "path", "target", "commands"), ``seconds`` (walk length), ``seed``, ``path_file`` (x,z rows in
-    corpus units), ``target`` ("x,z[,heading°]"), ``commands_file``, ``duration`` (seconds), ``start`` (hub),
-    ``tolerance`` (corpus units), ``heading_tolerance`` (degrees), ``clips``, ``labels``, ``label``, ``beam``,
-    ``output``, ``preview`` (PNG/JPEG), ``gif``. ``summary["ok"]`` is false when a path's end or a target was
-    not reached (the command's exit code 3); the motion is written all the same.
+    ("walk", "path", "target", "commands"), ``seconds`` (walk length), ``seed``, ``path_file`` (a CSV of x,z
+    rows, or the points: an array or sequence [N, 2], corpus units), ``target`` ("x,z[,heading°]" or a tuple
+    (x, z) / (x, z, heading°)), ``commands_file``, ``duration`` (seconds), ``start`` (hub), ``tolerance``
+    (corpus units), ``heading_tolerance`` (degrees), ``clips``, ``labels``, ``label``, ``beam``, ``output``,
+    ``preview`` (PNG/JPEG), ``gif``. A field that does not exist or a value of the wrong type is a
+    :class:`SynthError` naming it. ``summary["ok"]`` is false when a path's end or a target was not reached
+    (the command's exit code 3); the motion is written and returned all the same.
     """
-    return _synth(run, _options(SynthOptions, options, changes))
+    summary, motion = synth_motion(run, options_with(SynthOptions, options, changes, SynthError))
+    return dict(summary, motion=motion)
 
 
 def view(run, output=None, motions=()) -> dict:

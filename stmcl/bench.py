@@ -54,6 +54,7 @@ def _corpus(kind: str, frames: int | None):
         from .synthetic import synthetic_motions
 
         folder = tempfile.mkdtemp(prefix="stmcl-bench-")
+        assert frames is not None  # run_benchmark gives every synthetic corpus its size
         for name, motion in synthetic_motions(frames, seed=0):
             write_bvh(os.path.join(folder, name + ".bvh"), motion)
         corpus = load_corpus(folder, fps=30)
@@ -85,6 +86,7 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
     if engine_name == "reference":
         t = time.perf_counter()
         for i in rows:
+            assert ref is not None  # there are rows
             ref.row(int(i))
         dt = (time.perf_counter() - t) * pairs / (len(rows) * n)
         return {"engine": "reference (float64, direct)", "device": "numpy", "frames": n, "pairs": pairs, "k": k,
@@ -111,6 +113,7 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
         times.append(time.perf_counter() - t)
     error = float("nan")
     if len(rows):
+        assert ref is not None  # made where there are rows
         exact = np.stack([ref.row(int(i)) for i in rows])
         got = np.stack([sampled[int(i)] for i in rows])
         off = exact[exact > 0]
@@ -144,7 +147,8 @@ def opencl_devices_to_bench(choice: str = "all") -> list[str | None]:
         return [None]  # no platform: one row that says so
     from .engine.opencl import building_devices
 
-    return building_devices() or [None]
+    ids: list[str | None] = [*building_devices()]
+    return ids or [None]
 
 
 def _child(args) -> dict:
@@ -202,7 +206,8 @@ def run_benchmark(sizes=(4000, 8000, 16000), engines=("opencl", "numpy", "refere
     """Every (corpus, engine) measurement, each in a child process: the shared corpus (when ``shared``
     and ../shared is there), then synthetic corpora of ``sizes`` frames; "opencl" once per device of
     ``devices`` (see :func:`opencl_devices_to_bench`). ``progress(text)`` before each."""
-    configs = [("shared", None, "bandai-namco")] if shared and shared_corpus_present() else []
+    configs: list[tuple[str, int | None, str]] = (
+        [("shared", None, "bandai-namco")] if shared and shared_corpus_present() else [])
     configs += [("synthetic", int(n), f"synthetic {int(n)}") for n in sizes]
     runs = [(e, d) for e in engines for d in (opencl_devices_to_bench(devices) if e == "opencl" else [None])]
     results = []

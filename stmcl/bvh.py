@@ -284,7 +284,8 @@ def read_bvh(path) -> Motion:
                                          "after it")
         return Motion(skeleton, frame_time, np.zeros((frames, 0)), path)
     first = at + 1
-    rows, numbers = [], []  # per frame line: its line number and its fields
+    rows: list[list[str]] = []  # per frame line: its line number and its fields
+    numbers: list[int] = []
     for n in range(first, len(lines)):
         fields = lines[n].split()
         if not fields:

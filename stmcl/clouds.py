@@ -122,6 +122,7 @@ def make_spec(joint_names: list[str], fps: float, window_half: int | None = None
     if longest_clip is not None:
         check_window(h, longest_clip)
     wt = time_taper(h, taper)
+    wj: np.ndarray
     if joint_weights is None:
         wj, source = np.ones(len(joint_names)), "uniform"
     elif isinstance(joint_weights, np.ndarray):

@@ -14,9 +14,13 @@ import logging
 import os
 import threading
 import uuid
+from typing import TYPE_CHECKING
 
 from .errors import RunError
 from .tiles import TileJob, TileResult, stream_tiles, tile_result
+
+if TYPE_CHECKING:
+    from distributed import Client, LocalCluster
 
 log = logging.getLogger("stmcl")
 
@@ -110,7 +114,8 @@ class open_client:
         if workers is not None or scheduler:
             _import_dask()  # before any work: a missing extra is a clear error at once
         self.workers, self.scheduler, self.timeout = workers, scheduler, float(timeout)
-        self.cluster = self.client = None
+        self.cluster: LocalCluster | None = None
+        self.client: Client | None = None
 
     def __enter__(self):
         _import_dask()
@@ -154,7 +159,7 @@ class open_client:
         return self.scheduler or (self.cluster.scheduler_address if self.cluster else "?")
 
     def describe(self) -> dict:
-        info = self.client.scheduler_info() if self.client else {}
+        info: dict = self.client.scheduler_info() if self.client else {}
         workers = info.get("workers", {}) if isinstance(info, dict) else {}
         return {"scheduler": self.scheduler, "local_workers": self.workers, "workers_at_start": len(workers),
                 "threads_at_start": int(sum(w.get("nthreads", 1) for w in workers.values()))}
@@ -173,6 +178,7 @@ class open_client:
         """Every current worker builds its engine now: {worker address: device}; ClusterError if one cannot
         (workers that join later build theirs with their first task)."""
         try:
+            assert self.client is not None  # entered
             info = self.client.run(warm_engine, job.engine)
         except Exception as exc:  # noqa: BLE001 - a worker without OpenCL, an unknown device
             raise ClusterError(f"a Dask worker cannot build the {job.engine[0]} engine: {type(exc).__name__}: {exc}") \
@@ -205,6 +211,7 @@ class open_client:
         for round_ in range(rounds):
             if not todo:
                 return
+            assert client is not None  # entered
             remote = client.scatter(features, broadcast=True, hash=False)
             threads = max(1, sum(w.get("nthreads", 1) for w in client.scheduler_info().get("workers", {}).values()))
             size = batch_size(len(todo), threads)

@@ -51,7 +51,7 @@ def _side(name: str) -> str | None:
 def find_feet(names: list[str], given: str | None = None) -> dict[str, list[int]]:
     """{'L': [joint indices], 'R': [...]}: by --feet 'L=a,b;R=c,d' / 'a,b,c,d', or by name."""
     index = {n: i for i, n in enumerate(names)}
-    feet = {"L": [], "R": []}
+    feet: dict[str, list[int]] = {"L": [], "R": []}
     if given:
         for part in [p for p in re.split(r"[;,]", given) if p.strip()]:
             part = part.strip()
@@ -185,7 +185,7 @@ def planted_joints(positions: np.ndarray, legs: dict, model, fps: float) -> dict
     """{side: {joint: bool[F]}}: the match stage's rule (low, slow horizontally), per foot joint, and
     not rising — a heel lifting about planted toes is not planted, so it is not pinned down; a
     contact dropping out for a frame or two where the joint stays put is one contact."""
-    out = {}
+    out: dict[str, dict[int, np.ndarray]] = {}
     n = positions.shape[0]
     for side, leg in legs.items():
         out[side] = {}

@@ -124,7 +124,7 @@ class RunContext:
         self._check_count(len(next(iter(out.values()))) if out else None)
         return out
 
-    def match_frames(self) -> tuple:
+    def match_frames(self) -> tuple[np.ndarray, np.ndarray]:
         """The matches as corpus-wide frame pairs (rows, cols): :func:`stmcl.run.read_match_frames`, checked
         against the manifest's clips and count."""
         self._check_matches_file()

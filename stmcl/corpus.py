@@ -229,10 +229,10 @@ def _first_difference(ref: Skeleton, other: Skeleton) -> str | None:
     if len(a) != len(b):
         extra = (b if len(b) > len(a) else a)[min(len(a), len(b))][0]
         return f"{len(b)} joints where it has {len(a)} (first unmatched: {extra!r})"
-    for ja, jb in zip(ref.joints, other.joints):  # the same names in another rotation order are another skeleton
-        if ja.channels != jb.channels:
-            return (f"joint {jb.name!r} has channels {' '.join(jb.channels) or 'none'} where it has "
-                    f"{' '.join(ja.channels) or 'none'}")
+    for joint_a, joint_b in zip(ref.joints, other.joints):  # the same names in another rotation order: another skeleton
+        if joint_a.channels != joint_b.channels:
+            return (f"joint {joint_b.name!r} has channels {' '.join(joint_b.channels) or 'none'} where it has "
+                    f"{' '.join(joint_a.channels) or 'none'}")
     return None
 
 
@@ -357,7 +357,8 @@ def load_corpus(source, fps=DEFAULT_FPS, position_channels: str = "replace", ski
     body, body_path = None, ref_path  # the first clip's skeleton: its OFFSETs are the corpus's
     for path, motion in motions:
         motion = oriented(motion, up, scale)
-        diff, tips, against = _first_difference(skeleton, motion.skeleton), [], ref_path
+        diff, against = _first_difference(skeleton, motion.skeleton), ref_path
+        tips: list[int] = []
         if not diff and body is not None:
             (diff, tips), against = offset_mismatch(body, motion.skeleton, position_channels), body_path
         if diff:

@@ -121,7 +121,7 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     inches = 9 if len(hubs) <= LABELS_UP_TO else 12
     size = (inches, float(np.clip(inches * tall / wide, 0.5 * inches, 1.2 * inches)))
     unit = min(size[0] * 0.85 / wide, size[1] * 0.85 / tall) * 72  # points per layout unit (hubs ~1 unit apart)
-    count = {}
+    count: dict[tuple[int, int], int] = {}
     for e in edges:
         count[(e.source, e.target)] = count.get((e.source, e.target), 0) + 1
     top = max(count.values()) if count else 1

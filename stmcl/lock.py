@@ -55,7 +55,7 @@ class RunLock:
         self.run = os.fspath(run_path)
         self.path = os.path.join(self.run, LOCK_NAME)
         self.command = command
-        self._content = None
+        self._content: bytes | None = None
 
     def acquire(self) -> "RunLock":
         os.makedirs(self.run, exist_ok=True)

@@ -119,9 +119,9 @@ def write_matches_files(folder, corpus: Corpus, chunks, alignment, contacts, pro
         for part in row_groups(chunks):  # an empty run still gets its (empty) row group
             theta, x0, z0 = alignment(part.rows, part.cols) if len(part) else (np.zeros(0),) * 3
             parquet.write_table(matches_table(corpus, part, theta, x0, z0, codes, dictionary, schema))
-            for text in (matches_csv(corpus, part, theta, x0, z0, contacts, header=False)
-                         if csv is not None and len(part) else ()):
-                csv.write(text)
+            if csv is not None and len(part):
+                for text in matches_csv(corpus, part, theta, x0, z0, contacts, header=False):
+                    csv.write(text)
 
 
 def format_matches(corpus: Corpus, m: Matches, theta, x0, z0, contacts) -> str:

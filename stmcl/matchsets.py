@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import cast
 
 import numpy as np
 
@@ -97,7 +98,7 @@ class MatchSets:
 
     def scores(self) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`score` of every frame at once, every member counted: (distinct clips [N], members [N])."""
-        members = self.members
+        members = cast(MemberLists, self.members)  # __post_init__ made it one
         sizes = members.sizes()
         clips = self.clip_of[members.frames]  # ascending within each set (its frames are sorted)
         change = np.ones(len(clips), dtype=bool)

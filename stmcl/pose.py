@@ -175,8 +175,8 @@ class PoseCodec:
         found = [(jid, "XYZ".index(ch[0]), c, 0.0 if position_channels == "replace" else joint.offset["XYZ".index(ch[0])])
                  for jid, (joint, sl) in enumerate(zip(skeleton.joints, skeleton.channel_slices())) if jid in below
                  for ch, c in zip(joint.channels, range(sl.start, sl.stop)) if ch.endswith("position")]
-        self._position_channels = tuple(np.array([f[k] for f in found], dtype=np.int64 if k < 3 else np.float64)
-                                        for k in range(4))
+        self._position_channels: tuple[np.ndarray, ...] = tuple(
+            np.array([f[k] for f in found], dtype=np.int64 if k < 3 else np.float64) for k in range(4))
         self._root_lacks = sorted({"Xposition", "Yposition", "Zposition"} - set(skeleton.joints[motion_root].channels))
 
     def parent_globals(self, values):

@@ -7,6 +7,7 @@ import json
 import logging
 import os
 import tempfile
+from typing import Any
 
 
 def _umask() -> int:
@@ -584,7 +585,7 @@ def _read_matches_csv(file: str) -> dict:
     import numpy as np
 
     try:
-        out = {k: np.array([int(r[k]) for r in rows], dtype=np.int64) for k in MATCH_INTS}
+        out: dict[str, Any] = {k: np.array([int(r[k]) for r in rows], dtype=np.int64) for k in MATCH_INTS}
         out.update({k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in MATCH_FLOATS})
         out["contacts_a"] = [r["contacts_a"] for r in rows]
         out["contacts_b"] = [r["contacts_b"] for r in rows]

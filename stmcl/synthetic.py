@@ -32,6 +32,7 @@ Units: centimetres, Y up, the character faces +Z at heading 0, its left is +X.
 from __future__ import annotations
 
 import os
+from typing import Any
 
 import numpy as np
 
@@ -259,7 +260,7 @@ def _erode_blur(x, r):
     return np.convolve(padded, kernel / kernel.sum(), mode="valid")
 
 
-def _body_angles(skeleton, n, t, phi, wa, ra, run, idle) -> dict:
+def _body_angles(skeleton, n, t, phi, wa, ra, run, idle) -> tuple[dict, np.ndarray, np.ndarray, np.ndarray]:
     """Euler angles (Z, X, Y) per joint with channels: spine, neck and head roll, lean and twist with the
     gait; arms swing against the legs; idle breathing and glances while standing. Legs are filled later.
     Also the torso's roll, twist and pitch (degrees), which the pelvis shares."""
@@ -459,7 +460,8 @@ def make_example_corpus(directory, seed: int = 0) -> list[str]:
 
 # Sample inputs of `stmcl synth --path` and `--commands` on the example graph, written beside the clips
 # (`stmcl match DIR` reads only the .bvh files of a folder). Lengths in cm, as the clips.
-EXAMPLE_PATH = {"forward": 800.0, "aside": 200.0, "points": 33}  # a lane change: 2 m to +X over 8 m along +Z
+EXAMPLE_PATH: dict[str, Any] = {"forward": 800.0, "aside": 200.0,
+                                "points": 33}  # a lane change: 2 m to +X over 8 m along +Z
 EXAMPLE_STEERING = [(0, 0, 120), (3, 60, None), (6, -30, None), (9, 30, 150)]  # time s, heading °, speed cm/s
 
 

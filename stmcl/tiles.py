@@ -29,6 +29,7 @@ import os
 import shutil
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -108,7 +109,8 @@ class TileResult:
     def from_bytes(cls, data: bytes) -> "TileResult":
         size = int.from_bytes(data[:8], "little")
         head = json.loads(data[8:8 + size])
-        arrays, at = [], 8 + size
+        arrays: list[Any] = []  # Any: the first three fill rows, cols and d
+        at = 8 + size
         for dtype, shape in head["arrays"]:
             n = int(np.prod(shape)) * np.dtype(dtype).itemsize
             if at + n > len(data):

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 import stmcl
@@ -96,7 +97,7 @@ def test_match_takes_the_command_lines_options_by_name():
     assert (options.threshold, options.min_gap, options.images) == ("q0.05", 4, "auto")
     assert (corpus.fps, corpus.joints, corpus.window_half) == ("native", "Hips,Head", None)
     assert (engine.engine, engine.memory_budget, engine.tile) == ("numpy", 64, None)
-    with pytest.raises(TypeError, match="no_such_option"):
+    with pytest.raises(stmcl.MatchError, match="no_such_option"):
         stmcl.match("corpus", "run", threshold="q0.05", no_such_option=1)
     with pytest.raises(stmcl.StmclError, match="--tile must be at least 32"):
         stmcl.EngineOptions(engine="numpy", tile=0).make()
@@ -160,3 +161,44 @@ def test_package_files():
     assert license_text.startswith("MIT License") and "Copyright (c) 2026 the stmcl authors" in license_text
     changelog = (ROOT / "CHANGELOG.md").read_text()
     assert "## [Unreleased]" in changelog
+
+
+def test_a_wrong_name_or_type_is_a_stmcl_error_naming_the_field(example_run):
+    """The option dataclasses are the API's parameters: a value of the wrong type is told by name before any work,
+    never a TypeError from deep inside."""
+    cases = [(stmcl.graph, {"max_edge_seconds": "2"}, stmcl.GraphError, "GraphOptions.max_edge_seconds"),
+             (stmcl.graph, {"min_memberz": 3}, stmcl.GraphError, "no option min_memberz"),
+             (stmcl.synth, {"seconds": "2"}, stmcl.SynthError, "SynthOptions.seconds (--walk) must be a number"),
+             (stmcl.synth, {"output": 3}, stmcl.SynthError, "SynthOptions.output (--output) must be a path"),
+             (stmcl.synth, {"mode": "target", "target": (1, "a")}, stmcl.SynthError, "target must be"),
+             (stmcl.synth, {"mode": "path", "path_file": [(0, 0)]}, stmcl.SynthError, "at least two points")]
+    for call, changes, error, says in cases:
+        with pytest.raises(error, match=re.escape(says)):
+            call(example_run, **changes)
+    with pytest.raises(stmcl.MatchError, match=re.escape("CorpusOptions.window_half (--window-half) must be a whole")):
+        stmcl.match("corpus", "run", threshold="q0.05", window_half="5")
+    with pytest.raises(stmcl.GraphError, match="options must be a GraphOptions"):
+        stmcl.graph(example_run, stmcl.SynthOptions())
+
+
+def test_synth_takes_points_and_tuples_and_returns_the_motion(example_run, tmp_path):
+    from stmcl.bvh import read_bvh
+    from stmcl.skeleton import forward_kinematics
+
+    points = np.array([(0.0, 0.0), (0.0, 300.0), (200.0, 400.0)])
+    (tmp_path / "path.csv").write_text("x,z\n" + "".join(f"{x},{z}\n" for x, z in points))
+    by_file = stmcl.synth(example_run, mode="path", path_file=tmp_path / "path.csv", output=str(tmp_path / "a.bvh"))
+    by_array = stmcl.synth(example_run, mode="path", path_file=points)
+    by_list = stmcl.synth(example_run, mode="path", path_file=[tuple(p) for p in points])
+    assert by_file["edges"] == by_array["edges"] == by_list["edges"]
+    motion = by_file["motion"]
+    assert isinstance(motion, stmcl.SynthMotion) and motion.frames == by_file["frames"] and motion.fps == 30
+    written = read_bvh(tmp_path / "a.bvh")
+    positions, rotations = forward_kinematics(written.skeleton, written.values)
+    assert np.abs(motion.positions - positions).max() < 1e-6  # the file holds 9 significant digits
+    assert motion.positions.shape == (motion.frames, len(motion.joint_names), 3)
+    assert motion.rotations.shape == (motion.frames, len(motion.joint_names), 4)
+    np.testing.assert_allclose(np.linalg.norm(motion.rotations, axis=-1), 1.0, atol=1e-12)
+    by_text = stmcl.synth(example_run, mode="target", target="100,200,90")
+    by_tuple = stmcl.synth(example_run, mode="target", target=(100, 200, 90))
+    assert by_text["edges"] == by_tuple["edges"] and by_text["metrics"] == by_tuple["metrics"]

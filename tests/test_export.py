@@ -92,8 +92,8 @@ def read_runtime(path: Path) -> tuple[dict, dict]:
     doc = json.loads(path.read_text())
     blob = (path.parent / doc["binary"]["file"]).read_bytes()
     assert hashlib.sha256(blob).hexdigest() == doc["binary"]["sha256"] and len(blob) == doc["binary"]["bytes"]
-    arrays = {name: np.frombuffer(blob, dtype=a["dtype"], count=int(np.prod(a["shape"])),
-                                  offset=a["offset"]).reshape(a["shape"]) for name, a in doc["binary"]["arrays"].items()}
+    arrays = {name: np.frombuffer(blob, dtype=a["dtype"], count=int(np.prod(a["shape"])), offset=a["offset"])
+              .reshape(a["shape"]) for name, a in doc["binary"]["arrays"].items()}
     return doc, arrays
 
 
@@ -193,3 +193,14 @@ def test_export_refuses_bad_outputs(example_run, tmp_path, name, says):
 def test_export_refuses_to_overwrite_the_runs_own_files(snapped):
     r = cli("export", snapped, "-o", snapped / "graph.json")
     assert r.exit_code == 2 and "graph.json" in r.output, r.output
+
+
+def test_export_clips_picks_edges_and_is_refused_where_it_cannot(example_run, tmp_path):
+    graph = json.loads((example_run / "graph.json").read_text())
+    s = json.loads(run_ok("export", example_run, "-o", tmp_path / "w.runtime.json", "--clips", "*walk*",
+                          "--json").stdout)
+    doc = json.loads((tmp_path / "w.runtime.json").read_text())
+    assert 0 < s["outputs"][0]["edges"] == len(doc["edges"]) < len(graph["edges"])
+    assert all("walk" in e["clip_name"] for e in doc["edges"]), [e["clip_name"] for e in doc["edges"]]
+    r = cli("export", example_run, "-o", tmp_path / "g.graphml", "--clips", "*walk*")
+    assert r.exit_code == 2 and "--clips chooses the edges of .glb" in r.output, r.output

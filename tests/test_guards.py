@@ -210,6 +210,10 @@ def test_values_that_would_exhaust_the_machine_or_crash_are_refused(snapped, tmp
     assert p.returncode == 0, p.stderr
     p = stmcl("synth", snapped, "--target", "3000,0", "--plan-limit", "0.05", timeout=60)
     assert p.returncode == 3 and "stopped at --plan-limit 0.05 s" in p.stderr, p.stderr
+    for mode in (("--target", "300,0"), ("--path", tmp_path / "line.csv")):  # a limit over before the first step
+        (tmp_path / "line.csv").write_text("0,0\n0,300\n")
+        p = stmcl("synth", snapped, *mode, "--plan-limit", "1e-9", timeout=60)
+        assert p.returncode == 3 and "stopped at --plan-limit 1e-09 s" in p.stderr, p.stderr
     run = tmp_path / "RUN2"
     shutil.copytree(snapped, run)
     p = stmcl("graph", run, "--force", "--max-edge-seconds", "1e308")  # as unlimited, not an OverflowError

@@ -45,6 +45,7 @@ class Tile:
 
     @property
     def diagonal(self) -> bool:
+        assert self.core is not None  # __post_init__ set it
         return self.core[0] == self.core[2]
 
 
@@ -123,7 +124,7 @@ class Engine:
         ``only`` (indices into the grid) computes just those tiles, in that order (resumed runs)."""
         check_features(a, b)
         symmetric = b is None
-        other = a if symmetric else b
+        other = a if b is None else b
         cores = self.grid(a, b, tile, only, cores)
         self._prepare(a, other)
         for core in cores:
@@ -155,6 +156,7 @@ class Engine:
             out[t.r0:t.r1, t.c0:t.c1] = t.d
             if b is None:
                 out[t.c0:t.c1, t.r0:t.r1] = t.d.T
+        assert out is not None  # check_features refused an empty corpus: there was a tile
         return out
 
     def _prepare(self, a: Features, b: Features):

@@ -75,7 +75,8 @@ class _DeviceFeatures:
                          buf(pad(f.dx.T)), buf(pad(f.dz.T)), buf(pad(f.self_term)))
         self.pair_windows = self.row_windows + (buf(f.xbar), buf(f.zbar))
         self.frame_index = f.frames
-        self._ctx, self._f, self.slide = ctx, f, None
+        self._ctx, self._f = ctx, f
+        self.slide: tuple | None = None
 
     def slide_data(self, off: int):
         """Row and column arrays of window_slide.cl (built on first use): see the kernel's comment."""
@@ -117,6 +118,7 @@ def first_building_engine(**kw) -> tuple[OpenCLEngine | None, list[DeviceBuildEr
         engine, failure = _built(dev, **kw)
         if engine is not None:
             return engine, failures
+        assert failure is not None  # _built gives an engine or the reason there is none
         failures.append(failure)
     return None, failures
 
@@ -166,7 +168,7 @@ class OpenCLEngine(Engine):
         except cl.Error as exc:
             raise DeviceBuildError(device_label(dev), f"{type(exc).__name__}: {exc}") from None
         self.use_slide = True  # uniform time weights: sliding diagonal sums (window_slide.cl)
-        self._features = {}
+        self._features: dict[int, tuple[Features, _DeviceFeatures]] = {}
 
     def tile_size(self, a: Features) -> int:
         h = a.spec.window_half
@@ -280,11 +282,12 @@ class OpenCLEngine(Engine):
         while pending:
             yield finish(pending.pop(0))
 
-    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None):
+    def tiles(self, a: Features, b: Features | None = None, tile: int | None = None, halo: int = 0, only=None,
+              cores=None):
         """Engine.tiles, pipelined (DEPTH D buffers); every tile's D comes back to the host."""
         check_features(a, b)
         symmetric = b is None
-        other = a if symmetric else b
+        other = a if b is None else b
         self._prepare(a, other)
 
         def start(n, extent, core):
@@ -297,7 +300,7 @@ class OpenCLEngine(Engine):
             event.wait()
             return Tile(*extent, d, core)
 
-        yield from self._pipelined(self.grid(a, b, tile, only), halo, a.count, other.count, start, finish)
+        yield from self._pipelined(self.grid(a, b, tile, only, cores), halo, a.count, other.count, start, finish)
 
     def scan(self, a: Features, scan: TileScan, tile: int | None = None, only=None, cores=None):
         """Engine.scan on the device: per tile, the distances, the candidates (compacted at an atomic

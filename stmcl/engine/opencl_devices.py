@@ -29,10 +29,11 @@ from importlib import resources
 from ..run import atomic_write_json
 from .base import EngineError
 
+_IMPORT_ERROR: Exception | None
 try:  # the engine is optional: no OpenCL at all means the numpy engine
     import pyopencl as cl
 except Exception as exc:  # pragma: no cover - depends on the machine
-    cl = None
+    cl = None  # type: ignore[assignment]  # no pyopencl: what available() and select_device() test
     _IMPORT_ERROR = exc
 else:
     _IMPORT_ERROR = None
@@ -63,7 +64,7 @@ def available() -> bool:
         return False
 
 
-def all_devices() -> list[tuple[str, object]]:
+def all_devices() -> list[tuple[str, cl.Device]]:
     """("P:D", device) for every device of every platform, in the ICD loader's order."""
     if cl is None:
         return []
@@ -91,7 +92,7 @@ def device_label(device) -> str:
     return f"{device_id(device)} {device.name.strip()} ({platform_release(device.platform)})"
 
 
-def default_order() -> list[tuple[str, object]]:
+def default_order() -> list[tuple[str, cl.Device]]:
     """The devices the default choice tries, in order: GPUs first, then the rest (each in loader order)."""
     devices = all_devices()
     return ([x for x in devices if x[1].type & cl.device_type.GPU]
@@ -104,7 +105,9 @@ def list_devices() -> list[dict]:
     for ident, dev in all_devices():
         out.append({"id": ident, "platform": dev.platform.name.strip(), "device": dev.name.strip(),
                     "platform_version": dev.platform.version.strip(), "release": platform_release(dev.platform),
-                    "type": cl.device_type.to_string(dev.type), "compute_units": dev.max_compute_units,
+                    # pyopencl's stub makes device_type.to_string (a classmethod) an enum member
+                    "type": cl.device_type.to_string(dev.type),  # type: ignore[operator]
+                    "compute_units": dev.max_compute_units,
                     "global_memory_mib": dev.global_mem_size >> 20,
                     "max_alloc_mib": dev.max_mem_alloc_size >> 20,
                     "fp64": bool(dev.double_fp_config) if hasattr(dev, "double_fp_config") else False,

@@ -10,6 +10,7 @@ the order lives in one place per kernel, and pyopencl packs the scalars by the d
 from __future__ import annotations
 
 import os
+from typing import cast
 
 import numpy as np
 
@@ -100,10 +101,11 @@ class _Kernel:
 
     def local_2d(self, preferred0: int | None = None) -> tuple[int, int]:
         """(preferred0 or 16, 1) on a CPU, the device's 2-D shape on a GPU (see the class comment)."""
-        return self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 2, cpu0=preferred0)
+        local = self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 2, cpu0=preferred0)
+        return cast("tuple[int, int]", local)  # dims 2: two sizes
 
     def local_1d(self) -> tuple[int]:
-        return self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 1)
+        return cast("tuple[int]", self.choose_local(self.shape, self.max_group, self.multiple, self.max_items, 1))
 
 
 class _ProductsKernel(_Kernel):

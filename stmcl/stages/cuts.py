@@ -48,7 +48,7 @@ def junction_cuts(clips: dict, edges: list) -> list[dict]:
             disc = np.linalg.norm(dv - 0.5 * (acc_before + acc_after), axis=-1).max(axis=-1)
             for n, i in enumerate(part):
                 values[i] = (c0[n], jump[n], disc[n])
-    cuts = []
+    cuts: list[dict] = []
     for e in edges:
         if e["id"] not in values:
             continue
@@ -86,7 +86,8 @@ def edges_failing_c1(cuts: list[dict], limit: float) -> dict[int, str]:
     failing = [c for c in cuts if c["discontinuity"] > limit]
     dropped: dict[int, str] = {}
     while failing:
-        count, excess = {}, {}
+        count: dict[int, int] = {}
+        excess: dict[int, float] = {}
         for c in failing:
             for eid in {c["in_edge"], c["out_edge"]}:
                 count[eid] = count.get(eid, 0) + 1

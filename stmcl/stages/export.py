@@ -136,6 +136,9 @@ def run_export(run, outputs: list, clips: str | None = None) -> dict:
     if not outputs:
         raise ExportError("give one or more outputs: -o FILE.glb, FILE.runtime.json, FILE.graphml or FILE.json")
     formats = [format_of(p) for p in outputs]
+    if clips is not None and not NEEDS_SNAP & set(formats):
+        raise ExportError("--clips chooses the edges of .glb and .runtime.json outputs; GraphML and node-link JSON "
+                          "hold the whole graph")
     ctx = RunContext.of(run)
     graph = ctx.graph(needs=f"stmcl graph {ctx.path}")
     named = [(f"-o ({fmt})", p) for fmt, p in zip(formats, outputs)]
@@ -150,10 +153,9 @@ def run_export(run, outputs: list, clips: str | None = None) -> dict:
         g = load_graph(ctx, clips) if NEEDS_SNAP & set(formats) else None
         done = []
         for fmt, path in zip(formats, outputs):
-            if fmt == "glb":
-                done.append(write_graph_glb(g, path))
-            elif fmt == "runtime":
-                done.append(write_runtime(g, path))
+            if fmt in NEEDS_SNAP:
+                assert g is not None  # loaded above for every format that needs it
+                done.append(write_graph_glb(g, path) if fmt == "glb" else write_runtime(g, path))
             else:
                 export_graph(graph, path)
                 done.append({"format": fmt, "file": os.fspath(path), "hubs": len(graph["hubs"]),

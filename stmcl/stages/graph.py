@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from typing import cast
 
 import numpy as np
 
@@ -20,7 +21,7 @@ from ..context import RunContext
 from ..frames import clip_of_frames
 from ..graph_picture import LABELS_UP_TO, draw_graph
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
-from ..matchsets import MatchSets, PairMemo
+from ..matchsets import MatchSets, MemberLists, PairMemo
 from ..option_fields import check_fields, option, positive, whole
 
 
@@ -35,14 +36,14 @@ def step_seconds(contacts: np.ndarray | None, clip_starts: np.ndarray, fps: floa
     and where that number came from. Fewer than 8 strike intervals: DEFAULT_STEP_SECONDS."""
     if contacts is None:
         return DEFAULT_STEP_SECONDS, "default (no foot contacts)"
-    gaps = []
+    intervals: list = []
     bounds = list(clip_starts) + [len(contacts)]
     for a, b in zip(bounds[:-1], bounds[1:]):
         states = contacts[a:b]
         strikes = [f for f in range(1, len(states)) for side, now, was in zip("LR", states[f], states[f - 1])
                    if now == side and was != side]
-        gaps.extend(np.diff(sorted(strikes)))
-    gaps = np.asarray(gaps, dtype=np.float64)
+        intervals.extend(np.diff(sorted(strikes)))
+    gaps = np.asarray(intervals, dtype=np.float64)
     gaps = gaps[gaps > 0]
     if len(gaps) < 8:
         return DEFAULT_STEP_SECONDS, f"default (only {len(gaps)} foot-strike intervals)"
@@ -174,7 +175,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants,
     if hubs and options.join_components and not options.hubs_only:
         joined = chooser.join_components(max_frames)
     if not hubs:
-        best = int(sets.members.sizes().max(initial=0))
+        best = int(cast(MemberLists, sets.members).sizes().max(initial=0))
         raise GraphError(f"no hub found at threshold {ctx.threshold:.4g} with --min-members {options.min_members} "
                          f"(the largest match set has {best} members): rerun `stmcl match` with a higher threshold, "
                          "or lower --min-members")
@@ -253,7 +254,8 @@ def default_components(ctx: RunContext, edges: list[Edge], components: list[Comp
     COMPONENT_VARIETY_SHARE that holds a clip family (:func:`clip_family`) no component kept before it holds
     (a library's runs beside its walks). Components never join: a motion stays inside the one it starts in."""
     clip_of_edge = {e.id: e.clip for e in edges}
-    chosen, families = [], set()
+    chosen: list[int] = []
+    families: set[str] = set()
     for n, c in enumerate(components):
         share = c.frames / ctx.corpus.frames
         held = {clip_family(ctx.clip_names[clip_of_edge[i]]) for i in c.edges}

@@ -10,6 +10,7 @@ from __future__ import annotations
 import heapq
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -106,7 +107,7 @@ class HubChooser:
         m = m[available[m]]
         if not available[seed]:
             return None
-        most_alike = getattr(self.disagreement, "most_alike", None)
+        most_alike: Any = getattr(self.disagreement, "most_alike", None)
         feet_decide = (most_alike is not None and not hand and not self.keep_outliers
                        and np.isfinite(self.motion_bound))
         if feet_decide and most_alike(m) < min_members:
@@ -169,7 +170,8 @@ class HubChooser:
         distances (``square``) after each drop, the same decisions to the bit at a fraction of a full pass's
         cost. Empty when the members pass; it stops where the medoid moves or fewer than ``fewest`` are left
         (the caller then checks again from the top), or after a peeling (a large set: :meth:`_peel`)."""
-        around, alive, dropped = self.disagreement.around(m, int(m[mi])), np.ones(len(m), dtype=bool), []
+        around, alive = self.disagreement.around(m, int(m[mi])), np.ones(len(m), dtype=bool)
+        dropped: list[int] = []
         while True:
             dev, matrix = around.cuts(alive)
             dev[keep[alive]] = 0.0
@@ -187,7 +189,7 @@ class HubChooser:
             if np.flatnonzero(alive)[np.argmin(square[np.ix_(alive, alive)].sum(axis=1))] != mi:
                 return dropped  # as medoid_of finds it: argmin of the row sums of the members' square
 
-    def _peel(self, matrix: np.ndarray, square: np.ndarray | None, keep: np.ndarray, worst: int,
+    def _peel(self, matrix: np.ndarray, square: np.ndarray | None, keep: np.ndarray, worst: int | None,
               fewest: int) -> list[int]:
         """The members (indices into the cut matrix's) that go, in order: ``worst``, then the worst by the matrix
         (:class:`Peeling`) while it is over the bound, until fewer than ``fewest`` are left, PEEL_SHARE of them
@@ -236,7 +238,9 @@ class HubChooser:
             if not available[seed]:
                 raise GraphError(f"hand-picked hub at corpus frame {seed} lies within the min gap of an earlier "
                                  "hub's member; pick poses farther apart")
-            self.take(self.make(seed, True, min_members))
+            hub = self.make(seed, True, min_members)
+            assert hub is not None  # a hand-picked seed is never dropped: its hub keeps it at least
+            self.take(hub)
         if hubs_only:
             return self.hubs
         clips, counts = sets.scores()
@@ -309,7 +313,8 @@ class HubChooser:
         member meets). That member splits the other component's edge, so each reaches the other and they
         become one. The first component (most frames) is joined with the others, the largest first; edges
         longer than ``max_frames`` count for nothing (pruning drops them). Returns how many members joined."""
-        sets, added, rejected = self.sets, 0, set()  # rejected: (hub, frame) pairs whose motion disagreed
+        sets, added = self.sets, 0
+        rejected: set[tuple[int, int]] = set()  # (hub, frame) pairs whose motion disagreed
         while True:
             edges = [e for e in build_edges(self.hubs, sets.clip_of, sets.clip_starts)
                      if max_frames is None or e.end - e.start <= max_frames]
@@ -330,7 +335,8 @@ class HubChooser:
                 e = by_id[i]
                 c0 = int(sets.clip_starts[e.clip])
                 inside[c0 + e.start + 1:c0 + e.end] = n
-        hubs, frames = [], []
+        hub_ids: list[int] = []
+        found: list[np.ndarray] = []
         for hub in self.hubs:
             k = int(comp_of[hub.id])
             if k < 0:
@@ -338,16 +344,16 @@ class HubChooser:
             near = np.unique(np.concatenate([sets.members[f] for f in hub.members]))
             near = near[available[near] & (inside[near] >= 0) & (inside[near] != k)]
             near = near[(inside[near] == 0) | (k == 0)]  # every join involves the first component
-            hubs += [hub.id] * len(near)
-            frames.append(near)
-        if not hubs:
+            hub_ids += [hub.id] * len(near)
+            found.append(near)
+        if not hub_ids:
             return False
-        hubs, frames = np.array(hubs), np.concatenate(frames)
+        hubs, frames = np.array(hub_ids), np.concatenate(found)
         d = np.asarray(self.distance(np.array([self.hubs[i].medoid for i in hubs]), frames), dtype=np.float64)
         other = np.maximum(comp_of[hubs], inside[frames])  # the component joined to the first
         order = [i for i in np.lexsort((frames, d, other)) if d[i] <= self.threshold
                  and (int(hubs[i]), int(frames[i])) not in rejected]
-        tries = Counter()
+        tries: Counter = Counter()
         for i in order:
             if tries[other[i]] >= self.JOIN_TRIES:
                 continue
@@ -380,7 +386,8 @@ def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list
     """The best candidate frames (distinct clips, then members), none within the min gap of an earlier one's members."""
     clips, sizes = sets.scores()
     scored = np.lexsort((np.arange(len(clips)), -sizes, -clips))
-    out, seen = [], np.zeros(len(sets.members), dtype=bool)
+    out: list[int] = []
+    seen = np.zeros(len(sets.members), dtype=bool)
     for f in scored:
         if len(out) >= count or sizes[f] < min_members:
             break
@@ -408,7 +415,7 @@ def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -
         for f in h.members:
             hub_of[int(f)] = h.id
     frames = np.array(sorted(hub_of), dtype=np.int64)
-    edges = []
+    edges: list[Edge] = []
     for a, b in zip(frames[:-1], frames[1:]):
         if clip_of[a] != clip_of[b]:
             continue

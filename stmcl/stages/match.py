@@ -29,7 +29,7 @@ from ..engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
 from ..engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from ..errors import RunError
 from ..matches_files import write_matches_files
-from ..option_fields import option
+from ..option_fields import check_types, option
 from ..skeleton import POSITION_MODES
 from .match_update import (ReusedAlignment, clip_digests, cross_cores, given_options, plan_update, read_previous,
                            refuse_differences, reused_matches, threshold_kept, unchanged_run)
@@ -37,6 +37,7 @@ from .match_update import (ReusedAlignment, clip_digests, cross_cores, given_opt
 if TYPE_CHECKING:
     from ..images import Overview
     from ..tiles import TileJob
+    from .match_update import UpdatePlan
 
 log = logging.getLogger(__name__)
 QUANTILES_REPORTED = (0.001, 0.01, 0.05, 0.1, 0.25, 0.5)
@@ -253,14 +254,17 @@ class EngineOptions:
 
 def match_settings(**settings) -> tuple[MatchOptions, CorpusOptions, EngineOptions]:
     """``stmcl match``'s options by name (its long option names with '_' for '-') sorted into their three
-    groups; TypeError naming an option that none of them has."""
+    groups; MatchError naming an option that none of them has, or a value not of its field's type."""
     groups = (MatchOptions, CorpusOptions, EngineOptions)
     names = [{f.name for f in fields(cls)} for cls in groups]
     unknown = sorted(set(settings) - set().union(*names))
     if unknown:
-        raise TypeError(f"match() got unknown options {', '.join(unknown)}; it takes "
-                        f"{', '.join(sorted(set().union(*names)))}")
-    return tuple(cls(**{k: v for k, v in settings.items() if k in n}) for cls, n in zip(groups, names))
+        raise MatchError(f"match() got unknown options {', '.join(unknown)}; it takes "
+                         f"{', '.join(sorted(set().union(*names)))}")
+    made = tuple(cls(**{k: v for k, v in settings.items() if k in n}) for cls, n in zip(groups, names))
+    for options in made:
+        check_types(options, MatchError)
+    return made  # type: ignore[return-value]  # one of each group, in order
 
 
 def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: CorpusOptions = CorpusOptions(),
@@ -278,6 +282,7 @@ def match_corpus(corpus_paths, run_path, options: MatchOptions, corpus_options: 
             raise MatchError(f"{run_path}: no finished run to update, and no --threshold for a new one")
         t = time.perf_counter()
         if unchanged_run(corpus_paths, previous, options, corpus_options, engine_options):
+            assert previous is not None  # unchanged_run said so
             log.info("%s is up to date: the same files and options; nothing was rewritten", run_path)
             return dict(previous, update={"up_to_date": True, "checked_seconds": round(time.perf_counter() - t, 3)})
     t = time.perf_counter()
@@ -302,7 +307,7 @@ class _Prepared:
     key: str  # which saved tiles fit this run (tiles.run_key)
     key_params: dict  # what the key covers, saved beside the tiles
     digests: list  # per clip, what its distances and matches depend on (match_update.clip_digests)
-    plan: object = None  # an update's match_update.UpdatePlan; None for a whole run
+    plan: UpdatePlan | None = None  # an update's match_update.UpdatePlan; None for a whole run
 
 
 def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, command="", progress=None,
@@ -414,6 +419,7 @@ def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, g
         if plan.reason is not None:
             log.warning("--update: every pair is computed: %s", plan.reason)
     if kept:
+        assert previous is not None  # a threshold is kept only from the run
         resolved = dict(previous["threshold"], kept_from_the_run=True)  # q0.01 would move with every clip added
     else:
         resolved = resolve_threshold(options.threshold, sample_distances(engine, features, seed=options.seed))

@@ -139,7 +139,7 @@ class UpdatePlan:
                 "all_computed_because": self.reason}
 
 
-def refuse_differences(previous: dict, corpus, spec, gap: int, options, feet: dict) -> None:
+def refuse_differences(previous: dict, corpus, spec, gap: int, options, feet: dict | None) -> None:
     """UpdateRefused naming each setting that differs from the run's: its distances could not be reused, and a
     silently different run under the old name is worse than a refusal."""
     theirs = {"fps": previous["fps"], "window half-width": previous["window_half"], "weights": previous["weights"],

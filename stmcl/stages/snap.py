@@ -59,7 +59,8 @@ class CommonPose:
 
     def placed(self, transform) -> tuple[PoseParts, PoseParts, PoseParts]:
         """T × (prev, F_S, next) for transform = (θ, x0, z0)."""
-        return tuple(apply_floor_transform(p, *transform) for p in (self.prev, self.parts, self.next))
+        return (apply_floor_transform(self.prev, *transform), apply_floor_transform(self.parts, *transform),
+                apply_floor_transform(self.next, *transform))
 
     def to_json(self, names) -> dict:
         p = self.parts
@@ -145,7 +146,7 @@ class _Snapper:
         self.model = ContactModel.from_description(ctx.manifest["contacts"], self.sk.names)
         self.legs = find_legs(self.sk, self.model.feet)
         self.height = self.model.body_height
-        self._parts = {}
+        self._parts: dict[int, PoseParts] = {}
 
     def clip_parts(self, c: int) -> PoseParts:
         if c not in self._parts:
@@ -306,6 +307,7 @@ def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
     """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
     from ..bvh import Motion, write_bvh
 
+    assert _WORK is not None  # _snap_edges set it before the first call
     snapper, common, transform_of, folder = _WORK
     out = []
     for e in edges:
@@ -347,7 +349,7 @@ def _quiet_worker() -> None:
 
 
 def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
-                 progress, jobs: int | None = None) -> tuple[list, list, dict, dict, list]:
+                 progress, jobs: int | None = None) -> tuple[list, list, list, dict, dict]:
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     import shutil

@@ -22,6 +22,7 @@ import os
 import re
 import zlib
 from importlib import resources
+from typing import cast
 
 import numpy as np
 
@@ -75,7 +76,7 @@ def pack_positions(a: np.ndarray, starts, step: float) -> str:
 
 def _varints(z: np.ndarray) -> bytes:
     """Unsigned integers below 2³⁵ as little-endian base-128 varints (7 bits a byte, the high bit: more follow)."""
-    count = 1 + sum((z >= 1 << (7 * k)).astype(np.int64) for k in range(1, 5))
+    count = 1 + cast(np.ndarray, sum((z >= 1 << (7 * k)).astype(np.int64) for k in range(1, 5)))
     groups = np.stack([(z >> (7 * k)) & 0x7F | ((count > k + 1) << 7) for k in range(5)], axis=1)
     return groups.astype(np.uint8)[np.arange(5)[None, :] < count[:, None]].tobytes()
 
@@ -83,7 +84,7 @@ def _varints(z: np.ndarray) -> bytes:
 def unpack_positions(text: str, starts, step: float, shape) -> np.ndarray:
     """What the page decodes from :func:`pack_positions` (float64 here, float32 there)."""
     raw = np.frombuffer(zlib.decompress(base64.b64decode(text)), dtype=np.uint8).astype(np.int64)
-    z = np.zeros(0, np.int64)
+    z: np.ndarray = np.zeros(0, np.int64)
     if len(raw):
         last = np.nonzero(raw < 0x80)[0]  # each varint's last byte
         begin = np.concatenate([[0], last[:-1] + 1])
@@ -216,7 +217,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
     heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edge_ids))])
     positions = np.concatenate(g.positions)
     members, hubs = _hub_members(ctx, g, graph)
-    clip_edges = {}
+    clip_edges: dict[str, list[int]] = {}
     for n, e in enumerate(edges):
         clip_edges.setdefault(e["clip"], []).append(n)
     clips = [{"name": c["name"], "frames": int(c["frames"]), "seconds": round((c["frames"] - 1) / g.fps, 3),

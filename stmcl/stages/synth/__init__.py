@@ -32,13 +32,13 @@ from .graph import (SnappedGraph, clips_by_label, clips_by_pattern, load_graph, 
 from .paths import (FloorPath, PathSearch, path_progress, plan_path, read_path_csv,  # noqa: F401
                     shape_paths)
 from .pictures import draw_gif, draw_preview, gif_timing, image_format, preview_title  # noqa: F401
-from .stage import MODES, SynthOptions, synth  # noqa: F401
+from .stage import MODES, SynthMotion, SynthOptions, synth, synth_motion  # noqa: F401
 from .target import parse_target, plan_target  # noqa: F401
 from .walks import (Walk, frames_to_path_end, junction_frames, placements, plan_random_walk, root_track, synthesize,  # noqa: F401
                     walk_frames)
 
-__all__ = ["MODES", "FloorPath", "PathSearch", "SnappedGraph", "SynthError", "SynthOptions", "Walk", "clips_by_label",
+__all__ = ["MODES", "FloorPath", "PathSearch", "SnappedGraph", "SynthError", "SynthMotion", "SynthOptions", "Walk", "clips_by_label",
            "clips_by_pattern", "command_report", "draw_gif", "draw_preview", "gif_timing", "image_format",
            "junction_frames", "load_graph", "parse_target", "path_progress", "placements", "plan_commands",
            "plan_path", "plan_random_walk", "plan_target", "preview_title", "read_commands_csv", "read_labels_csv",
-           "read_path_csv", "restrict_edges", "root_track", "shape_paths", "synth", "synthesize", "walk_frames"]
+           "read_path_csv", "restrict_edges", "root_track", "shape_paths", "synth", "synth_motion", "synthesize", "walk_frames"]

@@ -16,8 +16,8 @@ from .walks import Walk
 def read_commands_csv(path) -> dict:
     """time, heading (degrees) and/or speed per row: header ``time,heading[,speed]`` or ``time,speed``;
     without a header two columns are time,heading. An empty cell keeps the previous value."""
-    rows = [[c.strip() for c in r] for r in _csv_rows(path, "--commands")]
-    rows = [(n, r) for n, r in enumerate(rows, 1) if any(r) and not r[0].startswith("#")]
+    cells = [[c.strip() for c in r] for r in _csv_rows(path, "--commands")]
+    rows = [(n, r) for n, r in enumerate(cells, 1) if any(r) and not r[0].startswith("#")]
     if not rows:
         raise SynthError(f"--commands {path}: no data rows")
     header = ["time", "heading"]
@@ -28,7 +28,7 @@ def read_commands_csv(path) -> dict:
                 or len(set(header)) != len(header):
             raise SynthError(f"--commands {path}: header must be time,heading / time,speed / time,heading,speed, "
                              f"not {','.join(header)!r}")
-    cols = {k: [] for k in header}
+    cols: dict[str, list[float]] = {k: [] for k in header}
     for n, r in rows:
         if len(r) != len(header):
             raise SynthError(f"--commands {path}, line {n}: {len(r)} values; expected {len(header)} "
@@ -74,7 +74,7 @@ def plan_commands(g: SnappedGraph, commands: dict, duration: float | None = None
     if not (math.isfinite(end) and end > 0):
         raise SynthError(f"--duration must be a positive number of seconds, not {duration!r}")
     hub = _start_hub(g, start) if start is not None else g.moving_start_hub()
-    W = np.zeros(3)
+    W: np.ndarray = np.zeros(3)
     last, t, edges, choice_times, choice_cmd = -1, 0.0, [], [], []
     spd = g.speed
     vscale = max(g.typical_speed, 1e-9)
@@ -136,7 +136,7 @@ def command_report(g: SnappedGraph, walk: Walk, info: dict, psi: np.ndarray) -> 
                "speed": None if np.isnan(speed[c]) else _round(speed[c], 3)}
         mine = np.nonzero(choice_c == c)[0]
         row["latency"] = _round(choice_t[mine[0]] - ct[c], 3) if len(mine) else None
-        settle = 0.0
+        settle: float | None = 0.0
         if not np.isnan(heading[c]):
             ok = (frame_t >= ct[c]) & (frame_t < nxt) & (np.abs(np.degrees(_wrap(psi - math.radians(heading[c]))))
                                                          <= 20)

@@ -56,7 +56,8 @@ def _csv_rows(path, what: str) -> list[list[str]]:
 def read_points_csv(path, columns: int, what: str):
     """Rows of ``columns`` finite numbers; an optional header line of names; SynthError otherwise."""
     rows = _csv_rows(path, what)
-    out, header = [], None
+    out: list[list[float]] = []
+    header: list[str] | None = None
     for n, row in enumerate(rows, 1):
         cells = [c.strip() for c in row]
         if not any(cells) or cells[0].startswith("#"):

@@ -55,12 +55,17 @@ def read_path_csv(path) -> np.ndarray:
     pts, header = read_points_csv(path, 2, "--path")
     if header is not None and header != ["x", "z"]:
         raise SynthError(f"--path {path}: header must be 'x,z', not {','.join(header)!r}")
+    return check_path(pts, f"--path {path}")
+
+
+def check_path(pts: np.ndarray, where: str) -> np.ndarray:
+    """``pts`` [N, 2] (x, z) if they make a path: two points or more, at most MAX_PATH_POINTS, some length."""
     if len(pts) < 2:
-        raise SynthError(f"--path {path}: a path needs at least two points (x,z rows)")
+        raise SynthError(f"{where}: a path needs at least two points (x,z rows)")
     if len(pts) > MAX_PATH_POINTS:
-        raise SynthError(f"--path {path}: {len(pts):,} points; a path may have at most {MAX_PATH_POINTS:,}")
+        raise SynthError(f"{where}: {len(pts):,} points; a path may have at most {MAX_PATH_POINTS:,}")
     if np.sum(np.hypot(*np.diff(pts, axis=0).T)) <= 0:
-        raise SynthError(f"--path {path}: all points are the same; the path has no length")
+        raise SynthError(f"{where}: all points are the same; the path has no length")
     return pts
 
 
@@ -199,9 +204,9 @@ class PathSearch:
                     goal = (float(gc[r, c]), _backtrack(frontiers, int(p[r]), int(e[r]))[0])
             sidx, cost = prog[:, -1], run_cost[:, -1]
             t = frontier["t"][p] + g.seconds[e]
-            r = int(np.lexsort((cost, -sidx))[0])
-            if far is None or (sidx[r], -cost[r]) > far[:2]:
-                far = (int(sidx[r]), -float(cost[r]), _backtrack(frontiers, int(p[r]), int(e[r]))[0])
+            lead = int(np.lexsort((cost, -sidx))[0])
+            if far is None or (sidx[lead], -cost[lead]) > far[:2]:
+                far = (int(sidx[lead]), -float(cost[lead]), _backtrack(frontiers, int(p[lead]), int(e[lead]))[0])
             rank = cost + self.time_weight * (t + (L - path.s[sidx]) / v)
             live = np.nonzero((t < max_t) & (sidx < nq - 1) & (rank < (np.inf if goal is None else goal[0])))[0]
             if not len(live):

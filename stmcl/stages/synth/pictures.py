@@ -117,7 +117,7 @@ def gif_timing(frames: int, fps: float, want_fps: float = 15.0, max_frames: int 
     from the cumulative time (no drift: the GIF ends when the motion does). (indices, delays in ms, fps)."""
     duration = (frames - 1) / fps
     rate = max(1.0, min(want_fps, (max_frames - 1) / duration)) if duration > 0 else want_fps
-    times = np.arange(0.0, duration + 1e-9, 1.0 / rate)
+    times: np.ndarray = np.arange(0.0, duration + 1e-9, 1.0 / rate)
     if times[-1] < duration - 1e-9:
         times = np.append(times, duration)  # the last frame too: the GIF ends where the motion does
     idx = np.minimum(np.rint(times * fps).astype(int), frames - 1)

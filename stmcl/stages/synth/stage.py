@@ -10,16 +10,17 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ...bvh import Motion, write_bvh
+from ...bvh import Motion, Skeleton, write_bvh
 from ...context import RunContext
 from ...gltf import write_glb
 from ...lock import stage_lock
 from ...option_fields import option
 from ...run import check_outputs, is_inside
+from ...skeleton import forward_kinematics, quat_from_matrix
 from .common import _round, _wrap, check_motion_seconds, SynthError
 from .graph import load_graph
-from .walks import frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
-from .paths import DEFAULT_BEAM, FloorPath, path_progress, plan_path, read_path_csv
+from .walks import Walk, frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
+from .paths import DEFAULT_BEAM, FloorPath, check_path, path_progress, plan_path, read_path_csv
 from .target import parse_target, plan_target
 from .commands import command_report, plan_commands, read_commands_csv
 from .pictures import draw_gif, draw_preview, image_format
@@ -42,11 +43,12 @@ class SynthOptions:
                                    metavar="SECONDS")
     seed: int = option(0, "Seed of --walk: same seed, same file.", "integer", bounds=(0, None), metavar="N",
                        show_default=True)
-    path_file: str | None = option(None, "Follow the floor polyline in FILE.csv (x,z rows in corpus units, the BVH's, "
-                                   "usually cm; header 'x,z' optional), from the origin facing +Z.", "file",
-                                   flag="--path", metavar="FILE.csv")
-    target: str | None = option(None, "Reach X,Z (corpus units), facing DEG degrees if given (0 = facing +Z, 90 = +X), "
-                                "from the origin facing +Z, as soon as the graph allows.", "text", metavar="X,Z[,DEG]")
+    path_file: str | os.PathLike | np.ndarray | list | tuple | None = option(  # the API: also the points [N, 2]
+        None, "Follow the floor polyline in FILE.csv (x,z rows in corpus units, the BVH's, usually cm; header 'x,z' "
+        "optional), from the origin facing +Z.", "file", flag="--path", metavar="FILE.csv")
+    target: str | np.ndarray | list | tuple | None = option(  # the API: also a tuple (x, z[, deg])
+        None, "Reach X,Z (corpus units), facing DEG degrees if given (0 = facing +Z, 90 = +X), from the origin facing "
+        "+Z, as soon as the graph allows.", "text", metavar="X,Z[,DEG]")
     commands_file: str | None = option(None, "Steering script: time,heading / time,speed / time,heading,speed rows "
                                        "(seconds, degrees, corpus units per second).", "file", flag="--commands",
                                        metavar="FILE.csv")
@@ -77,6 +79,53 @@ class SynthOptions:
                                metavar="SECONDS", show_default=True)
 
 
+def is_file_name(value) -> bool:
+    return isinstance(value, (str, os.PathLike))
+
+
+def path_points(value) -> np.ndarray:
+    """The path of ``path_file``: a CSV file's x,z rows, or the points themselves (an array or sequence [N, 2])."""
+    if value is None or is_file_name(value):
+        return read_path_csv(value)
+    try:
+        pts = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise SynthError(f"path_file: points must be numbers [[x, z], …], not {value!r}") from None
+    if pts.ndim != 2 or pts.shape[1] != 2 or not np.all(np.isfinite(pts)):
+        raise SynthError(f"path_file: points must be finite (x, z) pairs, shape [N, 2], not shape {pts.shape}")
+    return check_path(pts, "path_file")
+
+
+def target_of(value) -> tuple:
+    """(x, z, heading° or None) of ``target``: the command line's "x,z[,deg]", or a sequence of 2 or 3 numbers."""
+    if value is None or isinstance(value, str):
+        return parse_target(value)
+    try:
+        numbers = np.array(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        raise SynthError(f"target must be (x, z) or (x, z, heading_deg), not {value!r}") from None
+    return parse_target(",".join(repr(float(v)) for v in numbers))
+
+
+@dataclass(frozen=True)
+class SynthMotion:
+    """The motion synth made, as arrays (what it writes to ``output``): lengths in corpus units, Y up."""
+
+    skeleton: Skeleton
+    fps: float
+    values: np.ndarray  # [F, C] channel values, as the BVH holds them
+    positions: np.ndarray  # [F, J, 3] global joint positions
+    rotations: np.ndarray  # [F, J, 4] global joint rotations, unit quaternions (w, x, y, z)
+
+    @property
+    def frames(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def joint_names(self) -> list[str]:
+        return self.skeleton.names
+
+
 def _check(options: SynthOptions) -> dict:
     """Every input read and checked before the graph loads: a bad CSV costs no time. Returns what was read."""
     mode = options.mode
@@ -93,16 +142,16 @@ def _check(options: SynthOptions) -> dict:
             import PIL  # noqa: F401
         except ImportError:
             raise SynthError("--gif needs pillow (pip install pillow); use --preview for a PNG") from None
-    inputs = {}
+    inputs: dict = {}
     if mode == "walk":
         seconds = options.seconds
         if seconds is None or not (math.isfinite(seconds) and seconds > 0):
             raise SynthError(f"--walk: duration must be a positive number of seconds, not {seconds!r}")
         check_motion_seconds(seconds, f"--walk {seconds:g}")
     elif mode == "path":
-        inputs["path"] = read_path_csv(options.path_file)
+        inputs["path"] = path_points(options.path_file)
     elif mode == "target":
-        inputs["target"] = parse_target(options.target)
+        inputs["target"] = target_of(options.target)
     elif mode == "commands":
         inputs["commands"] = read_commands_csv(options.commands_file)
         duration = options.duration
@@ -128,6 +177,7 @@ def _plan(g, options: SynthOptions, inputs: dict):
     info: dict = {}
     fpath = None
     if mode == "walk":
+        assert options.seconds is not None  # _check refused a walk without its length
         walk = plan_random_walk(g, options.seconds, options.seed, start)
         info["start_hub"] = int(g.src[walk.edges[0]])
     elif mode == "path":
@@ -137,6 +187,9 @@ def _plan(g, options: SynthOptions, inputs: dict):
                              f"--path of length {length:.4g} at the graph's typical speed {g.typical_speed:.4g}/s")
         fpath = FloorPath(points, 0.04 * g.height)  # after the check: it is resampled finely
         walk, info = plan_path(g, fpath, start, options.beam, deadline)
+        if not walk.edges and info["stopped_at_plan_limit"]:  # no level ran: one edge from the start, cut short
+            first = int(g.out_edges[start if start is not None else g.hubs[0]][0])
+            walk, info = Walk([first], walk.start), dict(info, start_hub=int(g.src[first]))
         if not walk.edges:
             raise SynthError("the planner found no walk")
     elif mode == "target":
@@ -190,24 +243,28 @@ def write_motion(path, motion: Motion, position_channels: str) -> None:
 
 
 def synth(run, options: SynthOptions) -> dict:
-    """Plan a walk in the snapped graph of RUN (a folder or a RunContext), write it as one BVH, return the
-    summary. ``options.clips``: only edges from clips matching these comma-separated patterns (e.g.
-    '*walk*,*run*': locomotion only); ``options.labels``: only edges from the clips a clip,label CSV lists
-    (with ``label``: those with these labels). The summary's ``ok`` is false when a path's end or a target
+    """:func:`synth_motion`'s summary (what ``--json`` prints)."""
+    return synth_motion(run, options)[0]
+
+
+def synth_motion(run, options: SynthOptions) -> tuple[dict, SynthMotion]:
+    """Plan a walk in the snapped graph of RUN (a folder or a RunContext), write it (``output``) as BVH or
+    glTF, return the summary and the motion. ``options.clips``: only edges from clips matching these
+    comma-separated patterns (e.g. '*walk*,*run*': locomotion only); ``options.labels``: only edges from the
+    clips a clip,label CSV lists (with ``label``: those with these labels). The summary's ``ok`` is false when a path's end or a target
     was not reached."""
     inputs = _check(options)
     t_load = time.perf_counter()
     ctx = RunContext.of(run)
     outputs = [("-o", options.output), ("--preview", options.preview), ("--gif", options.gif)]
-    check_outputs(outputs, SynthError, ctx.path, inputs=[*ctx.clip_paths, options.path_file, options.commands_file,
-                                                          options.labels])
+    read = [p for p in (options.path_file, options.commands_file, options.labels) if is_file_name(p)]
+    check_outputs(outputs, SynthError, ctx.path, inputs=[*ctx.clip_paths, *read])
     writes_run = any(path and is_inside(path, ctx.path) for _, path in outputs)
     with stage_lock(ctx.path, "stmcl synth") if writes_run else contextlib.nullcontext():
-        summary = _synth(ctx, options, inputs, t_load)
-    return summary
+        return _synth(ctx, options, inputs, t_load)
 
 
-def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) -> dict:
+def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) -> tuple[dict, SynthMotion]:
     """synth once its outputs are checked (and RUN locked when they are inside it)."""
     g = load_graph(ctx, options.clips, options.labels, options.label)
     t_load = time.perf_counter() - t_load
@@ -244,4 +301,5 @@ def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) 
         summary["preview"] = os.fspath(preview)
     if gif:
         summary["gif"] = dict(draw_gif(gif, g, positions, xz), file=os.fspath(gif))
-    return summary
+    rotations = quat_from_matrix(forward_kinematics(motion.skeleton, motion.values, g.position_channels)[1])
+    return summary, SynthMotion(motion.skeleton, g.fps, motion.values, positions, rotations)

@@ -46,14 +46,17 @@ def synthesize(g: SnappedGraph, walk: Walk) -> Motion:
     if not walk.edges:
         raise SynthError("empty walk")
     P = placements(g, walk)
-    vals, th, x0, z0 = [], [], [], []
+    vals: list[np.ndarray] = []
+    th_parts: list[np.ndarray] = []
+    x0_parts: list[np.ndarray] = []
+    z0_parts: list[np.ndarray] = []
     for k, (e, T) in enumerate(zip(walk.edges, P)):
         v = g.values[e] if k == 0 else g.values[e][1:]
         vals.append(v)
-        for arr, x in zip((th, x0, z0), T):
+        for arr, x in zip((th_parts, x0_parts, z0_parts), T):
             arr.append(np.full(len(v), float(x)))
     values = np.concatenate(vals)
-    th, x0, z0 = (np.concatenate(a) for a in (th, x0, z0))
+    th, x0, z0 = (np.concatenate(a) for a in (th_parts, x0_parts, z0_parts))
     if walk.frames is not None:
         n = max(1, min(walk.frames, len(values)))
         values, th, x0, z0 = values[:n], th[:n], x0[:n], z0[:n]
@@ -94,7 +97,8 @@ def plan_random_walk(g: SnappedGraph, seconds: float, seed: int = 0, start: int 
     hub = _start_hub(g, start) if start is not None else g.hubs[int(rng.integers(len(g.hubs)))]
     want = int(round(seconds * g.fps)) + 1
     used = np.zeros(len(g.edge_ids), dtype=np.int64)
-    edges, frames = [], 1
+    edges: list[int] = []
+    frames = 1
     while frames < want or not edges:  # one edge at least, however short the duration
         cand = g.out_edges[hub]
         low = cand[used[cand] == used[cand].min()]
