@@ -85,10 +85,8 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
         frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.dst[e[keep]], "parent": p[keep]}
         frontiers.append(frontier)
     found = goal_walk is not None
-    best = goal_walk if goal_walk is not None else err_walk
-    if best is None:  # no level ran (--plan-limit passed before the first): the start pose, one frame
-        best = ([int(g.out_edges[hubs[0]][0])], 0)
-    seq, col = best
+    # neither: no level ran (--plan-limit was over before the first), so the start pose, one frame
+    seq, col = goal_walk or err_walk or ([int(g.out_edges[hubs[0]][0])], 0)
     frames = walk_frames(g, seq[:-1]) + col if len(seq) > 1 else col + 1
     return Walk(seq, floor.identity(), max(int(frames), 1)), {
         "reached": found, "tolerance": tol, "heading_tolerance_deg": heading_tolerance_deg,
