@@ -10,6 +10,7 @@ import click
 
 from stmcl.errors import USER_ERRORS
 
+from . import bench, devices, example_corpus, export, graph, match, snap, synth, view
 from .verbosity import configure_logging, count_options, verbosity, verbosity_options
 
 log = logging.getLogger("stmcl")
@@ -71,8 +72,6 @@ def main(ctx):
 
 
 def _register():
-    from . import bench, devices, example_corpus, export, graph, match, snap, synth, view  # noqa: F401
-
     for module in (example_corpus, devices, match, graph, snap, synth, view, export, bench):
         main.add_command(verbosity_options(module.command))
 

@@ -4,6 +4,10 @@ import json
 
 import click
 
+from stmcl.bench import json_safe, run_benchmark, table
+from stmcl.errors import StmclError
+from stmcl.run import atomic_write_json, check_outputs
+
 from .numbers import INTEGER, integer
 from .verbosity import is_quiet
 
@@ -53,10 +57,6 @@ def _engines(ctx, param, value: str) -> list[str]:
 def command(ctx, sizes, engines, devices, no_shared, repeat, sample_rows, as_json, json_out):
     """Time the OpenCL engine, the numpy engine and the float64 reference on the shared corpus and on
     synthetic corpora; print a table (seconds, pairs/s, errors against the reference, peak RSS in MiB)."""
-    from stmcl.bench import json_safe, run_benchmark, table
-    from stmcl.errors import StmclError
-    from stmcl.run import atomic_write_json, check_outputs
-
     check_outputs([("--json-out", json_out)], StmclError)  # before minutes of timing
     say = None if is_quiet(ctx) else (lambda text: click.echo(text, err=True))
     report = json_safe(run_benchmark(sizes, engines, shared=not no_shared, repeat=repeat, sample_rows=sample_rows,

@@ -5,14 +5,14 @@ import os
 
 import click
 
-from stmcl.engine import opencl_devices
-
 
 @click.command("devices")
 @click.option("--json", "as_json", is_flag=True, help="Print the list as JSON on stdout.")
 def command(as_json):
     """List OpenCL devices (ids as --device and PYOPENCL_CTX take them), build every kernel on each, and
     say which device `--engine auto` takes (the first that builds, GPUs first)."""
+    from stmcl.engine import opencl_devices  # pyopencl: ~0.1 s, not for every other command's start-up
+
     devices = opencl_devices.list_devices()
     default = _probe_all(devices)
     if as_json:
@@ -37,7 +37,8 @@ def command(as_json):
 def _probe_all(devices: list[dict]) -> dict | None:
     """Build on every device (each entry gets "builds" and "build_error"); the device `--engine auto`
     takes: PYOPENCL_CTX's if set, else the first of the default order that builds (None: numpy)."""
-    from stmcl.engine.opencl import probe_build
+    from stmcl.engine import opencl_devices  # as in command()
+    from stmcl.engine.opencl import probe_build  # the OpenCL engine and its kernels: ~0.01 s, for this command only
 
     found = dict(opencl_devices.all_devices())
     for d in devices:

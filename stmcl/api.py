@@ -31,6 +31,7 @@ from .stages.snap import run_snap
 from .stages.synth import SynthError, SynthMotion, SynthOptions, synth_motion
 from .stages.export import run_export
 from .stages.view import write_view
+from .synthetic import make_example_corpus
 
 __all__ = ["Corpus", "CorpusOptions", "EngineOptions", "GraphOptions", "MatchOptions", "RunContext", "SynthMotion",
            "SynthOptions",
@@ -55,8 +56,6 @@ def example_corpus(directory, seed: int = 0) -> list[str]:
     """``stmcl example-corpus DIR``: write the synthetic example corpus (8 humanoid clips of walks, turns,
     stops and runs, 30 fps, 1,620 frames, lengths in cm) into ``directory`` as BVH files; return their
     paths, sorted. The same seed writes the same files."""
-    from .synthetic import make_example_corpus
-
     return make_example_corpus(directory, seed=seed)
 
 

@@ -14,13 +14,23 @@ the final sum: 20·K flops, K = (2h+1)·J points.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
+import resource
 import subprocess
 import sys
+import tempfile
 import time
 
 import numpy as np
+
+from .bvh import write_bvh
+from .clouds import make_features, make_spec
+from .corpus import load_corpus
+from .engine import get_engine
+from .reference import Reference
+from .synthetic import synthetic_motions
 
 FLOPS_PER_POINT = 20
 # the shared corpus beside the checkout (../shared/corpus/bandai-namco)
@@ -31,8 +41,6 @@ SHARED_CORPUS = os.path.normpath(os.path.join(os.path.dirname(os.path.dirname(os
 
 def json_safe(obj):
     """obj with NaN and infinities as null: JSON has no such numbers (an error not measured is null)."""
-    import math
-
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     if isinstance(obj, dict):
@@ -42,17 +50,9 @@ def json_safe(obj):
     return obj
 
 def _corpus(kind: str, frames: int | None):
-    from .clouds import make_spec, make_features
-    from .corpus import load_corpus
-
     if kind == "shared":
         corpus = load_corpus(SHARED_CORPUS, fps=30)
     else:
-        import tempfile
-
-        from .bvh import write_bvh
-        from .synthetic import synthetic_motions
-
         folder = tempfile.mkdtemp(prefix="stmcl-bench-")
         assert frames is not None  # run_benchmark gives every synthetic corpus its size
         for name, motion in synthetic_motions(frames, seed=0):
@@ -63,8 +63,6 @@ def _corpus(kind: str, frames: int | None):
 
 
 def _peak_rss_mib() -> float:
-    import resource
-
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
@@ -73,9 +71,6 @@ def measure_one(kind: str, frames: int | None, engine_name: str, repeat: int, sa
     """One (corpus, engine) measurement; run in a child process. ``loaded``: (corpus, spec, features)
     to measure instead of the ``kind`` corpus (bench/match.py's corpora); ``device``: the OpenCL device
     ("P:D"; None: the default choice)."""
-    from .engine import get_engine
-    from .reference import Reference
-
     corpus, spec, f = loaded if loaded is not None else _corpus(kind, frames)
     n = f.count
     k = spec.window * len(spec.joint_weights)
@@ -128,7 +123,7 @@ def _device_text(engine) -> str:
     """The table's device column: for OpenCL its id and platform release too (two PoCLs share a name)."""
     if engine.name != "opencl":
         return engine.device
-    from .engine.opencl_devices import device_id, platform_release
+    from .engine.opencl_devices import device_id, platform_release  # pyopencl: ~0.06 s to import, OpenCL only
 
     dev = engine.cl_device
     return f"{device_id(dev)} {engine.device} ({platform_release(dev.platform)})"
@@ -141,11 +136,11 @@ def opencl_devices_to_bench(choice: str = "all") -> list[str | None]:
         return [None]
     if choice != "all":
         return [t.strip() for t in choice.split(",") if t.strip()]
-    from .engine.opencl_devices import available
+    from .engine.opencl_devices import available  # pyopencl: ~0.06 s to import, OpenCL only
 
     if not available():
         return [None]  # no platform: one row that says so
-    from .engine.opencl import building_devices
+    from .engine.opencl import building_devices  # pyopencl: ~0.06 s to import, OpenCL only
 
     ids: list[str | None] = [*building_devices()]
     return ids or [None]

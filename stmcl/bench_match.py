@@ -66,7 +66,13 @@ import time
 
 import numpy as np
 
-from .bench import SHARED_CORPUS as SHARED
+from . import bench
+from .bench import SHARED_CORPUS as SHARED, json_safe, machine
+from .bvh import write_bvh
+from .clouds import make_features, make_spec
+from .corpus import load_corpus
+from .run import atomic_write_json
+from .synthetic import synthetic_motions
 
 GEMM_TILE = 4096
 STAGES = ("load", "features", "threshold", "distances", "matches", "images")
@@ -108,9 +114,6 @@ def make_corpus(c: dict, tmp: str) -> dict:
             for n in files:
                 os.symlink(os.path.join(SHARED, n), os.path.join(sub, f"c{k}_{n}"))
         return dict(c, paths=[folder], label=f"bandai-namco ×{c['copies']}")
-    from .bvh import write_bvh
-    from .synthetic import synthetic_motions
-
     folder = os.path.join(tmp, f"corpus-{c['frames']}at{c['fps']}")
     os.makedirs(folder)
     for name, motion in synthetic_motions(c["frames"], seed=0, fps=c["fps"]):
@@ -120,9 +123,6 @@ def make_corpus(c: dict, tmp: str) -> dict:
 
 def load(paths, fps):
     """(corpus, spec, features) exactly as ``stmcl match`` builds them with default options."""
-    from .clouds import make_features, make_spec
-    from .corpus import load_corpus
-
     corpus = load_corpus(list(paths), fps=str(fps))
     spec = make_spec(corpus.cloud_joint_names, corpus.fps)
     return corpus, spec, make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
@@ -207,8 +207,6 @@ def measure_child(args: dict) -> dict:
             times.append(time.perf_counter() - t)
         return {"what": "plain numpy GEMM", "device": f"numpy {np.__version__} (float32)", "frames": n,
                 "seconds": float(np.median(times)), "window_half": spec.window_half}
-    from . import bench
-
     r = bench.measure_one("given", None, args["what"], args["repeat"], 0, loaded=(corpus, spec, features))
     return {"what": f"{r['engine']} engine", "device": r["device"], "frames": r["frames"],
             "seconds": r["seconds"], "window_half": spec.window_half}
@@ -338,8 +336,6 @@ def main(argv=None) -> int:
     if bad:
         p.error(f"--what: unknown {', '.join(sorted(bad))}")
     corpora = parse_corpora(a.corpora)
-    from .bench import machine
-
     results = []
     tmp = tempfile.mkdtemp(prefix="stmcl-bench-match-")
     t0 = time.perf_counter()
@@ -376,9 +372,6 @@ def main(argv=None) -> int:
           f"median of {a.repeat}; total {report['seconds_total']:.0f} s")
     print(table(results, a.engine))
     if a.json_path:
-        from .bench import json_safe
-        from .run import atomic_write_json
-
         atomic_write_json(a.json_path, json_safe(report))
     return 0 if not any("error" in r for r in results) else 1
 

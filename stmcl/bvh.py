@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import StmclError
 from .inputs import read_input_bytes
+from .run import atomic_write_bytes
 
 POSITION_CHANNELS = ("Xposition", "Yposition", "Zposition")
 ROTATION_CHANNELS = ("Xrotation", "Yrotation", "Zrotation")
@@ -368,8 +369,6 @@ def as_written(values: np.ndarray, precision: int = 9) -> np.ndarray:
 def write_bvh(path, motion: Motion, precision: int = 9, fsync: bool = True) -> None:
     """Write atomically: a temporary name in the same folder, renamed when complete (fsynced unless told not
     to: files in a folder that is synced and renamed as a whole)."""
-    from .run import atomic_write_bytes
-
     atomic_write_bytes(path, format_bvh(motion, precision).encode("utf-8"), fsync)
 
 

@@ -16,6 +16,7 @@ import threading
 import uuid
 from typing import TYPE_CHECKING
 
+from .engine import get_engine
 from .errors import RunError
 from .tiles import TileJob, TileResult, stream_tiles, tile_result
 
@@ -39,8 +40,6 @@ def worker_engine(settings: tuple):
     """This process's engine for ``settings`` = (name, device, host_budget), built once, with its lock."""
     with _ENGINES_LOCK:
         if settings not in _ENGINES:
-            from .engine import get_engine
-
             name, device, budget = settings
             engine = get_engine(name, device=device, host_budget=int(budget))
             if engine.name != name:
@@ -72,8 +71,8 @@ def batch_size(tiles: int, threads: int, most: int = 16) -> int:
 
 def _import_dask():
     try:
-        import dask  # noqa: F401
-        import distributed  # noqa: F401
+        import dask  # noqa: F401 - dask: optional (the cluster extra), ~0.1 s to import
+        import distributed  # noqa: F401 - distributed: optional (the cluster extra), ~0.3 s to import
     except ImportError as exc:
         raise ClusterError(f"--workers and --scheduler need Dask distributed, which is not installed here "
                            f"({exc}); install it with: pip install 'stmcl[cluster]'") from None
@@ -81,9 +80,9 @@ def _import_dask():
 
 def _check_address(address: str) -> None:
     """ClusterError for a scheduler address Dask cannot parse (checked before a Client exists)."""
-    from distributed.comm import parse_address
-    from distributed.comm.addressing import parse_host_port
-    from distributed.comm.registry import backends
+    from distributed.comm import parse_address  # distributed: optional (the cluster extra), ~0.3 s to import
+    from distributed.comm.addressing import parse_host_port  # distributed: optional, ~0.3 s to import
+    from distributed.comm.registry import backends  # distributed: optional, ~0.3 s to import
 
     try:
         scheme, location = parse_address(address)
@@ -119,8 +118,8 @@ class open_client:
 
     def __enter__(self):
         _import_dask()
-        import dask
-        from distributed import Client, LocalCluster
+        import dask  # dask: optional (the cluster extra), ~0.1 s to import
+        from distributed import Client, LocalCluster  # distributed: optional (the cluster extra), ~0.3 s to import
 
         # Dask's INFO lines would drown stmcl's own: other libraries speak only from -vvv (root logger at DEBUG)
         if not logging.getLogger().isEnabledFor(logging.DEBUG):
@@ -202,7 +201,7 @@ class open_client:
         (``retries`` spent, data lost) are resubmitted in up to ``rounds`` rounds with the features
         scattered again; then ClusterError.
         """
-        from distributed import as_completed
+        from distributed import as_completed  # distributed: optional (the cluster extra), ~0.3 s to import
 
         client = self.client
         todo = list(indices)

@@ -12,6 +12,11 @@ from functools import cached_property
 
 import numpy as np
 
+from .clouds import make_features, spec_from_description
+from .contacts import ContactModel
+from .corpus import load_corpus_from_manifest
+from .engine.alignment import pairs_from_features, square_from_features
+from .errors import RunError
 from .run import check_matches_binding, check_recorded, read_graph, read_manifest, read_match_frames, read_matches
 
 
@@ -63,8 +68,6 @@ class RunContext:
     @cached_property
     def spec(self):
         """The cloud spec (window and weights) the distances were computed with."""
-        from .clouds import spec_from_description
-
         return spec_from_description(self.manifest["weights"])
 
     @property
@@ -82,36 +85,26 @@ class RunContext:
     @cached_property
     def corpus(self):
         """The corpus the run was made from, checked against each file's recorded sha256."""
-        from .corpus import load_corpus_from_manifest
-
         return load_corpus_from_manifest(self.manifest)
 
     @cached_property
     def features(self):
         """The per-frame cloud features of the whole corpus, as match computed them."""
-        from .clouds import make_features
-
         return make_features(self.corpus.cloud_positions(), self.corpus.frame_counts, self.spec)
 
     @cached_property
     def contact_model(self):
         """The feet and thresholds match detected contacts with; None when the run has none."""
-        from .contacts import ContactModel
-
         description = self.manifest.get("contacts")
         return ContactModel.from_description(description, self.corpus.skeleton.names) if description else None
 
     def alignments(self, rows, cols):
         """(D, θ, x0, z0) of the frame pairs (rows[k], cols[k]), corpus-wide frame indices, as match computed them."""
-        from .engine.alignment import pairs_from_features
-
         return pairs_from_features(self.features, self.features, np.asarray(rows), np.asarray(cols))
 
     def alignment_square(self, frames, cols=None):
         """(D, θ) between every two of ``frames`` ([n, n] each), as :meth:`alignments` gives each pair; with
         ``cols``, between each of frames and each of cols."""
-        from .engine.alignment import square_from_features
-
         return square_from_features(self.features, np.asarray(frames), cols)
 
     # --- the files later stages wrote ----------------------------------------------------------
@@ -146,8 +139,6 @@ class RunContext:
     def _check_count(self, count) -> None:
         """RunError when the matches file holds another number of matches than the manifest counts (halved,
         doubled or swapped after the match)."""
-        from .errors import RunError
-
         want = self.manifest["counts"]["matches"]
         if count is not None and count != want:
             raise RunError(f"{self.file(self._matches_name)}: {count} matches, but manifest.json counts {want}: the file is not "

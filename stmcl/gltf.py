@@ -17,6 +17,7 @@ import numpy as np
 
 from .bvh import Skeleton
 from .errors import StmclError
+from .run import atomic_write_bytes
 from .skeleton import local_rotations, local_translations, quat_from_matrix
 
 METRES_PER_CM = 0.01
@@ -65,7 +66,7 @@ class _Blob:
         self.gltf, self.parts, self.size = gltf, [], 0
 
     def add(self, array: np.ndarray, kind: str, component: int, target=None, bounds: bool = False) -> int:
-        import pygltflib
+        import pygltflib  # pygltflib: ~0.05 s to import, only for .glb files
 
         data = np.ascontiguousarray(array).tobytes()
         self.gltf.bufferViews.append(pygltflib.BufferView(buffer=0, byteOffset=self.size, byteLength=len(data),
@@ -81,7 +82,7 @@ class _Blob:
         return len(self.gltf.accessors) - 1
 
     def finish(self) -> bytes:
-        import pygltflib
+        import pygltflib  # pygltflib: ~0.05 s to import, only for .glb files
 
         blob = b"".join(self.parts)
         self.gltf.buffers.append(pygltflib.Buffer(byteLength=len(blob)))
@@ -90,7 +91,7 @@ class _Blob:
 
 def _rig(gltf, blob: _Blob, skeleton: Skeleton, scale: float) -> list[int]:
     """Joint nodes, the skin and its octahedra mesh; returns the joints' node indices."""
-    import pygltflib
+    import pygltflib  # pygltflib: ~0.05 s to import, only for .glb files
 
     names, J = node_names(skeleton), len(skeleton.joints)
     for n, j in enumerate(skeleton.joints):
@@ -126,7 +127,7 @@ def _animation(gltf, blob: _Blob, skeleton: Skeleton, name: str, values: np.ndar
                position_channels: str, scale: float, extras: dict | None):
     """One clip as an animation: rotation channels of the joints that rotate, translation channels of those
     with position channels."""
-    import pygltflib
+    import pygltflib  # pygltflib: ~0.05 s to import, only for .glb files
 
     F = len(values)
     if F < 1:
@@ -152,9 +153,7 @@ def write_glb(path, skeleton: Skeleton, clips: list[tuple[str, np.ndarray]], fps
               clip_extras: list[dict] | None = None) -> int:
     """Write ``clips`` [(name, channel values [F, C])] of ``skeleton`` at ``fps`` as one .glb, atomically;
     ``extras`` goes into the scene's extras, ``clip_extras[k]`` into animation k's. Returns the bytes written."""
-    import pygltflib
-
-    from .run import atomic_write_bytes
+    import pygltflib  # pygltflib: ~0.05 s to import, only for .glb files
 
     if os.path.splitext(os.fspath(path))[1].lower() != ".glb":
         raise GltfError(f"{path}: a glTF binary is named .glb")

@@ -3,15 +3,17 @@ where they fit (readable from a few hubs to a thousand)."""
 
 from __future__ import annotations
 
+import re
+import textwrap
+
 import numpy as np
 
 from .images import pyplot
+from .run import atomic_save_figure
 
 
 def _wrap_name(name: str, width: int) -> str:
     """A clip name on lines of about ``width`` characters, broken after '_' or '-' (never inside a word)."""
-    import re
-
     lines = [""]
     for part in re.split(r"(?<=[_-])", name):
         if lines[-1] and len(lines[-1]) + len(part) > width:
@@ -106,11 +108,9 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     edges as arrows whose width grows with their count, self-loops as small rings; each hub's label only
     up to LABELS_UP_TO hubs, its id up to IDS_UP_TO, so that a picture of 1,000 hubs stays readable.
     Returns what it drew: {"hubs", "rings", "labels", "ids"}."""
-    import textwrap
-
     plt = pyplot()
-    from matplotlib.collections import LineCollection, PolyCollection
-    from matplotlib.lines import Line2D
+    from matplotlib.collections import LineCollection, PolyCollection  # matplotlib: ~0.4 s to import, pictures only
+    from matplotlib.lines import Line2D  # matplotlib: ~0.4 s to import, pictures only
 
     pos, rings = ring_layout(hubs, groups)
     xs = [x for x, _ in pos.values()] or [0.0]
@@ -172,8 +172,6 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     ax.axis("off")
     # wrapped to the picture, and clear of the rings' titles (which may take two lines above the top ring)
     ax.set_title(textwrap.fill(title, int(size[0] * 72 / (9 * 0.6))), fontsize=9, pad=14 if len(rings) > 1 else 6)
-    from .run import atomic_save_figure
-
     atomic_save_figure(fig, path, format="png", bbox_inches="tight")
     return drawn
 

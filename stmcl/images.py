@@ -20,7 +20,7 @@ import weakref
 
 import numpy as np
 
-from .run import atomic_path
+from .run import atomic_path, atomic_save_figure
 
 OVERVIEW_MAX = 4096
 EXR_COMPRESSION = "NO_COMPRESSION"  # the OpenEXR constant every EXR is written with (lossless)
@@ -34,7 +34,7 @@ _STRERROR = sorted(((os.strerror(code), code) for code in errno.errorcode), key=
 def _openexr():
     """The OpenEXR module, its global thread count set to EXR_THREADS on first use."""
     global _OPENEXR_CONFIGURED
-    import OpenEXR
+    import OpenEXR  # OpenEXR: only for .exr files (~5 ms to import)
 
     if not _OPENEXR_CONFIGURED:
         OpenEXR.set_global_thread_count(EXR_THREADS)
@@ -77,7 +77,7 @@ def write_exr(path, d: np.ndarray, attributes: dict, *, compression=None) -> Non
 
 
 def read_exr(path) -> tuple[np.ndarray, dict]:
-    import OpenEXR
+    import OpenEXR  # OpenEXR: only for .exr files (~5 ms to import)
 
     with OpenEXR.File(os.fspath(path)) as f:
         return np.array(f.channels()["D"].pixels), dict(f.header())
@@ -284,10 +284,10 @@ PREVIEW_MAX = 1024  # the preview's image is min-pooled to at most this many pix
 def pyplot():
     """matplotlib's pyplot on the Agg backend (pictures to files, no screen): the one place that picks the backend.
     Imported when a picture is drawn, not at start-up (it takes 0.5 s)."""
-    import matplotlib
+    import matplotlib  # matplotlib: ~0.4 s to import, pictures only
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: ~0.4 s to import, pictures only
 
     return plt
 
@@ -380,6 +380,4 @@ def write_preview_png(path, overview: Overview, clip_starts, marks: MatchMarks |
     else:
         ax.set_xlabel(f"frame ({pooled})")
         ax.set_ylabel("frame")
-    from .run import atomic_save_figure
-
     atomic_save_figure(fig, path, format="png", bbox_inches="tight")

@@ -9,6 +9,7 @@ the project.
 
 from __future__ import annotations
 
+import hashlib
 import os
 import stat
 
@@ -59,8 +60,6 @@ def read_input_text(path, fail, limit: int = MAX_TEXT_BYTES, encoding: str = "ut
 def file_sha256(path) -> str:
     """The SHA-256 of a file's bytes (hex), read a MiB at a time: what the run records of the files it checks
     when a later stage reads them (corpus clips, snapped clips)."""
-    import hashlib
-
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):

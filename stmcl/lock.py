@@ -143,7 +143,7 @@ class RunLock:
         if not pid_alive(pid):
             return f"pid {pid} on {other.get('host')} is gone (started {other.get('started_at', '?')})"
         try:
-            import psutil
+            import psutil  # psutil: ~0.01 s to import, only to check a held lock's pid
 
             if psutil.Process(pid).create_time() > float(other.get("started", 0)) + 2:
                 return f"pid {pid} now belongs to a newer process"

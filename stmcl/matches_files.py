@@ -3,14 +3,17 @@ group at a time, both from one alignment call per row group."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 
 import numpy as np
 
+from . import numfmt
 from .corpus import Corpus
 from .engine.minima import Matches
 from .frames import clip_of_frames
+from .run import atomic_writer
 
 
 # --- matches.csv -------------------------------------------------------------------------------
@@ -24,8 +27,6 @@ CSV_CHUNK = 65_536  # rows formatted at a time: bounded memory, cache-sized temp
 def matches_csv(corpus: Corpus, m: Matches, theta, x0, z0, contacts, chunk: int = CSV_CHUNK, header: bool = True):
     """matches.csv as byte chunks, sorted by (clip_a, frame_a, clip_b, frame_b); fixed float formats
     (byte-stable): D '.6g', θ (radians) '.6f', x0 and z0 '.4f'. Formatted by numpy, a chunk at a time."""
-    from . import numfmt
-
     starts = np.asarray(corpus.clip_starts, dtype=np.int64)
     words = np.frombuffer(np.asarray(contacts).astype("S2").tobytes(), dtype=np.uint8).reshape(-1, 2)
     if header:
@@ -49,7 +50,7 @@ def matches_schema(clip_names: list[str], provenance: dict):
     """The Arrow schema of matches.parquet: the CSV's columns, typed (clip and frame int32, the alignment float32,
     contacts a dictionary of the 4 codes); the clip names and the run's provenance in the file's metadata, so
     pandas, polars or DuckDB users need no manifest to read it."""
-    import pyarrow as pa
+    import pyarrow as pa  # pyarrow: ~0.02 s to import, not needed at start-up
 
     codes = pa.dictionary(pa.int8(), pa.string())
     fields = [(k, pa.int32()) for k in ("clip_a", "frame_a", "clip_b", "frame_b")]
@@ -63,7 +64,7 @@ def matches_schema(clip_names: list[str], provenance: dict):
 def matches_table(corpus: Corpus, m: Matches, theta, x0, z0, codes: np.ndarray, dictionary, schema):
     """One row group of matches.parquet: ``m``'s matches in the CSV's order with their alignments; ``codes``: each
     frame's contact code, an index into ``dictionary``."""
-    import pyarrow as pa
+    import pyarrow as pa  # pyarrow: ~0.02 s to import, not needed at start-up
 
     starts = np.asarray(corpus.clip_starts, dtype=np.int64)
     rows, cols = m.rows.astype(np.int64), m.cols.astype(np.int64)
@@ -97,12 +98,8 @@ def write_matches_files(folder, corpus: Corpus, chunks, alignment, contacts, pro
     renamed when complete. ``chunks``: the sorted matches as Matches in order (a band at a time: all of them are
     never in memory at once). ``alignment(rows, cols)`` → (θ, x0, z0) is asked once per row group for both files
     (the alignments of every match at once would be the largest allocation of the run)."""
-    import contextlib
-
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
-    from .run import atomic_writer
+    import pyarrow as pa  # pyarrow: ~0.02 s to import, not needed at start-up
+    import pyarrow.parquet as pq  # pyarrow.parquet: ~0.05 s to import, not needed at start-up
 
     schema = matches_schema([c.name for c in corpus.clips], provenance)
     names, codes = np.unique(np.asarray(contacts).astype(str), return_inverse=True)

@@ -11,7 +11,7 @@ import numbers
 import os
 import types
 import typing
-from dataclasses import MISSING, dataclass, field, fields
+from dataclasses import MISSING, dataclass, field, fields, replace
 from typing import Any, Callable
 
 KINDS = ("integer", "number", "number-or-inf", "text", "choice", "file", "flag", "switch")
@@ -108,8 +108,6 @@ def check_types(options, error: type[Exception]) -> None:
 def options_with(cls, options, changes: dict, error: type[Exception]):
     """``options`` (default ``cls()``) with the fields named in ``changes`` replaced, their types checked:
     ``error`` naming an unknown name or a value of the wrong type."""
-    from dataclasses import replace
-
     names = [f.name for f in fields(cls)]
     unknown = sorted(set(changes) - set(names))
     if unknown:

@@ -3,11 +3,21 @@
 from __future__ import annotations
 
 import contextlib
+import csv
 import json
 import logging
 import os
+import shutil
+import stat
 import tempfile
 from typing import Any
+
+import numpy as np
+
+from ._version import __version__
+from .errors import RunError
+from .inputs import checked_input, file_sha256, read_input_bytes
+from .schemas import validate
 
 
 def _umask() -> int:
@@ -72,7 +82,7 @@ def atomic_writer(path, fsync: bool = True):
 def atomic_save_figure(fig, path, **savefig) -> None:
     """A matplotlib figure written to ``path`` atomically, as every output is (``savefig``: its options, e.g.
     ``format``), then closed."""
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: ~0.4 s to import, pictures only
 
     try:
         with atomic_writer(path) as fh:
@@ -111,8 +121,6 @@ def later_outputs(run_path, stage: str) -> list[str]:
 
 def remove_later_outputs(run_path, stage: str) -> list[str]:
     """Remove what later stages made from ``stage``'s old outputs (rerun with --force), and say so."""
-    import shutil
-
     gone = later_outputs(run_path, stage)
     for path in gone:
         if os.path.isdir(path) and not os.path.islink(path):
@@ -139,8 +147,6 @@ def check_outputs(outputs, error, run=None, own=(), inputs=()) -> None:
     ``outputs``: (option, path) pairs, a None path skipped; ``error``: the stage's StmclError class;
     ``run``: the run folder the command reads; ``own``: names in RUN this stage writes (e.g. "view.html");
     ``inputs``: the other files it reads (the corpus clips, a --path CSV)."""
-    import stat
-
     read = {os.path.realpath(os.fspath(p)) for p in inputs if p}
     seen: dict[str, str] = {}
     for option, path in outputs:
@@ -186,8 +192,6 @@ class RunFolder:
     MANIFEST = "manifest.json"
 
     def __init__(self, path, force: bool = False):
-        from .errors import RunError
-
         self.path = os.fspath(path)
         if os.path.exists(self.path) and not os.path.isdir(self.path):
             raise RunError(f"{self.path}: exists and is not a folder; give a run folder with -o")
@@ -205,8 +209,6 @@ class RunFolder:
 
     def remove_dead_partials(self) -> list[str]:
         """Remove the partial folders of runs whose process is gone; their paths."""
-        import shutil
-
         gone = []
         for name in sorted(os.listdir(self.path)) if os.path.isdir(self.path) else []:
             if name.startswith(".partial-"):
@@ -226,8 +228,6 @@ class RunFolder:
     def commit(self, names: list[str]) -> None:
         """Move the named outputs from the partial folder into RUN; manifest.json last. A marker written first
         lets the next run finish a commit that a kill interrupted (:meth:`remove_dead_partials`)."""
-        import shutil
-
         made = {n: os.path.lexists(os.path.join(self.partial, n)) for n in names}
         atomic_write_text(os.path.join(self.partial, self.COMMITTING),
                           "".join(f"{'made' if m else 'none'} {n}\n" for n, m in made.items()))
@@ -236,8 +236,6 @@ class RunFolder:
 
     def _move_in(self, partial) -> None:
         """What ``partial`` holds into RUN (replacing the old outputs and the later stages' ones), manifest last."""
-        import shutil
-
         if not os.path.lexists(os.path.join(partial, self.MANIFEST)):
             return  # moved in already: the run is finished
         with open(os.path.join(partial, self.COMMITTING), encoding="utf-8") as fh:
@@ -260,8 +258,6 @@ class RunFolder:
     def abort(self) -> None:
         """Remove the partial folder; but once its outputs were being moved in (the marker), finish that
         instead: a half-moved run is neither the old nor the new one (a SIGTERM can land between two renames)."""
-        import shutil
-
         partial = getattr(self, "partial", None)
         if partial and os.path.exists(os.path.join(partial, self.COMMITTING)):
             try:
@@ -293,8 +289,6 @@ def pid_alive(pid: int) -> bool:
 def read_json(file, error, what: str):
     """The JSON in ``file``; ``error`` (a StmclError class) with a message starting ``what`` when the file
     cannot be read ("cannot read", with the reason) or is not UTF-8 JSON ("not valid JSON")."""
-    from .inputs import read_input_bytes
-
     data = read_input_bytes(file, lambda reason: error(f"{what}: {reason}"))
     try:
         return json.loads(data.decode("utf-8"))
@@ -306,8 +300,6 @@ def read_json(file, error, what: str):
 
 def read_manifest(path) -> dict:
     """The manifest of a finished match run; RunError when RUN has none (or it does not parse)."""
-    from .errors import RunError
-
     path = os.fspath(path)
     if not os.path.isdir(path):
         raise RunError(f"{path}: no such run folder (make one with `stmcl match CORPUS --threshold T -o {path}`)")
@@ -322,10 +314,6 @@ def read_manifest(path) -> dict:
 def check_manifest(manifest, file) -> None:
     """RunError naming the file and the field when manifest.json is not one this stmcl can read: its
     version first, then its schema (stmcl/schemas/manifest.schema.json), then the window and its weights."""
-    from ._version import __version__
-    from .errors import RunError
-    from .schemas import validate
-
     if not isinstance(manifest, dict):
         raise RunError(f"{file}: not a manifest written by stmcl match (a JSON object was expected)")
     version = manifest.get("version")
@@ -345,10 +333,6 @@ def check_manifest(manifest, file) -> None:
 def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
     """RUN/graph.json; RunError naming the stage to run when it is missing or does not parse. With
     ``clip_frames`` (the manifest's frames per clip) its hubs and edges are checked against the corpus."""
-    from ._version import __version__
-    from .errors import RunError
-    from .schemas import validate
-
     path = os.fspath(path)
     file = os.path.join(path, "graph.json")
     if not os.path.exists(file):
@@ -367,8 +351,6 @@ def read_graph(path, needs: str = "stmcl graph", clip_frames=None) -> dict:
 def check_graph(graph: dict, clip_frames: list[int], file: str = "graph.json") -> None:
     """A graph.json edited by hand into inconsistency gets a clear error naming the file, not a crash later:
     hubs and edges (as graph.schema.json describes them) against each other and the corpus."""
-    from .errors import RunError
-
     hubs = {h["id"]: h for h in graph["hubs"]}
     if len(hubs) != len(graph["hubs"]):
         raise RunError(f"{file}: two hubs have one id")
@@ -430,9 +412,7 @@ def read_matches(path, clip_frames=None, columns=None) -> dict:
 @contextlib.contextmanager
 def _reading_parquet(file: str):
     """What pyarrow raises while reading matches.parquet, as a RunError that says which file and why."""
-    import pyarrow as pa
-
-    from .errors import RunError
+    import pyarrow as pa  # pyarrow: ~0.02 s to import, not needed at start-up
 
     try:
         yield
@@ -446,10 +426,7 @@ def _reading_parquet(file: str):
 
 def _open_matches_parquet(file: str, wanted: list):
     """matches.parquet as a ParquetFile with the ``wanted`` columns; RunError when it is not one."""
-    import pyarrow.parquet as pq
-
-    from .errors import RunError
-    from .inputs import checked_input
+    import pyarrow.parquet as pq  # pyarrow.parquet: ~0.05 s to import, not needed at start-up
 
     checked_input(file, lambda reason: RunError(f"{file}: {reason}"), limit=None)
     with _reading_parquet(file):
@@ -463,10 +440,7 @@ def _open_matches_parquet(file: str, wanted: list):
 def _parquet_part(file: str, parquet, wanted: list, group: int | None = None) -> dict:
     """The ``wanted`` columns of one row group (all of them when ``group`` is None) as numpy arrays (ints
     int64, floats float64) or lists (contacts), their types checked."""
-    import numpy as np
-    import pyarrow as pa
-
-    from .errors import RunError
+    import pyarrow as pa  # pyarrow: ~0.02 s to import, not needed at start-up
 
     with _reading_parquet(file):
         table = parquet.read(columns=wanted) if group is None else parquet.read_row_group(group, columns=wanted)
@@ -498,9 +472,6 @@ def _read_matches_parquet(file: str, columns) -> dict:
 def check_recorded(path, manifest: dict, name: str) -> None:
     """RunError when RUN/``name`` is not the file the match wrote: its SHA-256 differs from the one the manifest
     recorded (runs made before checksums were recorded are not checked)."""
-    from .errors import RunError
-    from .inputs import checked_input, file_sha256
-
     want = ((manifest.get("outputs") or {}).get("sha256") or {}).get(name)
     file = os.path.join(os.fspath(path), name)
     if want is None:
@@ -515,8 +486,6 @@ def check_matches_binding(path, manifest: dict) -> None:
     """RunError when matches.parquet was written for other clips or settings than the manifest's (its metadata
     carries the clip names in order, the fps and the window): a manifest whose clips were reordered would
     otherwise name the wrong clips in every match. An older run's matches.csv carries none: not checked."""
-    from .errors import RunError
-
     file = os.path.join(os.fspath(path), "matches.parquet")
     if not os.path.exists(file):
         return
@@ -544,8 +513,6 @@ def read_match_frames(path, clip_frames) -> tuple:
     """RUN's matches as corpus-wide frame pairs (rows, cols): frame indices over the clips in order, int32 (int64
     past 2³¹ frames), in the file's order. Read a Parquet row group at a time, so that a library's hundreds of
     millions of matches take their two arrays and no more; checked as :func:`read_matches` checks them."""
-    import numpy as np
-
     folder = os.fspath(path)
     starts = np.concatenate([[0], np.cumsum(np.asarray(clip_frames, dtype=np.int64))])
     kind = np.int32 if starts[-1] < 2**31 else np.int64
@@ -569,11 +536,6 @@ def read_match_frames(path, clip_frames) -> tuple:
 
 
 def _read_matches_csv(file: str) -> dict:
-    import csv
-
-    from .errors import RunError
-    from .inputs import checked_input
-
     checked_input(file, lambda reason: RunError(f"{file}: {reason}"), limit=None)
     try:
         with open(file, encoding="utf-8", newline="") as fh:
@@ -582,8 +544,6 @@ def _read_matches_csv(file: str) -> dict:
         raise RunError(f"{file}: cannot read ({exc.strerror})") from None
     except (ValueError, csv.Error) as exc:  # not UTF-8; a field over csv's size limit
         raise RunError(f"{file}: not a stmcl matches file ({exc})") from None
-    import numpy as np
-
     try:
         out: dict[str, Any] = {k: np.array([int(r[k]) for r in rows], dtype=np.int64) for k in MATCH_INTS}
         out.update({k: np.array([float(r[k]) for r in rows], dtype=np.float64) for k in MATCH_FLOATS})
@@ -597,10 +557,6 @@ def _read_matches_csv(file: str) -> dict:
 def _check_matches(file: str, out: dict, clip_frames, offset: int = 0) -> None:
     """RunError naming the first bad row (1-based rows of data; the CSV's line numbers count its header);
     ``offset``: rows before these (a row group's)."""
-    import numpy as np
-
-    from .errors import RunError
-
     first = (2 if file.endswith(".csv") else 1) + offset
 
     def bad(mask, what):

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ._version import __version__
 from .engine.base import tile_grid
 from .engine.minima import HALO, Matches, TileScan, tile_views
 from .frames import clip_of_frames
@@ -297,8 +298,6 @@ class Merger:
 
 def run_key(corpus, features, spec, engine_name: str, engine_dtype: str, job: TileJob) -> tuple[str, dict]:
     """(hex key, the parameters it covers): corpus contents and everything that changes a tile."""
-    from ._version import __version__
-
     h = hashlib.sha256()
     for name in ("frames", "ux", "uz", "v", "dx", "dz", "my", "self_term"):
         a = np.ascontiguousarray(getattr(features, name))

@@ -41,11 +41,13 @@ def test_python_m_stmcl_help_and_version():
     assert bad.returncode == 2 and "Usage: stmcl " in bad.stderr
 
 
-def test_import_stmcl_loads_no_heavy_module():
-    out = _python("-c", "import stmcl, sys; print(*(m in sys.modules for m in "
-                        "('pyopencl', 'matplotlib', 'scipy', 'dask', 'distributed')))")
+@pytest.mark.parametrize("what", ["stmcl", "stmcl.cli"])
+def test_import_stmcl_loads_no_heavy_module(what):
+    """Neither the package nor the command line (every `stmcl …` starts with it) loads what only a stage needs."""
+    heavy = ("pyopencl", "matplotlib", "scipy", "dask", "distributed", "pyarrow", "pygltflib", "PIL", "OpenEXR")
+    out = _python("-c", f"import {what}, sys; print(*(m in sys.modules for m in {heavy!r}))")
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["False"] * 5
+    assert out.stdout.split() == ["False"] * len(heavy), dict(zip(heavy, out.stdout.split()))
 
 
 def test_no_function_of_the_package_face_shadows_a_module():

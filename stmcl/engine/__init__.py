@@ -22,7 +22,7 @@ def get_engine(name: str = "auto", device: str | None = None, **kw) -> Engine:
         raise EngineError(f"engine must be one of {', '.join(ENGINES)}, not {name!r}")
     if name == "numpy":
         return NumpyEngine(**kw)
-    from .opencl_devices import HOW_TO_GET_OPENCL, available
+    from .opencl_devices import HOW_TO_GET_OPENCL, available  # pyopencl: ~0.06 s to import, OpenCL only
 
     if name == "auto" and not available():
         if device:
@@ -30,7 +30,7 @@ def get_engine(name: str = "auto", device: str | None = None, **kw) -> Engine:
         log.warning("no OpenCL platform found: using the numpy engine (the same distances within float32 rounding, "
                     "slower); %s", HOW_TO_GET_OPENCL)
         return NumpyEngine(**kw)
-    from .opencl import OpenCLEngine, first_building_engine
+    from .opencl import OpenCLEngine, first_building_engine  # pyopencl: ~0.06 s to import, OpenCL only
 
     if device or os.environ.get("PYOPENCL_CTX"):
         return OpenCLEngine(device=device, **kw)

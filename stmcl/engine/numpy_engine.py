@@ -13,7 +13,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..clouds import Features
-from .base import Engine
+from .alignment import pairs_from_features
+from .base import Engine, tile_side
 
 
 class NumpyEngine(Engine):
@@ -25,7 +26,6 @@ class NumpyEngine(Engine):
         self.device = f"numpy {np.__version__} ({self.dtype.name})"
 
     def tile_size(self, a: Features) -> int:
-        from .base import tile_side
         k = a.frames.shape[1] * len(a.spec.joint_weights)
         # per pair: a, b, c, D and temporaries (~8 values); per row: 5K cloud values ×2 (rows, cols)
         return tile_side(8 * self.dtype.itemsize, self.host_budget, 10 * k * self.dtype.itemsize)
@@ -72,5 +72,4 @@ class NumpyEngine(Engine):
 
     def pairs(self, a, b, rows, cols):
         """D, θ, x0, z0 for listed pairs (float64 arithmetic on the features)."""
-        from .alignment import pairs_from_features
         return pairs_from_features(a, b if b is not None else a, rows, cols)

@@ -27,7 +27,7 @@ def schema(name: str) -> dict:
 
 @lru_cache(maxsize=None)
 def _validator(name: str):
-    from jsonschema import Draft202012Validator
+    from jsonschema import Draft202012Validator  # jsonschema: ~0.05 s to import, not needed at start-up
 
     return Draft202012Validator(schema(name))
 
@@ -37,7 +37,7 @@ def _fast_validator(name: str):
     """jsonschema-rs's validator of the same schema: ~200× jsonschema's speed on a library's graph.json (1.3 s
     → 7 ms on a tenth of bandai-namco-2's), which every later stage reads. Only its yes is used; a no is
     explained by jsonschema's best_match, whose messages the errors quote."""
-    import jsonschema_rs
+    import jsonschema_rs  # jsonschema_rs: not needed at start-up (~4 ms to import)
 
     return jsonschema_rs.validator_for(schema(name))
 
@@ -64,7 +64,7 @@ def _non_finite(obj, path=()):
 def validate(obj, name: str, file, error) -> None:
     """``error`` (an exception class) naming the file, the field and what it must be, when ``obj`` is not
     what schema ``name`` describes, or holds a number that is not finite."""
-    from jsonschema.exceptions import best_match
+    from jsonschema.exceptions import best_match  # jsonschema: ~0.05 s to import, not needed at start-up
 
     if not isinstance(obj, dict):
         raise error(f"{file}: not a {name} file written by stmcl (a JSON object was expected)")

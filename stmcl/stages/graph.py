@@ -10,19 +10,26 @@ component is listed in graph.json, and one dropped with a large share of the fra
 
 from __future__ import annotations
 
+import json
 import logging
+import os
+import time
 from dataclasses import dataclass, field
 from typing import cast
 
 import numpy as np
 
+from .._version import __version__
 from ..agreement import VELOCITY_WEIGHT, MotionAgreement
+from ..contacts import contact_states, foot_plants
 from ..context import RunContext
 from ..frames import clip_of_frames
 from ..graph_picture import LABELS_UP_TO, draw_graph
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
+from ..lock import stage_lock
 from ..matchsets import MatchSets, MemberLists, PairMemo
 from ..option_fields import check_fields, option, positive, whole
+from ..run import atomic_write_json, atomic_write_text, later_outputs, remove_later_outputs
 
 
 log = logging.getLogger("stmcl")
@@ -143,8 +150,6 @@ def suggest_hubs(run, count: int) -> list[dict]:
 
 def _contacts(ctx: RunContext):
     """Per-frame contact states (for the report) and foot plants (for hub members to agree on), or None."""
-    from ..contacts import contact_states, foot_plants
-
     model = ctx.contact_model
     if model is None:
         return None, None
@@ -345,8 +350,6 @@ def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> di
 
 def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, options: GraphOptions,
                 motion_bound: float, command: str) -> dict:
-    from .._version import __version__
-
     new_id, fps = pruned.new_id, ctx.fps
     component_of = {i: n for n, c in enumerate(pruned.components) for i in c.edges}
     hub_component = {h: n for n, c in enumerate(pruned.components) for h in c.hubs}
@@ -408,12 +411,6 @@ def run_graph(run, options: GraphOptions = GraphOptions(), command: str = "", pr
 
     Edges longer than ``options.max_edge_seconds`` get extra hubs inside them (:meth:`HubChooser.split_long_edges`);
     those that stay too long are dropped (listed among the pruned edges, reason "too long")."""
-    import os
-    import time
-
-    from ..lock import stage_lock
-    from ..run import atomic_write_json, later_outputs, remove_later_outputs
-
     t0 = time.perf_counter()
     options.check()
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
@@ -449,8 +446,6 @@ EXPORT_FORMATS = {".graphml": "graphml", ".json": "node-link"}
 
 def export_format(path) -> str:
     """'graphml' or 'node-link' by the file's ending; GraphError for any other."""
-    import os
-
     ending = os.path.splitext(os.fspath(path))[1].lower()
     if ending not in EXPORT_FORMATS:
         raise GraphError(f"--export {path}: write a .graphml or a .json (node-link) file")
@@ -470,7 +465,7 @@ def export_tables(graph: dict) -> tuple[list[dict], list[dict]]:
 
 
 def _graphml(nodes: list[dict], edges: list[dict]) -> str:
-    from xml.sax.saxutils import quoteattr
+    from xml.sax.saxutils import quoteattr  # it loads urllib.request and http.client: ~0.01 s, for GraphML only
 
     def kind(v):
         return "boolean" if isinstance(v, bool) else "int" if isinstance(v, int) else \
@@ -507,10 +502,6 @@ def export_graph(graph: dict, path) -> str:
     force_multigraph=True)``) or node-link JSON (``networkx.node_link_graph(data, edges="edges")``), both a
     directed multigraph with one node per hub and one edge per graph edge, attributes as scalars (clip index
     and name, start and end frame, seconds). Returns the format written."""
-    import json
-
-    from ..run import atomic_write_text
-
     fmt = export_format(path)
     nodes, edges = export_tables(graph)
     if fmt == "graphml":

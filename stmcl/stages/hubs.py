@@ -441,8 +441,8 @@ class Component:
 
 def strong_components(hub_count: int, edges: list[Edge]) -> list[Component]:
     """Every strongly connected component that has an edge inside, the default one first (``Component.key``)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from scipy.sparse import coo_matrix  # scipy: ~0.2 s to import, not needed at start-up
+    from scipy.sparse.csgraph import connected_components  # scipy: ~0.2 s to import, not needed at start-up
 
     if not edges:
         return []

@@ -11,8 +11,10 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import json
 import logging
 import os
+import shutil
 import time
 from dataclasses import dataclass, fields
 from typing import TYPE_CHECKING
@@ -20,23 +22,27 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .._version import __version__
-from ..axes import UNITS_IN_CM, UP_AXES
-from ..clouds import TAPERS
+from ..axes import UNITS_IN_CM, UP_AXES, length_scale
+from ..clouds import TAPERS, make_features, make_spec
+from ..cluster import open_client
 from ..contacts import ContactModel, contact_model, contact_states, find_feet
-from ..corpus import Corpus
-from ..engine import ENGINES
+from ..corpus import Corpus, load_corpus
+from ..engine import ENGINES, EngineError, get_engine
 from ..engine.base import DEFAULT_MEMORY_BUDGET_MIB, MIN_TILE
 from ..engine.minima import MINIMA, Matches, local_minima, matches_from_matrix  # noqa: F401 - the stage's API
 from ..errors import RunError
+from ..images import BlockImages, MatchMarks, Overview, preload_matplotlib, write_exr, write_preview_png
+from ..inputs import file_sha256
+from ..lock import RunLock
 from ..matches_files import write_matches_files
 from ..option_fields import check_types, option
+from ..run import RunFolder, atomic_write_json
 from ..skeleton import POSITION_MODES
+from ..tiles import TILES_DIR, Merger, TileJob, TileStore, compute_tiles, run_key
 from .match_update import (ReusedAlignment, clip_digests, cross_cores, given_options, plan_update, read_previous,
                            refuse_differences, reused_matches, threshold_kept, unchanged_run)
 
 if TYPE_CHECKING:
-    from ..images import Overview
-    from ..tiles import TileJob
     from .match_update import UpdatePlan
 
 log = logging.getLogger(__name__)
@@ -203,10 +209,6 @@ class CorpusOptions:
 
     def load(self, corpus_paths, progress=None):
         """(corpus, cloud spec) of BVH folders or files; ``progress`` wraps the files as they are read."""
-        from ..axes import length_scale
-        from ..clouds import make_spec
-        from ..corpus import load_corpus
-
         joints = self.joints
         if isinstance(joints, str):
             joints = [j.strip() for j in joints.split(",") if j.strip()]
@@ -234,16 +236,12 @@ class EngineOptions:
 
     def check(self) -> None:
         """EngineError for a tile side no engine can use: checked before the corpus loads."""
-        from ..engine import EngineError
-
         if self.tile is not None and self.tile < MIN_TILE:
             raise EngineError(f"--tile must be at least {MIN_TILE} frames (smaller tiles cost more than they save), "
                               f"not {self.tile}")
 
     def make(self):
         """The engine (OpenCL imported only here); EngineError for a bad choice."""
-        from ..engine import get_engine
-
         self.check()
         return get_engine(self.engine, device=self.device, host_budget=int(self.memory_budget) << 20, tile=self.tile)
 
@@ -327,11 +325,6 @@ def run_match(corpus: Corpus, spec, engine, run_path, options: MatchOptions, *, 
     manifest of the finished run an update (``options.update``) brings up to date (:mod:`.match_update`);
     ``given_options``: the options as given, recorded for the next update's check.
     """
-    from ..cluster import open_client
-    from ..lock import RunLock
-    from ..run import RunFolder
-    from ..tiles import TileStore, compute_tiles
-
     images, gap = _checked_options(options, spec, corpus.frames)
     cluster = (open_client(options.workers, options.scheduler, options.connect_timeout)
                if options.distributed else None)  # checks the cluster options
@@ -398,10 +391,6 @@ def _prepare(corpus: Corpus, spec, engine, options: MatchOptions, images: str, g
     """Features, contact model and states, the threshold resolved from a sample (an update's: the run's), the
     TileJob (an update's: the pairs of its changed clips), the Overview and the tiles' key: all a tile's values
     depend on, so the key can tell which saved tiles still fit."""
-    from ..clouds import make_features
-    from ..images import Overview
-    from ..tiles import TileJob, run_key
-
     t = time.perf_counter()
     features = make_features(corpus.cloud_positions(), corpus.frame_counts, spec)
     feet = find_feet(corpus.skeleton.names, options.feet)
@@ -442,10 +431,6 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
     """Every output into RUN's partial folder, moved into RUN when all are complete (a failure leaves RUN
     as it was); return the manifest. The clip-pair images are opened first: ``tile_stage`` fills them as
     the tiles arrive, so no tile is kept until the end."""
-    from ..images import BlockImages, MatchMarks, preload_matplotlib
-    from ..run import atomic_write_json
-    from ..tiles import Merger
-
     job, overview = prepared.job, prepared.overview
     partial = folder.begin()
     blocks = None
@@ -505,8 +490,6 @@ def _write_run(folder, corpus: Corpus, spec, engine, options: MatchOptions, prep
 def output_checksums(folder, names) -> dict:
     """The SHA-256 of each named file that ``folder`` holds, by name: recorded in the manifest, checked by the
     stages that read them (a matches file or an image changed after the match is refused, not read)."""
-    from ..inputs import file_sha256
-
     return {name: file_sha256(os.path.join(folder, name)) for name in names
             if os.path.exists(os.path.join(folder, name))}
 
@@ -537,8 +520,6 @@ def write_images(partial, blocks, overview, corpus: Corpus, found: MatchTally, r
                  provenance: dict) -> list:
     """Finish the clip-pair EXRs (written as their tiles arrived), write the overview EXR and its PNG;
     return the manifest's image list."""
-    from ..images import write_exr, write_preview_png
-
     image_list = blocks.finish() if blocks is not None else []
     if overview is not None:
         write_exr(os.path.join(partial, "distances", "overview.exr"), overview.d,
@@ -615,13 +596,6 @@ def clean_leftovers(run_path) -> list[str]:
     processes, a stale lock, and the tiles of the run that wrote the manifest (killed between the manifest and
     its clean-up). Tiles of other inputs (an interrupted --force run) stay for its resume, and a warning says
     so. Nothing is touched while a live process holds the lock. Returns what was removed."""
-    import json
-    import shutil
-
-    from ..lock import RunLock
-    from ..run import RunFolder
-    from ..tiles import TILES_DIR
-
     try:
         lock = RunLock(run_path, "stmcl match (cleaning up)").acquire()  # takes over a stale lock, and says so
     except RunError:
@@ -652,10 +626,6 @@ def clean_leftovers(run_path) -> list[str]:
 
 def _remove_if_unused(run_path, remove_folder: bool) -> None:
     """A run that failed before its first tile leaves no tile folder, nor a run folder it created, behind."""
-    import shutil
-
-    from ..tiles import TILES_DIR
-
     tiles = os.path.join(os.fspath(run_path), TILES_DIR)
     if os.path.isdir(tiles) and not any(n.endswith(".tile") for _, _, fs in os.walk(tiles) for n in fs):
         shutil.rmtree(tiles, ignore_errors=True)

@@ -34,8 +34,11 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
+from ..corpus import list_bvh_files
 from ..errors import RunError
+from ..frames import clip_of_frames
 from ..inputs import file_sha256
+from ..run import RunFolder, read_manifest
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +62,6 @@ def given_options(options, corpus_options, engine_options) -> dict:
 
 def read_previous(run_path) -> dict | None:
     """The finished run's manifest, or None when RUN holds none (an update then makes a whole run)."""
-    from ..run import RunFolder, read_manifest
-
     if not os.path.exists(os.path.join(os.fspath(run_path), RunFolder.MANIFEST)):
         return None
     return read_manifest(run_path)
@@ -83,8 +84,6 @@ def threshold_kept(previous: dict, given) -> bool:
 def unchanged_run(corpus_paths, previous: dict | None, options, corpus_options, engine_options) -> bool:
     """True when an update would change nothing: the same BVH files (paths, order, SHA-256) and the same
     options as given: the run is then left untouched, and the corpus is never parsed."""
-    from ..corpus import list_bvh_files
-
     if previous is None or previous.get("options") != given_options(options, corpus_options, engine_options):
         return False
     if not threshold_kept(previous, options.threshold):
@@ -239,8 +238,8 @@ def cross_cores(clip_starts, changed: np.ndarray, side: int) -> list[tuple[int, 
 def reused_matches(run_path, plan: UpdatePlan, clip_starts, alignment: bool = False):
     """(rows, cols, D) of the run's matches between two unchanged clips, in the grown corpus's frames, a row group
     at a time (each sorted by row: the clips keep their order); ``alignment``: (rows, cols, θ, x0, z0)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
+    import pyarrow as pa  # pyarrow: ~0.02 s to import, not needed at start-up
+    import pyarrow.parquet as pq  # pyarrow.parquet: ~0.05 s to import, not needed at start-up
 
     columns = ["clip_a", "frame_a", "clip_b", "frame_b"] + (["theta", "x0", "z0"] if alignment else ["distance"])
     old_count = len(plan.previous["clips"])
@@ -272,8 +271,6 @@ class ReusedAlignment:
     the old file holds next."""
 
     def __init__(self, run_path, plan: UpdatePlan, clip_starts, compute):
-        from ..frames import clip_of_frames
-
         self.compute, self.clip_of = compute, clip_of_frames(clip_starts)
         self.kept = plan.old_index >= 0
         self.old = reused_matches(run_path, plan, clip_starts, alignment=True)

@@ -17,18 +17,27 @@ enforced by analytic two-bone leg IK (hub frames stay exactly the common pose).
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
+import shutil
+import signal
+import time
 from dataclasses import dataclass
 
 import numpy as np
 
 from .. import floor
+from ..bvh import Motion, as_written, write_bvh
 from ..errors import RunError
 from ..contacts import ContactModel, find_legs, planted_joints
 from ..context import RunContext
 from .cuts import edges_failing_c1, junction_cuts, junction_checks
 from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
+from .graph import core_edges
+from ..inputs import file_sha256
+from ..lock import stage_lock
 from ..pose import PoseCodec, PoseDelta, PoseParts, apply_floor_transform
+from ..run import atomic_write_json, temp_folder
 from ..skeleton import forward_kinematics
 
 log = logging.getLogger(__name__)
@@ -217,8 +226,6 @@ class _Snapper:
     def cut_end(self, values: np.ndarray) -> np.ndarray:
         """An edge clip's cloud joints' positions in its first and last three frames, from its channel values as
         its file holds them (:func:`as_written`: the same bits as reading the file back, without parsing it)."""
-        from ..bvh import as_written
-
         # body joints only: static helpers above the motion root do not move with the body
         ends = as_written(values[[0, 1, 2, -3, -2, -1]])  # FK of those frames only: each frame's positions are its own
         return forward_kinematics(self.sk, ends, self.codec.mode)[0][:, self.corpus.cloud_joints]
@@ -275,8 +282,6 @@ def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_li
                    skate_limit: float) -> dict[int, str]:
     """The edges to drop, and why: those whose feet still skate over the bound, then those whose cuts stay over
     the C1 bound (:func:`edges_failing_c1`), then those no longer on a cycle of their component."""
-    from .graph import core_edges
-
     dropped = edges_skating(edge_report, skate_limit)
     left = [e for e in edges if e["id"] not in dropped]
     cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
@@ -305,8 +310,6 @@ _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what fork
 
 def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
     """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
-    from ..bvh import Motion, write_bvh
-
     assert _WORK is not None  # _snap_edges set it before the first call
     snapper, common, transform_of, folder = _WORK
     out = []
@@ -321,8 +324,6 @@ def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
 def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
     """Every edge snapped (as _snap_some), in edge order; on ``jobs`` processes (forked: the corpus and common
     poses are shared, not copied) where the platform forks and the graph is large enough to gain from it."""
-    import multiprocessing
-
     global _WORK
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
     tasks = [edges[k:k + EDGES_PER_TASK] for k in range(0, len(edges), EDGES_PER_TASK)]
@@ -342,8 +343,6 @@ def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict
 def _quiet_worker() -> None:
     """A forked worker ends on the pool's SIGTERM and leaves Ctrl-C to the parent: the command's own handlers,
     inherited by the fork, printed a traceback from every worker when the pool closed."""
-    import signal
-
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
@@ -352,11 +351,6 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
                  progress, jobs: int | None = None) -> tuple[list, list, list, dict, dict]:
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
-    import shutil
-
-    from ..inputs import file_sha256
-    from ..run import temp_folder
-
     run_path, fps = snapper.ctx.path, snapper.fps
     tmp_dir = temp_folder(".clips-partial-", run_path)
     try:
@@ -408,11 +402,6 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
 
     Edges in cuts that stay over the C1 bound are dropped from the graph (edges_failing_c1), unless
     ``keep_failing_cuts``: then the check fails, loudly."""
-    import time
-
-    from ..lock import stage_lock
-    from ..run import atomic_write_json
-
     t0 = time.perf_counter()
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
     with stage_lock(run_path, command or "stmcl snap"):  # no other stage writes RUN meanwhile

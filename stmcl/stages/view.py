@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import io
 import json
 import logging
 import os
@@ -27,9 +28,14 @@ from typing import cast
 import numpy as np
 
 from .. import floor
+from ..bvh import read_bvh
 from ..context import RunContext
 from ..errors import RunError
-from ..images import pyplot
+from ..images import min_pool, pyplot, read_exr
+from ..lock import stage_lock
+from ..run import atomic_write_text, check_outputs, check_recorded, is_inside
+from ..skeleton import forward_kinematics
+from .synth import load_graph
 
 log = logging.getLogger("stmcl")
 
@@ -144,12 +150,6 @@ def _components(graph: dict, g) -> list[dict]:
 def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
     """The run's distance overview (RUN/distances/overview.exr) as a PNG (√D, magma, min-pooled to at
     most ``limit`` pixels a side), with the frames each pixel stands for and the clips' first frames."""
-    import io
-
-    from ..images import min_pool, read_exr
-
-    from ..run import check_recorded
-
     path = os.path.join(run, "distances", "overview.exr")
     if not os.path.isfile(path):
         return None
@@ -179,9 +179,6 @@ def _overview(run, manifest: dict, limit: int = 512) -> dict | None:
 
 def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.ndarray]:
     """A BVH file's joint positions [F, J, 3] and what the page needs to draw it (its own skeleton)."""
-    from ..bvh import read_bvh
-    from ..skeleton import forward_kinematics
-
     try:
         m = read_bvh(path)
     except OSError as exc:
@@ -196,8 +193,6 @@ def _motion(path, fps_hint: float, position_channels: str) -> tuple[dict, np.nda
 def view_data(run, motions=()) -> tuple[dict, dict]:
     """The page's data: a JSON-able description and the arrays it refers to (by name; float, as the page
     decodes them: those named in ``quantized`` travel as pack_positions, the others as float32)."""
-    from .synth import load_graph
-
     ctx = RunContext.of(run)
     run, manifest = ctx.path, ctx.manifest
     g = load_graph(ctx)
@@ -274,9 +269,6 @@ def render_page(data: dict, arrays: dict) -> str:
 def write_view(run, output=None, motions=()) -> dict:
     """Write RUN's page (default RUN/view.html; RUN a folder or a RunContext) atomically; a summary of what
     it holds."""
-    from ..lock import stage_lock
-    from ..run import atomic_write_text, check_outputs, is_inside
-
     run_path = run.path if isinstance(run, RunContext) else os.fspath(run)
     output = os.fspath(output) if output else os.path.join(run_path, "view.html")
     check_outputs([("-o", output)], ViewError, run_path, own=("view.html",), inputs=motions)  # before loading

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fnmatch
 import os
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -11,6 +12,8 @@ import numpy as np
 from ... import floor
 from ...bvh import Skeleton, read_bvh
 from ...context import RunContext
+from ...corpus import find_motion_root
+from ..graph import core_edges
 from ...inputs import file_sha256
 from ...run import is_inside
 from ...pose import PoseCodec
@@ -90,8 +93,6 @@ def _not_snapped(run, why):
 
 def clips_by_pattern(clip_names: list[str], globs: str) -> set[str]:
     """Names of the clips matching one of the comma-separated shell patterns ``globs`` (``--clips``)."""
-    import fnmatch
-
     patterns = [g.strip() for g in globs.split(",") if g.strip()]
     if not patterns:
         raise SynthError(f"--clips {globs!r}: give one or more patterns, e.g. '*walk*,*run*'")
@@ -146,8 +147,6 @@ def clips_by_label(clip_names: list[str], labels_file, wanted: str | None) -> tu
 def restrict_edges(edges: dict, clip_names: list[str], chosen: set[str], what: str, where: str) -> dict:
     """The edges from the clips named in ``chosen`` (selected by ``what``, for messages), pruned again to
     their largest strongly connected part (hubs stay shared)."""
-    from ..graph import core_edges
-
     picked = {eid: e for eid, e in edges.items() if clip_names[e["clip"]] in chosen}
     if not picked:
         raise SynthError(f"{what}: no edge of {where} comes from those clips")
@@ -291,8 +290,6 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     RunContext). ``clips`` (comma-separated shell patterns of clip names) or ``labels`` (a clip,label CSV,
     with ``label``: the labels to keep) keeps only the edges from those clips (see restrict_edges); the
     graph's ``selection`` says how."""
-    from ...corpus import find_motion_root
-
     ctx = RunContext.of(run)
     gfile = ctx.file("graph.json")
     # hubs and edges consistent with each other and the corpus (an edge from hub 999 is an error)

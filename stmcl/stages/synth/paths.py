@@ -233,7 +233,7 @@ def path_progress(xz: np.ndarray, path: FloorPath, height: float) -> dict:
     """How much of ``path`` a root track ``xz`` walked: each path point's distance to the track (``cover``),
     the length left from the first point the track did not pass within half a body height, the end
     error, and ``reached`` (end within half a body height, nothing left)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # scipy.spatial: ~0.3 s to import, only for --path
 
     cover = cKDTree(xz).query(path.q)[0]
     near = 0.5 * height

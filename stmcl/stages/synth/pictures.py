@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import math
 import os
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from ...bvh import Skeleton
 from ...images import pyplot
+from ...run import atomic_save_figure, atomic_write_bytes
 from .common import SynthError
 from .graph import SnappedGraph
 
@@ -75,8 +77,6 @@ def draw_preview(path, g: SnappedGraph, positions, xz, junctions, fpath=None, ta
         a.set_xlabel("along travel", fontsize=7)
         a.set_title(f"{n + 1}: {f / g.fps:.1f} s", fontsize=8)
     fig.tight_layout()
-    from ...run import atomic_save_figure
-
     atomic_save_figure(fig, path, format=image_format(path, "--preview"))
 
 
@@ -145,9 +145,7 @@ def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
     """An animated stick figure (oblique view following the root) of the whole motion, drawn straight into
     Pillow images (a matplotlib figure saved per frame took 15 s for 30 s of motion); returns the frames shown
     and their rate."""
-    import io
-
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw  # pillow: optional (only --gif), ~0.01 s to import
 
     idx, delays, rate = gif_timing(len(positions), g.fps)
     bones = _bones(g.skeleton, g.body)
@@ -174,7 +172,5 @@ def draw_gif(path, g: SnappedGraph, positions, xz) -> dict:
     out = io.BytesIO()
     images[0].save(out, format="GIF", save_all=True, append_images=images[1:], duration=[int(d) for d in delays],
                    loop=0)
-    from ...run import atomic_write_bytes
-
     atomic_write_bytes(path, out.getvalue())
     return {"frames": len(idx), "fps": round(rate, 4), "seconds": round(float(np.sum(delays)) / 1000, 3)}

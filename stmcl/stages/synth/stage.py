@@ -139,7 +139,7 @@ def _check(options: SynthOptions) -> dict:
         if os.path.splitext(os.fspath(options.gif))[1].lower() != ".gif":
             raise SynthError(f"--gif {options.gif}: write a .gif file")
         try:
-            import PIL  # noqa: F401
+            import PIL  # noqa: F401 - pillow is optional: only --gif needs it
         except ImportError:
             raise SynthError("--gif needs pillow (pip install pillow); use --preview for a PNG") from None
     inputs: dict = {}
