@@ -204,3 +204,20 @@ def test_synth_takes_points_and_tuples_and_returns_the_motion(example_run, tmp_p
     by_text = stmcl.synth(example_run, mode="target", target="100,200,90")
     by_tuple = stmcl.synth(example_run, mode="target", target=(100, 200, 90))
     assert by_text["edges"] == by_tuple["edges"] and by_text["metrics"] == by_tuple["metrics"]
+
+
+def test_the_wheel_holds_the_kernels_the_commands_and_the_page(tmp_path):
+    """stmcl/kernels and stmcl/cli are links to kernels/ and cli/: the wheel must hold their files, not links."""
+    import zipfile
+
+    p = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+                       capture_output=True, text=True, timeout=600)  # as pip builds it: pyproject's setuptools
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert "absent from the `packages` configuration" not in p.stderr, p.stderr[-3000:]
+    (wheel,) = tmp_path.glob("stmcl-*.whl")
+    names = set(zipfile.ZipFile(wheel).namelist())
+    for want in ("stmcl/py.typed", "stmcl/kernels/common.h", "stmcl/kernels/window_slide.cl", "stmcl/cli/__init__.py",
+                 "stmcl/cli/export.py", "stmcl/viewer/viewer.html", "stmcl/viewer/viewer.js", "stmcl/gltf.py",
+                 "stmcl/schemas/graph.schema.json"):
+        assert want in names, want
+    assert not any(n.startswith(("cli/", "kernels/", "tests/", "bench/")) for n in names)
