@@ -6,6 +6,7 @@ import click
 
 from stmcl.stages.export import run_export
 
+from .options import progress_bar
 from .verbosity import is_quiet
 
 
@@ -24,7 +25,8 @@ from .verbosity import is_quiet
 def command(ctx, run, outputs, clips, as_json):
     """Export the graph of RUN (after `stmcl graph`; .glb and .runtime.json after `stmcl snap`) without
     changing RUN: what snap dropped is not exported."""
-    s = run_export(run, list(outputs), clips)
+    with progress_bar(None, "animations", is_quiet(ctx)) as wrap:
+        s = run_export(run, list(outputs), clips, progress=wrap)
     if as_json:
         click.echo(json.dumps(s, indent=2))
     elif not is_quiet(ctx):

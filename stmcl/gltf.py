@@ -12,6 +12,7 @@ in centimetres, so lengths are multiplied by ``scale`` = 0.01.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 
 import numpy as np
 
@@ -148,7 +149,7 @@ def _animation(gltf, blob: _Blob, skeleton: Skeleton, name: str, values: np.ndar
                                                extras=extras or {}))
 
 
-def write_glb(path, skeleton: Skeleton, clips: list[tuple[str, np.ndarray]], fps: float,
+def write_glb(path, skeleton: Skeleton, clips: Iterable[tuple[str, np.ndarray]], fps: float,
               position_channels: str = "replace", scale: float = METRES_PER_CM, extras: dict | None = None,
               clip_extras: list[dict] | None = None) -> int:
     """Write ``clips`` [(name, channel values [F, C])] of ``skeleton`` at ``fps`` as one .glb, atomically;

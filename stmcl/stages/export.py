@@ -64,12 +64,14 @@ def _edge_rows(g: SnappedGraph) -> list[dict]:
              "frames": int(g.frames[n]), "animation": n} for n, eid in enumerate(g.edge_ids)]
 
 
-def write_graph_glb(g: SnappedGraph, path) -> dict:
+def write_graph_glb(g: SnappedGraph, path, progress=None) -> dict:
     """Every edge of the snapped graph as an animation of one rig (see :mod:`stmcl.gltf`); the graph's hubs and
-    edges (with each edge's animation index) in the scene's extras, each animation's edge in its own."""
+    edges (with each edge's animation index) in the scene's extras, each animation's edge in its own.
+    ``progress(items, length)`` wraps the edges as they become animations."""
     rows = _edge_rows(g)
     extras = {"stmcl": {"fps": g.fps, "units": "m", "hubs": [int(h) for h in g.hubs], "edges": rows}}
-    size = write_glb(path, g.skeleton, [(edge_name(g, n), v) for n, v in enumerate(g.values)], g.fps,
+    clips = ((edge_name(g, n), v) for n, v in enumerate(g.values))
+    size = write_glb(path, g.skeleton, progress(clips, len(rows)) if progress else clips, g.fps,
                      g.position_channels, extras=extras, clip_extras=[{"stmcl_edge": r} for r in rows])
     return {"format": "glb", "file": os.fspath(path), "bytes": size, "animations": len(rows),
             "joints": len(g.skeleton.joints)}
@@ -128,11 +130,12 @@ def write_runtime(g: SnappedGraph, path) -> dict:
             "edges": len(g.edge_ids), "junctions": int(arrays["next_offsets"][-1])}
 
 
-def run_export(run, outputs: list, clips: str | None = None) -> dict:
+def run_export(run, outputs: list, clips: str | None = None, progress=None) -> dict:
     """Write each of ``outputs`` (paths; the format by the ending, see FORMATS) from RUN (a folder or a
     RunContext), which stays as it is. ``clips``: for .glb and runtime graphs, only the edges from clips matching
     these comma-separated patterns (pruned again to a strongly connected core, as synth's --clips).
-    Returns {"outputs": [what each holds]}."""
+    ``progress(items, length)`` wraps the edges of each .glb as they are written. Returns {"outputs": [what each
+    holds]}."""
     if not outputs:
         raise ExportError("give one or more outputs: -o FILE.glb, FILE.runtime.json, FILE.graphml or FILE.json")
     formats = [format_of(p) for p in outputs]
@@ -155,7 +158,7 @@ def run_export(run, outputs: list, clips: str | None = None) -> dict:
         for fmt, path in zip(formats, outputs):
             if fmt in NEEDS_SNAP:
                 assert g is not None  # loaded above for every format that needs it
-                done.append(write_graph_glb(g, path) if fmt == "glb" else write_runtime(g, path))
+                done.append(write_graph_glb(g, path, progress) if fmt == "glb" else write_runtime(g, path))
             else:
                 export_graph(graph, path)
                 done.append({"format": fmt, "file": os.fspath(path), "hubs": len(graph["hubs"]),
