@@ -11,6 +11,8 @@ in centimetres, so lengths are multiplied by ``scale`` = 0.01.
 
 from __future__ import annotations
 
+import dataclasses
+import json
 import os
 from collections.abc import Iterable
 
@@ -18,7 +20,7 @@ import numpy as np
 
 from .bvh import Skeleton
 from .errors import StmclError
-from .run import atomic_write_bytes
+from .run import atomic_writer
 from .skeleton import local_rotations, local_translations, quat_from_matrix
 
 METRES_PER_CM = 0.01
@@ -166,10 +168,51 @@ def write_glb(path, skeleton: Skeleton, clips: Iterable[tuple[str, np.ndarray]],
                    clip_extras[k] if clip_extras else None)
     gltf.scenes.append(pygltflib.Scene(name="stmcl", nodes=scene_nodes, extras=extras or {}))
     gltf.scene = 0
-    gltf.set_binary_blob(blob.finish())
-    data = b"".join(gltf.save_to_bytes())
-    atomic_write_bytes(path, data)
-    return len(data)
+    binary = blob.finish()
+    with atomic_writer(path) as f:
+        return glb_container(f, json.dumps(plain(gltf), separators=(",", ":"), allow_nan=False), binary)
+
+
+def plain(value):
+    """pygltflib's objects as the JSON glTF holds: its fields by name, None and empty values left out (what
+    ``GLTF2.save_to_bytes`` writes). Ours because pygltflib's own conversion deep-copies every leaf: on a
+    third of a library (5,319 animations, ~150 k objects) it was 25 of the .glb's 29 s and most of its 1.8 GB."""
+    kind = type(value)
+    if value is None or kind in (int, float, str, bool):
+        return value
+    if kind in (list, tuple):
+        return [plain(v) for v in value]
+    if kind is dict:
+        return {k: plain(v) for k, v in value.items()}
+    names = _FIELD_NAMES.get(kind)
+    if names is None:  # a dataclass's fields; pygltflib's Attributes is a plain class: its attributes
+        names = _FIELD_NAMES[kind] = ([f.name for f in dataclasses.fields(value)] if dataclasses.is_dataclass(value)
+                                      else None)
+    items = vars(value).items() if names is None else ((n, getattr(value, n)) for n in names)
+    return _kept({k: plain(v) for k, v in items})
+
+
+_FIELD_NAMES: dict[type, list[str] | None] = {}
+
+
+def _kept(fields: dict) -> dict:
+    return {k: v for k, v in fields.items() if v is not None and not (isinstance(v, (list, dict, str)) and not v)}
+
+
+def glb_container(f, text: str, binary: bytes) -> int:
+    """The GLB container (glTF 2.0 spec, "Binary glTF Layout") written to the file ``f``: a 12-byte header, the
+    JSON chunk padded with spaces and the BIN chunk padded with zeros, each to 4 bytes. Returns its size."""
+    import struct
+
+    data = text.encode("utf-8")
+    data += b" " * (-len(data) % 4)
+    binary += b"\0" * (-len(binary) % 4)
+    size = 12 + 8 + len(data) + 8 + len(binary)
+    f.write(struct.pack("<4sII", b"glTF", 2, size))
+    f.write(struct.pack("<I4s", len(data), b"JSON") + data)
+    f.write(struct.pack("<I4s", len(binary), b"BIN\0"))
+    f.write(binary)
+    return size
 
 
 __all__ = ["GltfError", "METRES_PER_CM", "node_names", "rest_positions", "write_glb"]

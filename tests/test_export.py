@@ -204,3 +204,22 @@ def test_export_clips_picks_edges_and_is_refused_where_it_cannot(example_run, tm
     assert all("walk" in e["clip_name"] for e in doc["edges"]), [e["clip_name"] for e in doc["edges"]]
     r = cli("export", example_run, "-o", tmp_path / "g.graphml", "--clips", "*walk*")
     assert r.exit_code == 2 and "--clips chooses the edges of .glb" in r.output, r.output
+
+
+def test_the_glb_is_what_pygltflib_writes_for_the_same_model(example_run, tmp_path):
+    """stmcl writes the glTF JSON itself (pygltflib's own conversion deep-copies every value: too slow for a
+    library); pygltflib reads the file, and its own writer gives the same JSON and the same binary chunk."""
+    import pygltflib
+
+    run_ok("export", example_run, "-o", tmp_path / "g.glb")
+    raw = (tmp_path / "g.glb").read_bytes()
+    assert raw[:4] == b"glTF" and int.from_bytes(raw[4:8], "little") == 2
+    assert int.from_bytes(raw[8:12], "little") == len(raw) and len(raw) % 4 == 0
+    model = pygltflib.GLTF2().load_binary(tmp_path / "g.glb")
+    theirs = b"".join(model.save_to_bytes())
+
+    def json_chunk(data: bytes) -> dict:
+        return json.loads(data[20:20 + int.from_bytes(data[12:16], "little")])
+
+    assert json_chunk(raw) == json_chunk(theirs)
+    assert model.binary_blob() == theirs[-len(model.binary_blob()):] and len(model.animations) > 0
