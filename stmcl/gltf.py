@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import struct
 from collections.abc import Iterable
 
 import numpy as np
@@ -52,6 +53,12 @@ def rest_positions(skeleton: Skeleton) -> np.ndarray:
     return out
 
 
+def local_quaternions(skeleton: Skeleton, values: np.ndarray) -> np.ndarray:
+    """Every joint's local rotation [F, J, 4] as glTF holds it, (x, y, z, w), each frame's sign nearest the one
+    before (:func:`continuous`): the .glb's rotation channels and the runtime graph's poses."""
+    return continuous(quat_from_matrix(local_rotations(skeleton, values)))[..., [1, 2, 3, 0]]
+
+
 def continuous(q: np.ndarray) -> np.ndarray:
     """Quaternions [F, ..., 4] with each frame's sign chosen nearest the one before, so that an importer's
     interpolation between two frames never takes the long way round."""
@@ -76,10 +83,10 @@ class _Blob:
                                                           target=target))
         self.parts.append(data + b"\0" * (-len(data) % 4))
         self.size += len(data) + (-len(data) % 4)
-        flat = np.asarray(array).reshape(len(array), -1)
         accessor = pygltflib.Accessor(bufferView=len(self.gltf.bufferViews) - 1, componentType=component,
                                       count=len(array), type=kind)
         if bounds:
+            flat = np.asarray(array).reshape(len(array), -1)
             accessor.min, accessor.max = flat.min(axis=0).tolist(), flat.max(axis=0).tolist()
         self.gltf.accessors.append(accessor)
         return len(self.gltf.accessors) - 1
@@ -136,7 +143,7 @@ def _animation(gltf, blob: _Blob, skeleton: Skeleton, name: str, values: np.ndar
     if F < 1:
         raise GltfError(f"clip {name!r} has no frames")
     times = blob.add((np.arange(F) / fps).astype(np.float32), "SCALAR", pygltflib.FLOAT, bounds=True)
-    rot = continuous(quat_from_matrix(local_rotations(skeleton, values)))[..., [1, 2, 3, 0]]  # (w,x,y,z) → xyzw
+    rot = local_quaternions(skeleton, values)
     trans = local_translations(skeleton, values, position_channels) * scale
     samplers, channels = [], []
     for n, j in enumerate(skeleton.joints):
@@ -202,8 +209,6 @@ def _kept(fields: dict) -> dict:
 def glb_container(f, text: str, binary: bytes) -> int:
     """The GLB container (glTF 2.0 spec, "Binary glTF Layout") written to the file ``f``: a 12-byte header, the
     JSON chunk padded with spaces and the BIN chunk padded with zeros, each to 4 bytes. Returns its size."""
-    import struct
-
     data = text.encode("utf-8")
     data += b" " * (-len(data) % 4)
     binary += b"\0" * (-len(binary) % 4)
@@ -215,4 +220,4 @@ def glb_container(f, text: str, binary: bytes) -> int:
     return size
 
 
-__all__ = ["GltfError", "METRES_PER_CM", "node_names", "rest_positions", "write_glb"]
+__all__ = ["GltfError", "METRES_PER_CM", "local_quaternions", "node_names", "rest_positions", "write_glb"]

@@ -19,10 +19,10 @@ import numpy as np
 
 from ..context import RunContext
 from ..errors import StmclError
-from ..gltf import METRES_PER_CM, node_names, write_glb
+from ..gltf import METRES_PER_CM, local_quaternions, node_names, write_glb
 from ..lock import stage_lock
 from ..run import atomic_write_bytes, atomic_write_text, check_outputs, is_inside
-from ..skeleton import local_rotations, local_translations, quat_from_matrix
+from ..skeleton import local_translations
 from .graph import export_graph
 from .synth.graph import SnappedGraph, junction_alignment, load_graph
 
@@ -51,10 +51,10 @@ def runtime_bin_path(path) -> str:
     return path[: -len(".json")] + ".bin"
 
 
-def edge_name(g: SnappedGraph, n: int) -> str:
-    """Edge n's animation name: its id, hubs and clip, e.g. 'edge12_h3-h5_walk_normal_001'."""
-    e = g.document["edges"][[d["id"] for d in g.document["edges"]].index(g.edge_ids[n])]
-    return f"edge{g.edge_ids[n]}_h{int(g.src[n])}-h{int(g.dst[n])}_{e.get('clip_name', e['clip'])}"
+def edge_name(row: dict) -> str:
+    """An edge's animation name (of its :func:`_edge_rows` row): its id, hubs and clip, e.g.
+    'edge12_h3-h5_walk_normal_001'."""
+    return f"edge{row['id']}_h{row['from']}-h{row['to']}_{row['clip_name'] or row['clip']}"
 
 
 def _edge_rows(g: SnappedGraph) -> list[dict]:
@@ -70,7 +70,7 @@ def write_graph_glb(g: SnappedGraph, path, progress=None) -> dict:
     ``progress(items, length)`` wraps the edges as they become animations."""
     rows = _edge_rows(g)
     extras = {"stmcl": {"fps": g.fps, "units": "m", "hubs": [int(h) for h in g.hubs], "edges": rows}}
-    clips = ((edge_name(g, n), v) for n, v in enumerate(g.values))
+    clips = ((edge_name(row), v) for row, v in zip(rows, g.values))
     size = write_glb(path, g.skeleton, progress(clips, len(rows)) if progress else clips, g.fps,
                      g.position_channels, extras=extras, clip_extras=[{"stmcl_edge": r} for r in rows])
     return {"format": "glb", "file": os.fspath(path), "bytes": size, "animations": len(rows),
@@ -83,7 +83,7 @@ def runtime_arrays(g: SnappedGraph) -> dict[str, np.ndarray]:
     transforms; the junctions A(e, e′) as rows per edge (CSR: next_offsets, next_edges, junctions)."""
     moving = np.array([n for n, j in enumerate(g.skeleton.joints) if any(c.endswith("position") for c in j.channels)],
                       dtype=np.int32)
-    rotations = [quat_from_matrix(local_rotations(g.skeleton, v))[..., [1, 2, 3, 0]] for v in g.values]
+    rotations = [local_quaternions(g.skeleton, v) for v in g.values]
     translations = [local_translations(g.skeleton, v, g.position_channels)[:, moving] * METRES_PER_CM
                     for v in g.values]
     counts = np.array([len(s) for s in g.succ], dtype=np.int64)
@@ -139,7 +139,8 @@ def run_export(run, outputs: list, clips: str | None = None, progress=None) -> d
     if not outputs:
         raise ExportError("give one or more outputs: -o FILE.glb, FILE.runtime.json, FILE.graphml or FILE.json")
     formats = [format_of(p) for p in outputs]
-    if clips is not None and not NEEDS_SNAP & set(formats):
+    needs_clips = sorted(NEEDS_SNAP & set(formats))
+    if clips is not None and not needs_clips:
         raise ExportError("--clips chooses the edges of .glb and .runtime.json outputs; GraphML and node-link JSON "
                           "hold the whole graph")
     ctx = RunContext.of(run)
@@ -147,13 +148,12 @@ def run_export(run, outputs: list, clips: str | None = None, progress=None) -> d
     named = [(f"-o ({fmt})", p) for fmt, p in zip(formats, outputs)]
     named += [("-o (runtime binary)", runtime_bin_path(p)) for fmt, p in zip(formats, outputs) if fmt == "runtime"]
     check_outputs(named, ExportError, ctx.path)
-    if NEEDS_SNAP & set(formats) and graph.get("snap") is None:
-        wanted = ", ".join(sorted(NEEDS_SNAP & set(formats)))
-        raise ExportError(f"{ctx.path}: {wanted} export needs the snapped clips; run `stmcl snap {ctx.path}` first "
+    if needs_clips and graph.get("snap") is None:
+        raise ExportError(f"{ctx.path}: {', '.join(needs_clips)} export needs the snapped clips; run `stmcl snap {ctx.path}` first "
                           "(GraphML and node-link JSON need only the graph)")
     writes_run = any(is_inside(p, ctx.path) for _, p in named)
     with stage_lock(ctx.path, "stmcl export") if writes_run else contextlib.nullcontext():
-        g = load_graph(ctx, clips) if NEEDS_SNAP & set(formats) else None
+        g = load_graph(ctx, clips) if needs_clips else None
         done = []
         for fmt, path in zip(formats, outputs):
             if fmt in NEEDS_SNAP:
