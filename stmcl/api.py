@@ -22,6 +22,7 @@ when a stage needs it.
 from __future__ import annotations
 
 import os
+
 from .context import RunContext
 from .corpus import Corpus, load_corpus
 from .option_fields import options_with
@@ -34,9 +35,8 @@ from .stages.view import write_view
 from .synthetic import make_example_corpus
 
 __all__ = ["Corpus", "CorpusOptions", "EngineOptions", "GraphOptions", "MatchOptions", "RunContext", "SynthMotion",
-           "SynthOptions",
-           "example_corpus", "export", "graph", "load_corpus", "match", "open_run", "snap", "suggest_hubs", "synth",
-           "view"]
+           "SynthOptions", "example_corpus", "export", "graph", "load_corpus", "match", "open_run", "snap",
+           "suggest_hubs", "synth", "view"]
 
 
 def _call(name: str, *args, **kwargs) -> str:
@@ -44,8 +44,6 @@ def _call(name: str, *args, **kwargs) -> str:
     shown = [repr(os.fspath(a) if isinstance(a, os.PathLike) else a) for a in args]
     shown += [f"{k}={v!r}" for k, v in kwargs.items()]
     return f"stmcl.{name}({', '.join(shown)})"
-
-
 
 
 def _path(run):

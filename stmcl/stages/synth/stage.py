@@ -7,6 +7,7 @@ import math
 import os
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -21,7 +22,7 @@ from .common import _round, _wrap, check_motion_seconds, SynthError
 from .graph import load_graph
 from .walks import Walk, frames_to_path_end, junction_frames, plan_random_walk, root_track, synthesize
 from .paths import DEFAULT_BEAM, FloorPath, check_path, path_progress, plan_path, read_path_csv
-from .target import parse_target, plan_target
+from .target import checked_target, parse_target, plan_target
 from .commands import command_report, plan_commands, read_commands_csv
 from .pictures import draw_gif, draw_preview, image_format
 
@@ -104,7 +105,7 @@ def target_of(value) -> tuple:
         numbers = np.array(value, dtype=np.float64).ravel()
     except (TypeError, ValueError):
         raise SynthError(f"target must be (x, z) or (x, z, heading_deg), not {value!r}") from None
-    return parse_target(",".join(repr(float(v)) for v in numbers))
+    return checked_target([float(v) for v in numbers], repr(value))
 
 
 @dataclass(frozen=True)
@@ -115,7 +116,13 @@ class SynthMotion:
     fps: float
     values: np.ndarray  # [F, C] channel values, as the BVH holds them
     positions: np.ndarray  # [F, J, 3] global joint positions
-    rotations: np.ndarray  # [F, J, 4] global joint rotations, unit quaternions (w, x, y, z)
+    position_channels: str  # how the values' position channels place their joints (the run's)
+
+    @cached_property
+    def rotations(self) -> np.ndarray:
+        """[F, J, 4] global joint rotations, unit quaternions (w, x, y, z): made on first use (the command line
+        never reads them)."""
+        return quat_from_matrix(forward_kinematics(self.skeleton, self.values, self.position_channels)[1])
 
     @property
     def frames(self) -> int:
@@ -251,8 +258,8 @@ def synth_motion(run, options: SynthOptions) -> tuple[dict, SynthMotion]:
     """Plan a walk in the snapped graph of RUN (a folder or a RunContext), write it (``output``) as BVH or
     glTF, return the summary and the motion. ``options.clips``: only edges from clips matching these
     comma-separated patterns (e.g. '*walk*,*run*': locomotion only); ``options.labels``: only edges from the
-    clips a clip,label CSV lists (with ``label``: those with these labels). The summary's ``ok`` is false when a path's end or a target
-    was not reached."""
+    clips a clip,label CSV lists (with ``label``: those with these labels). The summary's ``ok`` is false when
+    a path's end or a target was not reached."""
     inputs = _check(options)
     t_load = time.perf_counter()
     ctx = RunContext.of(run)
@@ -301,5 +308,4 @@ def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) 
         summary["preview"] = os.fspath(preview)
     if gif:
         summary["gif"] = dict(draw_gif(gif, g, positions, xz), file=os.fspath(gif))
-    rotations = quat_from_matrix(forward_kinematics(motion.skeleton, motion.values, g.position_channels)[1])
-    return summary, SynthMotion(motion.skeleton, g.fps, motion.values, positions, rotations)
+    return summary, SynthMotion(motion.skeleton, g.fps, motion.values, positions, g.position_channels)

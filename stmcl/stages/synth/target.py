@@ -115,6 +115,13 @@ def parse_target(text):
         vals = [float(p) for p in parts]
     except ValueError:
         raise SynthError(f"--target must be numbers X,Z[,HEADING_DEG], not {text!r}") from None
+    return checked_target(vals, repr(text))
+
+
+def checked_target(vals: list[float], shown: str) -> tuple:
+    """(x, z, heading° or None) of 2 or 3 finite numbers; ``shown``: the value as given, for the message."""
+    if len(vals) not in (2, 3):
+        raise SynthError(f"--target must be X,Z or X,Z,HEADING_DEG, not {shown}")
     if not all(math.isfinite(v) for v in vals):
-        raise SynthError(f"--target values must be finite, not {text!r}")
+        raise SynthError(f"--target values must be finite, not {shown}")
     return vals[0], vals[1], (vals[2] if len(vals) == 3 else None)
