@@ -5,7 +5,6 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import cast
 
 import numpy as np
 
@@ -38,7 +37,7 @@ class MemberLists(Sequence):
 class MatchSets:
     """Match sets of every frame of a run, in corpus frame indices."""
 
-    members: Sequence  # members[i]: sorted corpus frames of i's match set (i included); a MemberLists
+    members: MemberLists  # members[i]: sorted corpus frames of i's set (i included); a list of arrays is made one
     clip_of: np.ndarray  # [N]
     clip_starts: np.ndarray  # [C + 1]
 
@@ -98,7 +97,7 @@ class MatchSets:
 
     def scores(self) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`score` of every frame at once, every member counted: (distinct clips [N], members [N])."""
-        members = cast(MemberLists, self.members)  # __post_init__ made it one
+        members = self.members
         sizes = members.sizes()
         clips = self.clip_of[members.frames]  # ascending within each set (its frames are sorted)
         change = np.ones(len(clips), dtype=bool)

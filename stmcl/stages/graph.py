@@ -15,7 +15,6 @@ import logging
 import os
 import time
 from dataclasses import dataclass, field
-from typing import cast
 
 import numpy as np
 
@@ -27,7 +26,7 @@ from ..frames import clip_of_frames
 from ..graph_picture import LABELS_UP_TO, draw_graph
 from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
 from ..lock import stage_lock
-from ..matchsets import MatchSets, MemberLists, PairMemo
+from ..matchsets import MatchSets, PairMemo
 from ..option_fields import check_fields, option, positive, whole
 from ..run import atomic_write_json, atomic_write_text, later_outputs, remove_later_outputs
 
@@ -180,7 +179,7 @@ def _choose(ctx: RunContext, sets: MatchSets, options: GraphOptions, plants,
     if hubs and options.join_components and not options.hubs_only:
         joined = chooser.join_components(max_frames)
     if not hubs:
-        best = int(cast(MemberLists, sets.members).sizes().max(initial=0))
+        best = int(sets.members.sizes().max(initial=0))
         raise GraphError(f"no hub found at threshold {ctx.threshold:.4g} with --min-members {options.min_members} "
                          f"(the largest match set has {best} members): rerun `stmcl match` with a higher threshold, "
                          "or lower --min-members")
