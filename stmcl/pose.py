@@ -40,12 +40,15 @@ def floor_quat(theta) -> np.ndarray:
 
 
 def quat_mul(a, b):
-    aw, ax, ay, az = np.moveaxis(np.asarray(a), -1, 0)
-    bw, bx, by, bz = np.moveaxis(np.asarray(b), -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz,
-                     aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw], -1)
+    a, b = np.asarray(a), np.asarray(b)
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))  # in place: snap's hot path
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
 def quat_conj(q):
@@ -133,6 +136,12 @@ class PoseParts:
         return one.plus(self.velocity_at(t), step)
 
     @staticmethod
+    def stacked(poses: list["PoseParts"]) -> "PoseParts":
+        """The poses' frames one after another (to encode or FK several at once)."""
+        return PoseParts(*(np.concatenate([getattr(p, name) for p in poses])
+                           for name in ("root_pos", "root_rot", "local_rot", "local_pos", "helper_values")))
+
+    @staticmethod
     def mean(poses: list["PoseParts"]) -> "PoseParts":
         """The average pose (quaternions by their dominant eigenvector); the first's helper channels."""
         return PoseParts(np.mean([p.root_pos for p in poses], axis=0), quat_average(np.stack([p.root_rot for p in poses])),
@@ -196,8 +205,10 @@ class PoseCodec:
         proot = ppos + np.einsum("fab,fb->fa", prot, lpos[:, self.root])
         return PoseParts(proot, quat_from_matrix(groot), quat_from_matrix(lrot), lpos, values.copy())
 
-    def encode(self, parts: PoseParts) -> np.ndarray:
-        """Channel values for parts; Euler angles unwrapped along time so curves stay continuous."""
+    def encode(self, parts: PoseParts, frames_apart: bool = False) -> np.ndarray:
+        """Channel values for parts; Euler angles unwrapped along time so curves stay continuous.
+        ``frames_apart``: the frames are separate poses, not a motion (no unwrapping across them): the same bits
+        as encoding each frame alone, in one call."""
         values = parts.helper_values.copy()
         prot, ppos = self.parent_globals(values)
         lrot = matrix_from_quat(parts.local_rot)
@@ -210,8 +221,8 @@ class PoseCodec:
             if len(order) != 3 or len(set(order)) != 3:
                 raise PoseError(f"joint {self.skeleton.joints[ids[0]].name!r} has rotation channels {order!r}; "
                                 "editing needs three distinct rotation axes")
-            ang = _unwrap_degrees(euler_from_matrix(lrot[:, ids], order))  # [F, Jg, 3], all joints of one order
-            values[:, np.array(columns)] = ang
+            ang = euler_from_matrix(lrot[:, ids], order)  # [F, Jg, 3], all joints of one order
+            values[:, np.array(columns)] = _unwrap_degrees(ang[None])[0] if frames_apart else _unwrap_degrees(ang)
         if self._root_lacks:
             raise PoseError(f"motion root {self.skeleton.joints[self.root].name!r} lacks {self._root_lacks}; "
                             "cannot move it")

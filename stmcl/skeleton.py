@@ -158,14 +158,17 @@ def quat_from_matrix(m: np.ndarray) -> np.ndarray:
     """Unit quaternions [..., 4] (w, x, y, z) from rotation matrices [..., 3, 3]; w ≥ 0."""
     m = np.asarray(m, dtype=np.float64)
     t = np.trace(m, axis1=-2, axis2=-1)
-    cand = np.stack([
-        np.stack([1 + t, m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]], -1),
-        np.stack([m[..., 2, 1] - m[..., 1, 2], 1 + 2 * m[..., 0, 0] - t, m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0]], -1),
-        np.stack([m[..., 0, 2] - m[..., 2, 0], m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - t, m[..., 1, 2] + m[..., 2, 1]], -1),
-        np.stack([m[..., 1, 0] - m[..., 0, 1], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1], 1 + 2 * m[..., 2, 2] - t], -1),
-    ], -2)  # [..., 4 candidates, 4]; candidate c has 4·q_c² on its diagonal: pick the largest
-    diag = np.stack([1 + t, 1 + 2 * m[..., 0, 0] - t, 1 + 2 * m[..., 1, 1] - t, 1 + 2 * m[..., 2, 2] - t], -1)
-    best = np.argmax(diag, axis=-1)
+    # candidate c has 4·q_c² on its diagonal (cand[..., c, c]): pick the largest; filled in place (snap's hot path)
+    cand = np.empty(m.shape[:-2] + (4, 4))
+    cand[..., 0, 0] = 1 + t
+    cand[..., 1, 1] = 1 + 2 * m[..., 0, 0] - t
+    cand[..., 2, 2] = 1 + 2 * m[..., 1, 1] - t
+    cand[..., 3, 3] = 1 + 2 * m[..., 2, 2] - t
+    for (r, c), (i, j, k, l) in {(0, 1): (2, 1, 1, 2), (0, 2): (0, 2, 2, 0), (0, 3): (1, 0, 0, 1)}.items():
+        cand[..., r, c] = cand[..., c, r] = m[..., i, j] - m[..., k, l]  # w-row: differences
+    for (r, c), (i, j, k, l) in {(1, 2): (0, 1, 1, 0), (1, 3): (0, 2, 2, 0), (2, 3): (1, 2, 2, 1)}.items():
+        cand[..., r, c] = cand[..., c, r] = m[..., i, j] + m[..., k, l]  # the others: sums
+    best = np.argmax(np.diagonal(cand, axis1=-2, axis2=-1), axis=-1)
     q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
     return np.where(q[..., :1] < 0, -q, q)
@@ -174,12 +177,18 @@ def quat_from_matrix(m: np.ndarray) -> np.ndarray:
 def matrix_from_quat(q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    return np.stack([
-        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-        np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
-        np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
-    ], -2)
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    m = np.empty(q.shape[:-1] + (3, 3))  # filled in place: snap calls this tens of thousands of times on short clips
+    m[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    m[..., 0, 1] = 2 * (x * y - w * z)
+    m[..., 0, 2] = 2 * (x * z + w * y)
+    m[..., 1, 0] = 2 * (x * y + w * z)
+    m[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    m[..., 1, 2] = 2 * (y * z - w * x)
+    m[..., 2, 0] = 2 * (x * z - w * y)
+    m[..., 2, 1] = 2 * (y * z + w * x)
+    m[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return m
 
 
 def quat_slerp(q0: np.ndarray, q1: np.ndarray, u: np.ndarray) -> np.ndarray:

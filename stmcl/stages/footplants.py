@@ -172,17 +172,18 @@ def _plan_leg(leg: Leg, joints: dict, anchor, pos: np.ndarray, free: np.ndarray)
 
 
 def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, protect=(0,),
-               anchors: dict | None = None) -> PoseParts:
+               anchors: dict | None = None, fk: tuple | None = None) -> PoseParts:
     """Planted ankles and toes stay where they were planted (two-bone IK; hips moved if out of reach).
 
     ``planted`` is {side: {joint: bool[F]}} from the unsnapped clip; protected frames (the hub
     frames) are left exactly as they are. ``anchors`` ({side: (fa, fb, u, weight)}) overrides
-    where each side is pinned (default: contact_anchors of its contacts).
+    where each side is pinned (default: contact_anchors of its contacts). ``fk``: the positions and rotations of
+    ``codec.encode(parts)`` where the caller has them already.
     """
     out = parts.copy()
     sk = codec.skeleton
     n = parts.root_pos.shape[0]
-    pos, rot = forward_kinematics(sk, codec.encode(out), codec.mode)
+    pos, rot = fk if fk is not None else forward_kinematics(sk, codec.encode(out), codec.mode)
     free = np.ones(n, dtype=bool)
     free[list(protect)] = False
     plans = {}
@@ -222,8 +223,9 @@ def clean_feet(codec: PoseCodec, parts: PoseParts, legs: dict, planted: dict, pr
     return out
 
 
-def plant_shift(codec: PoseCodec, placed: PoseParts, original_positions: np.ndarray, planted_now: dict):
-    """Floor shift (x, z) that puts the placed common pose's planted foot joints where the clip had them.
+def plant_shift(placed_positions: np.ndarray, original_positions: np.ndarray, planted_now: dict):
+    """Floor shift (x, z) that puts the placed common pose's planted foot joints (its positions [J, 3]) where
+    the clip had them.
 
     The placement of a common pose in an edge is free up to a floor transform (cuts are aligned
     rigidly anyway); sliding it so a planted foot stays put moves the change into the root path,
@@ -232,8 +234,7 @@ def plant_shift(codec: PoseCodec, placed: PoseParts, original_positions: np.ndar
     joints = [j for side in planted_now.values() for j, down in side.items() if down]
     if not joints:
         return np.zeros(2)
-    pos = forward_kinematics(codec.skeleton, codec.encode(placed), codec.mode)[0][0]
-    d = np.mean(original_positions[joints] - pos[joints], axis=0)
+    d = np.mean(original_positions[joints] - placed_positions[joints], axis=0)
     return np.array([d[0], d[2]])
 
 

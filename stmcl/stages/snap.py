@@ -197,26 +197,32 @@ class _Snapper:
         original = self.clip_parts(c).frames(slice(s, t + 1))
         raw_pos = self.positions(original)
         planted = planted_joints(raw_pos, self.legs, self.model, self.fps)
-        ends = []
+        placed = []  # per end (start, end): the common pose here and its neighbour frame inside the edge
         for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
             prev, here, nxt = common[hub_id].placed(transform_of[(hub_id, c, frame)])
-            neighbour = _with_helpers(nxt if direction > 0 else prev, self.clip_parts(c), frame + direction)
-            here = _with_helpers(here, self.clip_parts(c), frame)
-            k = 0 if direction > 0 else t - s
-            near = slice(0, 3) if direction > 0 else slice(max(t - s - 2, 0), t - s + 1)  # planted by the hub
-            shift = plant_shift(self.codec, here, raw_pos[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
-                                                               for side, joints in planted.items()})
+            placed.append((_with_helpers(here, self.clip_parts(c), frame),
+                           _with_helpers(nxt if direction > 0 else prev, self.clip_parts(c), frame + direction)))
+        # both ends' common poses in one FK call; each frame encoded on its own, as two calls would
+        here_pos = forward_kinematics(self.sk, self.codec.encode(PoseParts.stacked([p[0] for p in placed]),
+                                                                 frames_apart=True), self.codec.mode)[0]
+        ends = []
+        for (here, neighbour), k, near in zip(placed, (0, t - s), (slice(0, 3), slice(max(t - s - 2, 0), t - s + 1))):
+            # the feet planted by the hub (its frame and the two next to it inside the edge)
+            shift = plant_shift(here_pos[len(ends)], raw_pos[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
+                                                                  for side, joints in planted.items()})
             ends.append(tuple(apply_floor_transform(p, 0.0, shift[0], shift[1]) for p in (here, neighbour)))
         snapped = snap_edge(original, ends[0], ends[1], self.fps, self.ctx.window)
-        before = self.positions(snapped)
+        snapped_values = self.codec.encode(snapped)
+        fk = forward_kinematics(self.sk, snapped_values, self.codec.mode)
+        before = fk[0]
         # the hub frames are the common pose exactly: the cleanup leaves them alone
-        cleaned = clean_feet(self.codec, snapped, self.legs, planted, protect=(0, t - s))
+        cleaned = clean_feet(self.codec, snapped, self.legs, planted, protect=(0, t - s), fk=fk)
         values = self.codec.encode(cleaned)
         after = forward_kinematics(self.sk, values, self.codec.mode)[0]
         skate_before, skate_after = foot_skate(before, planted), foot_skate(after, planted)
         fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
         if fallback:
-            values, skate_after = self.codec.encode(snapped), skate_before
+            values, skate_after = snapped_values, skate_before
         return values, {"edge": e["id"], "frames": int(t - s + 1),
                         "foot_skate_original": round(foot_skate(raw_pos, planted), 4),
                         "foot_skate_before_cleanup": round(skate_before, 4),
