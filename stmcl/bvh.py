@@ -363,7 +363,8 @@ def as_written(values: np.ndarray, precision: int = 9) -> np.ndarray:
     """Channel values as :func:`format_bvh` writes them and :func:`read_bvh` reads them back (each rounded to
     ``precision`` significant digits), without the text: what a reader of the file will play."""
     values = np.asarray(values, dtype=np.float64) + 0.0
-    return np.array([float(f"{v:.{precision}g}") for v in values.ravel().tolist()]).reshape(values.shape)
+    text = " ".join([f"%.{precision}g"] * values.size) % tuple(values.ravel().tolist())  # one format, as format_bvh
+    return np.array(text.split(), dtype=np.float64).reshape(values.shape)
 
 
 def write_bvh(path, motion: Motion, precision: int = 9, fsync: bool = True) -> None:

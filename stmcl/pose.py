@@ -205,10 +205,10 @@ class PoseCodec:
         proot = ppos + np.einsum("fab,fb->fa", prot, lpos[:, self.root])
         return PoseParts(proot, quat_from_matrix(groot), quat_from_matrix(lrot), lpos, values.copy())
 
-    def encode(self, parts: PoseParts, frames_apart: bool = False) -> np.ndarray:
+    def encode(self, parts: PoseParts, starts=None) -> np.ndarray:
         """Channel values for parts; Euler angles unwrapped along time so curves stay continuous.
-        ``frames_apart``: the frames are separate poses, not a motion (no unwrapping across them): the same bits
-        as encoding each frame alone, in one call."""
+        ``starts``: parts holds several motions one after another (:meth:`PoseParts.stacked`), each starting at
+        one of these frames and unwrapped on its own: the same bits as encoding each alone, in one call."""
         values = parts.helper_values.copy()
         prot, ppos = self.parent_globals(values)
         lrot = matrix_from_quat(parts.local_rot)
@@ -222,7 +222,7 @@ class PoseCodec:
                 raise PoseError(f"joint {self.skeleton.joints[ids[0]].name!r} has rotation channels {order!r}; "
                                 "editing needs three distinct rotation axes")
             ang = euler_from_matrix(lrot[:, ids], order)  # [F, Jg, 3], all joints of one order
-            values[:, np.array(columns)] = _unwrap_degrees(ang[None])[0] if frames_apart else _unwrap_degrees(ang)
+            values[:, np.array(columns)] = _unwrap_degrees(ang, starts)
         if self._root_lacks:
             raise PoseError(f"motion root {self.skeleton.joints[self.root].name!r} lacks {self._root_lacks}; "
                             "cannot move it")
@@ -239,8 +239,15 @@ class PoseCodec:
         return out
 
 
-def _unwrap_degrees(ang: np.ndarray) -> np.ndarray:
-    return np.degrees(np.unwrap(np.radians(ang), axis=0))
+def _unwrap_degrees(ang: np.ndarray, starts=None) -> np.ndarray:
+    """Angles unwrapped along axis 0; from each of ``starts`` on its own (one motion after another)."""
+    if starts is None:
+        return np.degrees(np.unwrap(np.radians(ang), axis=0))
+    out = np.empty_like(ang)
+    bounds = [*starts, len(ang)]
+    for a, b in zip(bounds[:-1], bounds[1:]):
+        out[a:b] = np.degrees(np.unwrap(np.radians(ang[a:b]), axis=0))
+    return out
 
 
 def apply_floor_transform(parts: PoseParts, theta, x0, z0) -> PoseParts:

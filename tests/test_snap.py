@@ -854,3 +854,69 @@ def test_varied_failed_checks_are_loud(varied_snap, varied_kept):
     if not c["foot_skate_ok"]:
         assert f"on {c['edges_over_skate_limit']} edges (worst: edge {c['foot_skate_worst_edge']['edge']}" in warning[0]
     print(f"\nvaried corpus: {warning[0]}")
+
+
+def test_batched_encode_and_fk_give_each_motions_bits_alone():
+    """snap encodes and FKs several edges (and both hub ends of one) in one call: each motion's values and
+    positions must be the bits it gets alone, Euler unwrapping included (restarting at every motion)."""
+    from stmcl.pose import PoseCodec, PoseParts
+    from stmcl.skeleton import forward_kinematics
+
+    rng = np.random.default_rng(7)
+    for f, m, _, root in mini_clips():
+        codec = PoseCodec(m.skeleton, root, "replace")
+        values = m.values.copy()
+        # every joint below the first turning through 720° over the clip: Euler angles wrap, encode unwraps them
+        values[:, 6:] += np.linspace(0.0, 720.0, len(values))[:, None] * rng.choice([-1.0, 1.0], values.shape[1] - 6)
+        parts = codec.decode(values)
+        pieces = [parts.frames(slice(a, b)) for a, b in ((0, 9), (3, 4), (len(values) // 2 - 5, len(values)), (1, 3))]
+        bounds = np.cumsum([0] + [len(p.root_pos) for p in pieces])
+        together = codec.encode(PoseParts.stacked(pieces), bounds[:-1])
+        pos, rot = forward_kinematics(m.skeleton, together, "replace")
+        for p, a, b in zip(pieces, bounds[:-1], bounds[1:]):
+            alone = codec.encode(p)
+            np.testing.assert_array_equal(together[a:b], alone, err_msg=f.name)
+            p_alone, r_alone = forward_kinematics(m.skeleton, alone, "replace")
+            np.testing.assert_array_equal(pos[a:b], p_alone, err_msg=f.name)
+            np.testing.assert_array_equal(rot[a:b], r_alone, err_msg=f.name)
+        apart = codec.encode(pieces[0], np.arange(9))  # frames as poses of their own
+        for k in range(9):
+            np.testing.assert_array_equal(apart[k:k + 1], codec.encode(pieces[0].frames(slice(k, k + 1))))
+
+
+def recounted_c1_drops(cuts, limit):
+    """The greedy C1 drop as first written: every step recounts the failing cuts (quadratic, the oracle)."""
+    failing = [c for c in cuts if c["discontinuity"] > limit]
+    dropped = {}
+    while failing:
+        count, excess = {}, {}
+        for c in failing:
+            for eid in {c["in_edge"], c["out_edge"]}:
+                count[eid] = count.get(eid, 0) + 1
+                excess[eid] = excess.get(eid, 0.0) + c["discontinuity"] - limit
+        worst = max(count, key=lambda eid: (count[eid], excess[eid], -eid))
+        w = max((c for c in failing if worst in (c["in_edge"], c["out_edge"])), key=lambda c: c["discontinuity"])
+        dropped[worst] = (w["in_edge"], w["out_edge"], w["hub"], w["discontinuity"])
+        failing = [c for c in failing if worst not in (c["in_edge"], c["out_edge"])]
+    return dropped
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_edges_failing_c1_is_the_greedy_recount(seed):
+    """The incremental C1 drop (a heap of ranks) drops the same edges in the same order, for the same worst
+    cut, as recounting every step; ties in count and excess included (coarse discontinuities)."""
+    from stmcl.stages.cuts import edges_failing_c1
+
+    rng = np.random.default_rng(seed)
+    for trial in range(40):
+        edges, n = int(rng.integers(2, 40)), int(rng.integers(0, 400))
+        coarse = trial % 2 == 0
+        cuts = [{"hub": int(rng.integers(0, 5)), "in_edge": int(rng.integers(0, edges)),
+                 "out_edge": int(rng.integers(0, edges)),
+                 "discontinuity": float(rng.choice([0.5, 1.0, 1.5, 2.0]) if coarse else 2 * rng.random())}
+                for _ in range(n)]
+        expected = recounted_c1_drops(cuts, 1.0)
+        got = edges_failing_c1(cuts, 1.0)
+        assert list(got) == list(expected)
+        for eid, (i, o, hub, disc) in expected.items():
+            assert got[eid] == f"C1: cut edge {i} into edge {o} at hub {hub}, {disc:.3g} against {1.0:.3g}"

@@ -4,6 +4,8 @@ as written (C0: value, C1: velocity), and the edges to drop when a cut stays ove
 
 from __future__ import annotations
 
+import heapq
+
 import numpy as np
 
 from .. import floor
@@ -84,19 +86,37 @@ def edges_failing_c1(cuts: list[dict], limit: float) -> dict[int, str]:
     every out-edge, so a member whose end cannot be cut C1 into the others goes with its edge. (The edges
     left off every cycle by the drops are snap's to prune: ``snap._failing_edges``.)"""
     failing = [c for c in cuts if c["discontinuity"] > limit]
+    cuts_of: dict[int, list[int]] = {}  # edge → its failing cuts not yet gone with a dropped edge, in order
+    for k, c in enumerate(failing):
+        for eid in {c["in_edge"], c["out_edge"]}:
+            cuts_of.setdefault(eid, []).append(k)
+    gone = np.zeros(len(failing), dtype=bool)
+
+    def rank(eid):  # (count, excess summed in cut order, as a recount over the failing cuts would, −id), negated
+        cuts_of[eid] = alive = [k for k in cuts_of[eid] if not gone[k]]
+        excess = 0.0
+        for k in alive:
+            excess = excess + failing[k]["discontinuity"] - limit
+        return (-len(alive), -excess, eid)
+
+    current = {eid: rank(eid) for eid in cuts_of}
+    heap = list(current.values())
+    heapq.heapify(heap)  # a drop changes the ranks of the edges it shared cuts with: stale entries are skipped
     dropped: dict[int, str] = {}
-    while failing:
-        count: dict[int, int] = {}
-        excess: dict[int, float] = {}
-        for c in failing:
-            for eid in {c["in_edge"], c["out_edge"]}:
-                count[eid] = count.get(eid, 0) + 1
-                excess[eid] = excess.get(eid, 0.0) + c["discontinuity"] - limit
-        worst = max(count, key=lambda eid: (count[eid], excess[eid], -eid))
-        w = max((c for c in failing if worst in (c["in_edge"], c["out_edge"])), key=lambda c: c["discontinuity"])
+    while heap:
+        entry = heapq.heappop(heap)
+        worst = entry[2]
+        if current.get(worst) != entry or entry[0] == 0:
+            continue
+        mine = [k for k in cuts_of[worst] if not gone[k]]
+        w = failing[max(mine, key=lambda k: (failing[k]["discontinuity"], -k))]
         dropped[worst] = (f"C1: cut edge {w['in_edge']} into edge {w['out_edge']} at hub {w['hub']}, "
                           f"{w['discontinuity']:.3g} against {limit:.3g}")
-        failing = [c for c in failing if worst not in (c["in_edge"], c["out_edge"])]
+        gone[mine] = True
+        del current[worst]
+        for eid in {e for k in mine for e in (failing[k]["in_edge"], failing[k]["out_edge"])} - {worst}:
+            current[eid] = rank(eid)
+            heapq.heappush(heap, current[eid])
     return dropped
 
 

@@ -66,10 +66,9 @@ class CommonPose:
         """The members' mean velocity at the hub, per frame: (next − prev) / 2."""
         return self.next.minus(self.prev).times(0.5)
 
-    def placed(self, transform) -> tuple[PoseParts, PoseParts, PoseParts]:
-        """T × (prev, F_S, next) for transform = (θ, x0, z0)."""
-        return (apply_floor_transform(self.prev, *transform), apply_floor_transform(self.parts, *transform),
-                apply_floor_transform(self.next, *transform))
+    def placed(self, transform, neighbour: str) -> tuple[PoseParts, PoseParts]:
+        """T × F_S and T × its ``neighbour`` ("prev" or "next") for transform = (θ, x0, z0)."""
+        return apply_floor_transform(self.parts, *transform), apply_floor_transform(getattr(self, neighbour), *transform)
 
     def to_json(self, names) -> dict:
         p = self.parts
@@ -86,10 +85,12 @@ class CommonPose:
 
 def common_pose(member_parts: list[PoseParts], member_frames: list[int], transforms) -> CommonPose:
     """Average of the members (each a frame of its clip's parts) and of their neighbours, in the base frame."""
+    theta, x0, z0 = (np.array(v, dtype=np.float64) for v in zip(*transforms))
     out = []
-    for step in (-1, 0, 1):
-        out.append(PoseParts.mean([apply_floor_transform(p.neighbour(t, step), *tr)
-                                   for p, t, tr in zip(member_parts, member_frames, transforms)]))
+    for step in (-1, 0, 1):  # all members placed in one call (each frame's bits as alone), then averaged
+        placed = apply_floor_transform(PoseParts.stacked([p.neighbour(t, step) for p, t in zip(member_parts, member_frames)]),
+                                       theta, x0, z0)
+        out.append(PoseParts.mean([placed.frames(slice(k, k + 1)) for k in range(len(member_parts))]))
     return CommonPose(out[1], out[0], out[2])
 
 
@@ -165,6 +166,16 @@ class _Snapper:
     def positions(self, parts: PoseParts) -> np.ndarray:
         return forward_kinematics(self.sk, self.codec.encode(parts), self.codec.mode)[0]
 
+    def encoded(self, poses: list[PoseParts], apart: bool = False) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per pose (several frames: a motion; with ``apart``, frames that are poses of their own) its channel
+        values, joint positions and global rotations, all in one encode and one FK call: snap's time is in the
+        calls, not the arithmetic, and each frame's bits are the same as alone."""
+        bounds = np.cumsum([0] + [len(p.root_pos) for p in poses])
+        stacked = PoseParts.stacked(poses)
+        values = self.codec.encode(stacked, np.arange(bounds[-1]) if apart else bounds[:-1])
+        pos, rot = forward_kinematics(self.sk, values, self.codec.mode)
+        return [(values[a:b], pos[a:b], rot[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
     def common_poses(self, hubs: list[dict]) -> tuple[dict, dict, list[dict]]:
         """Per hub its common pose; per (hub, clip, frame) of a member T_k⁻¹ (base frame → member's place);
         and per hub how far the common pose moves its members' joints."""
@@ -191,50 +202,60 @@ class _Snapper:
                            "max_joint_move_fraction_of_height": round(moved / self.height, 5)})
         return common, transform_of, report
 
-    def snap(self, e: dict, common: dict, transform_of: dict) -> tuple[np.ndarray, dict]:
-        """Edge e's channel values, snapped to its hubs' common poses and foot-cleaned, and its report row."""
-        c, s, t = e["clip"], e["start"], e["end"]
-        original = self.clip_parts(c).frames(slice(s, t + 1))
-        raw_pos = self.positions(original)
-        planted = planted_joints(raw_pos, self.legs, self.model, self.fps)
-        placed = []  # per end (start, end): the common pose here and its neighbour frame inside the edge
-        for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
-            prev, here, nxt = common[hub_id].placed(transform_of[(hub_id, c, frame)])
-            placed.append((_with_helpers(here, self.clip_parts(c), frame),
-                           _with_helpers(nxt if direction > 0 else prev, self.clip_parts(c), frame + direction)))
-        # both ends' common poses in one FK call; each frame encoded on its own, as two calls would
-        here_pos = forward_kinematics(self.sk, self.codec.encode(PoseParts.stacked([p[0] for p in placed]),
-                                                                 frames_apart=True), self.codec.mode)[0]
-        ends = []
-        for (here, neighbour), k, near in zip(placed, (0, t - s), (slice(0, 3), slice(max(t - s - 2, 0), t - s + 1))):
-            # the feet planted by the hub (its frame and the two next to it inside the edge)
-            shift = plant_shift(here_pos[len(ends)], raw_pos[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
-                                                                  for side, joints in planted.items()})
-            ends.append(tuple(apply_floor_transform(p, 0.0, shift[0], shift[1]) for p in (here, neighbour)))
-        snapped = snap_edge(original, ends[0], ends[1], self.fps, self.ctx.window)
-        snapped_values = self.codec.encode(snapped)
-        fk = forward_kinematics(self.sk, snapped_values, self.codec.mode)
-        before = fk[0]
+    def snap(self, edges: list[dict], common: dict, transform_of: dict) -> list[tuple[np.ndarray, dict]]:
+        """Per edge its channel values, snapped to its hubs' common poses and foot-cleaned, and its report row.
+        The edges' encodes and FKs are batched (:meth:`encoded`); the rest is per edge."""
+        originals = [self.clip_parts(e["clip"]).frames(slice(e["start"], e["end"] + 1)) for e in edges]
+        raw_pos = [pos for _, pos, _ in self.encoded(originals)]
+        planted = [planted_joints(pos, self.legs, self.model, self.fps) for pos in raw_pos]
+        ends = [self._hub_ends(e, common, transform_of) for e in edges]  # per edge: (here, neighbour) at each end
+        here_pos = self.encoded([PoseParts.stacked([here for here, _ in two]) for two in ends], apart=True)
+        snapped = []
+        for e, original, two, (_, heres, _), pos, feet in zip(edges, originals, ends, here_pos, raw_pos, planted):
+            n = e["end"] - e["start"]
+            shifted = []
+            for (here, neighbour), here_at, k, near in zip(two, heres, (0, n), (slice(0, 3), slice(max(n - 2, 0), n + 1))):
+                # the feet planted by the hub (its frame and the two next to it inside the edge) stay put
+                shift = plant_shift(here_at, pos[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
+                                                      for side, joints in feet.items()})
+                shifted.append(tuple(apply_floor_transform(p, 0.0, shift[0], shift[1]) for p in (here, neighbour)))
+            snapped.append(snap_edge(original, shifted[0], shifted[1], self.fps, self.ctx.window))
+        displaced = self.encoded(snapped)
         # the hub frames are the common pose exactly: the cleanup leaves them alone
-        cleaned = clean_feet(self.codec, snapped, self.legs, planted, protect=(0, t - s), fk=fk)
-        values = self.codec.encode(cleaned)
-        after = forward_kinematics(self.sk, values, self.codec.mode)[0]
-        skate_before, skate_after = foot_skate(before, planted), foot_skate(after, planted)
-        fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
-        if fallback:
-            values, skate_after = snapped_values, skate_before
-        return values, {"edge": e["id"], "frames": int(t - s + 1),
-                        "foot_skate_original": round(foot_skate(raw_pos, planted), 4),
-                        "foot_skate_before_cleanup": round(skate_before, 4),
-                        "foot_skate_after_cleanup": round(skate_after, 4),
-                        "cleanup": "fallback: as displaced" if fallback else "applied"}
+        cleaned = self.encoded([clean_feet(self.codec, parts, self.legs, feet, protect=(0, len(parts.root_pos) - 1),
+                                           fk=(pos, rot))
+                                for parts, feet, (_, pos, rot) in zip(snapped, planted, displaced)])
+        out = []
+        for e, pos, feet, (snapped_values, before, _), (values, after, _) in zip(edges, raw_pos, planted, displaced, cleaned):
+            skate_before, skate_after = foot_skate(before, feet), foot_skate(after, feet)
+            fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
+            if fallback:
+                values, skate_after = snapped_values, skate_before
+            out.append((values, {"edge": e["id"], "frames": int(e["end"] - e["start"] + 1),
+                                 "foot_skate_original": round(foot_skate(pos, feet), 4),
+                                 "foot_skate_before_cleanup": round(skate_before, 4),
+                                 "foot_skate_after_cleanup": round(skate_after, 4),
+                                 "cleanup": "fallback: as displaced" if fallback else "applied"}))
+        return out
 
-    def cut_end(self, values: np.ndarray) -> np.ndarray:
-        """An edge clip's cloud joints' positions in its first and last three frames, from its channel values as
+    def _hub_ends(self, e: dict, common: dict, transform_of: dict) -> list[tuple[PoseParts, PoseParts]]:
+        """Edge e's hubs' common poses placed at its first and last frame, each with its neighbour frame inside
+        the edge, with the clip's helper channels of those frames."""
+        c, s, t = e["clip"], e["start"], e["end"]
+        out = []
+        for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
+            here, neighbour = common[hub_id].placed(transform_of[(hub_id, c, frame)], "next" if direction > 0 else "prev")
+            out.append((_with_helpers(here, self.clip_parts(c), frame),
+                        _with_helpers(neighbour, self.clip_parts(c), frame + direction)))
+        return out
+
+    def cut_ends(self, clips: list[np.ndarray]) -> list[np.ndarray]:
+        """Each edge clip's cloud joints' positions in its first and last three frames, from its channel values as
         its file holds them (:func:`as_written`: the same bits as reading the file back, without parsing it)."""
         # body joints only: static helpers above the motion root do not move with the body
-        ends = as_written(values[[0, 1, 2, -3, -2, -1]])  # FK of those frames only: each frame's positions are its own
-        return forward_kinematics(self.sk, ends, self.codec.mode)[0][:, self.corpus.cloud_joints]
+        ends = as_written(np.concatenate([v[[0, 1, 2, -3, -2, -1]] for v in clips]))  # each frame's FK is its own
+        pos = forward_kinematics(self.sk, ends, self.codec.mode)[0][:, self.corpus.cloud_joints]
+        return [pos[6 * k:6 * k + 6] for k in range(len(clips))]
 
 
 def skate_limit_of(height: float, fps: float) -> float:
@@ -318,13 +339,11 @@ def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
     """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
     assert _WORK is not None  # _snap_edges set it before the first call
     snapper, common, transform_of, folder = _WORK
-    out = []
-    for e in edges:
-        values, row = snapper.snap(e, common, transform_of)
+    snapped = snapper.snap(edges, common, transform_of)
+    for e, (values, _) in zip(edges, snapped):
         # not fsynced one by one: the folder is synced once, then renamed into place (_write_clips)
         write_bvh(os.path.join(folder, f"{e['id']}.bvh"), Motion(snapper.sk, 1.0 / snapper.fps, values), fsync=False)
-        out.append((row, snapper.cut_end(values)))
-    return out
+    return [(row, end) for (_, row), end in zip(snapped, snapper.cut_ends([values for values, _ in snapped]))]
 
 
 def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
