@@ -8,6 +8,7 @@ import textwrap
 
 import numpy as np
 
+from .graph_model import GraphEdges
 from .images import pyplot
 from .run import atomic_save_figure
 
@@ -103,7 +104,8 @@ def _hub_texts(ax, hubs, pos, rings, groups, labels, unit: float) -> tuple[int, 
     return ids, named
 
 
-def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, ring_titles: dict | None = None) -> dict:
+def draw_graph(path, hubs, edges: GraphEdges, labels, title="", groups: dict | None = None,
+               ring_titles: dict | None = None) -> dict:
     """Hubs on rings (one per component, ``groups``: hub id → component, ``ring_titles``: component → text),
     edges as arrows whose width grows with their count, self-loops as small rings; each hub's label only
     up to LABELS_UP_TO hubs, its id up to IDS_UP_TO, so that a picture of 1,000 hubs stays readable.
@@ -122,8 +124,8 @@ def draw_graph(path, hubs, edges, labels, title="", groups: dict | None = None, 
     size = (inches, float(np.clip(inches * tall / wide, 0.5 * inches, 1.2 * inches)))
     unit = min(size[0] * 0.85 / wide, size[1] * 0.85 / tall) * 72  # points per layout unit (hubs ~1 unit apart)
     count: dict[tuple[int, int], int] = {}
-    for e in edges:
-        count[(e.source, e.target)] = count.get((e.source, e.target), 0) + 1
+    for pair in zip(edges.source.tolist(), edges.target.tolist()):
+        count[pair] = count.get(pair, 0) + 1
     top = max(count.values()) if count else 1
     thin = min(1.0, max(0.25, unit / 40))  # lines and markers shrink with the spacing
     alpha = 0.55 * min(1.0, 300 / max(len(count), 1)) ** 0.5  # and fade where thousands would cover each other

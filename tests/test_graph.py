@@ -820,17 +820,17 @@ def test_step_seconds_from_foot_strikes():
 # --- components: every one reported, the kept one by frames, none dropped silently (issue 22) -------------
 
 def test_strong_components_ranked_by_frames_not_hubs():
-    from stmcl.stages.graph import strong_components
-    from stmcl.stages.hubs import Edge
+    from stmcl.graph_model import GraphEdges
 
     # hubs 0-1-2 in a cycle of short edges (3 hubs, 30 frames); hubs 3-4 in a cycle of long edges (2 hubs,
     # 200 frames); 2 → 3 joins them one way only; hub 5 has no edge inside any cycle
-    edges = [Edge(0, 0, 1, 0, 0, 10), Edge(1, 1, 2, 0, 10, 20), Edge(2, 2, 0, 0, 20, 30),
-             Edge(3, 2, 3, 1, 0, 50), Edge(4, 3, 4, 1, 50, 150), Edge(5, 4, 3, 1, 150, 250), Edge(6, 4, 5, 2, 0, 9)]
-    found = strong_components(6, edges)
+    rows = [(0, 0, 1, 0, 0, 10), (1, 1, 2, 0, 10, 20), (2, 2, 0, 0, 20, 30),
+            (3, 2, 3, 1, 0, 50), (4, 3, 4, 1, 50, 150), (5, 4, 3, 1, 150, 250), (6, 4, 5, 2, 0, 9)]
+    edges = GraphEdges(*np.array(rows).T, component=np.full(len(rows), -1))
+    found = edges.strong_components(6)
     assert [sorted(c.hubs) for c in found] == [[3, 4], [0, 1, 2]]
     assert [c.frames for c in found] == [200, 30] and [sorted(c.edges) for c in found] == [[4, 5], [0, 1, 2]]
-    assert strong_components(6, []) == []
+    assert edges.take([]).strong_components(6) == []
 
 
 @pytest.mark.parametrize("name, family", [("dataset-2_walk_active_001", "dataset-2_walk"),
@@ -913,7 +913,7 @@ def _two_loops(reach_frame: int = 220):
 
 @pytest.mark.parametrize("case", ["joins", "too far", "moves unlike", "outside every edge"])
 def test_join_components_gives_a_hub_a_member_in_the_other(case):
-    from stmcl.stages.hubs import build_edges, strong_components
+    from stmcl.stages.hubs import build_edges
 
     sets, Hub, HubChooser = _two_loops(reach_frame=300 if case == "outside every edge" else 220)
     far = case == "too far"
@@ -922,9 +922,9 @@ def test_join_components_gives_a_hub_a_member_in_the_other(case):
                          motion_bound=1.0)
     for hid, frames in enumerate(([10, 50], [210, 230])):
         chooser.take(Hub(hid, frames[0], np.array(frames), frames[0], np.zeros(2)))
-    assert len(strong_components(2, build_edges(chooser.hubs, sets.clip_of, sets.clip_starts))) == 2
+    assert len(build_edges(chooser.hubs, sets.clip_of, sets.clip_starts).strong_components(2)) == 2
     added = chooser.join_components()
-    after = strong_components(2, build_edges(chooser.hubs, sets.clip_of, sets.clip_starts))
+    after = build_edges(chooser.hubs, sets.clip_of, sets.clip_starts).strong_components(2)
     if case == "joins":
         assert added == 1 and chooser.hubs[0].joins_components == 1
         assert list(chooser.hubs[0].members) == [10, 50, 220] and len(chooser.hubs[0].distance_to_medoid) == 3
@@ -1177,7 +1177,8 @@ def test_graph_picture_at_scale(tmp_path):
     from PIL import Image
 
     from stmcl.graph_picture import IDS_UP_TO, LABELS_UP_TO, draw_graph, ring_layout
-    from stmcl.stages.hubs import Edge, Hub
+    from stmcl.graph_model import GraphEdges
+    from stmcl.stages.hubs import Hub
 
     rng = np.random.default_rng(1)
 
@@ -1190,9 +1191,9 @@ def test_graph_picture_at_scale(tmp_path):
                 groups[i] = c
             for _ in range(n):
                 a, b = rng.choice(ids, 2)
-                edges.append(Edge(len(edges), int(a), int(b), 0, 0, 1))
+                edges.append((len(edges), int(a), int(b), 0, 0, 1, c))
             start += n
-        return hubs, edges, groups, {h.id: f"clip_{h.id}\nat 1.00 s" for h in hubs}
+        return hubs, GraphEdges(*np.array(edges).T), groups, {h.id: f"clip_{h.id}\nat 1.00 s" for h in hubs}
 
     hubs, edges, groups, labels = graph([150, 60, 20])
     drawn = draw_graph(tmp_path / "big.png", hubs, edges, labels, "big", groups, {0: "0: walks", 1: "1", 2: "2"})

@@ -14,7 +14,7 @@ import json
 import logging
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,8 +23,9 @@ from ..agreement import VELOCITY_WEIGHT, MotionAgreement
 from ..contacts import contact_states, foot_plants
 from ..context import RunContext
 from ..frames import clip_of_frames
+from ..graph_model import Component, GraphEdges
 from ..graph_picture import LABELS_UP_TO, draw_graph
-from .hubs import Component, Edge, GraphError, Hub, HubChooser, build_edges, parse_hubs_file, strong_components, suggest
+from .hubs import GraphError, Hub, HubChooser, build_edges, parse_hubs_file, suggest
 from ..lock import stage_lock
 from ..matchsets import MatchSets, PairMemo
 from ..option_fields import check_fields, option, positive, whole
@@ -56,12 +57,6 @@ def step_seconds(contacts: np.ndarray | None, clip_starts: np.ndarray, fps: floa
     return float(np.median(gaps)) / fps, "median time between foot strikes"
 
 
-def largest_strong_component(hub_count: int, edges: list[Edge]) -> set[int]:
-    """Hub ids of the component kept by default (:func:`strong_components`'s first), or an empty set."""
-    found = strong_components(hub_count, edges)
-    return set(found[0].hubs) if found else set()
-
-
 def clip_family(name: str) -> str:
     """A clip name without its take number and its last word (the style, in names such as
     ``dataset-2_walk_active_001`` → ``dataset-2_walk``); names of one or two words lose only trailing digits."""
@@ -74,19 +69,9 @@ def clip_family(name: str) -> str:
 
 
 def core_edges(edges: list[dict]) -> list[dict]:
-    """Of graph.json edges ({"id", "from", "to", ...}), those on the largest strongly connected part of each
-    component the graph kept (an edge's ``component``; all one where the edges have none)."""
-    if not edges:
-        return []
-    hub_count = 1 + max(max(e["from"], e["to"]) for e in edges)
-    groups: dict = {}
-    for e in edges:
-        groups.setdefault(e.get("component"), []).append(e)
-    core = set()
-    for group in groups.values():
-        core |= largest_strong_component(hub_count, [Edge(e["id"], e["from"], e["to"], e["clip"], e["start"],
-                                                          e["end"]) for e in group])
-    return [e for e in edges if e["from"] in core and e["to"] in core]
+    """Of graph.json edges, those on the largest strongly connected part of each component the graph kept
+    (:meth:`GraphEdges.strong_core`)."""
+    return GraphEdges.from_rows(edges).strong_core().to_rows()
 
 
 # --- the stage ------------------------------------------------------------------------------
@@ -198,43 +183,55 @@ class _Pruned:
     """The graph's strongly connected core: hubs and edges kept, and what went (with why)."""
 
     hubs: list[Hub]  # every hub chosen
-    edges: list[Edge]  # every edge along the clips
-    too_long: set[int]  # ids of edges over --max-edge-seconds
+    edges: GraphEdges  # every edge along the clips (ids 0 … n−1), ``component``: the one it lies inside (−1: none)
+    too_long: np.ndarray  # per edge: over --max-edge-seconds
     keep: set[int]  # ids of the hubs in the core
     components: list[Component] = field(default_factory=list)  # every component with an edge, default first
     chosen: list[int] = field(default_factory=lambda: [0])  # the indices in ``components`` of those kept
     new_id: dict[int, int] = field(init=False)  # hub id → its id in graph.json (the kept hubs in order)
-    kept_ids: frozenset = field(init=False)  # ids of the edges inside a kept component
+    kept: np.ndarray = field(init=False)  # per edge: inside a kept component (one into another is on no cycle)
 
     def __post_init__(self):
         self.new_id = {h.id: n for n, h in enumerate(self.kept_hubs)}
-        self.kept_ids = frozenset().union(*(self.components[n].edges for n in self.chosen))
+        self.kept = np.isin(self.edges.component, self.chosen)
 
     @property
     def kept_hubs(self) -> list[Hub]:
         return [h for h in self.hubs if h.id in self.keep]
 
-    def kept(self, e: Edge) -> bool:
-        """Inside one kept component (an edge from one kept component into another is on no cycle)."""
-        return e.id in self.kept_ids
+    @property
+    def kept_edges(self) -> GraphEdges:
+        return self.edges.take(self.kept)
 
     @property
-    def kept_edges(self) -> list[Edge]:
-        return [e for e in self.edges if self.kept(e)]
+    def lost_edges(self) -> GraphEdges:
+        return self.edges.take(~self.kept)
 
     @property
-    def lost_edges(self) -> list[Edge]:
-        return [e for e in self.edges if not self.kept(e)]
+    def written_edges(self) -> GraphEdges:
+        """The kept edges as graph.json numbers them: ids 0 … n−1 in order, hubs by their graph.json ids."""
+        kept = self.kept_edges
+        hub = np.full(1 + max((h.id for h in self.hubs), default=-1), -1, dtype=np.int64)
+        hub[list(self.new_id)] = list(self.new_id.values())
+        return replace(kept, ids=np.arange(len(kept)), source=hub[kept.source], target=hub[kept.target])
+
+    def inside(self, n: int) -> GraphEdges:
+        """The edges inside component n, in order."""
+        return self.edges.take(self.edges.component == n)
 
 
 def _prune(ctx: RunContext, sets: MatchSets, hubs: list[Hub], options: GraphOptions) -> _Pruned:
     edges = build_edges(hubs, sets.clip_of, ctx.corpus.clip_starts)
     max_frames = _max_frames(ctx, options)
-    too_long = {e.id for e in edges if max_frames is not None and e.end - e.start > max_frames}
-    components = strong_components(len(hubs), [e for e in edges if e.id not in too_long])
+    too_long = edges.frames > max_frames if max_frames is not None else np.zeros(len(edges), dtype=bool)
+    components = edges.take(~too_long).strong_components(len(hubs))
     if not components:
         raise GraphError(f"the graph of {len(hubs)} hubs and {len(edges)} edges has no cycle, so it prunes to nothing:"
                          " use a higher match threshold or fewer --min-members so that hubs recur within clips")
+    component = np.full(len(edges), -1, dtype=np.int64)
+    for n, c in enumerate(components):
+        component[[edges.index_of(i) for i in c.edges]] = n
+    edges = replace(edges, component=component)
     if options.component is None:
         chosen = default_components(ctx, edges, components)
     elif options.component < len(components):
@@ -252,17 +249,17 @@ COMPONENT_KEEP_SHARE = 0.05
 COMPONENT_VARIETY_SHARE = 0.01  # ... and one with this share that holds clip families no larger kept one holds
 
 
-def default_components(ctx: RunContext, edges: list[Edge], components: list[Component]) -> list[int]:
+def default_components(ctx: RunContext, edges: GraphEdges, components: list[Component]) -> list[int]:
     """The components kept without --component, most frames first: the first; every one with at least
     COMPONENT_KEEP_SHARE of the corpus's frames; and, for variety, every one with at least
     COMPONENT_VARIETY_SHARE that holds a clip family (:func:`clip_family`) no component kept before it holds
-    (a library's runs beside its walks). Components never join: a motion stays inside the one it starts in."""
-    clip_of_edge = {e.id: e.clip for e in edges}
+    (a library's runs beside its walks). Components never join: a motion stays inside the one it starts in.
+    ``edges``: each with the index of its component in ``components`` (−1: none)."""
     chosen: list[int] = []
     families: set[str] = set()
     for n, c in enumerate(components):
         share = c.frames / ctx.corpus.frames
-        held = {clip_family(ctx.clip_names[clip_of_edge[i]]) for i in c.edges}
+        held = {clip_family(ctx.clip_names[clip]) for clip in edges.clip[edges.component == n].tolist()}
         if n == 0 or share >= COMPONENT_KEEP_SHARE or (share >= COMPONENT_VARIETY_SHARE and held - families):
             chosen.append(n)
             families |= held
@@ -272,16 +269,16 @@ def default_components(ctx: RunContext, edges: list[Edge], components: list[Comp
 def component_summaries(ctx: RunContext, pruned: _Pruned) -> list[dict]:
     """graph.json's ``summary.components``: each strongly connected component (default order), what it
     holds (hubs, edges, frames, its share of the corpus's frames, clip families) and whether it was kept."""
-    by_id = {e.id: e for e in pruned.edges}
     out = []
     for n, c in enumerate(pruned.components):
+        clips = pruned.inside(n).clip.tolist()
         families: dict[str, set[int]] = {}
-        for i in c.edges:
-            families.setdefault(clip_family(ctx.clip_names[by_id[i].clip]), set()).add(by_id[i].clip)
+        for clip in clips:
+            families.setdefault(clip_family(ctx.clip_names[clip]), set()).add(clip)
         ranked = sorted(families.items(), key=lambda kv: (-len(kv[1]), kv[0]))
         out.append({"index": n, "kept": n in pruned.chosen, "hubs": len(c.hubs), "edges": len(c.edges),
                     "frames": int(c.frames), "share": round(c.frames / ctx.corpus.frames, 6),
-                    "clips": len({by_id[i].clip for i in c.edges}),
+                    "clips": len(set(clips)),
                     "families": [{"family": f, "clips": len(clips)} for f, clips in ranked]})
     return out
 
@@ -306,19 +303,20 @@ def component_families(c: dict, most: int = 4) -> str:
 
 def _summary(ctx: RunContext, pruned: _Pruned, split: int, joined: int, contacts, options: GraphOptions) -> dict:
     """graph.json's summary: size, coverage, edge lengths, choices per hub, what was dropped."""
-    fps, kept_hubs, kept_edges = ctx.fps, pruned.kept_hubs, pruned.kept_edges
-    seconds = np.array([(e.end - e.start) / fps for e in kept_edges])
+    fps, kept_hubs, kept = ctx.fps, pruned.kept_hubs, pruned.kept_edges
+    seconds = kept.frames / fps
     step, step_source = step_seconds(contacts, ctx.corpus.clip_starts, fps)
-    # a self-loop shorter than a step repeats the same moment: not a choice a controller can use
-    short_loop = [e.source == e.target and (e.end - e.start) / fps < step for e in kept_edges]
-    choices = np.array([sum(1 for e, short in zip(kept_edges, short_loop) if e.source == h.id and not short)
-                        for h in kept_hubs])
+    loops = kept.source == kept.target
+    short_loop = loops & (seconds < step)  # repeats the same moment: not a choice a controller can use
+    choices = np.bincount(kept.source[~short_loop], minlength=len(pruned.hubs))[[h.id for h in kept_hubs]]
     outliers = [o for h in pruned.hubs for o in h.outliers]
-    return {"hubs": len(kept_hubs), "edges": len(kept_edges),
-            "coverage": round(sum(e.end - e.start for e in kept_edges) / ctx.corpus.frames, 6),
+    longest = [round(f / fps, 4) for f in kept.frames.tolist()]
+    k = longest.index(max(longest))  # the first of the longest
+    return {"hubs": len(kept_hubs), "edges": len(kept),
+            "coverage": round(int(kept.frames.sum()) / ctx.corpus.frames, 6),
             "edge_seconds": {"min": round(float(seconds.min()), 4), "median": round(float(np.median(seconds)), 4),
                              "max": round(float(seconds.max()), 4)},
-            "self_loops": sum(1 for e in kept_edges if e.source == e.target),
+            "self_loops": int(loops.sum()),
             "step_seconds": round(step, 4), "step_seconds_from": step_source,
             "self_loops_shorter_than_a_step": int(sum(short_loop)),
             "choices_per_hub": {"min": int(choices.min()), "median": float(np.median(choices)),
@@ -328,9 +326,9 @@ def _summary(ctx: RunContext, pruned: _Pruned, split: int, joined: int, contacts
             "components": component_summaries(ctx, pruned),
             "hubs_added_for_long_edges": split,
             "members_added_to_join_components": joined,
-            "long_edges_dropped": len(pruned.too_long),
-            "longest_edge": max(({"seconds": round((e.end - e.start) / fps, 4), "clip": e.clip, "start": e.start,
-                                  "end": e.end} for e in kept_edges), key=lambda d: d["seconds"])}
+            "long_edges_dropped": int(pruned.too_long.sum()),
+            "longest_edge": {"seconds": longest[k], "clip": int(kept.clip[k]), "start": int(kept.start[k]),
+                             "end": int(kept.end[k])}}
 
 
 def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> dict:
@@ -349,8 +347,8 @@ def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> di
 
 def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, options: GraphOptions,
                 motion_bound: float, command: str) -> dict:
-    new_id, fps = pruned.new_id, ctx.fps
-    component_of = {i: n for n, c in enumerate(pruned.components) for i in c.edges}
+    new_id, fps, names = pruned.new_id, ctx.fps, ctx.clip_names
+    written, lost = pruned.written_edges, pruned.lost_edges
     hub_component = {h: n for n, c in enumerate(pruned.components) for h in c.hubs}
     return {
         "version": __version__,
@@ -366,21 +364,26 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
         "summary": summary,
         "hubs": [dict(_hub_json(ctx, h, new_id[h.id], contacts, options.keep_outliers), component=hub_component[h.id])
                  for h in pruned.kept_hubs],
-        "edges": [{"id": n, "from": new_id[e.source], "to": new_id[e.target], "clip": e.clip,
-                   "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
-                   "seconds": round((e.end - e.start) / fps, 6), "component": component_of[e.id]}
-                  for n, e in enumerate(pruned.kept_edges)],
+        # graph.json's edge rows: the model's fields with the clip's name and seconds beside them
+        "edges": [{"id": i, "from": a, "to": b, "clip": c, "clip_name": names[c], "start": s, "end": t,
+                   "seconds": round((t - s) / fps, 6), "component": component}
+                  for i, a, b, c, s, t, component in zip(*_columns(written))],
         "pruned": {"hubs": [dict(_hub_json(ctx, h, None, contacts, options.keep_outliers), id=None, original_id=h.id)
                             for h in pruned.hubs if h.id not in pruned.keep],
-                   "edges": [{"from_original": e.source, "to_original": e.target, "clip": e.clip,
-                              "clip_name": ctx.clip_names[e.clip], "start": e.start, "end": e.end,
-                              "reason": "too long" if e.id in pruned.too_long else
-                              "between components" if e.source in pruned.keep and e.target in pruned.keep
-                              else "not in the core",
-                              "component": component_of.get(e.id)}
-                             for e in pruned.lost_edges],
-                   "frames_lost": int(sum(e.end - e.start for e in pruned.lost_edges))},
+                   "edges": [{"from_original": a, "to_original": b, "clip": c, "clip_name": names[c], "start": s,
+                              "end": t, "reason": "too long" if long else
+                              "between components" if a in pruned.keep and b in pruned.keep else "not in the core",
+                              "component": component if component >= 0 else None}
+                             for (_, a, b, c, s, t, component), long in zip(zip(*_columns(lost)),
+                                                                             pruned.too_long[~pruned.kept].tolist())],
+                   "frames_lost": int(lost.frames.sum())},
     }
+
+
+def _columns(edges: GraphEdges) -> list[list[int]]:
+    """The edges' ids, sources, targets, clips, starts, ends and components as lists of Python ints (for JSON)."""
+    return [a.tolist() for a in (edges.ids, edges.source, edges.target, edges.clip, edges.start, edges.end,
+                                 edges.component)]
 
 
 def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:
@@ -390,13 +393,11 @@ def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:
         c, fr = _clip_frame(ctx, h.medoid)
         labels[new_id[h.id]] = f"{ctx.clip_names[c]}\nat {fr / ctx.fps:.2f} s"
     draw = [Hub(new_id[h.id], h.seed, h.members, h.medoid, h.distance_to_medoid) for h in pruned.kept_hubs]
-    edges = [Edge(n, new_id[e.source], new_id[e.target], e.clip, e.start, e.end)
-             for n, e in enumerate(pruned.kept_edges)]
     groups = {new_id[h]: n for n in pruned.chosen for h in pruned.components[n].hubs}
     about = {c["index"]: c for c in summary["components"]}
     titles = {n: f"{n}: {about[n]['hubs']} hubs, {about[n]['edges']} edges, {100 * about[n]['share']:.0f}% "
                  f"({component_families(about[n], 2)})" for n in pruned.chosen}
-    draw_graph(ctx.file("graph.png"), draw, edges, labels, groups=groups, ring_titles=titles,
+    draw_graph(ctx.file("graph.png"), draw, pruned.written_edges, labels, groups=groups, ring_titles=titles,
                title=f"The motion graph: {summary['hubs']} hubs and {summary['edges']} edges, which cover "
                      f"{summary['coverage']:.0%} of the corpus's frames "
                      + ("(each label: the medoid's clip and time)" if len(draw) <= LABELS_UP_TO else
@@ -513,5 +514,5 @@ def export_graph(graph: dict, path) -> str:
     return fmt
 
 
-__all__ = ["GraphError", "GraphOptions", "MAX_EDGE_SECONDS", "core_edges", "export_graph", "largest_strong_component",
+__all__ = ["GraphError", "GraphOptions", "MAX_EDGE_SECONDS", "core_edges", "export_graph",
            "run_graph", "step_seconds", "suggest_hubs"]

@@ -16,6 +16,7 @@ import numpy as np
 
 from ..agreement import Peeling
 from ..errors import RunError
+from ..graph_model import GraphEdges
 from ..matchsets import MatchSets, PairMemo, medoid_of
 from ..run import read_json
 
@@ -279,13 +280,14 @@ class HubChooser:
         added, tried = 0, np.zeros(len(sets.members), dtype=bool)
         while max_hubs is None or len(self.hubs) < max_hubs:
             edges = build_edges(self.hubs, sets.clip_of, sets.clip_starts)
-            long = sorted((e for e in edges if e.end - e.start > max_frames), key=lambda e: (e.start - e.end, e.clip))
+            long = np.flatnonzero(edges.frames > max_frames)
+            long = long[np.lexsort((edges.clip[long], -edges.frames[long]))]  # longest first, then by clip
             hub = None
-            for e in long:
-                c0 = int(sets.clip_starts[e.clip])
-                inside = np.arange(c0 + e.start + gap, c0 + e.end - gap + 1)
+            for clip, start, end in zip(*(a[long].tolist() for a in (edges.clip, edges.start, edges.end))):
+                c0 = int(sets.clip_starts[clip])
+                inside = np.arange(c0 + start + gap, c0 + end - gap + 1)
                 inside = inside[self.available[inside] & ~tried[inside]]
-                middle = c0 + (e.start + e.end) / 2
+                middle = c0 + (start + end) / 2
                 scored = sorted((*(-x for x in sets.score(int(f), self.available)), abs(f - middle), int(f))
                                 for f in inside)
                 for neg_clips, neg_count, _, f in scored:
@@ -316,25 +318,25 @@ class HubChooser:
         sets, added = self.sets, 0
         rejected: set[tuple[int, int]] = set()  # (hub, frame) pairs whose motion disagreed
         while True:
-            edges = [e for e in build_edges(self.hubs, sets.clip_of, sets.clip_starts)
-                     if max_frames is None or e.end - e.start <= max_frames]
-            components = strong_components(len(self.hubs), edges)
+            edges = build_edges(self.hubs, sets.clip_of, sets.clip_starts)
+            if max_frames is not None:
+                edges = edges.take(edges.frames <= max_frames)
+            components = edges.strong_components(len(self.hubs))
             if len(components) < 2 or not self._join_one(components, edges, rejected):
                 return added
             added += 1
 
-    def _join_one(self, components: list, edges: list, rejected: set) -> bool:
+    def _join_one(self, components: list, edges: GraphEdges, rejected: set) -> bool:
         """Add the best joining member to a hub (see join_components); False when no candidate passes."""
         sets, available = self.sets, self.available
         inside = np.full(len(sets.members), -1, dtype=np.int64)  # frame → the component whose edge holds it
-        by_id = {e.id: e for e in edges}
         comp_of = np.full(len(self.hubs), -1, dtype=np.int64)
         for n, c in enumerate(components):
             comp_of[list(c.hubs)] = n
-            for i in c.edges:
-                e = by_id[i]
-                c0 = int(sets.clip_starts[e.clip])
-                inside[c0 + e.start + 1:c0 + e.end] = n
+            held = edges.take([edges.index_of(i) for i in c.edges])
+            for clip, start, end in zip(held.clip.tolist(), held.start.tolist(), held.end.tolist()):
+                c0 = int(sets.clip_starts[clip])
+                inside[c0 + start + 1:c0 + end] = n
         hub_ids: list[int] = []
         found: list[np.ndarray] = []
         for hub in self.hubs:
@@ -398,65 +400,19 @@ def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list
     return out
 
 
-@dataclass
-class Edge:
-    id: int
-    source: int  # hub id
-    target: int
-    clip: int
-    start: int  # frame in clip
-    end: int
-
-
-def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -> list[Edge]:
-    """Consecutive hub frames along each clip → directed edges (self-loops included)."""
+def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -> GraphEdges:
+    """Consecutive hub frames along each clip → directed edges (self-loops included), ids 0 … n−1 in frame order."""
     hub_of = {}
     for h in hubs:
         for f in h.members:
             hub_of[int(f)] = h.id
     frames = np.array(sorted(hub_of), dtype=np.int64)
-    edges: list[Edge] = []
-    for a, b in zip(frames[:-1], frames[1:]):
-        if clip_of[a] != clip_of[b]:
-            continue
-        c = int(clip_of[a])
-        edges.append(Edge(len(edges), hub_of[int(a)], hub_of[int(b)], c, int(a - clip_starts[c]),
-                          int(b - clip_starts[c])))
-    return edges
-
-
-@dataclass(frozen=True)
-class Component:
-    """A strongly connected component of the hub graph with at least one edge inside it."""
-
-    hubs: frozenset  # hub ids
-    edges: tuple  # ids of the edges inside it (both ends in hubs)
-    frames: int  # frames those edges carry: what a character can play inside it
-
-    @property
-    def key(self) -> tuple:
-        """The one kept by default comes first: most frames (what the user has), then hubs, edges."""
-        return (self.frames, len(self.hubs), len(self.edges), -min(self.hubs))
-
-
-def strong_components(hub_count: int, edges: list[Edge]) -> list[Component]:
-    """Every strongly connected component that has an edge inside, the default one first (``Component.key``)."""
-    from scipy.sparse import coo_matrix  # scipy: ~0.2 s to import, not needed at start-up
-    from scipy.sparse.csgraph import connected_components  # scipy: ~0.2 s to import, not needed at start-up
-
-    if not edges:
-        return []
-    src = np.array([e.source for e in edges])
-    dst = np.array([e.target for e in edges])
-    g = coo_matrix((np.ones(len(edges)), (src, dst)), shape=(hub_count, hub_count)).tocsr()
-    _, labels = connected_components(g, directed=True, connection="strong")
-    inner: dict[int, list[Edge]] = {}
-    for e in edges:
-        if labels[e.source] == labels[e.target]:
-            inner.setdefault(int(labels[e.source]), []).append(e)
-    found = [Component(frozenset(np.nonzero(labels == lab)[0].tolist()), tuple(e.id for e in inside),
-                       sum(e.end - e.start for e in inside)) for lab, inside in inner.items()]
-    return sorted(found, key=lambda c: c.key, reverse=True)
+    hub_at = np.array([hub_of[f] for f in frames.tolist()], dtype=np.int64)
+    same_clip = np.flatnonzero(clip_of[frames[:-1]] == clip_of[frames[1:]])
+    a, b = frames[same_clip], frames[same_clip + 1]
+    clip = clip_of[a].astype(np.int64)
+    return GraphEdges(np.arange(len(a)), hub_at[same_clip], hub_at[same_clip + 1], clip, a - clip_starts[clip],
+                      b - clip_starts[clip], np.full(len(a), -1))
 
 
 def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: float, clip_starts) -> list[int]:
@@ -496,5 +452,5 @@ def parse_hubs_file(path, clip_names: list[str], clip_frames: list[int], fps: fl
     return out
 
 
-__all__ = ["Component", "Edge", "GraphError", "Hub", "HubChooser", "build_edges", "choose_hubs", "one_per_neighbourhood",
-           "parse_hubs_file", "strong_components", "suggest"]
+__all__ = ["GraphError", "Hub", "HubChooser", "build_edges", "choose_hubs", "one_per_neighbourhood", "parse_hubs_file",
+           "suggest"]
