@@ -81,8 +81,7 @@ class GraphEdges:
         """graph.json's edge rows: each read row with the model's values (Python ints), keys in its order;
         ``component`` where the row had one (null for −1) or the model has one."""
         out = []
-        columns = zip(*(getattr(self, name).tolist() for name in (*ROW_KEYS, "component")))
-        for k, values in enumerate(columns):
+        for k, values in enumerate(zip(*self.as_lists())):
             row = dict(self.rows[k]) if self.rows else {}
             row.update(zip(ROW_KEYS.values(), values[:-1]))
             if values[-1] >= 0 or "component" in row:
@@ -90,7 +89,11 @@ class GraphEdges:
             out.append(row)
         return out
 
-    def column(self, key: str, default=None) -> list:
+    def as_lists(self) -> list[list[int]]:
+        """ids, source, target, clip, start, end and component as lists of Python ints: for JSON and loops."""
+        return [getattr(self, name).tolist() for name in (*ROW_KEYS, "component")]
+
+    def extra(self, key: str, default=None) -> list:
         """A key of the rows the model holds no array for (``clip_name``, ``seconds``), per edge."""
         return [r.get(key, default) for r in self.rows] if self.rows else [default] * len(self)
 

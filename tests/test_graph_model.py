@@ -29,12 +29,13 @@ def test_rows_come_back_as_they_were_read():
     assert edges.component.tolist() == [0, 1] and edges.frames.tolist() == [15, 21] and len(edges) == 2
     assert GraphEdges.from_rows([dict(r, component=None) for r in ROWS]).component.tolist() == [-1, -1]
     assert edges.take(np.array([False, True])).to_rows() == [ROWS[1]] and edges.without([0]).to_rows() == [ROWS[1]]
-    assert edges.index_of(3) == 1 and edges.column("clip_name") == ["walk_001"] * 2
+    assert edges.index_of(3) == 1 and edges.extra("clip_name") == ["walk_001"] * 2
     with pytest.raises(KeyError):
         edges.index_of(1)
     made = GraphEdges([7], [1], [2], [0], [3], [9], [-1])  # made here: the model's keys only
     assert made.to_rows() == [{"id": 7, "from": 1, "to": 2, "clip": 0, "start": 3, "end": 9}]
-    assert made.column("clip_name", "") == [""]
+    assert made.as_lists() == [[7], [1], [2], [0], [3], [9], [-1]]
+    assert made.extra("clip_name", "") == [""]
 
 
 def test_by_hub_lookups_keep_edge_order():

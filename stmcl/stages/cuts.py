@@ -7,28 +7,25 @@ from __future__ import annotations
 import numpy as np
 
 from .. import floor
+from ..graph_model import GraphEdges
 
 
 PAIRS_PER_BATCH = 1 << 14  # cuts computed at once: temporaries are [cuts, 3 frames, joints, 3] float64
 
 
-def junction_cuts(clips: dict, edges: list) -> list[dict]:
+def junction_cuts(clips: dict, edges: GraphEdges) -> list[dict]:
     """Every hub's (in-edge, out-edge) cut, on body joints: C0 (the out-edge, rigidly aligned to continue
     from the in-edge, starts where it ended), the velocity change across it Δv = (p₁ − p₀) − (pₙ − pₙ₋₁),
     and its discontinuity: Δv minus the mean of the accelerations on either side (a sampled smooth motion
     changes velocity by its acceleration every frame). Max over joints. ``clips[id]`` holds an edge
     clip's first three and last three frames of joint positions. In edge order, then out-edge order; the
     cuts of one hub are computed together (batched alignments), not one at a time."""
-    by_from: dict = {}
-    for e in edges:
-        by_from.setdefault(e["from"], []).append(e["id"])
+    by_from = {hub: edges.ids[k].tolist() for hub, k in edges.out_edges().items()}  # hub → its out-edges' ids
     values: dict = {}  # in-edge id → (c0, jump, discontinuity) arrays over its hub's out-edges
-    into: dict = {}
-    for e in edges:
-        if by_from.get(e["to"]):
-            into.setdefault(e["to"], []).append(e["id"])
-    for hub, ins in into.items():
-        outs = by_from[hub]
+    for hub, into in edges.in_edges().items():
+        if hub not in by_from:
+            continue
+        outs, ins = by_from[hub], edges.ids[into].tolist()
         q = np.stack([clips[o][:3] for o in outs])  # [O, 3, K, 3] out-edges' first three frames
         step = max(1, PAIRS_PER_BATCH // len(outs))
         for lo in range(0, len(ins), step):
@@ -49,12 +46,12 @@ def junction_cuts(clips: dict, edges: list) -> list[dict]:
             for n, i in enumerate(part):
                 values[i] = (c0[n], jump[n], disc[n])
     cuts: list[dict] = []
-    for e in edges:
-        if e["id"] not in values:
+    for eid, hub in zip(edges.ids.tolist(), edges.target.tolist()):
+        if eid not in values:
             continue
-        c0, jump, disc = (a.tolist() for a in values[e["id"]])
-        cuts.extend({"hub": e["to"], "in_edge": e["id"], "out_edge": o, "c0": c0[n], "jump": jump[n],
-                     "discontinuity": disc[n]} for n, o in enumerate(by_from[e["to"]]))
+        c0, jump, disc = (a.tolist() for a in values[eid])
+        cuts.extend({"hub": hub, "in_edge": eid, "out_edge": o, "c0": c0[n], "jump": jump[n],
+                     "discontinuity": disc[n]} for n, o in enumerate(by_from[hub]))
     return cuts
 
 

@@ -367,23 +367,18 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
         # graph.json's edge rows: the model's fields with the clip's name and seconds beside them
         "edges": [{"id": i, "from": a, "to": b, "clip": c, "clip_name": names[c], "start": s, "end": t,
                    "seconds": round((t - s) / fps, 6), "component": component}
-                  for i, a, b, c, s, t, component in zip(*_columns(written))],
+                  for i, a, b, c, s, t, component in zip(*written.as_lists())],
         "pruned": {"hubs": [dict(_hub_json(ctx, h, None, contacts, options.keep_outliers), id=None, original_id=h.id)
                             for h in pruned.hubs if h.id not in pruned.keep],
                    "edges": [{"from_original": a, "to_original": b, "clip": c, "clip_name": names[c], "start": s,
                               "end": t, "reason": "too long" if long else
                               "between components" if a in pruned.keep and b in pruned.keep else "not in the core",
                               "component": component if component >= 0 else None}
-                             for (_, a, b, c, s, t, component), long in zip(zip(*_columns(lost)),
+                             for (_, a, b, c, s, t, component), long in zip(zip(*lost.as_lists()),
                                                                              pruned.too_long[~pruned.kept].tolist())],
                    "frames_lost": int(lost.frames.sum())},
     }
 
-
-def _columns(edges: GraphEdges) -> list[list[int]]:
-    """The edges' ids, sources, targets, clips, starts, ends and components as lists of Python ints (for JSON)."""
-    return [a.tolist() for a in (edges.ids, edges.source, edges.target, edges.clip, edges.start, edges.end,
-                                 edges.component)]
 
 
 def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:

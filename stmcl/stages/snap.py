@@ -33,7 +33,7 @@ from ..contacts import ContactModel, find_legs, planted_joints
 from ..context import RunContext
 from .cuts import edges_failing_c1, junction_cuts, junction_checks
 from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
-from .graph import core_edges
+from ..graph_model import GraphEdges
 from ..inputs import file_sha256
 from ..lock import stage_lock
 from ..pose import PoseCodec, PoseDelta, PoseParts, apply_floor_transform
@@ -191,14 +191,15 @@ class _Snapper:
                            "max_joint_move_fraction_of_height": round(moved / self.height, 5)})
         return common, transform_of, report
 
-    def snap(self, e: dict, common: dict, transform_of: dict) -> tuple[np.ndarray, dict]:
-        """Edge e's channel values, snapped to its hubs' common poses and foot-cleaned, and its report row."""
-        c, s, t = e["clip"], e["start"], e["end"]
+    def snap(self, edges: GraphEdges, k: int, common: dict, transform_of: dict) -> tuple[np.ndarray, dict]:
+        """Edge k's channel values, snapped to its hubs' common poses and foot-cleaned, and its report row."""
+        eid, source, target, c, s, t = (int(a[k]) for a in (edges.ids, edges.source, edges.target, edges.clip,
+                                                             edges.start, edges.end))
         original = self.clip_parts(c).frames(slice(s, t + 1))
         raw_pos = self.positions(original)
         planted = planted_joints(raw_pos, self.legs, self.model, self.fps)
         ends = []
-        for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
+        for hub_id, frame, direction in ((source, s, +1), (target, t, -1)):
             prev, here, nxt = common[hub_id].placed(transform_of[(hub_id, c, frame)])
             neighbour = _with_helpers(nxt if direction > 0 else prev, self.clip_parts(c), frame + direction)
             here = _with_helpers(here, self.clip_parts(c), frame)
@@ -217,7 +218,7 @@ class _Snapper:
         fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
         if fallback:
             values, skate_after = self.codec.encode(snapped), skate_before
-        return values, {"edge": e["id"], "frames": int(t - s + 1),
+        return values, {"edge": eid, "frames": int(t - s + 1),
                         "foot_skate_original": round(foot_skate(raw_pos, planted), 4),
                         "foot_skate_before_cleanup": round(skate_before, 4),
                         "foot_skate_after_cleanup": round(skate_after, 4),
@@ -261,36 +262,37 @@ def skate_checks(edge_report: list[dict], height: float, fps: float) -> dict:
             "edges_cleanup_fallback": sum(r["cleanup"] != "applied" for r in edge_report)}
 
 
-def _drop_edges(graph: dict, dropped: dict, edges: list, corpus_frames: int) -> None:
-    """graph.json without the edges snap dropped (and the hubs left without any): listed among the pruned."""
-    kept_hubs = {e["from"] for e in edges} | {e["to"] for e in edges}
-    lost = [e for e in graph["edges"] if e["id"] in dropped]
+def _drop_edges(graph: dict, dropped: dict, edges: GraphEdges, corpus_frames: int) -> None:
+    """graph.json without the edges snap dropped (and the hubs left without any): listed among the pruned.
+    ``edges``: graph.json's edges as read."""
+    lost, kept = edges.take(edges.id_mask(dropped)), edges.without(dropped)
+    kept_hubs = set(kept.source.tolist()) | set(kept.target.tolist())
     graph["pruned"].setdefault("edges", []).extend(
-        {"from_original": e["from"], "to_original": e["to"], "clip": e["clip"], "clip_name": e.get("clip_name"),
-         "start": e["start"], "end": e["end"], "reason": dropped[e["id"]], "by": "snap"} for e in lost)
-    graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + sum(e["end"] - e["start"] for e in lost)
+        {"from_original": a, "to_original": b, "clip": c, "clip_name": name, "start": s, "end": t,
+         "reason": dropped[eid], "by": "snap"}
+        for (eid, a, b, c, s, t, _), name in zip(zip(*lost.as_lists()), lost.extra("clip_name")))
+    graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + int(lost.frames.sum())
     graph["hubs"] = [h for h in graph["hubs"] if h["id"] in kept_hubs]
-    graph["edges"] = edges
+    graph["edges"] = kept.to_rows()
     graph.setdefault("summary", {}).update({
-        "hubs": len(graph["hubs"]), "edges": len(edges),
-        "coverage": round(sum(e["end"] - e["start"] for e in edges) / corpus_frames, 6),
-        "self_loops": sum(1 for e in edges if e["from"] == e["to"]),
+        "hubs": len(graph["hubs"]), "edges": len(kept),
+        "coverage": round(int(kept.frames.sum()) / corpus_frames, 6),
+        "self_loops": int(np.sum(kept.source == kept.target)),
         "edges_dropped_by_snap": len(dropped)})
 
 
-def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_limit: float,
+def _failing_edges(cuts: list[dict], edges: GraphEdges, edge_report: list[dict], c1_limit: float,
                    skate_limit: float) -> dict[int, str]:
     """The edges to drop, and why: those whose feet still skate over the bound, then those whose cuts stay over
     the C1 bound (:func:`edges_failing_c1`), then those no longer on a cycle of their component."""
     dropped = edges_skating(edge_report, skate_limit)
-    left = [e for e in edges if e["id"] not in dropped]
     cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
     dropped.update(edges_failing_c1(cuts, c1_limit))
-    left = [e for e in left if e["id"] not in dropped]
-    core = {e["id"] for e in core_edges(left)}
-    for e in left:
-        if e["id"] not in core:
-            dropped[e["id"]] = "not in the strongly connected core once the edges failing a check were dropped"
+    left = edges.without(dropped)
+    core = set(left.strong_core().ids.tolist())
+    for eid in left.ids.tolist():
+        if eid not in core:
+            dropped[eid] = "not in the strongly connected core once the edges failing a check were dropped"
     return dropped
 
 
@@ -308,25 +310,27 @@ def default_jobs() -> int:
 _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what forked workers inherit
 
 
-def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
+def _snap_some(edges: GraphEdges) -> list[tuple[dict, np.ndarray]]:
     """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
     assert _WORK is not None  # _snap_edges set it before the first call
     snapper, common, transform_of, folder = _WORK
     out = []
-    for e in edges:
-        values, row = snapper.snap(e, common, transform_of)
+    for k in range(len(edges)):
+        values, row = snapper.snap(edges, k, common, transform_of)
         # not fsynced one by one: the folder is synced once, then renamed into place (_write_clips)
-        write_bvh(os.path.join(folder, f"{e['id']}.bvh"), Motion(snapper.sk, 1.0 / snapper.fps, values), fsync=False)
+        write_bvh(os.path.join(folder, f"{row['edge']}.bvh"), Motion(snapper.sk, 1.0 / snapper.fps, values),
+                  fsync=False)
         out.append((row, snapper.cut_end(values)))
     return out
 
 
-def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
+def _snap_edges(snapper: _Snapper, edges: GraphEdges, common: dict, transform_of: dict, folder: str,
+                jobs: int | None):
     """Every edge snapped (as _snap_some), in edge order; on ``jobs`` processes (forked: the corpus and common
     poses are shared, not copied) where the platform forks and the graph is large enough to gain from it."""
     global _WORK
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
-    tasks = [edges[k:k + EDGES_PER_TASK] for k in range(0, len(edges), EDGES_PER_TASK)]
+    tasks = [edges.take(slice(k, k + EDGES_PER_TASK)) for k in range(0, len(edges), EDGES_PER_TASK)]
     _WORK = (snapper, common, transform_of, folder)
     try:
         if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
@@ -347,15 +351,14 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
-                 progress, jobs: int | None = None) -> tuple[list, list, list, dict, dict]:
+def _write_clips(snapper: _Snapper, edges: GraphEdges, common: dict, transform_of: dict, keep_failing_cuts: bool,
+                 progress, jobs: int | None = None) -> tuple[list, list, dict, dict]:
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     run_path, fps = snapper.ctx.path, snapper.fps
     tmp_dir = temp_folder(".clips-partial-", run_path)
     try:
         edge_report, written, ends = [], [], {}
-        edges = graph["edges"]
         done = _snap_edges(snapper, edges, common, transform_of, tmp_dir, jobs)
         for row, end in (progress(done, len(edges)) if progress else done):
             written.append({"id": row["edge"], "file": f"clips/{row['edge']}.bvh", "frames": row["frames"],
@@ -370,7 +373,6 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
             raise SnapError(f"no edge of {run_path}/graph.json passes the checks (the first: "
                             f"{next(iter(dropped.values()))}); rerun with --keep-failing-cuts to keep them")
         if dropped:
-            edges = [e for e in edges if e["id"] not in dropped]
             cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
             written = [w for w in written if w["id"] not in dropped]
             edge_report = [r for r in edge_report if r["edge"] not in dropped]
@@ -392,7 +394,7 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
-    return edges, written, edge_report, dropped, checks
+    return written, edge_report, dropped, checks
 
 
 def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = False, jobs: int | None = None) -> dict:
@@ -407,10 +409,11 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
     with stage_lock(run_path, command or "stmcl snap"):  # no other stage writes RUN meanwhile
         ctx = RunContext.of(run)
         graph = ctx.graph()
+        edges = GraphEdges.from_rows(graph["edges"])
         snapper = _Snapper(ctx)
         common, transform_of, hub_report = snapper.common_poses(graph["hubs"])
-        edges, written, edge_report, dropped, checks = _write_clips(snapper, graph, common, transform_of,
-                                                                    keep_failing_cuts, progress, jobs)
+        written, edge_report, dropped, checks = _write_clips(snapper, edges, common, transform_of, keep_failing_cuts,
+                                                             progress, jobs)
         if dropped:
             _drop_edges(graph, dropped, edges, ctx.corpus.frames)
         names = snapper.sk.names
