@@ -58,7 +58,7 @@ def shape_table(run, clips=None) -> None:
     from stmcl.stages.synth import SynthOptions, load_graph, shape_paths, synth
 
     g = load_graph(run, clips)
-    print(f"\n{run}{' --clips ' + clips if clips else ''}: {len(g.hubs)} hubs, {len(g.edge_ids)} edges, body "
+    print(f"\n{run}{' --clips ' + clips if clips else ''}: {len(g.hubs)} hubs, {len(g.edges)} edges, body "
           f"height {g.height:.1f}")
     print(f"{'path':<14} {'length':>7} {'reached':>8} {'left':>6} {'mean %':>7} {'max %':>6} {'path max %':>10} "
           f"{'motion s':>8} {'plan s/10 s':>11}")
@@ -83,7 +83,7 @@ def main(argv):
         t = time.perf_counter()
         g = load_graph(run)
         load = time.perf_counter() - t
-        print(f"graph: {len(g.hubs)} hubs, {len(g.edge_ids)} edges; typical speed {g.typical_speed:.1f} units/s; "
+        print(f"graph: {len(g.hubs)} hubs, {len(g.edges)} edges; typical speed {g.typical_speed:.1f} units/s; "
               f"load {load:.2f} s")
         import scipy.spatial  # noqa: F401  (an import, not planning: path_progress uses its KD-tree)
 

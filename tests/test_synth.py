@@ -162,7 +162,7 @@ def test_walk_avoids_repeating_edges(fake_run):
     walk = plan_random_walk(g, 40.0, seed=1)
     used = {}
     for e in walk.edges:
-        hub = int(g.src[e])
+        hub = int(g.edges.source[e])
         fresh = [x for x in g.out_edges[hub] if used.get(int(x), 0) < used.get(e, 0)]
         assert not fresh, f"edge {e} repeated while {fresh} at hub {hub} were less used"
         used[e] = used.get(e, 0) + 1
@@ -178,7 +178,7 @@ def test_walk_follows_the_graph_and_lines_up(fake_run):
     walk.frames = None
     xz = root_track(g, synthesize(g, walk))[0]
     for a, b in zip(walk.edges[:-1], walk.edges[1:]):
-        assert g.dst[a] == g.src[b]
+        assert g.edges.target[a] == g.edges.source[b]
     W, pred, last = (0.0, 0.0, 0.0), [], -1
     for e in walk.edges:
         if last >= 0:
@@ -240,7 +240,7 @@ def test_junction_alignment_is_the_direct_one_on_snap_output(snapped_run):
     g = load_graph(snapped_run)
     w = np.full(len(g.body), 1.0 / len(g.body))
     junctions = 0
-    for n in range(len(g.edge_ids)):
+    for n in range(len(g.edges)):
         nxt = g.succ[n]
         last = np.broadcast_to(g.positions[n][-1, g.body], (len(nxt), len(g.body), 3))
         first = np.stack([g.positions[k][0, g.body] for k in nxt])
@@ -248,7 +248,7 @@ def test_junction_alignment_is_the_direct_one_on_snap_output(snapped_run):
         turn = np.abs((direct[:, 0] - g.succ_A[n][:, 0] + np.pi) % (2 * np.pi) - np.pi)
         assert turn.max() < 1e-6 and np.abs(direct[:, 1:] - g.succ_A[n][:, 1:]).max() < 1e-6 * g.height, n
         junctions += len(nxt)
-    assert junctions > len(g.edge_ids)
+    assert junctions > len(g.edges)
 
 
 # --- path following, targets, commands ----------------------------------------------------------

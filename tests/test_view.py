@@ -302,7 +302,7 @@ def test_page_decodes_what_synth_plays(browser, example_run, tmp_path):
         tol = 0.5 * data["quantized"][name]["step"] if name in data["quantized"] else 0.0
         assert got.shape == want.shape and np.abs(got - want).max() <= tol + 1e-6 * np.abs(want).max(), name
     g = load_graph(example_run)
-    sample = list(range(0, len(g.edge_ids), max(1, len(g.edge_ids) // 40)))
+    sample = list(range(0, len(g.edges), max(1, len(g.edges) // 40)))
     got = browser.execute_script("return arguments[0].map((e) => window.stmclViewer.data && "
                                  "Array.from({length: arguments[1][e]}, (_, k) => window.stmclViewer.junction(e, k)))",
                                  sample, [len(s) for s in g.succ])  # one round trip for every junction sampled

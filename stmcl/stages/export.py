@@ -58,10 +58,10 @@ def edge_name(row: dict) -> str:
 
 
 def _edge_rows(g: SnappedGraph) -> list[dict]:
-    by_id = {e["id"]: e for e in g.document["edges"]}
-    return [{"id": int(eid), "from": int(g.src[n]), "to": int(g.dst[n]), "clip": by_id[eid]["clip"],
-             "clip_name": by_id[eid].get("clip_name", ""), "start": by_id[eid]["start"], "end": by_id[eid]["end"],
-             "frames": int(g.frames[n]), "animation": n} for n, eid in enumerate(g.edge_ids)]
+    ids, source, target, clip, start, end, _ = g.edges.as_lists()
+    names = g.edges.extra("clip_name", "")
+    return [{"id": ids[n], "from": source[n], "to": target[n], "clip": clip[n], "clip_name": names[n],
+             "start": start[n], "end": end[n], "frames": int(g.frames[n]), "animation": n} for n in range(len(ids))]
 
 
 def write_graph_glb(g: SnappedGraph, path, progress=None) -> dict:
@@ -127,7 +127,7 @@ def write_runtime(g: SnappedGraph, path) -> dict:
                       "sha256": hashlib.sha256(blob).hexdigest(), "arrays": index}}
     atomic_write_text(path, json.dumps(doc, indent=1) + "\n")
     return {"format": "runtime", "file": os.fspath(path), "binary": bin_path, "bytes": len(blob),
-            "edges": len(g.edge_ids), "junctions": int(arrays["next_offsets"][-1])}
+            "edges": len(g.edges), "junctions": int(arrays["next_offsets"][-1])}
 
 
 def run_export(run, outputs: list, clips: str | None = None, progress=None) -> dict:

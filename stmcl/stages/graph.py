@@ -68,12 +68,6 @@ def clip_family(name: str) -> str:
     return "_".join(words).rstrip("0123456789-. ") or name
 
 
-def core_edges(edges: list[dict]) -> list[dict]:
-    """Of graph.json edges, those on the largest strongly connected part of each component the graph kept
-    (:meth:`GraphEdges.strong_core`)."""
-    return GraphEdges.from_rows(edges).strong_core().to_rows()
-
-
 # --- the stage ------------------------------------------------------------------------------
 
 MAX_EDGE_SECONDS = 2.0  # the paper's clips are short: a character is never locked in one clip for long
@@ -183,7 +177,7 @@ class _Pruned:
     """The graph's strongly connected core: hubs and edges kept, and what went (with why)."""
 
     hubs: list[Hub]  # every hub chosen
-    edges: GraphEdges  # every edge along the clips (ids 0 … n−1), ``component``: the one it lies inside (−1: none)
+    edges: GraphEdges  # every edge along the clips (ids 0 … n−1), each ``component`` the one it is inside (or −1)
     too_long: np.ndarray  # per edge: over --max-edge-seconds
     keep: set[int]  # ids of the hubs in the core
     components: list[Component] = field(default_factory=list)  # every component with an edge, default first
@@ -374,8 +368,8 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
                               "end": t, "reason": "too long" if long else
                               "between components" if a in pruned.keep and b in pruned.keep else "not in the core",
                               "component": component if component >= 0 else None}
-                             for (_, a, b, c, s, t, component), long in zip(zip(*lost.as_lists()),
-                                                                             pruned.too_long[~pruned.kept].tolist())],
+                             for _, a, b, c, s, t, component, long in zip(*lost.as_lists(),
+                                                                          pruned.too_long[~pruned.kept].tolist())],
                    "frames_lost": int(lost.frames.sum())},
     }
 
@@ -453,9 +447,11 @@ def export_tables(graph: dict) -> tuple[list[dict], list[dict]]:
     nodes = [{"id": h["id"], "clip": h["medoid"]["clip"], "clip_name": h["medoid"].get("clip_name", ""),
               "frame": h["medoid"]["frame"], "time": round(h["medoid"]["frame"] / fps, 6),
               "members": len(h["members"]), "by_hand": bool(h.get("by_hand", False))} for h in graph["hubs"]]
-    edges = [{"id": e["id"], "source": e["from"], "target": e["to"], "clip": e["clip"],
-              "clip_name": e.get("clip_name", ""), "start": e["start"], "end": e["end"], "seconds": e["seconds"]}
-             for e in graph["edges"]]
+    model = GraphEdges.from_rows(graph["edges"])
+    ids, source, target, clip, start, end, _ = model.as_lists()
+    names, seconds = model.extra("clip_name", ""), model.extra("seconds")
+    edges = [{"id": ids[n], "source": source[n], "target": target[n], "clip": clip[n], "clip_name": names[n],
+              "start": start[n], "end": end[n], "seconds": seconds[n]} for n in range(len(ids))]
     return nodes, edges
 
 
@@ -509,5 +505,5 @@ def export_graph(graph: dict, path) -> str:
     return fmt
 
 
-__all__ = ["GraphError", "GraphOptions", "MAX_EDGE_SECONDS", "core_edges", "export_graph",
+__all__ = ["GraphError", "GraphOptions", "MAX_EDGE_SECONDS", "export_graph",
            "run_graph", "step_seconds", "suggest_hubs"]

@@ -401,7 +401,7 @@ def suggest(sets: MatchSets, count: int, gap: int, min_members: int = 1) -> list
 
 
 def build_edges(hubs: list[Hub], clip_of: np.ndarray, clip_starts: np.ndarray) -> GraphEdges:
-    """Consecutive hub frames along each clip → directed edges (self-loops included), ids 0 … n−1 in frame order."""
+    """Consecutive hub frames along each clip → directed edges (self-loops included), ids 0 … n−1 by frame."""
     hub_of = {}
     for h in hubs:
         for f in h.members:

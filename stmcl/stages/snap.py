@@ -270,7 +270,7 @@ def _drop_edges(graph: dict, dropped: dict, edges: GraphEdges, corpus_frames: in
     graph["pruned"].setdefault("edges", []).extend(
         {"from_original": a, "to_original": b, "clip": c, "clip_name": name, "start": s, "end": t,
          "reason": dropped[eid], "by": "snap"}
-        for (eid, a, b, c, s, t, _), name in zip(zip(*lost.as_lists()), lost.extra("clip_name")))
+        for eid, a, b, c, s, t, _, name in zip(*lost.as_lists(), lost.extra("clip_name")))
     graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + int(lost.frames.sum())
     graph["hubs"] = [h for h in graph["hubs"] if h["id"] in kept_hubs]
     graph["edges"] = kept.to_rows()

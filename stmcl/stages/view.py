@@ -130,11 +130,10 @@ def _hub_members(ctx: RunContext, g, graph: dict) -> tuple[np.ndarray, list[dict
 def _components(graph: dict, g) -> list[dict]:
     """The kept components (graph.json's summary), each with a label and its first edge (an index into the
     page's edges); empty where the graph is one component or names none."""
-    component = {e["id"]: e.get("component") for e in graph["edges"]}
     first: dict[int, int] = {}
-    for n, eid in enumerate(g.edge_ids):
-        if component.get(eid) is not None:
-            first.setdefault(int(component[eid]), n)
+    for n, component in enumerate(g.edges.component.tolist()):
+        if component >= 0:
+            first.setdefault(component, n)
     if len(first) < 2:
         return []
     about = {c["index"]: c for c in graph.get("summary", {}).get("components", [])}
@@ -198,18 +197,15 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
     g = load_graph(ctx)
     graph = g.document
     names = ctx.clip_names
-    by_id = {e["id"]: e for e in graph["edges"]}
     offsets = np.concatenate([[0], np.cumsum(g.frames)]).astype(int)
     edges = []
-    for n, eid in enumerate(g.edge_ids):
-        e = by_id[eid]
-        edges.append({"id": int(eid), "from": int(g.src[n]), "to": int(g.dst[n]), "clip": names[e["clip"]],
-                      "start": int(e["start"]), "end": int(e["end"]), "frames": int(g.frames[n]),
-                      "offset": int(offsets[n]), "seconds": round(float(g.seconds[n]), 6),
-                      "speed": round(float(g.speed[n]), 4), "component": e.get("component"),
+    for n, (eid, a, b, c, s, t, component) in enumerate(zip(*g.edges.as_lists())):
+        edges.append({"id": eid, "from": a, "to": b, "clip": names[c], "start": s, "end": t,
+                      "frames": int(g.frames[n]), "offset": int(offsets[n]), "seconds": round(float(g.seconds[n]), 6),
+                      "speed": round(float(g.speed[n]), 4), "component": component if component >= 0 else None,
                       "arrive": [float(v) for v in g.arrive[n]],
                       "leave": [float(v) for v in g.leave[n]]})
-    heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edge_ids))])
+    heading = np.concatenate([g.local_heading[n] + g.first_frame[n][0] for n in range(len(g.edges))])
     positions = np.concatenate(g.positions)
     members, hubs = _hub_members(ctx, g, graph)
     clip_edges: dict[str, list[int]] = {}
@@ -237,7 +233,7 @@ def view_data(run, motions=()) -> tuple[dict, dict]:
         "joints": list(g.skeleton.names), "parents": g.skeleton.parents.tolist(), "root": int(g.motion_root),
         "body": [int(j) for j in g.body],  # joints a floor transform moves (static helpers above the root are not drawn)
         "floor_y": floor_y, "edges": edges, "hubs": hubs, "clips": clips,
-        "components": _components(graph, g), "start_edge": int(np.argmax(g.src == g.moving_start_hub())),
+        "components": _components(graph, g), "start_edge": int(np.argmax(g.edges.source == g.moving_start_hub())),
         "typical_speed": round(g.typical_speed, 4), "motions": motion_meta,
         "overview": _overview(run, manifest),
         "summary": {k: graph.get("summary", {}).get(k) for k in ("hubs", "edges", "coverage")},

@@ -117,7 +117,7 @@ def plan_commands(g: SnappedGraph, commands: dict, duration: float | None = None
     return Walk(edges, floor.identity(), frames), {"choice_times": choice_times, "choice_command": choice_cmd,
                                            "heading": heading, "speed": speed, "duration": end,
                                            "command_times": times,
-                                           "start_hub": int(g.src[edges[0]])}
+                                           "start_hub": int(g.edges.source[edges[0]])}
 
 
 def command_report(g: SnappedGraph, walk: Walk, info: dict, psi: np.ndarray) -> list[dict]:

@@ -13,7 +13,7 @@ from ... import floor
 from ...bvh import Skeleton, read_bvh
 from ...context import RunContext
 from ...corpus import find_motion_root
-from ..graph import core_edges
+from ...graph_model import GraphEdges
 from ...inputs import file_sha256
 from ...run import is_inside
 from ...pose import PoseCodec
@@ -34,9 +34,7 @@ class SnappedGraph:
     forward_axis: np.ndarray  # root-local facing axis
     height: float  # skeleton height (corpus units): vertical extent of the body over the clips
     hubs: list[int]
-    edge_ids: list[int]  # graph.json edge id of edge index i
-    src: np.ndarray  # [E] hub ids
-    dst: np.ndarray
+    edges: GraphEdges  # [E] graph.json's edges by id: edge index i of every array here is edges' i
     frames: np.ndarray  # [E] frames per clip (both hub frames included)
     values: list[np.ndarray]  # per edge, channel values [F, C] as in the clip file
     first_frame: np.ndarray  # [E, 3] F(e, first) as (θ, x, z)
@@ -64,22 +62,20 @@ class SnappedGraph:
         return np.hypot(self.disp[:, 1], self.disp[:, 2]) / np.maximum(self.seconds, 1e-9)
 
     def index_of(self, edge_id: int) -> int:
-        return self._index[edge_id]
+        return self.edges.index_of(edge_id)
 
     def moving_start_hub(self) -> int:
         """The first hub of the component whose edges carry the character farthest (graph.json's ``component``
         of each edge; components never join, so steering needs to start in one that moves): the first hub
         where the graph is one component."""
-        component = {e["id"]: e.get("component") for e in self.document.get("edges", [])}
-        groups = np.array([component.get(eid, -1) if component.get(eid) is not None else -1 for eid in self.edge_ids])
+        groups = self.edges.component
         if len(np.unique(groups)) < 2:
             return int(self.hubs[0])
         travel = {int(c): float(np.sum((self.speed * self.seconds)[groups == c])) for c in np.unique(groups)}
         best = max(travel, key=lambda c: (travel[c], -c))
-        return int(self.src[groups == best].min())
+        return int(self.edges.source[groups == best].min())
 
     def __post_init__(self):
-        self._index = {e: n for n, e in enumerate(self.edge_ids)}
         travel = [float(np.max(np.hypot(*xz.T))) for xz in self.local_xz]
         self.max_travel = max(travel) if travel else 0.0
         moving = self.speed[self.speed > 0.05 * self.height]
@@ -144,20 +140,21 @@ def clips_by_label(clip_names: list[str], labels_file, wanted: str | None) -> tu
                     "clips": len(chosen), "unknown_clips": unknown}
 
 
-def restrict_edges(edges: dict, clip_names: list[str], chosen: set[str], what: str, where: str) -> dict:
+def restrict_edges(edges: GraphEdges, clip_names: list[str], chosen: set[str], what: str, where: str) -> GraphEdges:
     """The edges from the clips named in ``chosen`` (selected by ``what``, for messages), pruned again to
     their largest strongly connected part (hubs stay shared)."""
-    picked = {eid: e for eid, e in edges.items() if clip_names[e["clip"]] in chosen}
-    if not picked:
+    picked = edges.take(np.array([clip_names[c] in chosen for c in edges.clip.tolist()], dtype=bool))
+    if not len(picked):
         raise SynthError(f"{what}: no edge of {where} comes from those clips")
-    kept = {e["id"]: e for e in core_edges(list(picked.values()))}
-    if not kept:
+    kept = picked.strong_core()
+    if not len(kept):
         raise SynthError(f"{what}: the {len(picked)} edges from those clips form no cycle in {where}, so "
                          "a motion on them would get stuck; add clips")
     return kept
 
 
-def _select_edges(ctx: RunContext, edges: dict, clips, labels, label, gfile: str) -> tuple[dict, dict | None]:
+def _select_edges(ctx: RunContext, edges: GraphEdges, clips, labels, label,
+                  gfile: str) -> tuple[GraphEdges, dict | None]:
     """The edges of the clips ``clips`` (name patterns) or ``labels`` pick, pruned to their core; and how."""
     if clips is not None and labels is not None:
         raise SynthError("give --clips or --labels, not both")
@@ -174,12 +171,11 @@ def _select_edges(ctx: RunContext, edges: dict, clips, labels, label, gfile: str
     return edges, None
 
 
-def _read_clips(ctx: RunContext, edges: dict, files: dict, ids: list[int]):
+def _read_clips(ctx: RunContext, edges: GraphEdges, files: dict):
     """The snapped clip of every edge, checked against its edge: skeleton, channel values, FK positions
     and rotations per edge."""
     skeleton, values, positions, rots = None, [], [], []
-    for eid in ids:
-        e = edges[eid]
+    for eid, start, end in zip(edges.ids.tolist(), edges.start.tolist(), edges.end.tolist()):
         if eid not in files:
             raise _not_snapped(ctx.path, f"edge {eid} has no clip in graph.json's 'snap'")
         path = ctx.file(files[eid]["file"])
@@ -193,9 +189,9 @@ def _read_clips(ctx: RunContext, edges: dict, files: dict, ids: list[int]):
             raise SynthError(f"{path}: not the clip snap wrote for edge {eid} (its SHA-256 differs from graph.json's); "
                              f"rerun `stmcl snap {ctx.path}`")
         m = read_bvh(path)
-        want = e["end"] - e["start"] + 1
+        want = end - start + 1
         if m.frames != want:
-            raise SynthError(f"{path}: {m.frames} frames, but edge {eid} spans frames {e['start']}..{e['end']} "
+            raise SynthError(f"{path}: {m.frames} frames, but edge {eid} spans frames {start}..{end} "
                              f"({want}); rerun `stmcl snap {ctx.path}`")
         if abs(m.frame_time * ctx.fps - 1) > 1e-3:
             raise SynthError(f"{path}: frame time {m.frame_time:g} s, but the run is at {ctx.fps:g} fps")
@@ -297,13 +293,13 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     snap = graph.get("snap")  # graph.schema.json: when there, an object with a list of {id, file}
     if snap is None:
         raise _not_snapped(ctx.path, "graph.json has no 'snap' section")
-    edges = {e["id"]: e for e in graph["edges"]}
+    edges = GraphEdges.from_rows(graph["edges"])
     files = {s["id"]: s for s in snap["edges"]}
-    if not edges:
+    if not len(edges):
         raise SynthError(f"{gfile}: the graph has no edges")
     edges, selection = _select_edges(ctx, edges, clips, labels, label, gfile)
-    ids = sorted(edges)
-    skeleton, values, positions, rots = _read_clips(ctx, edges, files, ids)
+    edges = edges.take(np.argsort(edges.ids, kind="stable"))  # by id
+    skeleton, values, positions, rots = _read_clips(ctx, edges, files)
     root = snap.get("motion_root")
     if isinstance(root, bool) or not isinstance(root, int):
         root = find_motion_root(skeleton, positions)
@@ -315,15 +311,15 @@ def load_graph(run, clips: str | None = None, labels=None, label: str | None = N
     height = max(float(np.median([np.ptp(p[:, body, 1], axis=1).max() for p in positions])), 1e-9)
     forward = _facing_axis(positions, rots, root)
     first, inv_first, local_xz, local_heading, disp = _floor_frames(positions, rots, root, forward)
-    src = np.array([edges[i]["from"] for i in ids], dtype=np.int64)
-    dst = np.array([edges[i]["to"] for i in ids], dtype=np.int64)
-    hubs = sorted({int(h) for h in np.concatenate([src, dst])})
-    out_edges = {h: np.nonzero(src == h)[0] for h in hubs}
+    hubs = sorted(set(edges.source.tolist()) | set(edges.target.tolist()))
+    leaving = edges.out_edges()
     for h in hubs:
-        if not len(out_edges[h]):
+        if h not in leaving:
             raise SynthError(f"{gfile}: hub {h} has no edge leaving it; the graph is not strongly connected")
-    succ, succ_M, succ_A, arrive, leave = _junctions(positions, body, first, inv_first, out_edges, src, dst)
-    g = SnappedGraph(ctx.path, ctx.fps, skeleton, mode, int(root), body, forward, height, hubs, ids, src, dst,
+    out_edges = {h: leaving[h] for h in hubs}
+    succ, succ_M, succ_A, arrive, leave = _junctions(positions, body, first, inv_first, out_edges, edges.source,
+                                                     edges.target)
+    g = SnappedGraph(ctx.path, ctx.fps, skeleton, mode, int(root), body, forward, height, hubs, edges,
                      np.array([len(v) for v in values]), values, first, local_xz, local_heading, disp, out_edges,
                      succ, succ_M, succ_A, arrive, leave, positions, selection, graph)
     return g

@@ -212,19 +212,19 @@ class PathSearch:
             if not len(live):
                 break
             Wend = np.stack(floor.compose(tuple(W[live].T), tuple(g.disp[e[live]].T)), -1)
-            key = np.stack([g.dst[e[live]], np.round(Wend[:, 1] / cq), np.round(Wend[:, 2] / cq),
+            key = np.stack([g.edges.target[e[live]], np.round(Wend[:, 1] / cq), np.round(Wend[:, 2] / cq),
                             np.round(_wrap(Wend[:, 0]) / ca), sidx[live] // sbin], -1)
             live = live[_dedup(key, rank[live], len(live))]  # best first, one per key
             crowd = _nth_in_group(sidx[live] // sbin) >= self.per_bin  # a stretch of the path already has its share
             live = live[np.argsort(crowd, kind="stable")]  # those first, then the best of the rest
             keep = live[:self.beam]
-            frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.dst[e[keep]], "parent": p[keep],
+            frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.edges.target[e[keep]], "parent": p[keep],
                         "sidx": sidx[keep], "cost": cost[keep]}
             frontiers.append(frontier)
         edges = goal[1] if goal is not None else (far[2] if far is not None else [])
         return Walk(edges, tuple(W0)), {"levels": levels, "reached_in_search": goal is not None,
                                         "stopped_at_plan_limit": stopped,
-                                        "start_hub": int(g.src[edges[0]]) if edges else None,
+                                        "start_hub": int(g.edges.source[edges[0]]) if edges else None,
                                         "time_cap": round(max_t, 3), "beam": self.beam}
 
 

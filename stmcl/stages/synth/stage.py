@@ -186,7 +186,7 @@ def _plan(g, options: SynthOptions, inputs: dict):
     if mode == "walk":
         assert options.seconds is not None  # _check refused a walk without its length
         walk = plan_random_walk(g, options.seconds, options.seed, start)
-        info["start_hub"] = int(g.src[walk.edges[0]])
+        info["start_hub"] = int(g.edges.source[walk.edges[0]])
     elif mode == "path":
         points = inputs["path"]
         length = float(np.sum(np.hypot(*np.diff(points, axis=0).T)))
@@ -196,7 +196,7 @@ def _plan(g, options: SynthOptions, inputs: dict):
         walk, info = plan_path(g, fpath, start, options.beam, deadline)
         if not walk.edges and info["stopped_at_plan_limit"]:  # no level ran: one edge from the start, cut short
             first = int(g.out_edges[start if start is not None else g.hubs[0]][0])
-            walk, info = Walk([first], walk.start), dict(info, start_hub=int(g.src[first]))
+            walk, info = Walk([first], walk.start), dict(info, start_hub=int(g.edges.source[first]))
         if not walk.edges:
             raise SynthError("the planner found no walk")
     elif mode == "target":
@@ -292,12 +292,12 @@ def _synth(ctx: RunContext, options: SynthOptions, inputs: dict, t_load: float) 
     output, preview, gif = options.output, options.preview, options.gif
     summary = {
         "mode": options.mode, "run": g.run, "duration": _round((motion.frames - 1) / g.fps),
-        "frames": motion.frames, "fps": g.fps, "edges": [g.edge_ids[e] for e in walk.edges],
+        "frames": motion.frames, "fps": g.fps, "edges": [int(g.edges.ids[e]) for e in walk.edges],
         "edge_count": len(walk.edges),
-        "hubs_visited": [int(g.src[walk.edges[0]])] + [int(g.dst[e]) for e in walk.edges],
+        "hubs_visited": [int(g.edges.source[walk.edges[0]])] + [int(g.edges.target[e]) for e in walk.edges],
         "start_hub": info.get("start_hub"), "metrics": metrics,
         "ok": bool(metrics.get("reached_end", True) and metrics.get("reached", True)),
-        "clips": options.clips, "selection": g.selection, "graph_edges_used": len(g.edge_ids),
+        "clips": options.clips, "selection": g.selection, "graph_edges_used": len(g.edges),
         "timings": {"load": _round(t_load), "planning": _round(t_plan, 5), "synthesis": _round(t_syn)},
         "output": os.fspath(output) if output else None,
     }

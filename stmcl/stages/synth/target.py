@@ -79,10 +79,10 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
             + 0.3 * np.abs(_wrap(hnow - bearing)) * np.minimum(1, dend[live] / g.height)
         if want_h is not None:
             f = f + 0.3 * np.abs(_wrap(hnow - want_h)) * np.maximum(0, 1 - dend[live] / (2 * g.height))
-        key = np.stack([g.dst[e[live]], np.round(W[live, 1] / q), np.round(W[live, 2] / q),
+        key = np.stack([g.edges.target[e[live]], np.round(W[live, 1] / q), np.round(W[live, 2] / q),
                         np.round(_wrap(W[live, 0]) / np.radians(8))], -1)
         keep = live[_dedup(key, f, beam)]
-        frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.dst[e[keep]], "parent": p[keep]}
+        frontier = {"last": e[keep], "W": W[keep], "t": t[keep], "hub": g.edges.target[e[keep]], "parent": p[keep]}
         frontiers.append(frontier)
     found = goal_walk is not None
     # neither: no level ran (--plan-limit was over before the first), so the start pose, one frame
@@ -90,14 +90,14 @@ def plan_target(g: SnappedGraph, target, heading_deg=None, start: int | None = N
     frames = walk_frames(g, seq[:-1]) + col if len(seq) > 1 else col + 1
     return Walk(seq, floor.identity(), max(int(frames), 1)), {
         "reached": found, "tolerance": tol, "heading_tolerance_deg": heading_tolerance_deg,
-        "start_hub": int(g.src[seq[0]]), "time_cap": round(max_t, 3), "levels": levels,
+        "start_hub": int(g.edges.source[seq[0]]), "time_cap": round(max_t, 3), "levels": levels,
         "stopped_at_plan_limit": stopped}
 
 
 def _padded_tracks(g: SnappedGraph):
     """Every edge's root track (x, z and heading in its start frame) padded with its last frame to the longest
     edge's length, and which frames are real: [E, Fmax, 2], [E, Fmax], [E, Fmax] bool."""
-    Fmax, E = int(g.frames.max()), len(g.edge_ids)
+    Fmax, E = int(g.frames.max()), len(g.edges)
     lxz, lh, lok = np.zeros((E, Fmax, 2)), np.zeros((E, Fmax)), np.zeros((E, Fmax), dtype=bool)
     for e in range(E):
         f = g.frames[e]

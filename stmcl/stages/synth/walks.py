@@ -35,7 +35,7 @@ def placements(g: SnappedGraph, walk: Walk) -> list[tuple]:
     for a, b in zip(walk.edges[:-1], walk.edges[1:]):
         k = int(np.nonzero(g.succ[a] == b)[0][0]) if np.any(g.succ[a] == b) else None
         if k is None:
-            raise SynthError(f"edge {g.edge_ids[b]} does not start where edge {g.edge_ids[a]} ends")
+            raise SynthError(f"edge {g.edges.ids[b]} does not start where edge {g.edges.ids[a]} ends")
         P = floor.compose(P, tuple(g.succ_A[a][k]))
         out.append(P)
     return out
@@ -96,7 +96,7 @@ def plan_random_walk(g: SnappedGraph, seconds: float, seed: int = 0, start: int 
     rng = np.random.default_rng(seed)
     hub = _start_hub(g, start) if start is not None else g.hubs[int(rng.integers(len(g.hubs)))]
     want = int(round(seconds * g.fps)) + 1
-    used = np.zeros(len(g.edge_ids), dtype=np.int64)
+    used = np.zeros(len(g.edges), dtype=np.int64)
     edges: list[int] = []
     frames = 1
     while frames < want or not edges:  # one edge at least, however short the duration
@@ -106,5 +106,5 @@ def plan_random_walk(g: SnappedGraph, seconds: float, seed: int = 0, start: int 
         used[e] += 1
         edges.append(e)
         frames += int(g.frames[e]) - 1
-        hub = int(g.dst[e])
+        hub = int(g.edges.target[e])
     return Walk(edges, floor.identity(), want)
