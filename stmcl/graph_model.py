@@ -8,9 +8,9 @@ A leaf module (numpy; scipy inside the one function that needs it).
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Iterable
 
 import numpy as np
 
@@ -32,13 +32,13 @@ class Component:
         return (self.frames, len(self.hubs), len(self.edges), -min(self.hubs))
 
 
-def _by_hub(hubs: np.ndarray) -> dict[int, np.ndarray]:
-    """Hub → the indices (in edge order) of the edges whose entry in ``hubs`` is that hub; hubs by id."""
-    if not len(hubs):
+def _where_each(values: np.ndarray) -> dict[int, np.ndarray]:
+    """Each value (ascending) → the indices where ``values`` holds it, ascending: one sort, not a scan per value."""
+    if not len(values):
         return {}
-    order = np.argsort(hubs, kind="stable")
-    bounds = np.flatnonzero(np.diff(hubs[order])) + 1
-    return dict(zip(hubs[order][np.r_[0, bounds]].tolist(), np.split(order, bounds)))
+    order = np.argsort(values, kind="stable")
+    bounds = np.flatnonzero(np.diff(values[order])) + 1
+    return dict(zip(values[order][np.r_[0, bounds]].tolist(), np.split(order, bounds)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -129,11 +129,11 @@ class GraphEdges:
 
     def out_edges(self) -> dict[int, np.ndarray]:
         """Hub → the indices of the edges leaving it, in edge order (only hubs some edge leaves)."""
-        return _by_hub(self.source)
+        return _where_each(self.source)
 
     def in_edges(self) -> dict[int, np.ndarray]:
         """Hub → the indices of the edges arriving at it, in edge order (only hubs some edge reaches)."""
-        return _by_hub(self.target)
+        return _where_each(self.target)
 
     def strong_components(self, hub_count: int) -> list[Component]:
         """Every strongly connected component that has an edge inside, the default one first (``Component.key``)."""
@@ -149,7 +149,7 @@ class GraphEdges:
         for hub, label in enumerate(labels.tolist()):
             hubs_of.setdefault(label, []).append(hub)
         found = []
-        for label, at in _by_hub(labels[self.source[inside]]).items():  # at: indices into inside
+        for label, at in _where_each(labels[self.source[inside]]).items():  # at: indices into inside
             k = inside[at]
             found.append(Component(frozenset(hubs_of[label]), tuple(self.ids[k].tolist()), int(self.frames[k].sum())))
         return sorted(found, key=lambda c: c.key, reverse=True)
