@@ -33,7 +33,7 @@ from ..contacts import ContactModel, find_legs, planted_joints
 from ..context import RunContext
 from .cuts import edges_failing_c1, junction_cuts, junction_checks
 from .footplants import BLEND_FRAMES, clean_feet, foot_skate, plant_shift
-from .graph import core_edges
+from ..graph_model import GraphEdges
 from ..inputs import file_sha256
 from ..lock import stage_lock
 from ..pose import PoseCodec, PoseDelta, PoseParts, apply_floor_transform
@@ -202,17 +202,19 @@ class _Snapper:
                            "max_joint_move_fraction_of_height": round(moved / self.height, 5)})
         return common, transform_of, report
 
-    def snap(self, edges: list[dict], common: dict, transform_of: dict) -> list[tuple[np.ndarray, dict]]:
+    def snap(self, edges: GraphEdges, common: dict, transform_of: dict) -> list[tuple[np.ndarray, dict]]:
         """Per edge its channel values, snapped to its hubs' common poses and foot-cleaned, and its report row.
         The edges' encodes and FKs are batched (:meth:`encoded`); the rest is per edge."""
-        originals = [self.clip_parts(e["clip"]).frames(slice(e["start"], e["end"] + 1)) for e in edges]
+        ids, sources, targets, clips, starts, ends_at, _ = edges.as_lists()
+        spans = list(zip(sources, targets, clips, starts, ends_at))
+        originals = [self.clip_parts(c).frames(slice(s, t + 1)) for _, _, c, s, t in spans]
         raw_pos = [pos for _, pos, _ in self.encoded(originals)]
         planted = [planted_joints(pos, self.legs, self.model, self.fps) for pos in raw_pos]
-        ends = [self._hub_ends(e, common, transform_of) for e in edges]  # per edge: (here, neighbour) at each end
+        ends = [self._hub_ends(span, common, transform_of) for span in spans]  # per edge: (here, neighbour) at each end
         here_pos = self.encoded([PoseParts.stacked([here for here, _ in two]) for two in ends], apart=True)
         snapped = []
-        for e, original, two, (_, heres, _), pos, feet in zip(edges, originals, ends, here_pos, raw_pos, planted):
-            n = e["end"] - e["start"]
+        for original, two, (_, heres, _), pos, feet in zip(originals, ends, here_pos, raw_pos, planted):
+            n = len(original.root_pos) - 1
             shifted = []
             for (here, neighbour), here_at, k, near in zip(two, heres, (0, n), (slice(0, 3), slice(max(n - 2, 0), n + 1))):
                 # the feet planted by the hub (its frame and the two next to it inside the edge) stay put
@@ -226,24 +228,24 @@ class _Snapper:
                                            fk=(pos, rot))
                                 for parts, feet, (_, pos, rot) in zip(snapped, planted, displaced)])
         out = []
-        for e, pos, feet, (snapped_values, before, _), (values, after, _) in zip(edges, raw_pos, planted, displaced, cleaned):
+        for eid, pos, feet, (snapped_values, before, _), (values, after, _) in zip(ids, raw_pos, planted, displaced, cleaned):
             skate_before, skate_after = foot_skate(before, feet), foot_skate(after, feet)
             fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
             if fallback:
                 values, skate_after = snapped_values, skate_before
-            out.append((values, {"edge": e["id"], "frames": int(e["end"] - e["start"] + 1),
+            out.append((values, {"edge": eid, "frames": len(values),
                                  "foot_skate_original": round(foot_skate(pos, feet), 4),
                                  "foot_skate_before_cleanup": round(skate_before, 4),
                                  "foot_skate_after_cleanup": round(skate_after, 4),
                                  "cleanup": "fallback: as displaced" if fallback else "applied"}))
         return out
 
-    def _hub_ends(self, e: dict, common: dict, transform_of: dict) -> list[tuple[PoseParts, PoseParts]]:
-        """Edge e's hubs' common poses placed at its first and last frame, each with its neighbour frame inside
-        the edge, with the clip's helper channels of those frames."""
-        c, s, t = e["clip"], e["start"], e["end"]
+    def _hub_ends(self, span: tuple, common: dict, transform_of: dict) -> list[tuple[PoseParts, PoseParts]]:
+        """An edge's hubs' common poses placed at its first and last frame, each with its neighbour frame inside
+        the edge, with the clip's helper channels of those frames. ``span``: (from, to, clip, start, end)."""
+        source, target, c, s, t = span
         out = []
-        for hub_id, frame, direction in ((e["from"], s, +1), (e["to"], t, -1)):
+        for hub_id, frame, direction in ((source, s, +1), (target, t, -1)):
             here, neighbour = common[hub_id].placed(transform_of[(hub_id, c, frame)], "next" if direction > 0 else "prev")
             out.append((_with_helpers(here, self.clip_parts(c), frame),
                         _with_helpers(neighbour, self.clip_parts(c), frame + direction)))
@@ -288,36 +290,37 @@ def skate_checks(edge_report: list[dict], height: float, fps: float) -> dict:
             "edges_cleanup_fallback": sum(r["cleanup"] != "applied" for r in edge_report)}
 
 
-def _drop_edges(graph: dict, dropped: dict, edges: list, corpus_frames: int) -> None:
-    """graph.json without the edges snap dropped (and the hubs left without any): listed among the pruned."""
-    kept_hubs = {e["from"] for e in edges} | {e["to"] for e in edges}
-    lost = [e for e in graph["edges"] if e["id"] in dropped]
+def _drop_edges(graph: dict, dropped: dict, edges: GraphEdges, corpus_frames: int) -> None:
+    """graph.json without the edges snap dropped (and the hubs left without any): listed among the pruned.
+    ``edges``: graph.json's edges as read."""
+    lost, kept = edges.take(edges.id_mask(dropped)), edges.without(dropped)
+    kept_hubs = set(kept.source.tolist()) | set(kept.target.tolist())
     graph["pruned"].setdefault("edges", []).extend(
-        {"from_original": e["from"], "to_original": e["to"], "clip": e["clip"], "clip_name": e.get("clip_name"),
-         "start": e["start"], "end": e["end"], "reason": dropped[e["id"]], "by": "snap"} for e in lost)
-    graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + sum(e["end"] - e["start"] for e in lost)
+        {"from_original": a, "to_original": b, "clip": c, "clip_name": name, "start": s, "end": t,
+         "reason": dropped[eid], "by": "snap"}
+        for eid, a, b, c, s, t, _, name in zip(*lost.as_lists(), lost.extra("clip_name")))
+    graph["pruned"]["frames_lost"] = graph["pruned"].get("frames_lost", 0) + int(lost.frames.sum())
     graph["hubs"] = [h for h in graph["hubs"] if h["id"] in kept_hubs]
-    graph["edges"] = edges
+    graph["edges"] = kept.to_rows()
     graph.setdefault("summary", {}).update({
-        "hubs": len(graph["hubs"]), "edges": len(edges),
-        "coverage": round(sum(e["end"] - e["start"] for e in edges) / corpus_frames, 6),
-        "self_loops": sum(1 for e in edges if e["from"] == e["to"]),
+        "hubs": len(graph["hubs"]), "edges": len(kept),
+        "coverage": round(int(kept.frames.sum()) / corpus_frames, 6),
+        "self_loops": int(np.sum(kept.source == kept.target)),
         "edges_dropped_by_snap": len(dropped)})
 
 
-def _failing_edges(cuts: list[dict], edges: list, edge_report: list[dict], c1_limit: float,
+def _failing_edges(cuts: list[dict], edges: GraphEdges, edge_report: list[dict], c1_limit: float,
                    skate_limit: float) -> dict[int, str]:
     """The edges to drop, and why: those whose feet still skate over the bound, then those whose cuts stay over
     the C1 bound (:func:`edges_failing_c1`), then those no longer on a cycle of their component."""
     dropped = edges_skating(edge_report, skate_limit)
-    left = [e for e in edges if e["id"] not in dropped]
     cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
     dropped.update(edges_failing_c1(cuts, c1_limit))
-    left = [e for e in left if e["id"] not in dropped]
-    core = {e["id"] for e in core_edges(left)}
-    for e in left:
-        if e["id"] not in core:
-            dropped[e["id"]] = "not in the strongly connected core once the edges failing a check were dropped"
+    left = edges.without(dropped)
+    core = set(left.strong_core().ids.tolist())
+    for eid in left.ids.tolist():
+        if eid not in core:
+            dropped[eid] = "not in the strongly connected core once the edges failing a check were dropped"
     return dropped
 
 
@@ -335,23 +338,25 @@ def default_jobs() -> int:
 _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what forked workers inherit
 
 
-def _snap_some(edges: list[dict]) -> list[tuple[dict, np.ndarray]]:
+def _snap_some(edges: GraphEdges) -> list[tuple[dict, np.ndarray]]:
     """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
     assert _WORK is not None  # _snap_edges set it before the first call
     snapper, common, transform_of, folder = _WORK
     snapped = snapper.snap(edges, common, transform_of)
-    for e, (values, _) in zip(edges, snapped):
+    for values, row in snapped:
         # not fsynced one by one: the folder is synced once, then renamed into place (_write_clips)
-        write_bvh(os.path.join(folder, f"{e['id']}.bvh"), Motion(snapper.sk, 1.0 / snapper.fps, values), fsync=False)
+        write_bvh(os.path.join(folder, f"{row['edge']}.bvh"), Motion(snapper.sk, 1.0 / snapper.fps, values),
+                  fsync=False)
     return [(row, end) for (_, row), end in zip(snapped, snapper.cut_ends([values for values, _ in snapped]))]
 
 
-def _snap_edges(snapper: _Snapper, edges: list, common: dict, transform_of: dict, folder: str, jobs: int | None):
+def _snap_edges(snapper: _Snapper, edges: GraphEdges, common: dict, transform_of: dict, folder: str,
+                jobs: int | None):
     """Every edge snapped (as _snap_some), in edge order; on ``jobs`` processes (forked: the corpus and common
     poses are shared, not copied) where the platform forks and the graph is large enough to gain from it."""
     global _WORK
     jobs = default_jobs() if jobs is None else max(1, int(jobs))
-    tasks = [edges[k:k + EDGES_PER_TASK] for k in range(0, len(edges), EDGES_PER_TASK)]
+    tasks = [edges.take(slice(k, k + EDGES_PER_TASK)) for k in range(0, len(edges), EDGES_PER_TASK)]
     _WORK = (snapper, common, transform_of, folder)
     try:
         if jobs == 1 or len(tasks) < 2 or "fork" not in multiprocessing.get_all_start_methods():
@@ -372,15 +377,14 @@ def _quiet_worker() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
-def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dict, keep_failing_cuts: bool,
-                 progress, jobs: int | None = None) -> tuple[list, list, list, dict, dict]:
+def _write_clips(snapper: _Snapper, edges: GraphEdges, common: dict, transform_of: dict, keep_failing_cuts: bool,
+                 progress, jobs: int | None = None) -> tuple[list, list, dict, dict]:
     """Every edge snapped into RUN/clips/<id>.bvh (all or none: a partial folder renamed when complete),
     measured at its cuts on the files as written; edges whose cuts stay over the C1 bound are dropped."""
     run_path, fps = snapper.ctx.path, snapper.fps
     tmp_dir = temp_folder(".clips-partial-", run_path)
     try:
         edge_report, written, ends = [], [], {}
-        edges = graph["edges"]
         done = _snap_edges(snapper, edges, common, transform_of, tmp_dir, jobs)
         for row, end in (progress(done, len(edges)) if progress else done):
             written.append({"id": row["edge"], "file": f"clips/{row['edge']}.bvh", "frames": row["frames"],
@@ -395,7 +399,6 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
             raise SnapError(f"no edge of {run_path}/graph.json passes the checks (the first: "
                             f"{next(iter(dropped.values()))}); rerun with --keep-failing-cuts to keep them")
         if dropped:
-            edges = [e for e in edges if e["id"] not in dropped]
             cuts = [c for c in cuts if c["in_edge"] not in dropped and c["out_edge"] not in dropped]
             written = [w for w in written if w["id"] not in dropped]
             edge_report = [r for r in edge_report if r["edge"] not in dropped]
@@ -417,7 +420,7 @@ def _write_clips(snapper: _Snapper, graph: dict, common: dict, transform_of: dic
     except BaseException:
         shutil.rmtree(tmp_dir, ignore_errors=True)
         raise
-    return edges, written, edge_report, dropped, checks
+    return written, edge_report, dropped, checks
 
 
 def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = False, jobs: int | None = None) -> dict:
@@ -432,10 +435,11 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
     with stage_lock(run_path, command or "stmcl snap"):  # no other stage writes RUN meanwhile
         ctx = RunContext.of(run)
         graph = ctx.graph()
+        edges = GraphEdges.from_rows(graph["edges"])
         snapper = _Snapper(ctx)
         common, transform_of, hub_report = snapper.common_poses(graph["hubs"])
-        edges, written, edge_report, dropped, checks = _write_clips(snapper, graph, common, transform_of,
-                                                                    keep_failing_cuts, progress, jobs)
+        written, edge_report, dropped, checks = _write_clips(snapper, edges, common, transform_of, keep_failing_cuts,
+                                                             progress, jobs)
         if dropped:
             _drop_edges(graph, dropped, edges, ctx.corpus.frames)
         names = snapper.sk.names
