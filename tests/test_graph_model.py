@@ -92,6 +92,7 @@ def test_strong_core_against_brute_force(seed):
 def test_a_real_run(example_run):
     """The example run's graph.json: its rows round-trip to the byte, it is its own core, and the model's
     lookups agree with the rows."""
+    from stmcl.stages.graph import export_tables
     from stmcl.stages.synth import load_graph
 
     graph = json.loads((example_run / "graph.json").read_text())
@@ -103,6 +104,9 @@ def test_a_real_run(example_run):
         assert edges.index_of(row["id"]) == k and int(edges.frames[k]) == row["end"] - row["start"]
     leaving = {h: edges.ids[k].tolist() for h, k in edges.out_edges().items()}
     assert leaving == {h["id"]: [e["id"] for e in graph["edges"] if e["from"] == h["id"]] for h in graph["hubs"]}
+    _, tables = export_tables(graph)  # GraphML's edges: a row without seconds gets them as the graph stage wrote
+    assert export_tables(dict(graph, edges=[{k: v for k, v in e.items() if k != "seconds"} for e in graph["edges"]]))[1] \
+        == tables
     g = load_graph(example_run)  # synth's graph holds the same edges, by id
     assert g.edges.to_rows() == sorted(graph["edges"], key=lambda e: e["id"])
     assert {h: g.edges.ids[k].tolist() for h, k in g.out_edges.items()} == leaving

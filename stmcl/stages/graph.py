@@ -449,9 +449,11 @@ def export_tables(graph: dict) -> tuple[list[dict], list[dict]]:
               "members": len(h["members"]), "by_hand": bool(h.get("by_hand", False))} for h in graph["hubs"]]
     model = GraphEdges.from_rows(graph["edges"])
     ids, source, target, clip, start, end, _ = model.as_lists()
-    names, seconds = model.extra("clip_name", ""), model.extra("seconds")
+    names, seconds = model.extra("clip_name", ""), model.extra("seconds")  # a row without seconds: as graph writes it
     edges = [{"id": ids[n], "source": source[n], "target": target[n], "clip": clip[n], "clip_name": names[n],
-              "start": start[n], "end": end[n], "seconds": seconds[n]} for n in range(len(ids))]
+              "start": start[n], "end": end[n],
+              "seconds": round((end[n] - start[n]) / fps, 6) if seconds[n] is None else seconds[n]}
+             for n in range(len(ids))]
     return nodes, edges
 
 
