@@ -214,21 +214,16 @@ class _Snapper:
         here_pos = self.encoded([PoseParts.stacked([here for here, _ in two]) for two in ends], apart=True)
         snapped = []
         for original, two, (_, heres, _), pos, feet in zip(originals, ends, here_pos, raw_pos, planted):
-            n = len(original.root_pos) - 1
-            shifted = []
-            for (here, neighbour), here_at, k, near in zip(two, heres, (0, n), (slice(0, 3), slice(max(n - 2, 0), n + 1))):
-                # the feet planted by the hub (its frame and the two next to it inside the edge) stay put
-                shift = plant_shift(here_at, pos[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
-                                                      for side, joints in feet.items()})
-                shifted.append(tuple(apply_floor_transform(p, 0.0, shift[0], shift[1]) for p in (here, neighbour)))
-            snapped.append(snap_edge(original, shifted[0], shifted[1], self.fps, self.ctx.window))
+            start, end = _shifted_to_plants(two, heres, pos, feet)
+            snapped.append(snap_edge(original, start, end, self.fps, self.ctx.window))
         displaced = self.encoded(snapped)
         # the hub frames are the common pose exactly: the cleanup leaves them alone
         cleaned = self.encoded([clean_feet(self.codec, parts, self.legs, feet, protect=(0, len(parts.root_pos) - 1),
                                            fk=(pos, rot))
                                 for parts, feet, (_, pos, rot) in zip(snapped, planted, displaced)])
         out = []
-        for eid, pos, feet, (snapped_values, before, _), (values, after, _) in zip(ids, raw_pos, planted, displaced, cleaned):
+        for eid, pos, feet, (snapped_values, before, _), (values, after, _) in zip(ids, raw_pos, planted, displaced,
+                                                                                   cleaned):
             skate_before, skate_after = foot_skate(before, feet), foot_skate(after, feet)
             fallback = skate_after > skate_before  # the cleanup never makes a clip worse: keep it as displaced
             if fallback:
@@ -246,7 +241,8 @@ class _Snapper:
         source, target, c, s, t = span
         out = []
         for hub_id, frame, direction in ((source, s, +1), (target, t, -1)):
-            here, neighbour = common[hub_id].placed(transform_of[(hub_id, c, frame)], "next" if direction > 0 else "prev")
+            side = "next" if direction > 0 else "prev"  # the neighbour frame inside the edge
+            here, neighbour = common[hub_id].placed(transform_of[(hub_id, c, frame)], side)
             out.append((_with_helpers(here, self.clip_parts(c), frame),
                         _with_helpers(neighbour, self.clip_parts(c), frame + direction)))
         return out
@@ -456,6 +452,20 @@ def run_snap(run, command: str = "", progress=None, keep_failing_cuts: bool = Fa
             "graph": {"hubs": len(graph["hubs"]), "edges": len(graph["edges"]),
                       "coverage": graph.get("summary", {}).get("coverage")},
             "seconds": round(time.perf_counter() - t0, 3)}
+
+
+def _shifted_to_plants(ends: list, here_positions: np.ndarray, positions: np.ndarray, planted: dict) -> list[tuple]:
+    """An edge's two ends (here, neighbour), each slid on the floor so that the feet its hub plants (at its frame
+    and the two next to it inside the edge) stay where the clip has them (:func:`plant_shift`).
+    ``here_positions``: the two common poses' joint positions; ``positions``: the clip's over the edge."""
+    n = len(positions) - 1
+    out = []
+    nearby = (slice(0, 3), slice(max(n - 2, 0), n + 1))
+    for (here, neighbour), here_at, k, near in zip(ends, here_positions, (0, n), nearby):
+        shift = plant_shift(here_at, positions[k], {side: {j: bool(m[near].any()) for j, m in joints.items()}
+                                                    for side, joints in planted.items()})
+        out.append(tuple(apply_floor_transform(p, 0.0, shift[0], shift[1]) for p in (here, neighbour)))
+    return out
 
 
 def _with_helpers(one: PoseParts, clip: PoseParts, frame: int) -> PoseParts:
