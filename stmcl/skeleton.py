@@ -164,10 +164,12 @@ def quat_from_matrix(m: np.ndarray) -> np.ndarray:
     cand[..., 1, 1] = 1 + 2 * m[..., 0, 0] - t
     cand[..., 2, 2] = 1 + 2 * m[..., 1, 1] - t
     cand[..., 3, 3] = 1 + 2 * m[..., 2, 2] - t
-    for (r, c), (i, j, k, l) in {(0, 1): (2, 1, 1, 2), (0, 2): (0, 2, 2, 0), (0, 3): (1, 0, 0, 1)}.items():
-        cand[..., r, c] = cand[..., c, r] = m[..., i, j] - m[..., k, l]  # w-row: differences
-    for (r, c), (i, j, k, l) in {(1, 2): (0, 1, 1, 0), (1, 3): (0, 2, 2, 0), (2, 3): (1, 2, 2, 1)}.items():
-        cand[..., r, c] = cand[..., c, r] = m[..., i, j] + m[..., k, l]  # the others: sums
+    cand[..., 0, 1] = cand[..., 1, 0] = m[..., 2, 1] - m[..., 1, 2]  # symmetric: differences in w's row
+    cand[..., 0, 2] = cand[..., 2, 0] = m[..., 0, 2] - m[..., 2, 0]
+    cand[..., 0, 3] = cand[..., 3, 0] = m[..., 1, 0] - m[..., 0, 1]
+    cand[..., 1, 2] = cand[..., 2, 1] = m[..., 0, 1] + m[..., 1, 0]  # sums in the others
+    cand[..., 1, 3] = cand[..., 3, 1] = m[..., 0, 2] + m[..., 2, 0]
+    cand[..., 2, 3] = cand[..., 3, 2] = m[..., 1, 2] + m[..., 2, 1]
     best = np.argmax(np.diagonal(cand, axis1=-2, axis2=-1), axis=-1)
     q = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
     q = q / np.linalg.norm(q, axis=-1, keepdims=True)

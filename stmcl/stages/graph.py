@@ -15,6 +15,7 @@ import logging
 import os
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import numpy as np
 
@@ -201,7 +202,7 @@ class _Pruned:
     def lost_edges(self) -> GraphEdges:
         return self.edges.take(~self.kept)
 
-    @property
+    @cached_property
     def written_edges(self) -> GraphEdges:
         """The kept edges as graph.json numbers them: ids 0 … n−1 in order, hubs by their graph.json ids."""
         kept = self.kept_edges
@@ -339,6 +340,11 @@ def _hub_json(ctx: RunContext, h: Hub, hid, contacts, keep_outliers: bool) -> di
                          for f, d, why in h.outliers]}
 
 
+def edge_seconds(frames: int, fps: float) -> float:
+    """An edge's length as graph.json's ``seconds`` holds it."""
+    return round(frames / fps, 6)
+
+
 def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, options: GraphOptions,
                 motion_bound: float, command: str) -> dict:
     new_id, fps, names = pruned.new_id, ctx.fps, ctx.clip_names
@@ -360,7 +366,7 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
                  for h in pruned.kept_hubs],
         # graph.json's edge rows: the model's fields with the clip's name and seconds beside them
         "edges": [{"id": i, "from": a, "to": b, "clip": c, "clip_name": names[c], "start": s, "end": t,
-                   "seconds": round((t - s) / fps, 6), "component": component}
+                   "seconds": edge_seconds(t - s, fps), "component": component}
                   for i, a, b, c, s, t, component in zip(*written.as_lists())],
         "pruned": {"hubs": [dict(_hub_json(ctx, h, None, contacts, options.keep_outliers), id=None, original_id=h.id)
                             for h in pruned.hubs if h.id not in pruned.keep],
@@ -372,7 +378,6 @@ def _graph_json(ctx: RunContext, pruned: _Pruned, summary: dict, contacts, optio
                                                                           pruned.too_long[~pruned.kept].tolist())],
                    "frames_lost": int(lost.frames.sum())},
     }
-
 
 
 def _draw(ctx: RunContext, pruned: _Pruned, summary: dict) -> None:
@@ -452,7 +457,7 @@ def export_tables(graph: dict) -> tuple[list[dict], list[dict]]:
     names, seconds = model.extra("clip_name", ""), model.extra("seconds")  # a row without seconds: as graph writes it
     edges = [{"id": ids[n], "source": source[n], "target": target[n], "clip": clip[n], "clip_name": names[n],
               "start": start[n], "end": end[n],
-              "seconds": round((end[n] - start[n]) / fps, 6) if seconds[n] is None else seconds[n]}
+              "seconds": edge_seconds(end[n] - start[n], fps) if seconds[n] is None else seconds[n]}
              for n in range(len(ids))]
     return nodes, edges
 

@@ -66,9 +66,10 @@ class CommonPose:
         """The members' mean velocity at the hub, per frame: (next − prev) / 2."""
         return self.next.minus(self.prev).times(0.5)
 
-    def placed(self, transform, neighbour: str) -> tuple[PoseParts, PoseParts]:
-        """T × F_S and T × its ``neighbour`` ("prev" or "next") for transform = (θ, x0, z0)."""
-        return apply_floor_transform(self.parts, *transform), apply_floor_transform(getattr(self, neighbour), *transform)
+    def placed(self, transform, step: int) -> tuple[PoseParts, PoseParts]:
+        """T × F_S and T × its neighbour frame (``step`` +1: next, −1: prev) for transform = (θ, x0, z0)."""
+        neighbour = self.next if step > 0 else self.prev
+        return apply_floor_transform(self.parts, *transform), apply_floor_transform(neighbour, *transform)
 
     def to_json(self, names) -> dict:
         p = self.parts
@@ -88,8 +89,8 @@ def common_pose(member_parts: list[PoseParts], member_frames: list[int], transfo
     theta, x0, z0 = (np.array(v, dtype=np.float64) for v in zip(*transforms))
     out = []
     for step in (-1, 0, 1):  # all members placed in one call (each frame's bits as alone), then averaged
-        placed = apply_floor_transform(PoseParts.stacked([p.neighbour(t, step) for p, t in zip(member_parts, member_frames)]),
-                                       theta, x0, z0)
+        frames = PoseParts.stacked([p.neighbour(t, step) for p, t in zip(member_parts, member_frames)])
+        placed = apply_floor_transform(frames, theta, x0, z0)
         out.append(PoseParts.mean([placed.frames(slice(k, k + 1)) for k in range(len(member_parts))]))
     return CommonPose(out[1], out[0], out[2])
 
@@ -241,8 +242,7 @@ class _Snapper:
         source, target, c, s, t = span
         out = []
         for hub_id, frame, direction in ((source, s, +1), (target, t, -1)):
-            side = "next" if direction > 0 else "prev"  # the neighbour frame inside the edge
-            here, neighbour = common[hub_id].placed(transform_of[(hub_id, c, frame)], side)
+            here, neighbour = common[hub_id].placed(transform_of[(hub_id, c, frame)], direction)  # inside the edge
             out.append((_with_helpers(here, self.clip_parts(c), frame),
                         _with_helpers(neighbour, self.clip_parts(c), frame + direction)))
         return out
@@ -335,7 +335,8 @@ _WORK: tuple | None = None  # (snapper, common, transform_of, folder): what fork
 
 
 def _snap_some(edges: GraphEdges) -> list[tuple[dict, np.ndarray]]:
-    """Snap edges into the folder: per edge its report row and its cut ends read back from the file written."""
+    """Snap edges into the folder: per edge its report row and its cut ends, measured on the values as the file
+    holds them (:meth:`_Snapper.cut_ends`)."""
     assert _WORK is not None  # _snap_edges set it before the first call
     snapper, common, transform_of, folder = _WORK
     snapped = snapper.snap(edges, common, transform_of)

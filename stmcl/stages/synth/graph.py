@@ -61,9 +61,6 @@ class SnappedGraph:
         """[E] each edge's floor displacement per second (corpus units / s)."""
         return np.hypot(self.disp[:, 1], self.disp[:, 2]) / np.maximum(self.seconds, 1e-9)
 
-    def index_of(self, edge_id: int) -> int:
-        return self.edges.index_of(edge_id)
-
     def moving_start_hub(self) -> int:
         """The first hub of the component whose edges carry the character farthest (graph.json's ``component``
         of each edge; components never join, so steering needs to start in one that moves): the first hub
