@@ -1,5 +1,6 @@
 """Whether a hub's members move alike: the predicted velocity jump of every cut between them (C1), and the
-drop loop's shortcuts on one cut matrix. Frames are corpus-wide indices."""
+drop loop's shortcut on one cut matrix (the loops themselves compiled in :mod:`stmcl.agreement_loops`).
+Frames are corpus-wide indices."""
 
 from __future__ import annotations
 
@@ -63,44 +64,25 @@ class MotionAgreement:
                 out[3, ok] = (p[f + 1] - p[f - 1]) / 2
         return out
 
-    JOINT_AT_A_TIME = 256  # members from which pairs() takes the joints' products one at a time (memory)
-
     def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
         where a clip end leaves k no frames before or m none after (no such edge)."""
-
-        return self._cut_matrix(*self._terms(*self._turned(members, medoid)))
+        return self._cut_matrix(self._terms(*self._turned(members, medoid)), np.arange(len(members)))
 
     @staticmethod
     def _terms(centre, before, after, v) -> tuple:
         """What :meth:`_cut_matrix` takes of members turned into the medoid's frame, each per member (so a subset's
-        are the subset of these): centre, ½ before, velocity, the out-side product terms [J, M, 5] (−2q, 1, |q|²)
-        with q = ½ after, and whether the member has frames on both sides."""
-        q = (0.5 * after).transpose(1, 0, 2)
-        rhs = np.concatenate([-2 * q, np.ones(q.shape[:2] + (1,)), (q * q).sum(axis=2, keepdims=True)], axis=2)
-        return centre, 0.5 * before, v, rhs, ~np.isnan(centre[:, 0, 0])  # a member is NaN as a whole or not at all
+        are the subset of these): centre, ½ before, velocity, ½ after, and whether the member has frames on both
+        sides. A member is NaN as a whole or not at all."""
+        return (np.ascontiguousarray(centre), np.ascontiguousarray(0.5 * before), np.ascontiguousarray(v),
+                np.ascontiguousarray(0.5 * after), ~np.isnan(centre[:, 0, 0]))
 
-    def _cut_matrix(self, centre, half_before, v, rhs, ok) -> np.ndarray:
-        """:meth:`pairs` from the members' :meth:`_terms`."""
-        if not ok.any():
-            return np.full((len(centre), len(centre)), np.nan)
-        mean, mean_v = centre[ok].mean(axis=0), v[ok].mean(axis=0)  # = nanmean to the bit, without its copies
-        # |p_k − q_m|² per joint with p = mean − ½ before, q = ½ after, as |p|² + |q|² − 2 p·q: one batched
-        # matrix product [J, M, 5] @ [J, 5, M] of (p, |p|², 1) and (−2q, 1, |q|²) instead of an [M, M, J, 3]
-        # difference (most of graph's time) or a product plus two [J, M, M] sums (5× slower at M = 100)
-        p = (mean - half_before).transpose(1, 0, 2)
-        lhs = np.concatenate([p, (p * p).sum(axis=2, keepdims=True), np.ones(p.shape[:2] + (1,))], axis=2)
-        if len(centre) < self.JOINT_AT_A_TIME:
-            square = (lhs @ rhs.transpose(0, 2, 1)).max(axis=0)
-        else:  # the same products a joint at a time: [M, M], not [J, M, M] (1.6 GB at M = 3,000)
-            square = lhs[0] @ rhs[0].T
-            for j in range(1, len(lhs)):
-                np.maximum(square, lhs[j] @ rhs[j].T, out=square)
-        jump = np.sqrt(np.maximum(square, 0.0))
-        dv = v - mean_v
-        off = np.sqrt((dv * dv).sum(axis=2)).max(axis=1)  # = np.linalg.norm's, to the bit, without its checks
-        off = 0.5 * self.velocity_weight * np.where(np.isnan(off), 0.0, off)
-        return jump + off[:, None] + off[None, :]
+    def _cut_matrix(self, terms: tuple, index: np.ndarray) -> np.ndarray:
+        """:meth:`pairs` of the members ``index`` (into the terms' members) from their :meth:`_terms`: the
+        compiled loop (:func:`stmcl.agreement_loops.cut_matrix`), O(M²·J) with no [M, M, J] temporaries."""
+        from . import agreement_loops as loops  # here, not at the top: numba's import is 0.4 s of every command's start
+
+        return loops.cut_matrix(*terms, np.asarray(index, dtype=np.int64), float(self.velocity_weight))
 
     def most_alike(self, members: np.ndarray) -> int:
         """The most members whose feet land and lift around the hub as one another's: how many a hub of
@@ -155,68 +137,58 @@ class CutsAround:
             return np.where(self.other[alive], np.inf, 0.0), None
         if self.terms is None:
             self.terms = self.agreement._terms(*self.agreement._turned(self.members, self.medoid))
-        centre, half_before, v, rhs, ok = self.terms
-        d = self.agreement._cut_matrix(centre[alive], half_before[alive], v[alive], rhs[:, alive], ok[alive])
+        d = self.agreement._cut_matrix(self.terms, np.flatnonzero(alive))
         return worst_cuts(d), d
+
+    NO_TERMS = (np.zeros((0, 1, 3)),) * 4 + (np.zeros(0, dtype=bool),)
+
+    def drop_loop(self, square: np.ndarray, medoid: int, keep: np.ndarray, fewest: int, bound: float,
+                  peel_from: int, share: float) -> list[int]:
+        """The members (indices into ``members``) that the drop loop drops around the medoid, ``members[medoid]``,
+        in order (:func:`stmcl.agreement_loops.drop_loop`: compiled; ``square``, the members' distances, decides
+        when the medoid moves). The members are turned only once a cut must be measured."""
+        from . import agreement_loops as loops
+
+        other = self.other if self.other is not None else np.zeros(0, dtype=bool)
+        alive, dropped = np.ones(len(self.members), dtype=bool), []
+        square, keep = np.ascontiguousarray(square, dtype=np.float64), np.ascontiguousarray(keep, dtype=bool)
+        while True:
+            terms = self.terms if self.terms is not None else self.NO_TERMS
+            went, needs_terms = loops.drop_loop(*terms, other, keep, square, int(medoid), alive, float(bound),
+                                                int(fewest), int(peel_from), float(share),
+                                                float(self.agreement.velocity_weight))
+            dropped += went.tolist()
+            if not needs_terms:
+                return dropped
+            self.terms = self.agreement._terms(*self.agreement._turned(self.members, self.medoid))
 
 
 def worst_cuts(d: np.ndarray) -> np.ndarray:
     """Per member of a cut matrix ([M, M], NaN: no such cut), its worst cut in or out (0 where it has none);
     of a pair's two members, the one with more bad cuts comes out worse by a hair (it goes first)."""
-    if np.all(np.isnan(d)):
-        return np.zeros(len(d))
-    d = np.where(np.isnan(d), -np.inf, d)
-    worst = np.maximum(d.max(axis=1), d.max(axis=0))
-    bad = np.maximum(d, 0)
-    return np.maximum(worst, 0.0) + 1e-9 * bad.sum(axis=1) + 1e-9 * bad.sum(axis=0)
+    from . import agreement_loops as loops
+
+    return loops.worst_cuts(np.ascontiguousarray(d, dtype=np.float64))
 
 
-class Peeling:
-    """The drop loop of a large set, run on one cut matrix: the member with the worst cut goes, again and again,
-    each step O(M) (the rows and columns whose worst cut was with it are searched again) instead of a new
-    O(J·M²) motion check. The cuts depend on the members' mean motion, which one member moves by only
-    1/(M − 1) of its difference; :meth:`HubChooser._peel` stops a peeling (and checks exactly) when the medoid
-    changes or a share of the members has gone, and keeps a hub only on an exact check. (Stopping instead when a
-    drop is not certain to be the exact check's, by a triangle-inequality bound on how far the mean moved the
-    cuts, made no drop certain but 46 of 19,071 on a tenth of the library: bench/NOTES.md.)"""
+def peeling(cuts: np.ndarray, square: np.ndarray | None, keep: np.ndarray, first: int, fewest: int, share: float,
+            bound: float) -> np.ndarray:
+    """The drop loop of a large set run on one cut matrix: ``first`` goes, then again and again the member with the
+    worst cut (:func:`worst_cuts` of the members still in; a ``keep`` member's, a hand-picked seed's, counts as 0)
+    while that is over ``bound``, each drop O(M) instead of a new O(J·M²) motion check. Stops when fewer than
+    ``fewest`` are left, ``share`` of the members has gone or (with ``square``, the members' distances) the
+    medoid moves. Returns the members that went (indices into ``cuts``), in order.
 
-    def __init__(self, cuts: np.ndarray, square: np.ndarray | None, keep: np.ndarray):
-        p = np.where(np.isnan(cuts), -np.inf, cuts)
-        self.cuts, self.square = p, square  # square: the members' distances (for the medoid), or None: none kept
-        self.bad = np.maximum(p, 0.0)
-        self.alive = np.ones(len(p), dtype=bool)
-        self.keep = keep  # members never dropped (a hand-picked seed): their worst counts as 0
-        self.row_at, self.col_at = p.argmax(axis=1), p.argmax(axis=0)
-        self.row, self.col = p[np.arange(len(p)), self.row_at], p[self.col_at, np.arange(len(p))]
-        self.row_bad, self.col_bad = self.bad.sum(axis=1), self.bad.sum(axis=0)
-        self.sums = square.sum(axis=1) if square is not None else None
+    The cuts depend on the members' mean motion, which one member moves by only 1/(M − 1) of its difference;
+    :meth:`HubChooser._peel` checks exactly after a peeling, and keeps a hub only on an exact check. (Stopping
+    instead when a drop is not certain to be the exact check's, by a triangle-inequality bound on how far the
+    mean moved the cuts, made no drop certain but 46 of 19,071 on a tenth of the library: bench/NOTES.md.)"""
+    from . import agreement_loops as loops
 
-    def worst(self) -> np.ndarray:
-        """:func:`worst_cuts` of the members still in (−∞ for those gone)."""
-        w = np.maximum(np.maximum(self.row, self.col), 0.0) + 1e-9 * self.row_bad + 1e-9 * self.col_bad
-        w[self.keep] = 0.0
-        return np.where(self.alive, w, -np.inf)
-
-    def medoid(self) -> int | None:
-        return int(np.argmin(np.where(self.alive, self.sums, np.inf))) if self.sums is not None else None
-
-    def drop(self, k: int) -> None:
-        p = self.cuts
-        self.alive[k] = False
-        p[k, :] = p[:, k] = -np.inf
-        self.row_bad -= self.bad[:, k]
-        self.col_bad -= self.bad[k, :]
-        if self.sums is not None:
-            assert self.square is not None  # sums come from it
-            self.sums -= self.square[:, k]
-        rows = np.nonzero(self.alive & (self.row_at == k))[0]
-        if len(rows):
-            self.row_at[rows] = p[rows].argmax(axis=1)
-            self.row[rows] = p[rows, self.row_at[rows]]
-        cols = np.nonzero(self.alive & (self.col_at == k))[0]
-        if len(cols):
-            self.col_at[cols] = p[:, cols].argmax(axis=0)
-            self.col[cols] = p[self.col_at[cols], cols]
+    empty = np.zeros((0, 0))
+    return loops.peel(np.ascontiguousarray(cuts, dtype=np.float64),
+                      empty if square is None else np.ascontiguousarray(square, dtype=np.float64),
+                      np.ascontiguousarray(keep, dtype=np.bool_), int(first), int(fewest), float(share), float(bound))
 
 
-__all__ = ["VELOCITY_WEIGHT", "CutsAround", "MotionAgreement", "Peeling", "worst_cuts"]
+__all__ = ["VELOCITY_WEIGHT", "CutsAround", "MotionAgreement", "peeling", "worst_cuts"]

@@ -200,7 +200,9 @@ def medoid_of(frames: np.ndarray, distance, square: np.ndarray | None = None) ->
         d = np.zeros((n, n))
         d[ii, jj] = distance(frames[ii], frames[jj])
         d[jj, ii] = d[ii, jj]
-    best = int(np.argmin(d.sum(axis=1)))
+    from .agreement_loops import row_sums  # here: numba's import is 0.4 s of every command's start
+
+    best = int(np.argmin(row_sums(np.ascontiguousarray(d, dtype=np.float64), np.arange(n))))  # as the drop loop sums
     return best, d[best].copy()  # a copy: a hub keeps its row, which must not keep the whole square alive
 
 

@@ -44,7 +44,8 @@ def test_python_m_stmcl_help_and_version():
 @pytest.mark.parametrize("what", ["stmcl", "stmcl.cli"])
 def test_import_stmcl_loads_no_heavy_module(what):
     """Neither the package nor the command line (every `stmcl …` starts with it) loads what only a stage needs."""
-    heavy = ("pyopencl", "matplotlib", "scipy", "dask", "distributed", "pyarrow", "pygltflib", "PIL", "OpenEXR")
+    heavy = ("pyopencl", "matplotlib", "scipy", "dask", "distributed", "pyarrow", "pygltflib", "PIL", "OpenEXR",
+             "numba")
     out = _python("-c", f"import {what}, sys; print(*(m in sys.modules for m in {heavy!r}))")
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False"] * len(heavy), dict(zip(heavy, out.stdout.split()))

@@ -1026,12 +1026,17 @@ def test_motion_terms_and_cuts_around_a_medoid_are_the_full_checks(bandai_match)
     np.testing.assert_array_equal(agreement.motion(frames), want[:, frames])
 
     rng = np.random.default_rng(5)
-    members = np.unique(np.concatenate([rng.choice(n, 50, replace=False), starts[:3]]))
+    members = np.unique(np.concatenate([rng.choice(n, 50, replace=False), starts[:3], starts[1:4] - 1]))
     medoid = int(members[7])
-    batched = agreement.pairs(members, medoid)
-    agreement.JOINT_AT_A_TIME = 1
-    np.testing.assert_array_equal(agreement.pairs(members, medoid), batched)
-    del agreement.JOINT_AT_A_TIME
+    centre, before, after, v = agreement._turned(members, medoid)
+    ok = ~np.isnan(centre[:, 0, 0])
+    mean, mean_v = centre[ok].mean(axis=0), v[ok].mean(axis=0)
+    jump = np.linalg.norm((mean - 0.5 * before)[:, None] - 0.5 * after[None], axis=3).max(axis=2)
+    off = 0.5 * agreement.velocity_weight * np.nan_to_num(np.linalg.norm(v - mean_v, axis=2).max(axis=1))
+    want_pairs = jump + off[:, None] + off[None, :]  # the formula in float64 numpy, [M, M, J] at once
+    got_pairs = agreement.pairs(members, medoid)
+    assert np.array_equal(np.isnan(got_pairs), np.isnan(want_pairs)) and np.isnan(want_pairs).any()
+    np.testing.assert_allclose(got_pairs, want_pairs, rtol=1e-12, atol=1e-12 * np.nanmax(want_pairs))
     same_feet = members[np.all(agreement.contacts[members] == agreement.contacts[medoid], axis=1)]
     for subset in (members, same_feet):
         around, alive = agreement.around(subset, medoid), np.ones(len(subset), dtype=bool)
@@ -1116,32 +1121,53 @@ def test_drop_loop_shortcut_chooses_the_same_hubs(bandai_match):
     assert len(chosen[0]) > 10 and chosen[0] == chosen[1]
 
 
-def test_peeling_drops_as_the_loop_does_on_one_cut_matrix():
-    """Peeling (large sets' drop loop on one cut matrix): after every drop its worst() equals worst_cuts of the
-    members still in, so it drops in the order the one-at-a-time loop drops on that matrix; NaN cuts (clip
-    ends) count for nothing; a kept member (a hand-picked seed) never goes; the medoid follows the sums."""
-    from stmcl.agreement import Peeling, worst_cuts
+def test_worst_cuts_and_peeling_are_the_one_at_a_time_loop():
+    """worst_cuts (compiled) is its formula in numpy; a peeling (large sets' drop loop on one cut matrix) drops
+    in the order the one-at-a-time loop of worst_cuts drops on that matrix, NaN cuts (clip ends) counting for
+    nothing and a kept member (a hand-picked seed) never going; it stops where the medoid (least row sum of the
+    square) moves, where a share has gone, where fewer than the fewest are left or where all pass the bound."""
+    from stmcl.agreement import peeling, worst_cuts
+
+    def worst_numpy(d):
+        if np.all(np.isnan(d)):
+            return np.zeros(len(d))
+        d = np.where(np.isnan(d), -np.inf, d)
+        bad = np.maximum(d, 0)
+        return (np.maximum(np.maximum(d.max(axis=1), d.max(axis=0)), 0.0) + 1e-9 * bad.sum(axis=1)
+                + 1e-9 * bad.sum(axis=0))
+
+    def loop(cuts, square, keep, first, fewest, share, bound):
+        alive, dropped, worst = np.arange(len(cuts)), [], first
+        medoid = int(np.argmin(square.sum(axis=1))) if square is not None else None
+        while worst is not None:
+            alive = alive[alive != worst]
+            dropped.append(worst)
+            if (len(alive) < fewest or len(alive) <= (1 - share) * len(cuts) or (square is not None and
+                    alive[int(np.argmin(square[np.ix_(alive, alive)].sum(axis=1)))] != medoid)):
+                break
+            w = worst_numpy(cuts[np.ix_(alive, alive)])
+            w[keep[alive]] = 0.0
+            worst = int(alive[np.argmax(w)]) if w.max() > bound else None
+        return dropped
 
     rng = np.random.default_rng(11)
-    n = 90
-    cuts = rng.gamma(2.0, 1.0, (n, n))
-    cuts[3, :] = cuts[:, 7] = np.nan  # member 3 has no frames before it, 7 none after
-    x = rng.normal(size=(n, 2))
-    square = np.linalg.norm(x[:, None] - x[None], axis=2)
-    keep = np.zeros(n, dtype=bool)
-    keep[10] = True
-    peel, alive = Peeling(cuts, square, keep), np.arange(n)
-    for _ in range(n - 5):
-        want = worst_cuts(cuts[np.ix_(alive, alive)])
-        want[alive == 10] = 0.0
-        got = peel.worst()
-        np.testing.assert_allclose(got[alive], want, rtol=1e-12, atol=1e-12)
-        assert np.all(got[~peel.alive] == -np.inf)
-        assert peel.medoid() == alive[int(np.argmin(square[np.ix_(alive, alive)].sum(axis=1)))]
-        k = int(np.argmax(got))
-        assert k == alive[int(np.argmax(want))] and k != 10
-        peel.drop(k)
-        alive = alive[alive != k]
+    for trial in range(40):
+        n = int(rng.integers(2, 120))
+        cuts = rng.gamma(2.0, 1.0, (n, n))
+        cuts[rng.integers(n), :] = cuts[:, rng.integers(n)] = np.nan  # a member with no frames before, one after
+        if trial == 0:
+            cuts[:] = np.nan
+        np.testing.assert_allclose(worst_cuts(cuts), worst_numpy(cuts), rtol=1e-13, atol=0)
+        x = rng.normal(size=(n, 2))
+        square = np.linalg.norm(x[:, None] - x[None], axis=2)
+        keep = np.zeros(n, dtype=bool)
+        keep[rng.integers(n)] = trial % 2 == 1
+        first = int(np.flatnonzero(~keep)[0])
+        fewest, share, bound = int(rng.integers(1, 5)), float(rng.choice([0.25, 1.0])), float(rng.choice([0.0, 4.0]))
+        for sq in (square, None):
+            got = peeling(cuts, sq, keep, first, fewest, share, bound).tolist()
+            assert got == loop(cuts, sq, keep, first, fewest, share, bound), (trial, sq is None)
+            assert not keep[got].any()
 
 
 def test_large_sets_keep_hubs_that_pass_the_exact_check(bandai_match):

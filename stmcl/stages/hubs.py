@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from ..agreement import Peeling
+from ..agreement import peeling
 from ..errors import RunError
 from ..graph_model import GraphEdges
 from ..matchsets import MatchSets, PairMemo, medoid_of
@@ -170,42 +170,16 @@ class HubChooser:
         stays: each check from the same turned terms (:class:`CutsAround`), the medoid from the members'
         distances (``square``) after each drop, the same decisions to the bit at a fraction of a full pass's
         cost. Empty when the members pass; it stops where the medoid moves or fewer than ``fewest`` are left
-        (the caller then checks again from the top), or after a peeling (a large set: :meth:`_peel`)."""
-        around, alive = self.disagreement.around(m, int(m[mi])), np.ones(len(m), dtype=bool)
-        dropped: list[int] = []
-        while True:
-            dev, matrix = around.cuts(alive)
-            dev[keep[alive]] = 0.0
-            worst = int(np.argmax(dev))
-            if dev[worst] <= self.motion_bound:
-                return dropped
-            index = np.flatnonzero(alive)
-            if matrix is not None and len(index) >= self.PEEL_FROM:
-                sub = square if len(index) == len(m) else square[np.ix_(alive, alive)]
-                return dropped + list(index[self._peel(matrix, sub, keep[alive], worst, fewest)])
-            alive[index[worst]] = False
-            dropped.append(int(index[worst]))
-            if len(index) - 1 < fewest:
-                return dropped
-            if np.flatnonzero(alive)[np.argmin(square[np.ix_(alive, alive)].sum(axis=1))] != mi:
-                return dropped  # as medoid_of finds it: argmin of the row sums of the members' square
+        (the caller then checks again from the top), or after a peeling (a large set: :func:`peeling`'s loop)."""
+        around = self.disagreement.around(m, int(m[mi]))
+        return around.drop_loop(square, mi, keep, fewest, self.motion_bound, self.PEEL_FROM, self.PEEL_SHARE)
 
-    def _peel(self, matrix: np.ndarray, square: np.ndarray | None, keep: np.ndarray, worst: int | None,
+    def _peel(self, matrix: np.ndarray, square: np.ndarray | None, keep: np.ndarray, worst: int,
               fewest: int) -> list[int]:
         """The members (indices into the cut matrix's) that go, in order: ``worst``, then the worst by the matrix
-        (:class:`Peeling`) while it is over the bound, until fewer than ``fewest`` are left, PEEL_SHARE of them
+        (:func:`peeling`) while it is over the bound, until fewer than ``fewest`` are left, PEEL_SHARE of them
         has gone or (with ``square``, the members' distances) the medoid moves: then the caller checks exactly."""
-        peel = Peeling(matrix, square, keep)
-        first, dropped, start = peel.medoid(), [], len(matrix)
-        while worst is not None:
-            peel.drop(worst)
-            dropped.append(worst)
-            left = len(matrix) - len(dropped)
-            if left < fewest or left <= (1 - self.PEEL_SHARE) * start or peel.medoid() != first:
-                break
-            dev = peel.worst()
-            worst = int(np.argmax(dev)) if dev.max() > self.motion_bound else None
-        return dropped
+        return peeling(matrix, square, keep, worst, fewest, self.PEEL_SHARE, self.motion_bound).tolist()
 
     def _agree_around(self, m: np.ndarray, seed: int, min_members: int) -> bool:
         """Whether min_members of a large set can move alike around its seed (the drop loop below, with the seed
@@ -217,12 +191,14 @@ class HubChooser:
         same = m[np.all((feet[m] == feet[seed]).reshape(len(m), -1), axis=1)] if feet is not None else m
         if len(same) < min_members:
             return True  # the seed's feet are not the set's: the exact loop decides
-        while len(same) >= min_members:
-            dev, matrix = self.disagreement.cuts(same, seed)
+        around, alive = self.disagreement.around(same, seed), np.ones(len(same), dtype=bool)
+        while alive.sum() >= min_members:
+            dev, matrix = around.cuts(alive)  # every member plants its feet as the seed: a matrix
             worst = int(np.argmax(dev))
             if dev[worst] <= self.motion_bound:
                 return True
-            same = np.delete(same, self._peel(matrix, None, np.zeros(len(same), dtype=bool), worst, min_members))
+            index = np.flatnonzero(alive)
+            alive[index[self._peel(matrix, None, np.zeros(len(index), dtype=bool), worst, min_members)]] = False
         return False
 
     def take(self, hub: Hub) -> None:
