@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import floor
 from .frames import clip_of_frames
 
 VELOCITY_WEIGHT = 3.0  # × 1 / window: what a member's velocity difference costs a cut (MotionAgreement)
@@ -35,34 +34,31 @@ class MotionAgreement:
     def __init__(self, positions: np.ndarray, clip_starts: np.ndarray, align, velocity_weight: float = 0.0,
                  contacts: np.ndarray | None = None):
         n = len(positions)
-        self.positions = positions  # [N, J, 3] body joints; each frame's motion terms come from it when asked for
-        self.clip = clip_of_frames(clip_starts)
+        self.positions = np.ascontiguousarray(positions, dtype=np.float64)  # [N, J, 3] body joints: motion()'s
+        self.clip = clip_of_frames(clip_starts).astype(np.int64)
         self.align = align  # (rows, cols) -> θ of each col's frame onto its row's
         self._last: tuple[int, np.ndarray, np.ndarray] | None = None  # (medoid, frames, their turned arrays): _turned
         self.velocity_weight = velocity_weight
-        self.contacts = None  # [N, 3]: the planted foot joints of each frame's clip neighbours and its own
+        # [N]: a number per frame for which foot joints are planted at it and its clip neighbours (f−1, f, f+1):
+        # two frames' feet land and lift alike around them where their numbers are equal
+        self.feet: np.ndarray | None = None
         if contacts is not None:
             clip = self.clip
             prev = np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(contacts, 1), contacts)
             nxt = np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip, np.roll(contacts, -1), contacts)
-            self.contacts = np.stack([prev, contacts, nxt], axis=1)
+            around = np.stack([prev, contacts, nxt], axis=1).reshape(n, -1)
+            self.feet = np.unique(around, axis=0, return_inverse=True)[1].reshape(n).astype(np.int64)
 
-    def motion(self, frames: np.ndarray) -> np.ndarray:
+    def motion(self, frames: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
         """[4, F, J, 3]: each frame's centred velocity change (f−1, f, f+1), the one just before (f−2, f−1, f)
-        and just after (f, f+1, f+2), and its velocity; NaN where its clip lacks those frames. Computed when
-        asked for: four such arrays for a whole library would be 0.8 GB."""
-        p, clip, n = self.positions, self.clip, len(self.positions)
+        and just after (f, f+1, f+2), and its velocity; NaN where its clip lacks those frames; turned about the
+        vertical by ``theta`` (per frame) where given. Computed when asked for (compiled: one pass, no
+        temporaries): four such arrays for a whole library would be 0.8 GB."""
+        from . import agreement_loops as loops
+
         frames = np.asarray(frames, dtype=np.int64)
-        out = np.full((4, len(frames)) + p.shape[1:], np.nan)
-        for k, (a, b, c) in enumerate(((-1, 0, 1), (-2, -1, 0), (0, 1, 2))):
-            ok = (frames + a >= 0) & (frames + c < n)
-            f = frames[ok]
-            ok[ok] = (clip[f + a] == clip[f]) & (clip[f + c] == clip[f])
-            f = frames[ok]
-            out[k, ok] = p[f + a] - 2 * p[f + b] + p[f + c]
-            if k == 0:
-                out[3, ok] = (p[f + 1] - p[f - 1]) / 2
-        return out
+        theta = np.zeros(len(frames)) if theta is None else np.asarray(theta, dtype=np.float64)
+        return loops.turned_motion(self.positions, self.clip, frames, np.cos(theta), np.sin(theta))
 
     def pairs(self, members: np.ndarray, medoid: int) -> np.ndarray:
         """[M, M]: predicted velocity jump of the cut from member k (in) to member m (out); NaN
@@ -87,9 +83,9 @@ class MotionAgreement:
     def most_alike(self, members: np.ndarray) -> int:
         """The most members whose feet land and lift around the hub as one another's: how many a hub of
         them can keep at most (every other member disagrees with its medoid outright)."""
-        if self.contacts is None or len(members) == 0:
+        if self.feet is None or len(members) == 0:
             return len(members)
-        return int(np.unique(self.contacts[members].reshape(len(members), -1), axis=0, return_counts=True)[1].max())
+        return int(np.bincount(self.feet[members]).max())
 
     def _turned(self, members: np.ndarray, medoid: int) -> list[np.ndarray]:
         """centre, before, after and velocity of each member, turned into the medoid's frame. The last
@@ -101,8 +97,7 @@ class MotionAgreement:
             if np.array_equal(frames[at], members):
                 return list(last[2][:, at])
         frames = np.unique(members)
-        th, zero = self.align(np.full(len(frames), medoid), frames), np.zeros(len(frames))
-        turned = floor.apply_points((th[None], zero[None], zero[None]), self.motion(frames))  # [4, F, J, 3]
+        turned = self.motion(frames, self.align(np.full(len(frames), medoid), frames))  # [4, F, J, 3]
         self._last = (medoid, frames, turned)
         return list(turned[:, np.searchsorted(frames, members)])
 
@@ -128,8 +123,8 @@ class CutsAround:
     def __init__(self, agreement: MotionAgreement, members: np.ndarray, medoid: int):
         self.agreement, self.members, self.medoid = agreement, members, medoid
         self.other = None  # members whose feet land or lift around the hub unlike the medoid's
-        if agreement.contacts is not None:
-            self.other = np.any(agreement.contacts[members] != agreement.contacts[medoid], axis=1)
+        if agreement.feet is not None:
+            self.other = agreement.feet[members] != agreement.feet[medoid]
         self.terms: tuple | None = None  # MotionAgreement._terms of every member, once a check needs them
 
     def cuts(self, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:

@@ -19,6 +19,36 @@ def _compiled(function):
 
 
 @_compiled
+def turned_motion(positions, clip, frames, cos, sin):  # pragma: no cover (compiled)
+    """[4, F, J, 3]: each of ``frames``' centred velocity change (f−1, f, f+1), the one just before (f−2, f−1,
+    f), the one just after (f, f+1, f+2) and its velocity (f−1, f+1), turned about the vertical by the angle
+    whose cosine and sine are given per frame; NaN where the frame's clip (``clip`` per corpus frame) lacks
+    those frames. Turned as :func:`stmcl.floor.apply_points` turns points, in its arithmetic order (the same bits)."""
+    n, n_joints = positions.shape[0], positions.shape[1]
+    out = np.full((4, len(frames), n_joints, 3), np.nan)
+    steps = np.array([[-1, 0, 1], [-2, -1, 0], [0, 1, 2], [-1, 0, 1]])
+    for i in range(len(frames)):
+        f, c, s = frames[i], cos[i], sin[i]
+        for k in range(4):
+            a, b, e = f + steps[k, 0], f + steps[k, 1], f + steps[k, 2]
+            if a < 0 or e >= n or clip[a] != clip[f] or clip[e] != clip[f]:
+                continue
+            for j in range(n_joints):
+                if k < 3:
+                    x = positions[a, j, 0] - 2.0 * positions[b, j, 0] + positions[e, j, 0]
+                    y = positions[a, j, 1] - 2.0 * positions[b, j, 1] + positions[e, j, 1]
+                    z = positions[a, j, 2] - 2.0 * positions[b, j, 2] + positions[e, j, 2]
+                else:
+                    x = (positions[e, j, 0] - positions[a, j, 0]) / 2.0
+                    y = (positions[e, j, 1] - positions[a, j, 1]) / 2.0
+                    z = (positions[e, j, 2] - positions[a, j, 2]) / 2.0
+                out[k, i, j, 0] = c * x + s * z + 0.0
+                out[k, i, j, 1] = y
+                out[k, i, j, 2] = -s * x + c * z + 0.0
+    return out
+
+
+@_compiled
 def cut_matrix(centre, half_before, v, half_after, ok, index, velocity_weight):  # pragma: no cover (compiled)
     """[A, A]: the predicted velocity jump of the cut from member index[i] (in) to member index[k] (out):
     max over joints of |c̄ − ½ before_i − ½ after_k| plus ½ · velocity_weight · |v − v̄| of each (max over
@@ -234,4 +264,4 @@ def drop_loop(centre, half_before, v, half_after, ok, other, keep, square, medoi
             return dropped[:count], False
 
 
-__all__ = ["cut_matrix", "drop_loop", "peel", "row_sums", "worst_cuts"]
+__all__ = ["turned_motion", "cut_matrix", "drop_loop", "peel", "row_sums", "worst_cuts"]

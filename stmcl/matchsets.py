@@ -93,7 +93,8 @@ class MatchSets:
         m = self.members[frame]
         if available is not None:
             m = m[available[m]]
-        return len(np.unique(self.clip_of[m])), len(m)
+        clips = self.clip_of[m]  # ascending (the members are sorted): count where it changes
+        return (int(np.count_nonzero(clips[1:] != clips[:-1])) + 1 if len(m) else 0), len(m)
 
     def scores(self) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`score` of every frame at once, every member counted: (distinct clips [N], members [N])."""

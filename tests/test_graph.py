@@ -1037,7 +1037,15 @@ def test_motion_terms_and_cuts_around_a_medoid_are_the_full_checks(bandai_match)
     got_pairs = agreement.pairs(members, medoid)
     assert np.array_equal(np.isnan(got_pairs), np.isnan(want_pairs)) and np.isnan(want_pairs).any()
     np.testing.assert_allclose(got_pairs, want_pairs, rtol=1e-12, atol=1e-12 * np.nanmax(want_pairs))
-    same_feet = members[np.all(agreement.contacts[members] == agreement.contacts[medoid], axis=1)]
+    around = np.stack([np.where(clip[np.maximum(np.arange(n) - 1, 0)] == clip, np.roll(plants, 1, axis=0), plants),
+                       plants, np.where(clip[np.minimum(np.arange(n) + 1, n - 1)] == clip,
+                                        np.roll(plants, -1, axis=0), plants)], axis=1).reshape(n, -1)
+    pairs = rng.integers(n, size=(2000, 2))
+    pairs[:1000, 1] = np.minimum(pairs[:1000, 0] + 1, n - 1)  # neighbours: mostly the same feet
+    same = np.all(around[pairs[:, 0]] == around[pairs[:, 1]], axis=1)
+    assert same.any() and not same.all()
+    np.testing.assert_array_equal(agreement.feet[pairs[:, 0]] == agreement.feet[pairs[:, 1]], same)
+    same_feet = members[agreement.feet[members] == agreement.feet[medoid]]
     for subset in (members, same_feet):
         around, alive = agreement.around(subset, medoid), np.ones(len(subset), dtype=bool)
         for k in rng.permutation(len(subset))[:len(subset) - 2]:

@@ -187,8 +187,8 @@ class HubChooser:
         dropped before its pair table, O(n²) alignments, which on a whole library was most of a failing set's
         cost. The seed matched every member, so it is near the medoid, and a medoid turns the members by about
         one rotation more, which moves no member's cuts against the others'."""
-        feet = self.disagreement.contacts
-        same = m[np.all((feet[m] == feet[seed]).reshape(len(m), -1), axis=1)] if feet is not None else m
+        feet = self.disagreement.feet
+        same = m[feet[m] == feet[seed]] if feet is not None else m
         if len(same) < min_members:
             return True  # the seed's feet are not the set's: the exact loop decides
         around, alive = self.disagreement.around(same, seed), np.ones(len(same), dtype=bool)
