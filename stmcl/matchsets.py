@@ -130,6 +130,7 @@ class PairMemo:
         self.square_of = square_of  # frames → (D, θ) of every two of them, [n, n] each, when there is a faster way
         self.frames = np.zeros(0, dtype=np.int64)
         self.d = self.theta = np.zeros((0, 0))
+        self.row: tuple | None = None  # (frame, frames, D, θ): the last distances_from row, which turns the members
 
     def prepare(self, frames) -> None:
         f = np.unique(np.asarray(frames, dtype=np.int64))
@@ -162,7 +163,14 @@ class PairMemo:
 
     def _lookup(self, rows: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         i, j = self._at(rows), self._at(cols)
-        return (self.d[i, j], self.theta[i, j]) if i is not None and j is not None else None
+        if i is not None and j is not None:
+            return self.d[i, j], self.theta[i, j]
+        if self.row is not None and len(rows) and np.all(rows == self.row[0]):  # a seed's members, before prepare
+            frame, frames, d, theta = self.row
+            at = np.minimum(np.searchsorted(frames, cols), max(len(frames) - 1, 0))
+            if len(frames) and np.array_equal(frames[at], cols):
+                return d[at], theta[at]
+        return None
 
     def distance(self, rows, cols) -> np.ndarray:
         return self(rows, cols)[0]
@@ -173,9 +181,10 @@ class PairMemo:
         found = self._lookup(rows, frames)
         if found is not None:
             return found[0]
-        if self.square_of is not None:
-            return self.square_of(rows[:1], frames)[0][0]
-        return self.alignments(rows, frames)[0]
+        d, theta = (tuple(x[0] for x in self.square_of(rows[:1], frames)) if self.square_of is not None
+                    else tuple(self.alignments(rows, frames)[:2]))
+        self.row = (frame, frames, d, theta)
+        return d
 
     def square(self, frames: np.ndarray) -> np.ndarray | None:
         """D between every two of ``frames`` ([n, n], zero diagonal: :func:`medoid_of`'s matrix), or None
