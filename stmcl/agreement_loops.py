@@ -145,9 +145,14 @@ def _largest_in_row(p, i, alive):  # pragma: no cover (compiled)
 def peel(cuts, square, keep, first, fewest, share, bound):  # pragma: no cover (compiled)
     """The members (indices into ``cuts``) that a peeling drops, in order: ``first``, then while the worst
     member's :func:`worst_cuts` on the members still in is over ``bound`` that member (a ``keep`` member's counts
-    as 0), until fewer than ``fewest`` are left, ``share`` of them has gone, or (``square`` [M, M], the members'
-    distances; empty: none) the medoid (least row sum of ``square`` over the members in) moved. Each drop
-    searches again only the rows and columns whose worst cut was with the member that went: O(M) a drop."""
+    as 0; the first of equals), until fewer than ``fewest`` are left, ``share`` of them has gone, or (``square``
+    [M, M], the members' distances; empty: none) the medoid (least row sum of ``square`` over the members in)
+    moved.
+
+    Each member keeps its row's and its column's largest cut and where it lies. A drop leaves the others' values
+    as upper bounds where the largest lay with the member that went (the worst member holds many rows' largest
+    cut), and only a member whose bound comes out on top is searched again, until the top one is exact: the
+    same choice as searching every such row, at O(M) a drop instead of O(M²)."""
     n = len(cuts)
     p = np.where(np.isnan(cuts), -np.inf, cuts)
     bad = np.maximum(p, 0.0)
@@ -162,7 +167,7 @@ def peel(cuts, square, keep, first, fewest, share, bound):  # pragma: no cover (
     has_square = square.shape[0] == n and n > 0
     sums = square.sum(axis=1) if has_square else np.zeros(n)
     medoid = _argmax(-sums, alive) if has_square else -1
-    dropped = np.empty(n, dtype=np.int64)
+    dropped, w = np.empty(n, dtype=np.int64), np.empty(n)
     count, worst = 0, first
     while worst >= 0:
         k = worst
@@ -174,19 +179,20 @@ def peel(cuts, square, keep, first, fewest, share, bound):  # pragma: no cover (
             col_bad[i] -= bad[k, i]
             if has_square:
                 sums[i] -= square[i, k]
-        for i in range(n):
-            if alive[i] and row_at[i] == k:
-                row_at[i], row[i] = _largest_in_row(p, i, alive)
-            if alive[i] and col_at[i] == k:
-                col_at[i], col[i] = _largest_in_row(pt, i, alive)
         left = n - count
         if left < fewest or left <= (1 - share) * n or (has_square and _argmax(-sums, alive) != medoid):
             break
-        w = np.maximum(np.maximum(row, col), 0.0) + 1e-9 * row_bad + 1e-9 * col_bad
-        for i in range(n):
-            if keep[i]:
-                w[i] = 0.0
-        worst = _argmax(w, alive)
+        for i in range(n):  # worst_cuts' formula; a bound where the row's or column's largest cut has gone
+            w[i] = 0.0 if keep[i] else max(max(row[i], col[i]), 0.0) + 1e-9 * row_bad[i] + 1e-9 * col_bad[i]
+        while True:
+            worst = _argmax(w, alive)
+            if worst < 0 or keep[worst] or (alive[row_at[worst]] and alive[col_at[worst]]):
+                break  # exact, and every other member's bound is below it (or equal, and later)
+            if not alive[row_at[worst]]:
+                row_at[worst], row[worst] = _largest_in_row(p, worst, alive)
+            if not alive[col_at[worst]]:
+                col_at[worst], col[worst] = _largest_in_row(pt, worst, alive)
+            w[worst] = max(max(row[worst], col[worst]), 0.0) + 1e-9 * row_bad[worst] + 1e-9 * col_bad[worst]
         if worst >= 0 and w[worst] <= bound:
             worst = -1
     return dropped[:count]
