@@ -94,7 +94,7 @@ class HubChooser:
         self.available = np.ones(len(sets.members), dtype=bool)
         self.hubs: list[Hub] = []
 
-    # Sets of at least PEEL_FROM members drop their disagreeing members by a Peeling of one cut matrix, checked
+    # Sets of at least PEEL_FROM members drop their disagreeing members by a peeling of one cut matrix, checked
     # again exactly once PEEL_SHARE of them have gone, the medoid moved, or it passes: the one-at-a-time loop
     # costs O(J·M³) for a set that fails, which on a whole library's sets of a thousand members was graph's time.
     # They must first agree around their seed (_agree_around), before their pair table.
