@@ -175,9 +175,10 @@ def peeling(cuts: np.ndarray, square: np.ndarray | None, keep: np.ndarray, first
     medoid moves. Returns the members that went (indices into ``cuts``), in order.
 
     The cuts depend on the members' mean motion, which one member moves by only 1/(M − 1) of its difference;
-    :meth:`HubChooser._peel` checks exactly after a peeling, and keeps a hub only on an exact check. (Stopping
-    instead when a drop is not certain to be the exact check's, by a triangle-inequality bound on how far the
-    mean moved the cuts, made no drop certain but 46 of 19,071 on a tenth of the library: bench/NOTES.md.)"""
+    hub choice (:class:`stmcl.stages.hubs.HubChooser`) checks exactly after a peeling, and keeps a hub only on
+    an exact check. (Stopping instead when a drop is not certain to be the exact check's, by a
+    triangle-inequality bound on how far the mean moved the cuts, made no drop certain but 46 of 19,071 on a
+    tenth of the library: bench/NOTES.md.)"""
     from . import agreement_loops as loops
 
     empty = np.zeros((0, 0))

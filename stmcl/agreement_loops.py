@@ -225,13 +225,12 @@ def drop_loop(centre, half_before, v, half_after, ok, other, keep, square, medoi
     ``alive`` (the members still in) is updated in place. Without terms (empty arrays: the caller turns the
     members only when a cut must be measured) it returns what went so far and True where it needs them."""
     n = len(keep)
+    has_feet = len(other) == n
     dropped = np.empty(n, dtype=np.int64)
     count = 0
     while True:
         index = np.flatnonzero(alive)
-        feet = False
-        for i in index:
-            feet = feet or (len(other) == n and other[i])
+        feet = has_feet and other[index].any()
         if feet:
             dev = np.zeros(len(index))
             for a in range(len(index)):

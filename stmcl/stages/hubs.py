@@ -174,13 +174,6 @@ class HubChooser:
         around = self.disagreement.around(m, int(m[mi]))
         return around.drop_loop(square, mi, keep, fewest, self.motion_bound, self.PEEL_FROM, self.PEEL_SHARE)
 
-    def _peel(self, matrix: np.ndarray, square: np.ndarray | None, keep: np.ndarray, worst: int,
-              fewest: int) -> list[int]:
-        """The members (indices into the cut matrix's) that go, in order: ``worst``, then the worst by the matrix
-        (:func:`peeling`) while it is over the bound, until fewer than ``fewest`` are left, PEEL_SHARE of them
-        has gone or (with ``square``, the members' distances) the medoid moves: then the caller checks exactly."""
-        return peeling(matrix, square, keep, worst, fewest, self.PEEL_SHARE, self.motion_bound).tolist()
-
     def _agree_around(self, m: np.ndarray, seed: int, min_members: int) -> bool:
         """Whether min_members of a large set can move alike around its seed (the drop loop below, with the seed
         standing in for the medoid and the members that plant their feet as it does): a set that cannot is
@@ -197,8 +190,10 @@ class HubChooser:
             worst = int(np.argmax(dev))
             if dev[worst] <= self.motion_bound:
                 return True
-            index = np.flatnonzero(alive)
-            alive[index[self._peel(matrix, None, np.zeros(len(index), dtype=bool), worst, min_members)]] = False
+            index = np.flatnonzero(alive)  # then a peeling of this matrix (no medoid yet: the seed stands in)
+            went = peeling(matrix, None, np.zeros(len(index), dtype=bool), worst, min_members, self.PEEL_SHARE,
+                           self.motion_bound)
+            alive[index[went]] = False
         return False
 
     def take(self, hub: Hub) -> None:
